@@ -1,0 +1,112 @@
+"""Command line: ``detgn eval`` and ``detgn demo``. Parses arguments and calls the library."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+
+from detgn.evaluate import evaluate, format_table, test_windows
+from detgn.forecast import BASELINES, make_forecaster
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluate a forecaster under one of the field's test protocols."""
+
+    model: str = "zero-velocity"
+    """Forecaster: a baseline (zero-velocity, constant-velocity)."""
+    dataset: Literal["h36m", "cmu"] = "h36m"
+    """Dataset format of --root."""
+    root: Path = Path("../shared/data/h36m")
+    """Dataset folder (Human3.6M: holds S1, S5, ...; CMU: holds train/, test/)."""
+    subjects: tuple[str, ...] = ("S11",)
+    """Human3.6M subjects (S11 is validation; S5 is the test subject), or CMU split folders."""
+    protocol: Literal["srnn8", "mao256", "all"] = "mao256"
+    """srnn8: 8 windows per action (LTD); mao256: 256 per action (HisRepItself); all: every window."""
+    input_frames: int = 10
+    """N, observed frames at 25 fps."""
+    output_frames: int = 25
+    """T, forecast frames at 25 fps (25 = 1000 ms, 50 = 2000 ms)."""
+    json: Path | None = None
+    """Also write the results as JSON to this file."""
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Evaluate the baselines on the real CMU clip shipped with detgn (no dataset needed)."""
+
+    out: Path | None = None
+    """Output folder (default: a new temporary folder, printed)."""
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=2))
+    os.replace(tmp, path)
+
+
+def run_eval(cfg: EvalConfig) -> dict:
+    """Run ``detgn eval``: print the tables, write JSON, return the result dict."""
+    forecaster = make_forecaster(cfg.model)
+    tw = test_windows(cfg.dataset, cfg.root, cfg.subjects, cfg.protocol, cfg.input_frames, cfg.output_frames)
+    if not tw.starts:
+        raise SystemExit(f"no windows to evaluate under {cfg.root} for {cfg.subjects}; missing: {tw.missing}")
+    result = evaluate(forecaster, tw)
+    for joints in result["mpjpe_mm"]:
+        print(format_table(result, joints), end="\n\n")
+    if tw.missing_files:
+        print(f"{len(tw.missing_files)} requested file(s) absent and skipped: {', '.join(tw.missing_files)}")
+    if cfg.json is not None:
+        _write_json(cfg.json, result)
+        print(f"wrote {cfg.json}")
+    return result
+
+
+def demo_clip_root() -> Path:
+    """Folder of the shipped CMU clip, laid out as a CMU root (``train/walking/walking_1.txt.gz``)."""
+    return Path(str(resources.files("detgn") / "assets" / "cmu"))
+
+
+def run_demo(cfg: DemoConfig) -> Path:
+    """Run ``detgn demo``: both baselines on the shipped clip, protocol ``all``, 10 -> 25 frames."""
+    out = cfg.out or Path(tempfile.mkdtemp(prefix="detgn-demo-"))
+    out.mkdir(parents=True, exist_ok=True)
+    for name in BASELINES:
+        print(f"== {name}")
+        run_eval(
+            EvalConfig(
+                model=name, dataset="cmu", root=demo_clip_root(), subjects=("train",), protocol="all",
+                json=out / f"{name}.json",
+            )
+        )  # fmt: skip
+    print(f"results in {out}")
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``detgn`` console script."""
+    cfg = tyro.extras.subcommand_cli_from_dict(
+        {
+            "eval": Annotated[EvalConfig, tyro.conf.arg(name="")],
+            "demo": DemoConfig,
+        },
+        args=argv if argv is not None else sys.argv[1:],
+        prog="detgn",
+    )
+    if isinstance(cfg, EvalConfig):
+        run_eval(cfg)
+    elif isinstance(cfg, DemoConfig):
+        run_demo(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""The in-memory motion record every loader returns, and the loaders' error type."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from detgn.skeleton import Skeleton
+
+
+class DataError(ValueError):
+    """Bad input data. The message names the file and, where it applies, the line, frame or field."""
+
+
+@dataclass(frozen=True, eq=False)
+class Motion:
+    """One recorded motion of one person (or one node group).
+
+    Attributes:
+        positions: ``(T, J, 3)`` float32 joint positions, in ``units``.
+        fps: frames per second of ``positions`` (after any subsampling the loader applies).
+        units: ``"mm"`` or ``"m"``.
+        skeleton: the joints of axis 1, in order.
+        meta: descriptive fields, e.g. ``subject``, ``action``, ``subsequence``, ``source`` (the file).
+    """
+
+    positions: np.ndarray
+    fps: float
+    units: str
+    skeleton: Skeleton
+    meta: dict[str, str | int | float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        p = self.positions
+        if p.ndim != 3 or p.shape[1:] != (self.skeleton.num_joints, 3):
+            raise DataError(
+                f"{self.meta.get('source', '<motion>')}: positions shape {p.shape}, expected "
+                f"(T, {self.skeleton.num_joints}, 3) for skeleton {self.skeleton.name}"
+            )
+        if self.units not in ("mm", "m"):
+            raise DataError(f"{self.meta.get('source', '<motion>')}: unknown units {self.units!r}")
+
+    @property
+    def num_frames(self) -> int:
+        return self.positions.shape[0]
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self.skeleton.joint_names
+
+
+def check_finite(values: np.ndarray, source: str | Path, first_line: int = 1, frame_step: int = 1) -> None:
+    """Raise :class:`DataError` naming the first frame (and its source line) with a NaN or inf value.
+
+    Args:
+        values: ``(T, ...)`` array, one frame per row.
+        source: the file the values came from.
+        first_line: source line number (1-based) of row 0; row ``i`` is at ``first_line + i * frame_step``
+            when rows are lines (ignored otherwise: pass 0).
+        frame_step: source lines per row.
+    """
+    bad = ~np.isfinite(values.reshape(values.shape[0], -1))
+    if bad.any():
+        row, col = np.argwhere(bad)[0]
+        where = f"line {first_line + row * frame_step}, " if first_line else ""
+        raise DataError(
+            f"{source}: {where}frame {row}: non-finite value {values.reshape(values.shape[0], -1)[row, col]} "
+            f"at column {col}; {int(bad.any(axis=1).sum())} frame(s) affected"
+        )

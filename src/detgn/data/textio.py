@@ -1,0 +1,75 @@
+"""Reading numeric text tables (plain or gzip) with errors that name the file and line."""
+
+from __future__ import annotations
+
+import gzip
+import io
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from detgn.data.motion import DataError
+
+
+def read_text(path: Path) -> str:
+    """The file's text; ``.gz`` files are decompressed. Truncated or corrupt gzip is a DataError."""
+    try:
+        raw = path.read_bytes()
+        if path.suffix == ".gz":
+            raw = gzip.decompress(raw)
+    except FileNotFoundError:
+        raise
+    except (EOFError, gzip.BadGzipFile, zlib.error) as err:
+        raise DataError(f"{path}: truncated or corrupt gzip file ({err})") from err
+    try:
+        return raw.decode("ascii")
+    except UnicodeDecodeError as err:
+        raise DataError(f"{path}: not a text file (byte {err.start} is not ASCII)") from err
+
+
+def read_float_table(path: Path, delimiter: str | None, columns: int) -> np.ndarray:
+    """Parse a table of floats, one row per non-blank line.
+
+    Args:
+        path: ``.txt`` or ``.txt.gz`` file.
+        delimiter: column separator, ``None`` for any whitespace.
+        columns: the number of values every line must have.
+    Returns:
+        ``(rows, columns)`` float64 array. Non-finite values are returned as parsed (callers check
+        them with :func:`detgn.data.motion.check_finite`, which names the frame).
+    Raises:
+        DataError: naming the file and the 1-based line number of the first malformed line.
+    """
+    text = read_text(path)
+    try:
+        values = np.loadtxt(io.StringIO(text), delimiter=delimiter, dtype=np.float64, ndmin=2)
+    except ValueError:
+        _raise_first_bad_line(path, text, delimiter, columns)
+        raise  # unreachable: _raise_first_bad_line always raises
+    if values.shape[0] == 0:
+        raise DataError(f"{path}: no data lines")
+    if values.shape[1] != columns:
+        raise DataError(f"{path}: line 1: {values.shape[1]} values, expected {columns}")
+    return values
+
+
+def line_numbers(path: Path) -> np.ndarray:
+    """1-based line numbers of the non-blank lines of ``path`` (row ``i`` of :func:`read_float_table`)."""
+    lines = read_text(path).splitlines()
+    return np.array([i + 1 for i, ln in enumerate(lines) if ln.strip()], dtype=np.int64)
+
+
+def _raise_first_bad_line(path: Path, text: str, delimiter: str | None, columns: int) -> None:
+    for number, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        fields = line.strip().split(delimiter)
+        if len(fields) != columns:
+            raise DataError(f"{path}: line {number}: {len(fields)} values, expected {columns}")
+        for col, field in enumerate(fields):
+            try:
+                float(field)
+            except ValueError:
+                raise DataError(f"{path}: line {number}, column {col + 1}: not a number: {field!r}") from None
+    raise DataError(f"{path}: could not be parsed as a table of {columns} numbers per line")

@@ -1,0 +1,119 @@
+"""Training windows and the field's named test protocols.
+
+Test protocols (DESIGN.md section 2), all at 25 fps, for any observation length ``N`` and horizon ``T``:
+
+- ``srnn8`` (LTD): per action, a fresh ``np.random.RandomState(1234567890)``; 4 times, draw
+  ``idx1 = randint(16, frames1 - 150)`` then ``idx2 = randint(16, frames2 - 150)`` (sub-sequences 1
+  and 2 alternating); each window is ``[idx + 50 - N, idx + 50 + T)``. 8 windows per action.
+- ``mao256`` (HisRepItself, siMLPe, STS-GCN, EqMotion): the same sampler with 128 draws per
+  sub-sequence, 256 windows per action; its first 4 draws per sub-sequence are ``srnn8``'s.
+- ``all`` (PGBIG, MSR-GCN): every window ``[s, s + N + T)`` at stride 1 of each sub-sequence.
+
+``srnn8`` and ``mao256`` need both sub-sequences of an action (the draws alternate); an action with
+one missing is reported missing under them and evaluated under ``all``.
+
+For CMU (no sub-sequence pairs) ``srnn8`` is LTD's CMU sampler: per file a fresh
+``RandomState(1234567890)`` and 8 draws ``idx = randint(0, frames - 75)`` (``frames - 50 - T`` when
+``T > 25``, so the window fits), window ``[idx + 50 - N, idx + 50 + T)``. ``mao256`` is not defined
+for CMU and is refused.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from detgn.data.motion import DataError
+
+SRNN_SEED = 1234567890
+PROTOCOLS = ("srnn8", "mao256", "all")
+_DRAWS_PER_SUBSEQUENCE = {"srnn8": 4, "mao256": 128}
+
+
+def srnn_draws(frames_1: int, frames_2: int, draws: int) -> tuple[np.ndarray, np.ndarray]:
+    """The SRNN sampler's raw indices for sub-sequences 1 and 2 (frame counts at 25 fps).
+
+    Returns:
+        ``(idx_1, idx_2)``, each ``(draws,)`` int64: ``randint(16, frames - 150)`` drawn alternately
+        from one ``RandomState(1234567890)``.
+    """
+    for n in (frames_1, frames_2):
+        if n - 150 <= 16:
+            raise DataError(f"sub-sequence of {n} frames is too short for the SRNN sampler (needs > 166)")
+    rng = np.random.RandomState(SRNN_SEED)
+    idx = np.empty((2, draws), dtype=np.int64)
+    for k in range(draws):
+        idx[0, k] = rng.randint(16, frames_1 - 150)
+        idx[1, k] = rng.randint(16, frames_2 - 150)
+    return idx[0], idx[1]
+
+
+def _check_fits(start: np.ndarray, length: int, frames: int, what: str) -> None:
+    if len(start) and (start.min() < 0 or start.max() + length > frames):
+        raise DataError(
+            f"{what}: window [{start.min()}, {start.max() + length}) does not fit in {frames} frames; "
+            "the protocol supports at most N = 66 observed frames and windows inside the recording"
+        )
+
+
+def h36m_protocol_starts(
+    protocol: str, frames: dict[int, int], input_frames: int, output_frames: int
+) -> dict[int, np.ndarray] | None:
+    """Window start frames of one action under ``protocol``.
+
+    Args:
+        protocol: ``srnn8``, ``mao256`` or ``all``.
+        frames: frame count (25 fps) per present sub-sequence, e.g. ``{1: 1200, 2: 1340}``.
+        input_frames: ``N``, observed frames.
+        output_frames: ``T``, forecast frames.
+    Returns:
+        ``{subsequence: (W,) start frames}`` (each window is ``[start, start + N + T)``), in the
+        protocol's order, or ``None`` when the protocol cannot be applied because a sub-sequence is
+        missing.
+    """
+    length = input_frames + output_frames
+    if protocol == "all":
+        out = {}
+        for sub, n in sorted(frames.items()):
+            out[sub] = np.arange(0, max(n - length + 1, 0), dtype=np.int64)
+        return out
+    if protocol not in _DRAWS_PER_SUBSEQUENCE:
+        raise ValueError(f"unknown protocol {protocol!r}; choose from {PROTOCOLS}")
+    if 1 not in frames or 2 not in frames:
+        return None
+    idx_1, idx_2 = srnn_draws(frames[1], frames[2], _DRAWS_PER_SUBSEQUENCE[protocol])
+    out = {1: idx_1 + 50 - input_frames, 2: idx_2 + 50 - input_frames}
+    for sub in (1, 2):
+        _check_fits(out[sub], length, frames[sub], f"sub-sequence {sub}")
+    return out
+
+
+def cmu_protocol_starts(protocol: str, frames: int, input_frames: int, output_frames: int) -> np.ndarray:
+    """Window start frames of one CMU file under ``protocol`` (``srnn8`` or ``all``); see module doc."""
+    length = input_frames + output_frames
+    if protocol == "all":
+        return np.arange(0, max(frames - length + 1, 0), dtype=np.int64)
+    if protocol != "srnn8":
+        raise ValueError(f"protocol {protocol!r} is not defined for CMU; use 'srnn8' (LTD) or 'all'")
+    high = frames - 50 - max(output_frames, 25)
+    if high <= 0:
+        raise DataError(f"CMU file of {frames} frames is too short for the srnn8 sampler")
+    rng = np.random.RandomState(SRNN_SEED)
+    idx = np.array([rng.randint(0, high) for _ in range(8)], dtype=np.int64)
+    starts = idx + 50 - input_frames
+    _check_fits(starts, length, frames, "CMU file")
+    return starts
+
+
+def training_starts(frames: int, length: int, stride: int = 1) -> np.ndarray:
+    """Start frames of all windows of ``length`` frames at ``stride`` inside ``frames`` frames."""
+    if stride < 1:
+        raise ValueError("stride must be >= 1")
+    return np.arange(0, max(frames - length + 1, 0), stride, dtype=np.int64)
+
+
+def gather_windows(positions: np.ndarray, starts: np.ndarray, length: int) -> np.ndarray:
+    """``(W, length, J, 3)`` windows of a ``(frames, J, 3)`` motion (a copy; no invented frames)."""
+    idx = starts[:, None] + np.arange(length)[None, :]  # (W, length)
+    if len(starts) and idx.max() >= len(positions):
+        raise DataError(f"window ends at frame {idx.max()} beyond the motion's {len(positions)} frames")
+    return positions[idx]
