@@ -188,7 +188,8 @@ def format_table(result: dict, joints: str) -> str:
     rows = result["mpjpe_mm"][joints]
     hz = result["horizons_ms"]
     head = (
-        f"{result['model']} | {result['dataset']} {'/'.join(result['subjects'])} | protocol {result['protocol']} | "
+        f"{result['model']} | {result['dataset']} {'/'.join(result['subjects'])} | "
+        f"protocol {result['protocol']} | "
         f"{result['input_frames']} -> {result['output_frames']} frames @ {result['fps']:g} fps | "
         f"MPJPE at frame (mm), {joints} joints"
     )

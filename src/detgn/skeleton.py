@@ -7,8 +7,8 @@ Conventions:
 - ``parents[j]`` is the index of joint ``j``'s parent, ``-1`` for the root.
 - ``offsets_mm[j]`` (forward-kinematics skeletons only) is joint ``j``'s rest position relative to
   its parent, in millimetres, in the parent's frame (row-vector convention of the exp-map releases).
-- Segments (bones) are ``(parent, child)`` pairs whose rest length is non-zero, or all parent links
-  for skeletons without offsets. Zero-length links (duplicate joints) are not segments.
+- Segments (bones) are ``(parent, child)`` pairs; for FK skeletons, links under 1 mm and repeated
+  links (same parent, same offset) are not segments.
 """
 
 from __future__ import annotations
@@ -63,14 +63,31 @@ class Skeleton:
         """Bones as ``(parent, child)`` index pairs, zero-length links excluded."""
         if self._segments is not None:
             return self._segments
+        off = self.offsets_mm
         pairs = []
         for j, p in enumerate(self.parents):
             if p < 0:
                 continue
-            if self.offsets_mm is not None and not np.any(self.offsets_mm[j]):
-                continue
+            if off is not None and self.canonical(j) != j:
+                continue  # a duplicated joint: its link would be a point or a bone drawn twice
             pairs.append((p, j))
         return tuple(pairs)
+
+    def canonical(self, j: int) -> int:
+        """The joint that ``j`` duplicates in every pose, or ``j`` itself (FK skeletons only).
+
+        A joint duplicates its parent when its offset is under 1 mm, and an earlier sibling when
+        both have the same offset (Human3.6M's shoulders hang from a copy of the neck).
+        """
+        off, p = self.offsets_mm, self.parents[j]
+        if off is None or p < 0:
+            return j
+        if np.linalg.norm(off[j]) < _MIN_BONE_MM:
+            return self.canonical(p)
+        for k in range(j):
+            if self.parents[k] == p and np.allclose(off[k], off[j]):
+                return self.canonical(k)
+        return j
 
     @property
     def bone_lengths_mm(self) -> np.ndarray:
@@ -108,18 +125,24 @@ class Skeleton:
         for old in indices:
             p = self.parents[old]
             while p >= 0 and p not in new_of_old:
-                p = self.parents[p]
+                # a dropped duplicate hands its children to the kept joint it duplicates
+                twin = self.canonical(p)
+                p = twin if twin in new_of_old else self.parents[p]
             parents.append(new_of_old.get(p, -1))
-        # Segments of the subset: keep a full-skeleton bone chain only if its ends are both kept and
-        # they are at different rest positions (no zero-length bones through duplicates).
-        rest = self.rest_positions_mm() if self.offsets_mm is not None else None
+        # Segments of the subset: one per kept parent link, unless the links between the two joints
+        # have no length (they coincide in every pose).
         segs = []
         for new, old in enumerate(indices):
             p = parents[new]
             if p < 0:
                 continue
-            if rest is not None and np.allclose(rest[old], rest[indices[p]]):
-                continue
+            if self.offsets_mm is not None:
+                chain, j, end = 0.0, old, self.canonical(indices[p])
+                while j >= 0 and self.canonical(j) != end:
+                    chain += float(np.linalg.norm(self.offsets_mm[j]))
+                    j = self.parents[j]
+                if chain < _MIN_BONE_MM:
+                    continue
             segs.append((p, new))
         base = self.source_indices
         source = tuple(base[i] for i in indices) if base is not None else indices
@@ -140,6 +163,9 @@ class Skeleton:
         for j, p in enumerate(self.parents):
             pos[j] = self.offsets_mm[j] + (pos[p] if p >= 0 else 0.0)
         return pos
+
+
+_MIN_BONE_MM = 1.0  # shorter links join duplicated joints (e.g. Human3.6M's 0.1 mm hips-to-spine link)
 
 
 def _side(name: str) -> str | None:

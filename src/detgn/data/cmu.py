@@ -63,13 +63,10 @@ def cmu_files(root: Path, split: str, action: str) -> tuple[list[Path], list[Pat
     if not folder.is_dir():
         return [], [folder]
     found: dict[int, Path] = {}
+    name = re.compile(rf"{re.escape(action)}_(\d+)\.txt(\.gz)?")
     for path in folder.iterdir():
-        match = _INDEX.search(path.name)
-        if (
-            match
-            and path.name.startswith(f"{action}_")
-            and path.name[len(action) + 1 :].split(".")[0].isdigit()
-        ):
+        match = name.fullmatch(path.name)
+        if match:
             index = int(match.group(1))
             if index not in found or path.suffix == ".gz":
                 found[index] = path

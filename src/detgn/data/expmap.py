@@ -44,7 +44,7 @@ def forward_kinematics(expmaps: np.ndarray, skeleton: Skeleton) -> np.ndarray:
     local = expmap_to_rotmat(expmaps)  # (T, J, 3, 3)
     offsets = skeleton.offsets_mm
     glob = np.empty_like(local)
-    pos = np.empty(expmaps.shape[:-1] + (3,))  # (T, J, 3)
+    pos = np.empty((*expmaps.shape[:-1], 3))  # (T, J, 3)
     for j, p in enumerate(skeleton.parents):  # loop over joints, vectorised over frames
         if p < 0:
             glob[:, j] = local[:, j]
