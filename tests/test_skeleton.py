@@ -18,7 +18,15 @@ def test_presets_are_consistent(name):
 
 def test_joint_counts():
     counts = {n: skeleton(n).num_joints for n in PRESETS}
-    assert counts == {"h36m32": 32, "h36m22": 22, "h36m17": 17, "cmu38": 38, "cmu25": 25, "zed34": 34, "arm6": 6}
+    assert counts == {
+        "h36m32": 32,
+        "h36m22": 22,
+        "h36m17": 17,
+        "cmu38": 38,
+        "cmu25": 25,
+        "zed34": 34,
+        "arm6": 6,
+    }
 
 
 def test_h36m22_is_the_literature_set():
