@@ -41,7 +41,7 @@ def horizons(output_frames: int, fps: float) -> list[tuple[int, int]]:
 
 
 @dataclass
-class TestWindows:
+class EvalWindows:
     """The windows of one protocol, grouped by action, drawn on demand from the loaded motions.
 
     Attributes:
@@ -83,7 +83,7 @@ def test_windows(
     input_frames: int,
     output_frames: int,
     actions: tuple[str, ...] | None = None,
-) -> TestWindows:
+) -> EvalWindows:
     """Load the data of ``subjects`` and lay out the windows of ``protocol``.
 
     Args:
@@ -100,7 +100,7 @@ def test_windows(
         subjects = tuple(subject_name(s) for s in subjects)
         actions = actions or H36M_ACTIONS
         loaded = load_h36m(root, subjects, actions)
-        tw = TestWindows(dataset, protocol, subjects, input_frames, output_frames, 25.0, H36M_EVAL)
+        tw = EvalWindows(dataset, protocol, subjects, input_frames, output_frames, 25.0, H36M_EVAL)
         by_key = {(m.meta["subject"], m.meta["action"], m.meta["subsequence"]): m for m in loaded.motions}
         for action in actions:
             for subject in subjects:
@@ -114,7 +114,7 @@ def test_windows(
     elif dataset == "cmu":
         actions = actions or CMU_ACTIONS
         loaded = load_cmu(root, tuple(subjects), actions)
-        tw = TestWindows(dataset, protocol, tuple(subjects), input_frames, output_frames, 25.0, CMU_EVAL)
+        tw = EvalWindows(dataset, protocol, tuple(subjects), input_frames, output_frames, 25.0, CMU_EVAL)
         for action in actions:
             motions = [m for m in loaded.motions if m.meta["action"] == action]
             if not motions:
@@ -129,7 +129,7 @@ def test_windows(
     return tw
 
 
-def evaluate(forecaster: Forecaster, tw: TestWindows, batch_size: int = 2048) -> dict:
+def evaluate(forecaster: Forecaster, tw: EvalWindows, batch_size: int = 2048) -> dict:
     """MPJPE at each standard horizon, per action, for the predicted joints and the full skeleton.
 
     The forecaster sees the ``N`` observed frames of the predicted joints only; its output is scored

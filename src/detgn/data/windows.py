@@ -50,8 +50,7 @@ def srnn_draws(frames_1: int, frames_2: int, draws: int) -> tuple[np.ndarray, np
 def _check_fits(start: np.ndarray, length: int, frames: int, what: str) -> None:
     if len(start) and (start.min() < 0 or start.max() + length > frames):
         raise DataError(
-            f"{what}: window [{start.min()}, {start.max() + length}) does not fit in {frames} frames; "
-            "the protocol supports at most N = 66 observed frames and windows inside the recording"
+            f"{what}: window [{start.min()}, {start.max() + length}) does not fit in {frames} frames"
         )
 
 
@@ -80,11 +79,14 @@ def h36m_protocol_starts(
         raise ValueError(f"unknown protocol {protocol!r}; choose from {PROTOCOLS}")
     if 1 not in frames or 2 not in frames:
         return None
+    # idx is drawn in [16, frames - 151]: the window starts at >= 0 and ends inside the recording
+    # for every draw only when N <= 66 and T <= 101
+    if input_frames > 66 or output_frames > 101:
+        raise DataError(
+            f"the SRNN sampler supports N <= 66 and T <= 101, got N={input_frames}, T={output_frames}"
+        )
     idx_1, idx_2 = srnn_draws(frames[1], frames[2], _DRAWS_PER_SUBSEQUENCE[protocol])
-    out = {1: idx_1 + 50 - input_frames, 2: idx_2 + 50 - input_frames}
-    for sub in (1, 2):
-        _check_fits(out[sub], length, frames[sub], f"sub-sequence {sub}")
-    return out
+    return {1: idx_1 + 50 - input_frames, 2: idx_2 + 50 - input_frames}
 
 
 def cmu_protocol_starts(protocol: str, frames: int, input_frames: int, output_frames: int) -> np.ndarray:

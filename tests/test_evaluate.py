@@ -1,0 +1,105 @@
+"""The evaluation contract end to end: baselines on synthetic motion with known errors, the CLI's
+tables and JSON on real data, missing sub-sequences."""
+
+import itertools
+import json
+
+import numpy as np
+from conftest import shared
+
+from detgn.cli import DemoConfig, main, run_demo
+from detgn.data.motion import Motion
+from detgn.evaluate import EvalWindows, evaluate, horizons
+from detgn.forecast import ConstantVelocity, ZeroVelocity
+from detgn.skeleton import H36M_EVAL
+
+
+def test_horizons_at_25_fps():
+    assert horizons(25, 25.0) == [
+        (80, 1),
+        (160, 3),
+        (320, 7),
+        (400, 9),
+        (560, 13),
+        (720, 17),
+        (880, 21),
+        (1000, 24),
+    ]
+    assert horizons(10, 25.0)[-1] == (400, 9)
+    assert horizons(50, 25.0)[-1] == (2000, 49)
+
+
+def _linear_motion(frames=400, speed=2.0):
+    """Every joint moves along x at ``speed`` mm per frame."""
+    rest = H36M_EVAL.skeleton.rest_positions_mm()
+    t = np.arange(frames, dtype=np.float64)[:, None, None]
+    pos = rest[None] + t * np.array([speed, 0.0, 0.0])
+    return Motion(pos.astype(np.float32), 25.0, "mm", H36M_EVAL.skeleton, {"action": "walking"})
+
+
+def _windows(motion, n=10, t=25):
+    tw = EvalWindows("h36m", "all", ("S0",), n, t, 25.0, H36M_EVAL)
+    tw.starts["walking"] = [(motion, np.arange(0, motion.num_frames - n - t + 1, 7))]
+    return tw
+
+
+def test_baselines_on_linear_motion_have_known_errors():
+    tw = _windows(_linear_motion())
+    cv = evaluate(ConstantVelocity(), tw)
+    np.testing.assert_allclose(cv["mpjpe_mm"]["22"]["walking"], 0.0, atol=1e-3)
+    zv = evaluate(ZeroVelocity(), tw)
+    frames = np.array([k for _, k in horizons(25, 25.0)])
+    # zero velocity is (k + 1) * 2 mm off at future frame k on the 22 predicted joints
+    np.testing.assert_allclose(zv["mpjpe_mm"]["22"]["walking"], (frames + 1) * 2.0, rtol=1e-5)
+    # 32-joint average: the 4 ground-truth joints are exact, the 6 copies are as wrong as their source
+    np.testing.assert_allclose(zv["mpjpe_mm"]["32"]["walking"], (frames + 1) * 2.0 * 28 / 32, rtol=1e-5)
+    assert zv["mpjpe_mm"]["22"]["average"] == zv["mpjpe_mm"]["22"]["walking"]
+
+
+def test_cli_eval_on_real_validation_subject(tmp_path, capsys):
+    root = shared("h36m")
+    out = tmp_path / "r.json"
+    args = "--model zero-velocity --dataset h36m --subjects S11 --protocol srnn8 "
+    args += "--input-frames 10 --output-frames 10"
+    main(["eval", *args.split(), "--root", str(root), "--json", str(out)])
+    result = json.loads(out.read_text())
+    for key in (
+        "protocol",
+        "subjects",
+        "input_frames",
+        "output_frames",
+        "fps",
+        "horizons_ms",
+        "mpjpe_mm",
+        "windows",
+        "missing",
+    ):
+        assert key in result
+    assert result["horizons_ms"] == [80, 160, 320, 400]
+    assert set(result["mpjpe_mm"]) == {"22", "32"}
+    assert len(result["mpjpe_mm"]["22"]) == 16 and result["windows"]["walking"] == 8
+    assert result["missing"] == []
+    avg = result["mpjpe_mm"]["22"]["average"]
+    assert all(a < b for a, b in itertools.pairwise(avg))  # error grows with the horizon
+    text = capsys.readouterr().out
+    assert "walkingtogether" in text and "protocol srnn8" in text
+
+
+def test_missing_subsequence_reported_under_mao256_and_evaluated_under_all(tmp_path):
+    root = shared("h36m")
+    common = ["eval", "--root", str(root), "--subjects", "S7", "--output-frames", "10"]
+    main([*common, "--protocol", "mao256", "--json", str(tmp_path / "a.json")])
+    main([*common, "--protocol", "all", "--json", str(tmp_path / "b.json")])
+    mao, every = json.loads((tmp_path / "a.json").read_text()), json.loads((tmp_path / "b.json").read_text())
+    # S7 lacks phoning_1, sitting_1, smoking_*, waiting_*, discussion_*, sittingdown_* (data README)
+    assert set(mao["missing"]) == {"discussion", "phoning", "sitting", "sittingdown", "smoking", "waiting"}
+    assert "phoning" in every["windows"] and "sitting" in every["windows"]
+    assert set(every["missing"]) == {"discussion", "sittingdown", "smoking", "waiting"}
+
+
+def test_demo_on_the_shipped_clip(tmp_path):
+    out = run_demo(DemoConfig(out=tmp_path))
+    zv = json.loads((out / "zero-velocity.json").read_text())
+    cv = json.loads((out / "constant-velocity.json").read_text())
+    assert zv["dataset"] == "cmu" and set(zv["mpjpe_mm"]) == {"25", "38"} and zv["windows"]["walking"] > 100
+    assert zv["mpjpe_mm"]["25"]["walking"][0] > cv["mpjpe_mm"]["25"]["walking"][0]  # CV wins at 80 ms
