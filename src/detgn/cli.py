@@ -22,7 +22,7 @@ class EvalConfig:
     """Evaluate a forecaster under one of the field's test protocols."""
 
     model: str = "zero-velocity"
-    """Forecaster: a baseline (zero-velocity, constant-velocity)."""
+    """Forecaster: a baseline (zero-velocity, constant-velocity) or a trained run folder / .safetensors."""
     dataset: Literal["h36m", "cmu"] = "h36m"
     """Dataset format of --root."""
     root: Path = Path("../shared/data/h36m")
@@ -35,8 +35,22 @@ class EvalConfig:
     """N, observed frames at 25 fps."""
     output_frames: int = 25
     """T, forecast frames at 25 fps (25 = 1000 ms, 50 = 2000 ms)."""
+    actions: tuple[str, ...] = ()
+    """Evaluate only these actions (default: all of the dataset's)."""
+    samples: int = 0
+    """MC-dropout samples per member for APD (trained ensembles; paper: 32)."""
     json: Path | None = None
     """Also write the results as JSON to this file."""
+
+
+@dataclass(frozen=True)
+class AssembleConfig:
+    """Assemble members trained as separate jobs (`detgn train --member k`) into one ensemble."""
+
+    runs: tuple[Path, ...]
+    """Run folders (or best.safetensors files) of the members, in member order."""
+    out: Path = Path("runs/assembled")
+    """Folder for the assembled ensemble's best.safetensors."""
 
 
 @dataclass(frozen=True)
@@ -57,12 +71,30 @@ def _write_json(path: Path, payload: dict) -> None:
 def run_eval(cfg: EvalConfig) -> dict:
     """Run ``detgn eval``: print the tables, write JSON, return the result dict."""
     forecaster = make_forecaster(cfg.model)
-    tw = test_windows(cfg.dataset, cfg.root, cfg.subjects, cfg.protocol, cfg.input_frames, cfg.output_frames)
+    tw = test_windows(
+        cfg.dataset,
+        cfg.root,
+        cfg.subjects,
+        cfg.protocol,
+        cfg.input_frames,
+        cfg.output_frames,
+        cfg.actions or None,
+    )
     if not tw.starts:
         raise SystemExit(f"no windows to evaluate under {cfg.root} for {cfg.subjects}; missing: {tw.missing}")
-    result = evaluate(forecaster, tw)
+    result = evaluate(forecaster, tw, samples=cfg.samples)
     for joints in result["mpjpe_mm"]:
         print(format_table(result, joints), end="\n\n")
+    for k, member in enumerate(result.get("members", [])):
+        key = next(iter(member))
+        print(
+            f"member {k}: average MPJPE ({key} joints) "
+            + " ".join(f"{v:.2f}" for v in member[key]["average"])
+        )
+    if "apd_mm" in result:
+        members = " ".join(f"{m['average']:.2f}" for m in result["apd_members_mm"])
+        ens = result["apd_mm"]["average"]
+        print(f"APD (mm, {cfg.samples} samples per member): ensemble {ens:.2f}, members {members}")
     if tw.missing_files:
         print(f"{len(tw.missing_files)} requested file(s) absent and skipped: {', '.join(tw.missing_files)}")
     if cfg.json is not None:
@@ -85,18 +117,36 @@ def run_demo(cfg: DemoConfig) -> Path:
         run_eval(
             EvalConfig(
                 model=name, dataset="cmu", root=demo_clip_root(), subjects=("train",), protocol="all",
-                json=out / f"{name}.json",
+                actions=("walking",), json=out / f"{name}.json",
             )
         )  # fmt: skip
     print(f"results in {out}")
     return out
 
 
+def run_assemble(cfg: AssembleConfig) -> Path:
+    """Concatenate the members of several runs into ``cfg.out/best.safetensors``."""
+    from detgn.model.io import concat_members, load_ensemble, save_ensemble
+
+    loaded = [load_ensemble(p / "best.safetensors" if p.is_dir() else p) for p in cfg.runs]
+    model = concat_members([m for m, _ in loaded])
+    info = {**loaded[0][1], "members": [k for _, i in loaded for k in i.get("members", [])],
+            "assembled_from": [str(p) for p in cfg.runs]}  # fmt: skip
+    path = cfg.out / "best.safetensors"
+    save_ensemble(model, path, info)
+    print(f"wrote {path}: {model.cfg.members} members")
+    return path
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``detgn`` console script."""
+    from detgn.train import TrainConfig
+
     cfg = tyro.extras.subcommand_cli_from_dict(
         {
             "eval": Annotated[EvalConfig, tyro.conf.arg(name="")],
+            "train": TrainConfig,
+            "assemble": AssembleConfig,
             "demo": DemoConfig,
         },
         args=argv if argv is not None else sys.argv[1:],
@@ -104,6 +154,12 @@ def main(argv: list[str] | None = None) -> None:
     )
     if isinstance(cfg, EvalConfig):
         run_eval(cfg)
+    elif isinstance(cfg, TrainConfig):
+        from detgn.train import train
+
+        train(cfg)
+    elif isinstance(cfg, AssembleConfig):
+        run_assemble(cfg)
     elif isinstance(cfg, DemoConfig):
         run_demo(cfg)
 

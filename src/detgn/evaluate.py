@@ -17,7 +17,7 @@ from detgn.data.h36m import H36M_ACTIONS, load_h36m, subject_name
 from detgn.data.motion import Motion
 from detgn.data.windows import cmu_protocol_starts, gather_windows, h36m_protocol_starts
 from detgn.forecast import Forecaster
-from detgn.metrics import mpjpe_at_frame
+from detgn.metrics import apd, mpjpe_at_frame
 from detgn.skeleton import CMU_EVAL, H36M_EVAL, EvalJoints
 
 STANDARD_HORIZONS_MS = (80, 160, 320, 400, 560, 720, 880, 1000, 2000)
@@ -129,7 +129,16 @@ def test_windows(
     return tw
 
 
-def evaluate(forecaster: Forecaster, tw: EvalWindows, batch_size: int = 2048) -> dict:
+def _table_sums(pred: np.ndarray, future: np.ndarray, ej: EvalJoints) -> dict[str, np.ndarray]:
+    """Summed (over windows) per-frame MPJPE of the predicted joints and of the full skeleton."""
+    pred_idx = list(ej.predicted)
+    return {
+        str(len(pred_idx)): mpjpe_at_frame(pred, future[:, :, pred_idx]) * len(pred),
+        str(ej.skeleton.num_joints): mpjpe_at_frame(ej.full_from_predicted(pred, future), future) * len(pred),
+    }
+
+
+def evaluate(forecaster: Forecaster, tw: EvalWindows, batch_size: int = 2048, samples: int = 0) -> dict:
     """MPJPE at each standard horizon, per action, for the predicted joints and the full skeleton.
 
     The forecaster sees the ``N`` observed frames of the predicted joints only; its output is scored
@@ -137,35 +146,68 @@ def evaluate(forecaster: Forecaster, tw: EvalWindows, batch_size: int = 2048) ->
     (``"32"`` / ``"38"``: copies of predicted joints plus ground-truth joints, see
     :class:`detgn.skeleton.EvalJoints`).
 
+    Forecasters with ``forecast_members`` (ensembles) are also scored member by member (key
+    ``members``: one ``mpjpe_mm``-shaped dict per member). With ``samples > 0`` and a ``sample``
+    method, ``apd_mm`` holds the APD (:func:`detgn.metrics.apd`, predicted joints, mm) of the
+    ``M x samples`` MC-dropout samples per action, and ``apd_members_mm`` that of each member's own
+    ``samples``.
+
     Returns:
         JSON-ready dict with keys ``dataset``, ``model``, ``protocol``, ``subjects``,
         ``input_frames``, ``output_frames``, ``fps``, ``horizons_ms``, ``metric``, ``mpjpe_mm``
         (``{joints: {action: [per horizon], "average": [...]}}``), ``windows`` (``{action: count}``),
-        ``missing`` and ``missing_files``.
+        ``missing`` and ``missing_files``, plus ``members`` / ``apd_mm`` / ``apd_members_mm`` as above.
     """
     ej = tw.eval_joints
     pred_idx = list(ej.predicted)
     hz = horizons(tw.output_frames, tw.fps)
     frames = [k for _, k in hz]
-    n_pred, n_full = str(len(ej.predicted)), str(ej.skeleton.num_joints)
-    table: dict[str, dict[str, list[float]]] = {n_pred: {}, n_full: {}}
+    has_members = hasattr(forecaster, "forecast_members")
+    n_members = getattr(forecaster, "members", 0) if has_members else 0
+    tables = [{} for _ in range(1 + n_members)]  # [ensemble or model, member 0, ...]
+    apd_all, apd_members = {}, [{} for _ in range(n_members)]
     for action in tw.starts:
         win = tw.windows(action)  # (W, N + T, J_full, 3)
-        sums = {n_pred: np.zeros(tw.output_frames), n_full: np.zeros(tw.output_frames)}
+        sums = [None] * len(tables)
+        apd_sum, apd_member_sum = 0.0, np.zeros(n_members)
         for b in range(0, len(win), batch_size):
             chunk = win[b : b + batch_size]
             observed = chunk[:, : tw.input_frames, pred_idx]  # (B, N, J_pred, 3)
             future = chunk[:, tw.input_frames :]  # (B, T, J_full, 3)
-            pred = np.asarray(forecaster.forecast(observed, tw.output_frames))
-            if pred.shape != (len(chunk), tw.output_frames, len(pred_idx), 3):
-                raise ValueError(f"{forecaster.name} returned shape {pred.shape}")
-            sums[n_pred] += mpjpe_at_frame(pred, future[:, :, pred_idx]) * len(chunk)
-            sums[n_full] += mpjpe_at_frame(ej.full_from_predicted(pred, future), future) * len(chunk)
-        for key in table:
-            table[key][action] = [float(v) for v in (sums[key] / len(win))[frames]]
-    for key in table:
-        if table[key]:
-            table[key]["average"] = [float(v) for v in np.mean(list(table[key].values()), axis=0)]
+            if has_members:
+                members = np.asarray(forecaster.forecast_members(observed, tw.output_frames))
+                preds = [members.mean(axis=0), *members]
+            else:
+                preds = [np.asarray(forecaster.forecast(observed, tw.output_frames))]
+            for i, pred in enumerate(preds):
+                if pred.shape != (len(chunk), tw.output_frames, len(pred_idx), 3):
+                    raise ValueError(f"{forecaster.name} returned shape {pred.shape}")
+                part = _table_sums(pred, future, ej)
+                sums[i] = part if sums[i] is None else {k: sums[i][k] + v for k, v in part.items()}
+            if samples > 0 and hasattr(forecaster, "sample"):
+                s = np.asarray(forecaster.sample(observed, tw.output_frames, samples))  # (M * S, B, T, J, 3)
+                apd_sum += float(apd(s).sum())
+                for m in range(n_members):
+                    apd_member_sum[m] += float(apd(s[m * samples : (m + 1) * samples]).sum())
+        for table, total in zip(tables, sums, strict=True):
+            for key, value in total.items():
+                table.setdefault(key, {})[action] = [float(v) for v in (value / len(win))[frames]]
+        if samples > 0 and hasattr(forecaster, "sample"):
+            apd_all[action] = apd_sum / len(win)
+            for m in range(n_members):
+                apd_members[m][action] = float(apd_member_sum[m] / len(win))
+    for table in tables:
+        for rows in table.values():
+            rows["average"] = [float(v) for v in np.mean(list(rows.values()), axis=0)]
+    for d in [apd_all, *apd_members]:
+        if d:
+            d["average"] = float(np.mean(list(d.values())))
+    table = tables[0]
+    extra: dict = {}
+    if has_members:
+        extra["members"] = tables[1:]
+    if apd_all:
+        extra.update(apd_mm=apd_all, apd_members_mm=apd_members, samples_per_member=samples)
     return {
         "dataset": tw.dataset,
         "model": forecaster.name,
@@ -180,6 +222,7 @@ def evaluate(forecaster: Forecaster, tw: EvalWindows, batch_size: int = 2048) ->
         "windows": tw.counts(),
         "missing": list(tw.missing),
         "missing_files": list(tw.missing_files),
+        **extra,
     }
 
 

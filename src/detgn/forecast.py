@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -57,7 +58,14 @@ BASELINES: dict[str, type] = {ZeroVelocity.name: ZeroVelocity, ConstantVelocity.
 
 
 def make_forecaster(name: str) -> Forecaster:
-    """A forecaster by name: ``zero-velocity`` or ``constant-velocity`` (trained models come later)."""
+    """A forecaster by name: ``zero-velocity``, ``constant-velocity``, or the path of a trained run
+    folder / ``.safetensors`` ensemble."""
     if name in BASELINES:
         return BASELINES[name]()
-    raise ValueError(f"unknown model {name!r}; known: {', '.join(BASELINES)}")
+    if Path(name).exists():
+        from detgn.model.ensemble import EnsembleForecaster  # torch is only needed for trained models
+
+        return EnsembleForecaster.from_path(Path(name))
+    raise ValueError(
+        f"unknown model {name!r}: not a baseline ({', '.join(BASELINES)}) nor an existing run path"
+    )

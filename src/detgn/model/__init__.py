@@ -1,0 +1,1 @@
+"""The TGN network (DCT -> GAT-Res -> IDCT -> TCN encoder/decoder) and its deep ensemble."""

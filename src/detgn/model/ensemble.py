@@ -1,0 +1,80 @@
+"""The trained deep ensemble as a :class:`detgn.forecast.Forecaster`: point forecasts, members, MC samples."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from detgn.model.io import load_ensemble
+from detgn.model.tgn import TGN
+
+MM_PER_M = 1000.0  # the network works in metres; the evaluation in millimetres
+
+
+class EnsembleForecaster:
+    """DE-TGN behind the forecaster interface. Inputs and outputs in mm, ``(B, N, J, 3)`` in.
+
+    - :meth:`forecast`: the ensemble mean with dropout off (the point forecast).
+    - :meth:`forecast_members`: each member alone, dropout off.
+    - :meth:`sample`: ``S`` MC-dropout samples per member, all in one batched pass.
+    """
+
+    def __init__(
+        self, model: TGN, name: str = "de-tgn", info: dict | None = None, device: str = "cpu"
+    ) -> None:
+        self.model = model.eval().to(device)
+        self.name = name
+        self.info = info or {}
+        self.device = device
+
+    @classmethod
+    def from_path(cls, path: Path, device: str = "cpu") -> EnsembleForecaster:
+        """Load a run folder (its ``best.safetensors``) or a weights file."""
+        path = Path(path)
+        file = path / "best.safetensors" if path.is_dir() else path
+        model, info = load_ensemble(file)
+        return cls(model, name=str(path), info=info, device=device)
+
+    @property
+    def members(self) -> int:
+        return self.model.cfg.members
+
+    def _check(self, observed: np.ndarray, output_frames: int) -> torch.Tensor:
+        cfg = self.model.cfg
+        b, n, j, _ = observed.shape
+        if n != cfg.input_frames or j * 3 != cfg.human_nodes or output_frames != cfg.output_frames:
+            raise ValueError(
+                f"{self.name} forecasts {cfg.input_frames} -> {cfg.output_frames} frames of "
+                f"{cfg.human_nodes // 3} joints; asked {n} -> {output_frames} frames of {j} joints"
+            )
+        x = torch.as_tensor(np.asarray(observed, np.float32) / MM_PER_M, device=self.device)
+        return x.reshape(b, n, j * 3)
+
+    def _to_mm(self, y: torch.Tensor, joints: int) -> np.ndarray:
+        return (y.float().cpu().numpy() * MM_PER_M).reshape(*y.shape[:-1], joints, 3)
+
+    @torch.no_grad()
+    def forecast_members(self, observed: np.ndarray, output_frames: int) -> np.ndarray:
+        """``(M, B, T, J, 3)`` deterministic forecast of each member, mm."""
+        x = self._check(observed, output_frames)
+        y = self.model(x).transpose(0, 1)  # (M, B, T, C_x)
+        return self._to_mm(y, observed.shape[2])
+
+    def forecast(self, observed: np.ndarray, output_frames: int) -> np.ndarray:
+        """``(B, T, J, 3)`` ensemble mean, mm."""
+        return self.forecast_members(observed, output_frames).mean(axis=0)
+
+    @torch.no_grad()
+    def sample(self, observed: np.ndarray, output_frames: int, samples: int) -> np.ndarray:
+        """``(M * S, B, T, J, 3)`` MC-dropout samples, mm, member-major (``[m * S + s]``).
+
+        The batch is repeated ``S`` times so each copy draws its own dropout masks; one forward pass.
+        """
+        x = self._check(observed, output_frames)
+        b = x.shape[0]
+        with self.model.mc_dropout():
+            y = self.model(x.repeat(samples, 1, 1))  # (S * B, M, T, C_x), sample-major
+        y = y.reshape(samples, b, self.members, *y.shape[2:]).permute(2, 0, 1, 3, 4)  # (M, S, B, T, C_x)
+        return self._to_mm(y.reshape(self.members * samples, b, *y.shape[3:]), observed.shape[2])

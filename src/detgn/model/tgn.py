@@ -1,0 +1,182 @@
+"""TGN (paper section III): DCT -> GAT-Res blocks -> IDCT -> TCN encoder, decoder -> FC -> + last pose.
+
+Reads top to bottom: the config, the two residual blocks, the network. All members of a deep ensemble
+run in one pass (weights carry a leading member axis, see :mod:`detgn.model.layers`).
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, replace
+
+import torch
+from torch import nn
+
+from detgn.model.dct import dct_pair
+from detgn.model.layers import MemberConv1d, MemberDropout, MemberGATLayer, MemberLayerNorm
+
+
+@dataclass(frozen=True)
+class TGNConfig:
+    """Architecture of one TGN and the size of its ensemble. Positions are in metres inside the net."""
+
+    input_frames: int = 10
+    """N, observed frames."""
+    output_frames: int = 25
+    """T, forecast frames."""
+    human_nodes: int = 66
+    """C_x, scalars per human pose (22 joints x 3); the nodes that are forecast."""
+    context_nodes: int = 0
+    """C_y, scalars per pose of extra input groups (robot, partner), observed but not forecast."""
+    members: int = 3
+    """M, deep-ensemble members (different initialisations and data orders)."""
+    dct_coefficients: int = 0
+    """F, DCT coefficients kept (0: all N + T, lossless). The paper does not state F."""
+    gat_blocks: int = 2
+    """GAT-Res blocks (paper: 2), each of two GAT layers."""
+    gat_heads: int = 4
+    """Attention heads averaged into the learned adjacency (Eq. 2). Not stated in the paper."""
+    gat_attention_features: int = 32
+    """Width of the per-head projection that scores node pairs. Not stated in the paper."""
+    tcn_width: int = 256
+    """Channels of every TCN convolution. Not stated in the paper; 256 gives its 3.0-3.7 M parameters."""
+    tcn_blocks: int = 4
+    """TCN blocks per stack (encoder and decoder), dilations 1, 2, 4, 8 (paper: 4)."""
+    kernel_size: int = 3
+    """TCN kernel (paper: 3)."""
+    dropout: float = 0.1
+    """Element-wise dropout after each GAT layer; also the MC-dropout rate there. Not stated."""
+    spatial_dropout: float = 0.1
+    """Channel (spatial) dropout after each TCN convolution; MC-dropout rate there. Not stated."""
+
+    @property
+    def nodes(self) -> int:
+        """C = C_x + C_y graph nodes."""
+        return self.human_nodes + self.context_nodes
+
+    @property
+    def padded_frames(self) -> int:
+        return self.input_frames + self.output_frames
+
+    @property
+    def receptive_field(self) -> int:
+        """Eq. 4 for one TCN stack: ``1 + 2 (k - 1) sum_i 2^i``."""
+        return 1 + 2 * (self.kernel_size - 1) * (2**self.tcn_blocks - 1)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+PRESETS = {
+    "paper": TGNConfig(),
+    "cpu": TGNConfig(tcn_width=64, gat_attention_features=16),
+}
+"""``paper``: 3.2 M parameters per member for 22 joints, 10 -> 25 (in the paper's 2.99-3.68 M);
+``cpu``: 0.21 M, sized to train on a 2-core CPU."""
+
+
+def preset(name: str, **overrides) -> TGNConfig:
+    """A preset config with fields overridden, e.g. ``preset("cpu", output_frames=50)``."""
+    if name not in PRESETS:
+        raise KeyError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
+    return replace(PRESETS[name], **overrides)
+
+
+class GATResBlock(nn.Module):
+    """Two GAT layers, each followed by LayerNorm (over nodes x coefficients), ReLU and dropout; plus
+    a skip connection (paper Fig. 2b). ``(B, M, C, F) -> (B, M, C, F)``."""
+
+    def __init__(self, cfg: TGNConfig, features: int) -> None:
+        super().__init__()
+        m = cfg.members
+        self.layers = nn.ModuleList(
+            [MemberGATLayer(m, features, cfg.gat_heads, cfg.gat_attention_features) for _ in range(2)]
+        )
+        self.norms = nn.ModuleList([MemberLayerNorm(m, (cfg.nodes, features)) for _ in range(2)])
+        self.drop = MemberDropout(cfg.dropout)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        y = h
+        for layer, norm in zip(self.layers, self.norms, strict=True):
+            y = self.drop(torch.relu(norm(layer(y))))
+        return h + y
+
+
+class TCNBlock(nn.Module):
+    """Two causal dilated convolutions, each followed by LayerNorm (over channels), ReLU and spatial
+    dropout; plus a skip connection (paper Fig. 2c). ``(B, M, W, L) -> (B, M, W, L)``."""
+
+    def __init__(self, cfg: TGNConfig, dilation: int) -> None:
+        super().__init__()
+        m, w = cfg.members, cfg.tcn_width
+        self.convs = nn.ModuleList([MemberConv1d(m, w, w, cfg.kernel_size, dilation) for _ in range(2)])
+        self.norms = nn.ModuleList([MemberLayerNorm(m, (w,), channel_axis_first=True) for _ in range(2)])
+        self.drop = MemberDropout(cfg.spatial_dropout, spatial=True)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = x
+        for conv, norm in zip(self.convs, self.norms, strict=True):
+            y = self.drop(torch.relu(norm(conv(y))))
+        return x + y
+
+
+class TGN(nn.Module):
+    """The temporal graph network, ``M`` members at once.
+
+    Input ``(B, N, C)`` (the same observation for every member) or ``(B, M, N, C)`` (one batch per
+    member, for training); output ``(B, M, T, C_x)``: the forecast human nodes, in the input's units
+    (metres in detgn). Only the ``N`` observed frames are used: the sequence is padded with its last
+    frame to ``N + T`` before the DCT (as LTD), so no future frame can leak in.
+    """
+
+    def __init__(self, cfg: TGNConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        m, length = cfg.members, cfg.padded_frames
+        features = cfg.dct_coefficients or length
+        dct, idct = dct_pair(length, features)
+        self.register_buffer("dct", dct, persistent=False)  # (F, L)
+        self.register_buffer("idct", idct, persistent=False)  # (L, F)
+        self.gat = nn.Sequential(*[GATResBlock(cfg, features) for _ in range(cfg.gat_blocks)])
+        self.tcn_in = MemberConv1d(m, cfg.nodes, cfg.tcn_width)  # 1x1: nodes -> channels
+        dilations = [2**i for i in range(cfg.tcn_blocks)]
+        self.encoder = nn.Sequential(*[TCNBlock(cfg, d) for d in dilations])
+        self.decoder = nn.Sequential(*[TCNBlock(cfg, d) for d in dilations])
+        self.tcn_out = MemberConv1d(m, cfg.tcn_width, cfg.human_nodes)  # 1x1: channels -> human nodes
+        # over time: L steps -> T steps. Zero-initialised, so an untrained member forecasts the last
+        # observed pose (zero velocity) instead of metres of noise, and training starts from there.
+        self.fc_w = nn.Parameter(torch.zeros(m, length, cfg.output_frames))
+        self.fc_b = nn.Parameter(torch.zeros(m, 1, cfg.output_frames))
+
+    def forward(self, observed: torch.Tensor) -> torch.Tensor:
+        cfg = self.cfg
+        if observed.dim() == 3:  # (B, N, C): every member sees the same observation
+            observed = observed.unsqueeze(1).expand(-1, cfg.members, -1, -1)
+        if observed.shape[1:] != (cfg.members, cfg.input_frames, cfg.nodes):
+            want = f"(B, {cfg.members}, {cfg.input_frames}, {cfg.nodes})"
+            raise ValueError(f"TGN expects {want}, got {tuple(observed.shape)}")
+        last = observed[:, :, -1:, :]  # (B, M, 1, C)
+        padded = torch.cat([observed, last.expand(-1, -1, cfg.output_frames, -1)], dim=2)  # (B, M, L, C)
+        h = (self.dct @ padded).transpose(-1, -2)  # (B, M, C, F) trajectory coefficients per node
+        h = self.gat(h)
+        x = h @ self.idct.T  # (B, M, C, L) back to time, nodes as channels
+        x = self.decoder(self.encoder(self.tcn_in(x)))  # (B, M, W, L)
+        x = self.tcn_out(x)  # (B, M, C_x, L)
+        y = x @ self.fc_w + self.fc_b  # (B, M, C_x, T)
+        return y.transpose(-1, -2) + last[..., : cfg.human_nodes]  # global residual: + last pose
+
+    @contextmanager
+    def mc_dropout(self, enabled: bool = True):
+        """Within the block, dropout stays random even in ``eval()`` mode (MC-dropout sampling)."""
+        drops = [mod for mod in self.modules() if isinstance(mod, MemberDropout)]
+        before = [d.mc for d in drops]
+        for d in drops:
+            d.mc = enabled
+        try:
+            yield self
+        finally:
+            for d, was in zip(drops, before, strict=True):
+                d.mc = was
+
+    def parameters_per_member(self) -> int:
+        return sum(p.numel() for p in self.parameters()) // self.cfg.members

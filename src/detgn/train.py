@@ -1,0 +1,361 @@
+"""Training DE-TGN: all members in one batched pass, per-member data order, early stopping on
+validation MPJPE, atomic checkpoints every epoch and bit-for-bit resume.
+
+Choices the paper leaves open (documented in ``config.json`` of every run):
+- loss: MPJPE (mean non-squared L2 per joint over the T future frames), in metres, summed over
+  members so each member follows its own gradient;
+- Adam (paper) with learning rate ``lr``, multiplied by ``lr_decay`` after every epoch (LTD's schedule);
+- member ``k`` is initialised from seed ``(seed, k)`` and sees the training windows in its own order
+  drawn from ``(seed, k, epoch)``, so ``--member k`` alone trains the same member as the batched run
+  (up to floating-point reduction order) and members can be spread over machines;
+- model selection: each member keeps the weights of its best epoch on the validation protocol
+  (S11, ``mao256``); training stops when no member improved for ``patience`` epochs.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from contextlib import nullcontext
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from detgn.data.cmu import load_cmu
+from detgn.data.h36m import H36M_TRAIN_SUBJECTS, H36M_VALIDATION_SUBJECTS, load_h36m
+from detgn.data.windows import training_starts
+from detgn.evaluate import test_windows
+from detgn.model.ensemble import MM_PER_M
+from detgn.model.io import atomic_save, read_safetensors, save_ensemble
+from detgn.model.tgn import TGN, TGNConfig, preset
+from detgn.skeleton import CMU_EVAL, H36M_EVAL
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Train a DE-TGN ensemble."""
+
+    dataset: Literal["h36m", "cmu"] = "h36m"
+    """Dataset format of --root."""
+    root: Path = Path("../shared/data/h36m")
+    """Dataset folder."""
+    train_subjects: tuple[str, ...] = H36M_TRAIN_SUBJECTS
+    """Training subjects (CMU: split folders)."""
+    val_subjects: tuple[str, ...] = H36M_VALIDATION_SUBJECTS
+    """Validation subjects for early stopping and model selection (never the test subject)."""
+    val_protocol: Literal["srnn8", "mao256", "all"] = "mao256"
+    """Validation windows (CMU: srnn8 or all)."""
+    input_frames: int = 10
+    """N, observed frames (25 fps)."""
+    output_frames: int = 25
+    """T, forecast frames (25 fps)."""
+    preset: Literal["paper", "cpu"] = "cpu"
+    """Architecture preset (see detgn.model.tgn.PRESETS)."""
+    members: int = 3
+    """M, ensemble members trained together."""
+    member: int | None = None
+    """Train only member k (an independent job); assemble members with `detgn assemble`."""
+    dropout: float | None = None
+    """Override the preset's GAT and TCN dropout rates."""
+    batch_size: int = 32
+    """Windows per member per step (paper: 32)."""
+    epochs: int = 100
+    """Maximum epochs (paper: up to 400, or convergence)."""
+    samples_per_epoch: int = 0
+    """Windows per member per epoch, a random subset of all (0: every window)."""
+    stride: int = 1
+    """Frame step between training windows."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    lr_decay: float = 0.96
+    """Learning-rate factor after every epoch."""
+    patience: int = 10
+    """Stop after this many epochs without a validation improvement of any member."""
+    bf16: bool = False
+    """bf16 autocast on the CPU (AMX); weights and optimiser stay fp32."""
+    seed: int = 0
+    """Seed of initialisation, data order and dropout."""
+    threads: int = 0
+    """torch threads (0: leave torch's default)."""
+    max_steps: int = 0
+    """Stop after this many optimiser steps in total (0: no limit); for smoke tests."""
+    out: Path = Path("runs/h36m-10-25")
+    """Run folder: config.json, metrics.csv, last.safetensors (resume), best.safetensors (model)."""
+    resume: bool = False
+    """Continue from out/last.safetensors."""
+
+
+def member_ids(cfg: TrainConfig) -> list[int]:
+    return [cfg.member] if cfg.member is not None else list(range(cfg.members))
+
+
+def model_config(cfg: TrainConfig, joints: int) -> TGNConfig:
+    over: dict = {"input_frames": cfg.input_frames, "output_frames": cfg.output_frames}
+    over.update(human_nodes=joints * 3, members=len(member_ids(cfg)))
+    if cfg.dropout is not None:
+        over.update(dropout=cfg.dropout, spatial_dropout=cfg.dropout)
+    return preset(cfg.preset, **over)
+
+
+def init_members(mcfg: TGNConfig, seed: int, members: list[int]) -> TGN:
+    """An ensemble whose member ``i`` is initialised from ``(seed, members[i])`` alone."""
+    single = replace(mcfg, members=1)
+    states = []
+    for k in members:
+        torch.manual_seed(seed * 100_003 + k)
+        states.append(TGN(single).state_dict())
+    model = TGN(mcfg)
+    model.load_state_dict({name: torch.cat([s[name] for s in states]) for name in states[0]})
+    return model
+
+
+class TrainingWindows:
+    """All training windows of the predicted joints, in metres, as one array plus start indices."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        ej = H36M_EVAL if cfg.dataset == "h36m" else CMU_EVAL
+        if cfg.dataset == "h36m":
+            loaded = load_h36m(cfg.root, cfg.train_subjects)
+        else:
+            loaded = load_cmu(cfg.root, cfg.train_subjects)
+        if not loaded.motions:
+            raise SystemExit(f"no training data under {cfg.root} for {cfg.train_subjects}")
+        self.length = cfg.input_frames + cfg.output_frames
+        parts, starts, offset = [], [], 0
+        for m in loaded.motions:
+            parts.append(m.positions[:, list(ej.predicted)] / MM_PER_M)  # (frames, J, 3) metres
+            starts.append(training_starts(m.num_frames, self.length, cfg.stride) + offset)
+            offset += m.num_frames
+        self.frames = np.concatenate(parts).astype(np.float32)  # (all frames, J, 3)
+        self.starts = np.concatenate(starts)
+        self.missing = loaded.missing
+        self.joints = len(ej.predicted)
+
+    def batch(self, starts: np.ndarray) -> torch.Tensor:
+        """``(*starts.shape, L, J * 3)`` windows for an index array of window starts."""
+        idx = starts[..., None] + np.arange(self.length)
+        w = self.frames[idx]  # (..., L, J, 3)
+        return torch.from_numpy(w.reshape(*w.shape[:-2], -1))
+
+
+def epoch_order(cfg: TrainConfig, n_windows: int, epoch: int) -> np.ndarray:
+    """``(steps, B, M)`` window indices of one epoch; member ``k``'s order depends on (seed, k, epoch)."""
+    per_member = cfg.samples_per_epoch or n_windows
+    steps = per_member // cfg.batch_size
+    cols = []
+    for k in member_ids(cfg):
+        rng = np.random.default_rng([cfg.seed, k, epoch])
+        perm = rng.permutation(n_windows)
+        if per_member > n_windows:
+            perm = np.concatenate([perm, rng.integers(0, n_windows, per_member - n_windows)])
+        cols.append(perm[: steps * cfg.batch_size].reshape(steps, cfg.batch_size))
+    return np.stack(cols, axis=-1)
+
+
+def mpjpe_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """``(M,)`` mean per-joint L2 error of each member; inputs ``(B, M, T, J * 3)``."""
+    b, m, t, c = pred.shape
+    err = (pred.float() - target).reshape(b, m, t, c // 3, 3).norm(dim=-1)
+    return err.mean(dim=(0, 2, 3))
+
+
+class Validation:
+    """The validation protocol's windows (predicted joints, metres) and per-member MPJPE on them."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        tw = test_windows(
+            cfg.dataset, cfg.root, cfg.val_subjects, cfg.val_protocol, cfg.input_frames, cfg.output_frames
+        )
+        pred = list(tw.eval_joints.predicted)
+        win = np.concatenate([tw.windows(a)[:, :, pred] for a in tw.starts]) / MM_PER_M
+        win = torch.from_numpy(win.reshape(*win.shape[:2], -1).astype(np.float32))  # (W, L, C)
+        self.observed, self.future = win[:, : cfg.input_frames], win[:, cfg.input_frames :]
+        self.protocol = f"{cfg.dataset} {'/'.join(tw.subjects)} {cfg.val_protocol}, {len(win)} windows"
+
+    @torch.no_grad()
+    def mpjpe_mm(self, model: TGN, bf16: bool, chunk: int = 512) -> tuple[np.ndarray, float]:
+        """Per-member and ensemble-mean MPJPE (mm) averaged over all future frames and windows."""
+        model.eval()
+        sums, ens = torch.zeros(model.cfg.members), 0.0
+        for i in range(0, len(self.observed), chunk):
+            obs, fut = self.observed[i : i + chunk], self.future[i : i + chunk]
+            with _autocast(bf16):
+                y = model(obs).float()  # (B, M, T, C)
+            sums += mpjpe_loss(y, fut[:, None]) * len(obs)
+            ens += float(mpjpe_loss(y.mean(dim=1, keepdim=True), fut[:, None])[0]) * len(obs)
+        n = len(self.observed)
+        return (sums / n).numpy() * MM_PER_M, ens / n * MM_PER_M
+
+
+def _autocast(bf16: bool):
+    return torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else nullcontext()
+
+
+def _optimizer_tensors(opt: torch.optim.Adam, model: TGN) -> dict[str, torch.Tensor]:
+    out = {}
+    for name, p in model.named_parameters():
+        state = opt.state.get(p, {})
+        for key in ("exp_avg", "exp_avg_sq", "step"):
+            if key in state:
+                out[f"optim/{name}/{key}"] = torch.as_tensor(state[key]).clone()
+    return out
+
+
+def _load_optimizer(opt: torch.optim.Adam, model: TGN, tensors: dict[str, torch.Tensor]) -> None:
+    for name, p in model.named_parameters():
+        if f"optim/{name}/step" in tensors:
+            opt.state[p] = {
+                k: tensors[f"optim/{name}/{k}"].clone() for k in ("step", "exp_avg", "exp_avg_sq")
+            }
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Train (or resume) the run in ``cfg.out``; returns the path of ``best.safetensors``."""
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = TrainingWindows(cfg)
+    val = Validation(cfg)
+    mcfg = model_config(cfg, data.joints)
+    ids = member_ids(cfg)
+    model = init_members(mcfg, cfg.seed, ids)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    state = {"epoch": 0, "steps": 0, "best": [math.inf] * len(ids), "best_epoch": [-1] * len(ids), "stale": 0}
+    history: list[dict] = []
+    best = {k: v.clone() for k, v in model.state_dict().items()}
+    info = {
+        "dataset": cfg.dataset,
+        "joints": list((H36M_EVAL if cfg.dataset == "h36m" else CMU_EVAL).predicted_skeleton.joint_names),
+        "members": ids,
+        "units_inside": "m",
+        "validation": val.protocol,
+    }
+    last_path, best_path = out / "last.safetensors", out / "best.safetensors"
+    if cfg.resume and last_path.exists():
+        tensors, meta = read_safetensors(last_path)
+        saved = json.loads(meta["state"])
+        if saved["train_config"] != _jsonable(cfg, exclude=("resume", "epochs", "max_steps", "threads")):
+            raise SystemExit(f"{last_path}: saved with a different training config; refusing to resume")
+        model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model/")})
+        best = {k[5:]: v for k, v in tensors.items() if k.startswith("best/")}
+        _load_optimizer(opt, model, tensors)
+        torch.set_rng_state(tensors["rng/torch"])
+        state, history = saved["state"], saved["history"]
+        print(f"resumed {out} at epoch {state['epoch']} ({state['steps']} steps)")
+    else:
+        torch.manual_seed(cfg.seed)  # the dropout stream
+    resolved = {
+        "train": _jsonable(cfg),
+        "model": mcfg.to_dict(),
+        "parameters_per_member": model.parameters_per_member(),
+    }
+    (out / "config.json").write_text(json.dumps(resolved, indent=2))
+    print(
+        f"{len(data.starts)} training windows ({len(data.missing)} files absent); validation: {val.protocol}"
+    )
+    size = f"{model.parameters_per_member():,} parameters each"
+    print(f"members {ids}, {size}, preset {cfg.preset}, bf16 {cfg.bf16}")
+
+    while state["epoch"] < cfg.epochs and state["stale"] < cfg.patience:
+        epoch = state["epoch"]
+        for group in opt.param_groups:
+            group["lr"] = cfg.lr * cfg.lr_decay**epoch
+        order = epoch_order(cfg, len(data.starts), epoch)
+        if cfg.max_steps:
+            order = order[: max(cfg.max_steps - state["steps"], 0)]
+        model.train()
+        t0, loss_sum = time.perf_counter(), torch.zeros(len(ids))
+        bar = tqdm(total=len(order) * cfg.batch_size * len(ids), unit="sample", unit_scale=True, leave=False,
+                   desc=f"epoch {epoch + 1}/{cfg.epochs}", mininterval=1.0)  # fmt: skip
+        for step_idx in order:
+            win = data.batch(data.starts[step_idx])  # (B, M, L, C)
+            obs, fut = win[:, :, : cfg.input_frames], win[:, :, cfg.input_frames :]
+            with _autocast(cfg.bf16):
+                pred = model(obs)
+            losses = mpjpe_loss(pred, fut)
+            opt.zero_grad(set_to_none=True)
+            losses.sum().backward()
+            opt.step()
+            loss_sum += losses.detach()
+            state["steps"] += 1
+            bar.update(cfg.batch_size * len(ids))
+            bar.set_postfix(mpjpe_mm=f"{float(losses.detach().mean()) * MM_PER_M:.1f}", refresh=False)
+        bar.close()
+        seconds = time.perf_counter() - t0
+        members_mm, ensemble_mm = val.mpjpe_mm(model, cfg.bf16)
+        improved = False
+        for i in range(len(ids)):
+            if members_mm[i] < state["best"][i]:
+                state["best"][i], state["best_epoch"][i], improved = float(members_mm[i]), epoch, True
+                for name, v in model.state_dict().items():
+                    best[name][i] = v[i]
+        state["stale"] = 0 if improved else state["stale"] + 1
+        state["epoch"] = epoch + 1
+        row = {
+            "epoch": epoch + 1,
+            "steps": state["steps"],
+            "lr": cfg.lr * cfg.lr_decay**epoch,
+            "train_mpjpe_mm": [float(v) for v in loss_sum / max(len(order), 1) * MM_PER_M],
+            "val_mpjpe_mm": [float(v) for v in members_mm],
+            "val_ensemble_mpjpe_mm": float(ensemble_mm),
+            "seconds": seconds,
+            "samples_per_s": len(order) * cfg.batch_size * len(ids) / max(seconds, 1e-9),
+        }
+        history.append(row)
+        _save_checkpoint(out, cfg, model, best, opt, state, history, info)
+        _write_metrics(out / "metrics.csv", history, ids)
+        print(
+            f"epoch {epoch + 1}: train {np.mean(row['train_mpjpe_mm']):.1f} mm, val members "
+            f"{' '.join(f'{v:.1f}' for v in members_mm)} mm, ensemble {ensemble_mm:.1f} mm, "
+            f"{row['samples_per_s']:.0f} samples/s, {seconds:.0f} s"
+        )
+        if cfg.max_steps and state["steps"] >= cfg.max_steps:
+            break
+    return best_path
+
+
+def _jsonable(cfg: TrainConfig, exclude: tuple[str, ...] = ()) -> dict:
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items() if k not in exclude}
+
+
+def _save_checkpoint(out, cfg, model, best, opt, state, history, info) -> None:
+    tensors = {f"model/{k}": v for k, v in model.state_dict().items()}
+    tensors.update({f"best/{k}": v for k, v in best.items()})
+    tensors.update(_optimizer_tensors(opt, model))
+    tensors["rng/torch"] = torch.get_rng_state()
+    meta = {
+        "state": json.dumps(
+            {
+                "state": state,
+                "history": history,
+                "train_config": _jsonable(cfg, exclude=("resume", "epochs", "max_steps", "threads")),
+            }
+        )
+    }
+    atomic_save(tensors, out / "last.safetensors", meta)
+    best_model = TGN(model.cfg)
+    best_model.load_state_dict(best)
+    save_ensemble(best_model, out / "best.safetensors", {**info, "best_epoch": state["best_epoch"],
+                                                         "val_mpjpe_mm": state["best"]})  # fmt: skip
+
+
+def _write_metrics(path: Path, history: list[dict], ids: list[int]) -> None:
+    head = ["epoch", "steps", "lr"]
+    head += [f"train_mpjpe_mm_m{k}" for k in ids] + [f"val_mpjpe_mm_m{k}" for k in ids]
+    head += ["val_ensemble_mpjpe_mm", "seconds", "samples_per_s"]
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(head)
+        for r in history:
+            w.writerow([r["epoch"], r["steps"], f"{r['lr']:.6g}", *(f"{v:.3f}" for v in r["train_mpjpe_mm"]),
+                        *(f"{v:.3f}" for v in r["val_mpjpe_mm"]), f"{r['val_ensemble_mpjpe_mm']:.3f}",
+                        f"{r['seconds']:.1f}", f"{r['samples_per_s']:.1f}"])  # fmt: skip
+    tmp.replace(path)
