@@ -84,7 +84,7 @@ def preset(name: str, **overrides) -> TGNConfig:
 
 class GATResBlock(nn.Module):
     """Two GAT layers, each followed by LayerNorm (over nodes x coefficients), ReLU and dropout; plus
-    a skip connection (paper Fig. 2b). ``(B, M, C, F) -> (B, M, C, F)``."""
+    a skip connection (paper Fig. 2b). ``(M, B, C, F) -> (M, B, C, F)``."""
 
     def __init__(self, cfg: TGNConfig, features: int) -> None:
         super().__init__()
@@ -104,13 +104,13 @@ class GATResBlock(nn.Module):
 
 class TCNBlock(nn.Module):
     """Two causal dilated convolutions, each followed by LayerNorm (over channels), ReLU and spatial
-    dropout; plus a skip connection (paper Fig. 2c). ``(B, M, W, L) -> (B, M, W, L)``."""
+    dropout; plus a skip connection (paper Fig. 2c). ``(M, B, L, W) -> (M, B, L, W)``."""
 
     def __init__(self, cfg: TGNConfig, dilation: int) -> None:
         super().__init__()
         m, w = cfg.members, cfg.tcn_width
         self.convs = nn.ModuleList([MemberConv1d(m, w, w, cfg.kernel_size, dilation) for _ in range(2)])
-        self.norms = nn.ModuleList([MemberLayerNorm(m, (w,), channel_axis_first=True) for _ in range(2)])
+        self.norms = nn.ModuleList([MemberLayerNorm(m, (w,)) for _ in range(2)])
         self.drop = MemberDropout(cfg.spatial_dropout, spatial=True)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -124,7 +124,7 @@ class TGN(nn.Module):
     """The temporal graph network, ``M`` members at once.
 
     Input ``(B, N, C)`` (the same observation for every member) or ``(B, M, N, C)`` (one batch per
-    member, for training); output ``(B, M, T, C_x)``: the forecast human nodes, in the input's units
+    member, for training); output ``(B, M, T, C_x)`` (member first inside): the forecast human nodes, in the input's units
     (metres in detgn). Only the ``N`` observed frames are used: the sequence is padded with its last
     frame to ``N + T`` before the DCT (as LTD), so no future frame can leak in.
     """
@@ -155,15 +155,19 @@ class TGN(nn.Module):
         if observed.shape[1:] != (cfg.members, cfg.input_frames, cfg.nodes):
             want = f"(B, {cfg.members}, {cfg.input_frames}, {cfg.nodes})"
             raise ValueError(f"TGN expects {want}, got {tuple(observed.shape)}")
-        last = observed[:, :, -1:, :]  # (B, M, 1, C)
-        padded = torch.cat([observed, last.expand(-1, -1, cfg.output_frames, -1)], dim=2)  # (B, M, L, C)
-        h = (self.dct @ padded).transpose(-1, -2)  # (B, M, C, F) trajectory coefficients per node
+        observed = observed.transpose(0, 1)  # (M, B, N, C): member first inside the network
+        last = observed[:, :, -1:, :]  # (M, B, 1, C)
+        padded = torch.cat([observed, last.expand(-1, -1, cfg.output_frames, -1)], dim=2)  # (M, B, L, C)
+        h = (self.dct @ padded).transpose(-1, -2)  # (M, B, C, F) trajectory coefficients per node
         h = self.gat(h)
-        x = h @ self.idct.T  # (B, M, C, L) back to time, nodes as channels
-        x = self.decoder(self.encoder(self.tcn_in(x)))  # (B, M, W, L)
-        x = self.tcn_out(x)  # (B, M, C_x, L)
-        y = x @ self.fc_w + self.fc_b  # (B, M, C_x, T)
-        return y.transpose(-1, -2) + last[..., : cfg.human_nodes]  # global residual: + last pose
+        x = self.idct @ h.transpose(-1, -2)  # (M, B, L, C) back to time, nodes as channels
+        x = self.decoder(self.encoder(self.tcn_in(x)))  # (M, B, L, W)
+        x = self.tcn_out(x)  # (M, B, L, C_x)
+        y = (x.transpose(-1, -2) @ self.fc_w.unsqueeze(1) + self.fc_b.unsqueeze(1)).transpose(
+            -1, -2
+        )  # (M, B, T, C_x)
+        y = y + last[..., : cfg.human_nodes]  # global residual: + last observed pose
+        return y.transpose(0, 1)  # (B, M, T, C_x)
 
     @contextmanager
     def mc_dropout(self, enabled: bool = True):
