@@ -124,9 +124,10 @@ class TGN(nn.Module):
     """The temporal graph network, ``M`` members at once.
 
     Input ``(B, N, C)`` (the same observation for every member) or ``(B, M, N, C)`` (one batch per
-    member, for training); output ``(B, M, T, C_x)`` (member first inside): the forecast human nodes, in the input's units
-    (metres in detgn). Only the ``N`` observed frames are used: the sequence is padded with its last
-    frame to ``N + T`` before the DCT (as LTD), so no future frame can leak in.
+    member, for training); output ``(B, M, T, C_x)``: the forecast human nodes, in the input's units
+    (metres in detgn); activations are member-first inside. Only the ``N`` observed frames are
+    used: the sequence is padded with its last frame to ``N + T`` before the DCT (as LTD), so no
+    future frame can leak in.
     """
 
     def __init__(self, cfg: TGNConfig) -> None:
@@ -163,9 +164,8 @@ class TGN(nn.Module):
         x = self.idct @ h.transpose(-1, -2)  # (M, B, L, C) back to time, nodes as channels
         x = self.decoder(self.encoder(self.tcn_in(x)))  # (M, B, L, W)
         x = self.tcn_out(x)  # (M, B, L, C_x)
-        y = (x.transpose(-1, -2) @ self.fc_w.unsqueeze(1) + self.fc_b.unsqueeze(1)).transpose(
-            -1, -2
-        )  # (M, B, T, C_x)
+        y = x.transpose(-1, -2) @ self.fc_w.unsqueeze(1) + self.fc_b.unsqueeze(1)  # (M, B, C_x, T)
+        y = y.transpose(-1, -2)  # (M, B, T, C_x)
         y = y + last[..., : cfg.human_nodes]  # global residual: + last observed pose
         return y.transpose(0, 1)  # (B, M, T, C_x)
 
