@@ -27,8 +27,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from detgn.data.cmu import load_cmu
-from detgn.data.h36m import H36M_TRAIN_SUBJECTS, H36M_VALIDATION_SUBJECTS, load_h36m
+from detgn.data.cmu import CMU_ACTIONS, load_cmu
+from detgn.data.h36m import H36M_ACTIONS, H36M_TRAIN_SUBJECTS, H36M_VALIDATION_SUBJECTS, load_h36m
 from detgn.data.windows import training_starts
 from detgn.evaluate import test_windows
 from detgn.model.ensemble import MM_PER_M
@@ -51,6 +51,8 @@ class TrainConfig:
     """Validation subjects for early stopping and model selection (never the test subject)."""
     val_protocol: Literal["srnn8", "mao256", "all"] = "mao256"
     """Validation windows (CMU: srnn8 or all)."""
+    actions: tuple[str, ...] = ()
+    """Train and validate on these actions only (default: all of the dataset's)."""
     input_frames: int = 10
     """N, observed frames (25 fps)."""
     output_frames: int = 25
@@ -121,9 +123,9 @@ class TrainingWindows:
     def __init__(self, cfg: TrainConfig) -> None:
         ej = H36M_EVAL if cfg.dataset == "h36m" else CMU_EVAL
         if cfg.dataset == "h36m":
-            loaded = load_h36m(cfg.root, cfg.train_subjects)
+            loaded = load_h36m(cfg.root, cfg.train_subjects, cfg.actions or H36M_ACTIONS)
         else:
-            loaded = load_cmu(cfg.root, cfg.train_subjects)
+            loaded = load_cmu(cfg.root, cfg.train_subjects, cfg.actions or CMU_ACTIONS)
         if not loaded.motions:
             raise SystemExit(f"no training data under {cfg.root} for {cfg.train_subjects}")
         self.length = cfg.input_frames + cfg.output_frames
@@ -170,7 +172,13 @@ class Validation:
 
     def __init__(self, cfg: TrainConfig) -> None:
         tw = test_windows(
-            cfg.dataset, cfg.root, cfg.val_subjects, cfg.val_protocol, cfg.input_frames, cfg.output_frames
+            cfg.dataset,
+            cfg.root,
+            cfg.val_subjects,
+            cfg.val_protocol,
+            cfg.input_frames,
+            cfg.output_frames,
+            cfg.actions or None,
         )
         pred = list(tw.eval_joints.predicted)
         win = np.concatenate([tw.windows(a)[:, :, pred] for a in tw.starts]) / MM_PER_M
@@ -322,7 +330,9 @@ def train(cfg: TrainConfig) -> Path:
 
 
 def _jsonable(cfg: TrainConfig, exclude: tuple[str, ...] = ()) -> dict:
-    return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items() if k not in exclude}
+    """The config as it reads back from JSON (paths as strings, tuples as lists)."""
+    out = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items() if k not in exclude}
+    return json.loads(json.dumps(out))
 
 
 def _save_checkpoint(out, cfg, model, best, opt, state, history, info) -> None:
@@ -340,10 +350,10 @@ def _save_checkpoint(out, cfg, model, best, opt, state, history, info) -> None:
         )
     }
     atomic_save(tensors, out / "last.safetensors", meta)
-    best_model = TGN(model.cfg)
-    best_model.load_state_dict(best)
-    save_ensemble(best_model, out / "best.safetensors", {**info, "best_epoch": state["best_epoch"],
-                                                         "val_mpjpe_mm": state["best"]})  # fmt: skip
+    # the best weights go out under the model's config; building a new TGN here would draw from
+    # the RNG and break bit-for-bit resume
+    best_info = {**info, "best_epoch": state["best_epoch"], "val_mpjpe_mm": state["best"]}
+    save_ensemble(model, out / "best.safetensors", best_info, state=best)
 
 
 def _write_metrics(path: Path, history: list[dict], ids: list[int]) -> None:

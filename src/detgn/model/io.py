@@ -46,15 +46,18 @@ def read_safetensors(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, str
         ) from err
 
 
-def save_ensemble(model: TGN, path: Path, info: dict | None = None) -> None:
-    """Save an ensemble's weights with its :class:`TGNConfig` and ``info`` (e.g. joints, dataset)."""
+def save_ensemble(
+    model: TGN, path: Path, info: dict | None = None, state: dict[str, torch.Tensor] | None = None
+) -> None:
+    """Save an ensemble's weights (``state``, default the model's own) with its :class:`TGNConfig`
+    and ``info`` (e.g. joints, dataset) in the metadata."""
     metadata = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "config": json.dumps(model.cfg.to_dict()),
         "info": json.dumps(info or {}),
     }
-    atomic_save(model.state_dict(), path, metadata)
+    atomic_save(model.state_dict() if state is None else state, path, metadata)
 
 
 def load_ensemble(path: Path) -> tuple[TGN, dict]:
