@@ -185,6 +185,9 @@ class Validation:
         win = torch.from_numpy(win.reshape(*win.shape[:2], -1).astype(np.float32))  # (W, L, C)
         self.observed, self.future = win[:, : cfg.input_frames], win[:, cfg.input_frames :]
         self.protocol = f"{cfg.dataset} {'/'.join(tw.subjects)} {cfg.val_protocol}, {len(win)} windows"
+        # the zero-velocity baseline on the same windows and metric, for the curve in metrics.csv
+        last = self.observed[:, None, -1:].expand(-1, 1, cfg.output_frames, -1)
+        self.zero_velocity_mm = float(mpjpe_loss(last, self.future[:, None])[0]) * MM_PER_M
 
     @torch.no_grad()
     def mpjpe_mm(self, model: TGN, bf16: bool, chunk: int = 512) -> tuple[np.ndarray, float]:
@@ -265,8 +268,9 @@ def train(cfg: TrainConfig) -> Path:
         "parameters_per_member": model.parameters_per_member(),
     }
     (out / "config.json").write_text(json.dumps(resolved, indent=2))
+    print(f"{len(data.starts)} training windows ({len(data.missing)} files absent)")
     print(
-        f"{len(data.starts)} training windows ({len(data.missing)} files absent); validation: {val.protocol}"
+        f"validation: {val.protocol}; zero velocity there: {val.zero_velocity_mm:.2f} mm (mean over T frames)"
     )
     size = f"{model.parameters_per_member():,} parameters each"
     print(f"members {ids}, {size}, preset {cfg.preset}, bf16 {cfg.bf16}")
@@ -313,6 +317,7 @@ def train(cfg: TrainConfig) -> Path:
             "train_mpjpe_mm": [float(v) for v in loss_sum / max(len(order), 1) * MM_PER_M],
             "val_mpjpe_mm": [float(v) for v in members_mm],
             "val_ensemble_mpjpe_mm": float(ensemble_mm),
+            "val_zero_velocity_mm": val.zero_velocity_mm,
             "seconds": seconds,
             "samples_per_s": len(order) * cfg.batch_size * len(ids) / max(seconds, 1e-9),
         }
@@ -359,7 +364,7 @@ def _save_checkpoint(out, cfg, model, best, opt, state, history, info) -> None:
 def _write_metrics(path: Path, history: list[dict], ids: list[int]) -> None:
     head = ["epoch", "steps", "lr"]
     head += [f"train_mpjpe_mm_m{k}" for k in ids] + [f"val_mpjpe_mm_m{k}" for k in ids]
-    head += ["val_ensemble_mpjpe_mm", "seconds", "samples_per_s"]
+    head += ["val_ensemble_mpjpe_mm", "val_zero_velocity_mm", "seconds", "samples_per_s"]
     tmp = path.with_name(path.name + ".tmp")
     with tmp.open("w", newline="") as f:
         w = csv.writer(f)
@@ -367,5 +372,6 @@ def _write_metrics(path: Path, history: list[dict], ids: list[int]) -> None:
         for r in history:
             w.writerow([r["epoch"], r["steps"], f"{r['lr']:.6g}", *(f"{v:.3f}" for v in r["train_mpjpe_mm"]),
                         *(f"{v:.3f}" for v in r["val_mpjpe_mm"]), f"{r['val_ensemble_mpjpe_mm']:.3f}",
+                        f"{r.get('val_zero_velocity_mm', float('nan')):.3f}",
                         f"{r['seconds']:.1f}", f"{r['samples_per_s']:.1f}"])  # fmt: skip
     tmp.replace(path)
