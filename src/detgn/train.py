@@ -97,9 +97,9 @@ def member_ids(cfg: TrainConfig) -> list[int]:
     return [cfg.member] if cfg.member is not None else list(range(cfg.members))
 
 
-def model_config(cfg: TrainConfig, joints: int) -> TGNConfig:
+def model_config(cfg: TrainConfig, joints: int, input_scale: float = 1.0) -> TGNConfig:
     over: dict = {"input_frames": cfg.input_frames, "output_frames": cfg.output_frames}
-    over.update(human_nodes=joints * 3, members=len(member_ids(cfg)))
+    over.update(human_nodes=joints * 3, members=len(member_ids(cfg)), input_scale=input_scale)
     if cfg.dropout is not None:
         over.update(dropout=cfg.dropout, spatial_dropout=cfg.dropout)
     return preset(cfg.preset, **over)
@@ -138,6 +138,13 @@ class TrainingWindows:
         self.starts = np.concatenate(starts)
         self.missing = loaded.missing
         self.joints = len(ej.predicted)
+
+    def motion_scale(self, input_frames: int, sample: int = 50) -> float:
+        """``1 / std`` of the observation relative to its last frame, over every ``sample``-th window:
+        the network's :attr:`TGNConfig.input_scale` (positions in metres)."""
+        idx = self.starts[::sample, None] + np.arange(input_frames)
+        obs = self.frames[idx]  # (W, N, J, 3)
+        return float(1.0 / (obs - obs[:, -1:]).std())
 
     def batch(self, starts: np.ndarray) -> torch.Tensor:
         """``(*starts.shape, L, J * 3)`` windows for an index array of window starts."""
@@ -234,7 +241,7 @@ def train(cfg: TrainConfig) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     data = TrainingWindows(cfg)
     val = Validation(cfg)
-    mcfg = model_config(cfg, data.joints)
+    mcfg = model_config(cfg, data.joints, round(data.motion_scale(cfg.input_frames), 3))
     ids = member_ids(cfg)
     model = init_members(mcfg, cfg.seed, ids)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)

@@ -48,6 +48,15 @@ class TGNConfig:
     """Element-wise dropout after each GAT layer; also the MC-dropout rate there. Not stated."""
     spatial_dropout: float = 0.1
     """Channel (spatial) dropout after each TCN convolution; MC-dropout rate there. Not stated."""
+    input_scale: float = 1.0
+    """Factor applied to the (relative) observation on entry and undone on the output displacement, so
+    the network sees unit-scale motion (set from the training data: 1 / std of the relative
+    observation). Without it, metres of motion are swamped by the layers' biases."""
+    relative_input: bool = True
+    """Feed the observation relative to its last frame (each node minus its last value), so the network
+    sees the motion rather than metres of absolute pose that LayerNorm would let dominate; the global
+    residual adds the last frame back. False: absolute positions, the paper's literal reading (it
+    learned nothing beyond zero velocity in 1500 steps here)."""
 
     @property
     def nodes(self) -> int:
@@ -158,14 +167,17 @@ class TGN(nn.Module):
             raise ValueError(f"TGN expects {want}, got {tuple(observed.shape)}")
         observed = observed.transpose(0, 1)  # (M, B, N, C): member first inside the network
         last = observed[:, :, -1:, :]  # (M, B, 1, C)
-        padded = torch.cat([observed, last.expand(-1, -1, cfg.output_frames, -1)], dim=2)  # (M, B, L, C)
+        if cfg.relative_input:
+            observed = observed - last
+        observed = observed * cfg.input_scale
+        padded = torch.cat([observed, observed[:, :, -1:].expand(-1, -1, cfg.output_frames, -1)], dim=2)
         h = (self.dct @ padded).transpose(-1, -2)  # (M, B, C, F) trajectory coefficients per node
         h = self.gat(h)
         x = self.idct @ h.transpose(-1, -2)  # (M, B, L, C) back to time, nodes as channels
         x = self.decoder(self.encoder(self.tcn_in(x)))  # (M, B, L, W)
         x = self.tcn_out(x)  # (M, B, L, C_x)
         y = x.transpose(-1, -2) @ self.fc_w.unsqueeze(1) + self.fc_b.unsqueeze(1)  # (M, B, C_x, T)
-        y = y.transpose(-1, -2)  # (M, B, T, C_x)
+        y = y.transpose(-1, -2) / cfg.input_scale  # (M, B, T, C_x) displacement, input units
         y = y + last[..., : cfg.human_nodes]  # global residual: + last observed pose
         return y.transpose(0, 1)  # (B, M, T, C_x)
 
