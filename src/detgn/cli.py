@@ -11,6 +11,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal
 
+import numpy as np
 import tyro
 
 from detgn.evaluate import evaluate, format_table, test_windows
@@ -39,6 +40,8 @@ class EvalConfig:
     """Evaluate only these actions (default: all of the dataset's)."""
     samples: int = 0
     """MC-dropout samples per member for APD (trained ensembles; paper: 32)."""
+    uncertainty: bool = False
+    """Also report coverage, recalibrated coverage, volume, NLL and energy score (needs --samples)."""
     json: Path | None = None
     """Also write the results as JSON to this file."""
 
@@ -51,6 +54,22 @@ class AssembleConfig:
     """Run folders (or best.safetensors files) of the members, in member order."""
     out: Path = Path("runs/assembled")
     """Folder for the assembled ensemble's best.safetensors."""
+
+
+@dataclass(frozen=True)
+class CalibrateConfig:
+    """Fit the split-conformal recalibration and the isotropic baseline on validation windows and
+    store them with the model (run folder / calibration.json), for evaluation on other subjects."""
+
+    model: Path
+    """Trained run folder."""
+    dataset: Literal["h36m", "cmu"] = "h36m"
+    root: Path = Path("../shared/data/h36m")
+    subjects: tuple[str, ...] = ("S11",)
+    """Validation subjects to fit on (never the test subject)."""
+    protocol: Literal["srnn8", "mao256", "all"] = "mao256"
+    samples: int = 32
+    """MC-dropout samples per member."""
 
 
 @dataclass(frozen=True)
@@ -82,7 +101,10 @@ def run_eval(cfg: EvalConfig) -> dict:
     )
     if not tw.starts:
         raise SystemExit(f"no windows to evaluate under {cfg.root} for {cfg.subjects}; missing: {tw.missing}")
-    result = evaluate(forecaster, tw, samples=cfg.samples)
+    calibration = _stored_calibration(cfg) if cfg.uncertainty else None
+    result = evaluate(
+        forecaster, tw, samples=cfg.samples, uncertainty=cfg.uncertainty, calibration=calibration
+    )
     for joints in result["mpjpe_mm"]:
         print(format_table(result, joints), end="\n\n")
     for k, member in enumerate(result.get("members", [])):
@@ -95,12 +117,52 @@ def run_eval(cfg: EvalConfig) -> dict:
         members = " ".join(f"{m['average']:.2f}" for m in result["apd_members_mm"])
         ens = result["apd_mm"]["average"]
         print(f"APD (mm, {cfg.samples} samples per member): ensemble {ens:.2f}, members {members}")
+    if "uncertainty" in result:
+        print(format_uncertainty(result))
     if tw.missing_files:
         print(f"{len(tw.missing_files)} requested file(s) absent and skipped: {', '.join(tw.missing_files)}")
     if cfg.json is not None:
         _write_json(cfg.json, result)
         print(f"wrote {cfg.json}")
     return result
+
+
+CALIBRATION_FILE = "calibration.json"
+
+
+def _stored_calibration(cfg: EvalConfig) -> dict | None:
+    """The run's stored recalibration, if it was fitted on subjects disjoint from the evaluated ones."""
+    path = Path(cfg.model) / CALIBRATION_FILE
+    if not path.is_file():
+        return None
+    stored = json.loads(path.read_text())
+    if (
+        set(stored["fitted_on"]["subjects"]) & set(cfg.subjects)
+        or stored["output_frames"] != cfg.output_frames
+    ):
+        return None  # scoring on the fitting data would flatter it: cross-fit instead
+    return stored
+
+
+def format_uncertainty(result: dict) -> str:
+    """Coverage (raw and recalibrated), volume, NLL and energy score per horizon, model vs isotropic."""
+    u, hz = result["uncertainty"], result["horizons_ms"]
+    lines = [f"uncertainty ({u['windows']} windows, recalibration {u['recalibration']}); horizons (ms) "
+             + " ".join(f"{h:>7}" for h in hz)]  # fmt: skip
+    for name, block in (("model", u), ("isotropic", u["isotropic"])):
+        for p in u["levels"]:
+            for key in ("coverage", "coverage_recalibrated"):
+                row = " ".join(f"{v:7.3f}" for v in block[key][str(p)])
+                lines.append(f"{name:<9} {key:<22} p={p:<5} {row}")
+        lines.append(
+            f"{name:<9} {'volume_mm3 p=0.95':<30} "
+            + " ".join(f"{v:7.0f}" for v in block["volume_mm3"]["0.95"])
+        )
+        lines.append(f"{name:<9} {'nll (nats)':<30} " + " ".join(f"{v:7.2f}" for v in block["nll"]))
+        lines.append(
+            f"{name:<9} {'energy_score_mm':<30} " + " ".join(f"{v:7.2f}" for v in block["energy_score_mm"])
+        )
+    return "\n".join(lines)
 
 
 def demo_clip_root() -> Path:
@@ -122,6 +184,35 @@ def run_demo(cfg: DemoConfig) -> Path:
         )  # fmt: skip
     print(f"results in {out}")
     return out
+
+
+def run_calibrate(cfg: CalibrateConfig) -> Path:
+    """Fit and write ``calibration.json`` into the run folder."""
+    from detgn.model.ensemble import EnsembleForecaster
+    from detgn.uncertainty.report import UncertaintyCollector
+
+    forecaster = EnsembleForecaster.from_path(cfg.model)
+    mc = forecaster.model.cfg
+    tw = test_windows(cfg.dataset, cfg.root, cfg.subjects, cfg.protocol, mc.input_frames, mc.output_frames)
+    pred = list(tw.eval_joints.predicted)
+    collector = UncertaintyCollector()
+    for action in tw.starts:
+        win = tw.windows(action)
+        for b in range(0, len(win), 512):
+            chunk = win[b : b + 512]
+            obs, fut = chunk[:, : mc.input_frames, pred], chunk[:, mc.input_frames :, pred]
+            s = forecaster.sample(obs, mc.output_frames, cfg.samples)
+            collector.add(s, forecaster.forecast(obs, mc.output_frames), fut, np.zeros(len(chunk), int))
+    fitted = collector.fit()
+    fitted.update(
+        fitted_on={"dataset": cfg.dataset, "subjects": list(tw.subjects), "protocol": cfg.protocol},
+        samples_per_member=cfg.samples,
+        output_frames=mc.output_frames,
+    )
+    path = Path(cfg.model) / CALIBRATION_FILE
+    _write_json(path, fitted)
+    print(f"wrote {path}: conformal factors per horizon, p in {fitted['levels']}")
+    return path
 
 
 def run_assemble(cfg: AssembleConfig) -> Path:
@@ -147,6 +238,7 @@ def main(argv: list[str] | None = None) -> None:
             "eval": Annotated[EvalConfig, tyro.conf.arg(name="")],
             "train": TrainConfig,
             "assemble": AssembleConfig,
+            "calibrate": CalibrateConfig,
             "demo": DemoConfig,
         },
         args=argv if argv is not None else sys.argv[1:],
@@ -160,6 +252,8 @@ def main(argv: list[str] | None = None) -> None:
         train(cfg)
     elif isinstance(cfg, AssembleConfig):
         run_assemble(cfg)
+    elif isinstance(cfg, CalibrateConfig):
+        run_calibrate(cfg)
     elif isinstance(cfg, DemoConfig):
         run_demo(cfg)
 

@@ -71,6 +71,13 @@ class EvalWindows:
             return np.zeros((0, length, self.eval_joints.skeleton.num_joints, 3), np.float32)
         return np.concatenate(parts)
 
+    def folds(self, action: str) -> np.ndarray:
+        """``(W,)`` 0/1 fold of each window of ``action``: parity of its recording's sub-sequence."""
+        parts = [
+            np.full(len(s), int(m.meta.get("subsequence", 0)) % 2) for m, s in self.starts.get(action, [])
+        ]
+        return np.concatenate(parts) if parts else np.zeros(0, int)
+
     def counts(self) -> dict[str, int]:
         return {a: int(sum(len(s) for _, s in v)) for a, v in self.starts.items()}
 
@@ -138,7 +145,14 @@ def _table_sums(pred: np.ndarray, future: np.ndarray, ej: EvalJoints) -> dict[st
     }
 
 
-def evaluate(forecaster: Forecaster, tw: EvalWindows, batch_size: int = 2048, samples: int = 0) -> dict:
+def evaluate(
+    forecaster: Forecaster,
+    tw: EvalWindows,
+    batch_size: int = 2048,
+    samples: int = 0,
+    uncertainty: bool = False,
+    calibration: dict | None = None,
+) -> dict:
     """MPJPE at each standard horizon, per action, for the predicted joints and the full skeleton.
 
     The forecaster sees the ``N`` observed frames of the predicted joints only; its output is scored
@@ -150,7 +164,10 @@ def evaluate(forecaster: Forecaster, tw: EvalWindows, batch_size: int = 2048, sa
     ``members``: one ``mpjpe_mm``-shaped dict per member). With ``samples > 0`` and a ``sample``
     method, ``apd_mm`` holds the APD (:func:`detgn.metrics.apd`, predicted joints, mm) of the
     ``M x samples`` MC-dropout samples per action, and ``apd_members_mm`` that of each member's own
-    ``samples``.
+    ``samples``. With ``uncertainty=True`` (needs ``samples >= 2``), ``uncertainty`` holds the
+    report of :class:`detgn.uncertainty.report.UncertaintyCollector` (coverage, recalibrated
+    coverage, volume, NLL, energy score, and the isotropic baseline), using the stored
+    ``calibration`` when given.
 
     Returns:
         JSON-ready dict with keys ``dataset``, ``model``, ``protocol``, ``subjects``,
@@ -166,8 +183,16 @@ def evaluate(forecaster: Forecaster, tw: EvalWindows, batch_size: int = 2048, sa
     n_members = getattr(forecaster, "members", 0) if has_members else 0
     tables = [{} for _ in range(1 + n_members)]  # [ensemble or model, member 0, ...]
     apd_all, apd_members = {}, [{} for _ in range(n_members)]
+    collector = None
+    if uncertainty:
+        if samples < 2 or not hasattr(forecaster, "sample"):
+            raise ValueError("uncertainty metrics need a sampling forecaster and samples >= 2")
+        from detgn.uncertainty.report import UncertaintyCollector
+
+        collector = UncertaintyCollector()
     for action in tw.starts:
         win = tw.windows(action)  # (W, N + T, J_full, 3)
+        folds = tw.folds(action)
         sums = [None] * len(tables)
         apd_sum, apd_member_sum = 0.0, np.zeros(n_members)
         for b in range(0, len(win), batch_size):
@@ -187,6 +212,8 @@ def evaluate(forecaster: Forecaster, tw: EvalWindows, batch_size: int = 2048, sa
             if samples > 0 and hasattr(forecaster, "sample"):
                 s = np.asarray(forecaster.sample(observed, tw.output_frames, samples))  # (M * S, B, T, J, 3)
                 apd_sum += float(apd(s).sum())
+                if collector is not None:
+                    collector.add(s, preds[0], future[:, :, pred_idx], folds[b : b + batch_size])
                 for m in range(n_members):
                     apd_member_sum[m] += float(apd(s[m * samples : (m + 1) * samples]).sum())
         for table, total in zip(tables, sums, strict=True):
@@ -208,6 +235,8 @@ def evaluate(forecaster: Forecaster, tw: EvalWindows, batch_size: int = 2048, sa
         extra["members"] = tables[1:]
     if apd_all:
         extra.update(apd_mm=apd_all, apd_members_mm=apd_members, samples_per_member=samples)
+    if collector is not None:
+        extra["uncertainty"] = collector.report(frames, calibration)
     return {
         "dataset": tw.dataset,
         "model": forecaster.name,

@@ -1,0 +1,145 @@
+"""How trustworthy the uncertainty is: coverage, sharpness, NLL, energy score, and recalibration.
+
+Every function works per horizon on an evaluation set of ``W`` windows, ``T`` future frames and ``J``
+joints, in millimetres. The predictive distribution of a joint at a horizon is the Gaussian whose
+mean and (repaired) covariance come from the forecast samples (:func:`joint_ellipsoids`), the same
+one whose level-``p`` ellipsoid is drawn. Units of observation for coverage are (window, joint)
+pairs: ``coverage[p][t]`` is the fraction of them whose true position lies inside the level-``p``
+ellipsoid at horizon ``t``; a calibrated forecaster has ``coverage[p] = p``.
+
+Recalibration is split-conformal: on calibration windows, the scores ``d2 / chi2_3(p)`` (squared
+Mahalanobis distance of the truth over the ellipsoid's radius) give, per horizon and level, the
+factor ``c`` = the ``ceil((n + 1) p) / n`` empirical quantile of the scores; the recalibrated
+ellipsoid uses ``c Sigma``. If calibration and test units are exchangeable (drawn from the same
+distribution, e.g. windows of the same subjects and actions, and the model not fitted on either),
+the recalibrated coverage of a new unit is at least ``p`` (and at most ``p + 1 / (n + 1)`` without
+ties). Units of one window are not independent (joints of one pose, overlapping windows), which
+does not break the marginal guarantee under exchangeability but widens its spread; a shift between
+calibration and test data (another subject, another action mix) voids it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.special import erf
+
+from detgn.uncertainty.ellipsoid import chi2_threshold, ellipsoid_mahalanobis_sq, joint_ellipsoids
+
+LEVELS = (0.5, 0.9, 0.95, 0.99)
+"""Ellipsoid levels reported in the evaluation."""
+
+
+def gaussian_scores(samples: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Squared Mahalanobis distance of the truth and log-determinant of the predictive covariance.
+
+    Args:
+        samples: ``(K, W, T, J, 3)`` forecast samples, mm.
+        target: ``(W, T, J, 3)`` ground truth, mm.
+    Returns:
+        ``(d2, logdet)``, each ``(W, T, J)`` (``logdet`` of the covariance in mm^2 units).
+    """
+    ell = joint_ellipsoids(samples, p=0.5)  # the level does not change covariance or distance
+    return ellipsoid_mahalanobis_sq(ell, target), np.log(ell.eigenvalues).sum(axis=-1)
+
+
+def isotropic_scores(mean: np.ndarray, target: np.ndarray, variance_mm2: np.ndarray):
+    """As :func:`gaussian_scores` for the isotropic baseline ``N(mean, sigma_t^2 I)``.
+
+    Args:
+        mean: ``(W, T, J, 3)`` point forecast; target: same shape; variance_mm2: ``(T,)`` per horizon.
+    """
+    err2 = ((target - mean) ** 2).sum(axis=-1)  # (W, T, J)
+    var = np.asarray(variance_mm2)[None, :, None]
+    return err2 / var, np.broadcast_to(3.0 * np.log(var), err2.shape)
+
+
+def fit_isotropic_variance(mean: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``(T,)`` per-horizon variance (mm^2 per axis) of the point forecast's errors: the maximum-
+    likelihood ``sigma_t^2 = mean ||e||^2 / 3`` over windows and joints (fit it on validation)."""
+    return ((target - mean) ** 2).sum(axis=-1).mean(axis=(0, 2)) / 3.0
+
+
+def coverage(d2: np.ndarray, levels=LEVELS, scale: dict | None = None) -> dict[float, np.ndarray]:
+    """``{p: (T,)}`` fraction of (window, joint) units inside the level-``p`` ellipsoid.
+
+    Args:
+        d2: ``(W, T, J)`` squared Mahalanobis distances.
+        scale: optional ``{p: (T,)}`` recalibration factors of the covariance.
+    """
+    out = {}
+    for p in levels:
+        c = 1.0 if scale is None else np.asarray(scale[p])[None, :, None]
+        out[p] = (d2 <= c * chi2_threshold(p, 3)).mean(axis=(0, 2))
+    return out
+
+
+def mean_volume_mm3(logdet: np.ndarray, levels=LEVELS, scale: dict | None = None) -> dict[float, np.ndarray]:
+    """``{p: (T,)}`` mean ellipsoid volume ``4/3 pi chi2_3(p)^(3/2) sqrt(det Sigma)`` (sharpness), mm^3."""
+    out = {}
+    for p in levels:
+        c = 1.0 if scale is None else np.asarray(scale[p])[None, :, None]
+        vol = 4.0 / 3.0 * math.pi * (c * chi2_threshold(p, 3)) ** 1.5 * np.exp(0.5 * logdet)
+        out[p] = vol.mean(axis=(0, 2))
+    return out
+
+
+def gaussian_nll(d2: np.ndarray, logdet: np.ndarray) -> np.ndarray:
+    """``(T,)`` mean negative log-likelihood (nats) of the truth under the 3D Gaussians, densities in
+    mm^-3: ``0.5 (d2 + log det Sigma + 3 log 2 pi)``."""
+    return (0.5 * (d2 + logdet + 3.0 * math.log(2.0 * math.pi))).mean(axis=(0, 2))
+
+
+def energy_score(samples: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``(T,)`` energy score of the samples per joint position, mm (lower is better; a proper score).
+
+    ``ES = E||X - y|| - 0.5 E||X - X'||`` with ``X, X'`` independent draws, estimated from the ``K``
+    samples (the second term over the ``K (K - 1)`` ordered pairs, unbiased), per (window, joint),
+    averaged over windows and joints.
+
+    Args:
+        samples: ``(K, W, T, J, 3)`` mm; target: ``(W, T, J, 3)`` mm.
+    """
+    k = samples.shape[0]
+    if k < 2:
+        raise ValueError("the energy score needs at least 2 samples")
+    x = np.asarray(samples, np.float64)
+    first = np.linalg.norm(x - target[None], axis=-1).mean(axis=0)  # (W, T, J)
+    pair = np.zeros(first.shape)
+    for i in range(k):  # O(K^2) distances without a (K, K, ...) array
+        pair += np.linalg.norm(x[i + 1 :] - x[i], axis=-1).sum(axis=0)
+    second = 2.0 * pair / (k * (k - 1))
+    return (first - 0.5 * second).mean(axis=(0, 2))
+
+
+def isotropic_energy_score(mean: np.ndarray, target: np.ndarray, variance_mm2: np.ndarray) -> np.ndarray:
+    """``(T,)`` exact energy score of ``N(mean, sigma_t^2 I)`` in 3D, mm.
+
+    ``E||X - y||`` is the mean of a non-central chi distribution with 3 degrees of freedom:
+    ``sigma (sqrt(2 / pi) exp(-l^2 / 2) + (l + 1 / l) erf(l / sqrt 2))``, ``l = ||y - mean|| / sigma``;
+    ``E||X - X'|| = 4 sigma / sqrt(pi)``.
+    """
+    sigma = np.sqrt(np.asarray(variance_mm2))[None, :, None]
+    lam = np.maximum(np.linalg.norm(target - mean, axis=-1) / sigma, 1e-12)
+    e_dist = sigma * (
+        np.sqrt(2.0 / math.pi) * np.exp(-0.5 * lam**2) + (lam + 1.0 / lam) * erf(lam / math.sqrt(2.0))
+    )
+    return (e_dist - 0.5 * 4.0 * sigma / math.sqrt(math.pi)).mean(axis=(0, 2))
+
+
+def conformal_scale(d2: np.ndarray, levels=LEVELS) -> dict[float, np.ndarray]:
+    """Split-conformal covariance factors ``{p: (T,)}`` from calibration scores ``d2`` ``(W, T, J)``.
+
+    Per horizon, the ``ceil((n + 1) p) / n`` empirical quantile of ``d2 / chi2_3(p)`` over the
+    ``n = W J`` calibration units (see the module docstring for the guarantee). Where
+    ``(n + 1) p > n`` the factor is infinite (too few units for that level).
+    """
+    w, t, j = d2.shape
+    n = w * j
+    scores = np.sort(d2.transpose(1, 0, 2).reshape(t, n), axis=1)  # (T, n)
+    out = {}
+    for p in levels:
+        rank = math.ceil((n + 1) * p)
+        out[p] = np.full(t, np.inf) if rank > n else scores[:, rank - 1] / chi2_threshold(p, 3)
+    return out

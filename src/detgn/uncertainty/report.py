@@ -1,0 +1,121 @@
+"""Uncertainty metrics of an evaluation run, for ``detgn eval --uncertainty`` and ``detgn calibrate``.
+
+Collects, window by window, the model's predictive Gaussians (from its MC-dropout samples) and the
+point forecast, then reports coverage, volume, NLL and energy score per horizon for the model and
+for the isotropic baseline (one ``sigma_t`` per horizon), raw and recalibrated.
+
+Whatever is fitted (the conformal factors, the baseline's ``sigma_t``) is never scored on the data it
+was fitted on: either it comes stored with the model, fitted on other subjects (``calibration.json``
+from ``detgn calibrate``), or it is cross-fitted over two folds of the evaluation windows (fold =
+parity of the sub-sequence, i.e. Human3.6M's ``_1`` and ``_2`` recordings; window parity where
+there is only one).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from detgn.uncertainty.calibration import (
+    LEVELS,
+    conformal_scale,
+    coverage,
+    energy_score,
+    fit_isotropic_variance,
+    gaussian_nll,
+    gaussian_scores,
+    isotropic_energy_score,
+    isotropic_scores,
+    mean_volume_mm3,
+)
+
+
+class UncertaintyCollector:
+    """Accumulates the per-window quantities of the uncertainty report."""
+
+    def __init__(self) -> None:
+        self.d2, self.logdet, self.mean, self.target, self.fold = [], [], [], [], []
+        self.energy_sum, self.count = 0.0, 0
+
+    def add(self, samples: np.ndarray, mean: np.ndarray, target: np.ndarray, fold: np.ndarray) -> None:
+        """samples ``(K, B, T, J, 3)``, mean and target ``(B, T, J, 3)`` mm, fold ``(B,)`` 0/1."""
+        d2, logdet = gaussian_scores(samples, target)
+        self.d2.append(d2)
+        self.logdet.append(logdet)
+        self.mean.append(np.asarray(mean, np.float64))
+        self.target.append(np.asarray(target, np.float64))
+        self.fold.append(np.asarray(fold))
+        self.energy_sum = self.energy_sum + energy_score(samples, target) * len(target)
+        self.count += len(target)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: np.concatenate(getattr(self, k)) for k in ("d2", "logdet", "mean", "target", "fold")}
+        if len(np.unique(out["fold"])) < 2:  # one recording only: fold by window parity
+            out["fold"] = np.arange(len(out["fold"])) % 2
+        return out
+
+    def fit(self) -> dict:
+        """Conformal factors and isotropic variances fitted on everything collected (for storing)."""
+        a = self.arrays()
+        iso = fit_isotropic_variance(a["mean"], a["target"])
+        iso_d2, _ = isotropic_scores(a["mean"], a["target"], iso)
+        return {
+            "levels": list(LEVELS),
+            "scale": {str(p): v.tolist() for p, v in conformal_scale(a["d2"]).items()},
+            "isotropic_variance_mm2": iso.tolist(),
+            "isotropic_scale": {str(p): v.tolist() for p, v in conformal_scale(iso_d2).items()},
+            "windows": len(a["d2"]),
+        }
+
+    def report(self, frames: list[int], stored: dict | None = None) -> dict:
+        """The JSON block: ``coverage``, ``coverage_recalibrated``, ``volume_mm3``, ``nll``,
+        ``energy_score_mm`` (model) and the same under ``isotropic``; values at ``frames``."""
+        a = self.arrays()
+        d2, logdet, mean, target, fold = a["d2"], a["logdet"], a["mean"], a["target"], a["fold"]
+
+        def at(v):
+            return [float(x) for x in np.asarray(v)[frames]]
+
+        def by_level(d):
+            return {str(p): at(v) for p, v in d.items()}
+
+        # the isotropic baseline's sigma_t and both recalibrations, each fitted on data it is not scored on
+        iso_d2, iso_logdet = np.empty_like(d2), np.empty_like(logdet)
+        recal, iso_recal = (
+            {p: np.zeros(d2.shape[1]) for p in LEVELS},
+            {p: np.zeros(d2.shape[1]) for p in LEVELS},
+        )
+        iso_energy = np.zeros(d2.shape[1])
+        for f in (0, 1):
+            test, fit = fold == f, fold != f
+            if stored is not None:
+                var = np.asarray(stored["isotropic_variance_mm2"])
+                scale = {p: np.asarray(stored["scale"][str(p)]) for p in LEVELS}
+                iso_scale = {p: np.asarray(stored["isotropic_scale"][str(p)]) for p in LEVELS}
+            else:
+                var = fit_isotropic_variance(mean[fit], target[fit])
+                scale = conformal_scale(d2[fit])
+                iso_fit_d2, _ = isotropic_scores(mean[fit], target[fit], var)
+                iso_scale = conformal_scale(iso_fit_d2)
+            iso_d2[test], iso_logdet[test] = isotropic_scores(mean[test], target[test], var)
+            share = test.sum() / len(fold)
+            for p in LEVELS:
+                recal[p] += coverage(d2[test], (p,), scale)[p] * share
+                iso_recal[p] += coverage(iso_d2[test], (p,), iso_scale)[p] * share
+            iso_energy += isotropic_energy_score(mean[test], target[test], var) * share
+        return {
+            "levels": list(LEVELS),
+            "windows": len(d2),
+            "recalibration": "stored with the model" if stored is not None else "cross-fitted over 2 folds",
+            "coverage": by_level(coverage(d2)),
+            "coverage_recalibrated": by_level(recal),
+            "volume_mm3": by_level(mean_volume_mm3(logdet)),
+            "nll": at(gaussian_nll(d2, logdet)),
+            "energy_score_mm": at(self.energy_sum / self.count),
+            "isotropic": {
+                "coverage": by_level(coverage(iso_d2)),
+                "coverage_recalibrated": by_level(iso_recal),
+                "volume_mm3": by_level(mean_volume_mm3(iso_logdet)),
+                "nll": at(gaussian_nll(iso_d2, iso_logdet)),
+                "energy_score_mm": at(iso_energy),
+            },
+        }
