@@ -101,7 +101,7 @@ def test_eval_uncertainty_end_to_end(tmp_path):
     out = tmp_path / "u.json"
     args = f"--model {run} --root {root} --subjects S11 --actions walking --protocol srnn8 --output-frames 10"
     main(["eval", *args.split(), "--samples", "4", "--uncertainty", "--json", str(out)])
-    u = json.loads(out.read_text())["uncertainty"]
+    u = json.loads(out.read_text())
     for block in (u, u["isotropic"]):
         for key in ("coverage", "coverage_recalibrated", "volume_mm3"):
             assert set(block[key]) == {str(p) for p in LEVELS} and len(block[key]["0.9"]) == 4
@@ -112,4 +112,4 @@ def test_eval_uncertainty_end_to_end(tmp_path):
     stored = json.loads((run / "calibration.json").read_text())
     assert stored["fitted_on"]["subjects"] == ["S11"] and len(stored["scale"]["0.9"]) == 10
     main(["eval", *args.split(), "--samples", "4", "--uncertainty", "--json", str(out)])
-    assert json.loads(out.read_text())["uncertainty"]["recalibration"] == "cross-fitted over 2 folds"
+    assert json.loads(out.read_text())["recalibration"] == "cross-fitted over 2 folds"

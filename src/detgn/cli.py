@@ -117,7 +117,7 @@ def run_eval(cfg: EvalConfig) -> dict:
         members = " ".join(f"{m['average']:.2f}" for m in result["apd_members_mm"])
         ens = result["apd_mm"]["average"]
         print(f"APD (mm, {cfg.samples} samples per member): ensemble {ens:.2f}, members {members}")
-    if "uncertainty" in result:
+    if "coverage" in result:
         print(format_uncertainty(result))
     if tw.missing_files:
         print(f"{len(tw.missing_files)} requested file(s) absent and skipped: {', '.join(tw.missing_files)}")
@@ -146,9 +146,9 @@ def _stored_calibration(cfg: EvalConfig) -> dict | None:
 
 def format_uncertainty(result: dict) -> str:
     """Coverage (raw and recalibrated), volume, NLL and energy score per horizon, model vs isotropic."""
-    u, hz = result["uncertainty"], result["horizons_ms"]
-    lines = [f"uncertainty ({u['windows']} windows, recalibration {u['recalibration']}); horizons (ms) "
-             + " ".join(f"{h:>7}" for h in hz)]  # fmt: skip
+    u, hz = result, result["horizons_ms"]
+    head = f"uncertainty ({u['uncertainty_windows']} windows, recalibration {u['recalibration']})"
+    lines = [f"{head}; horizons (ms) " + " ".join(f"{h:>7}" for h in hz)]
     for name, block in (("model", u), ("isotropic", u["isotropic"])):
         for p in u["levels"]:
             for key in ("coverage", "coverage_recalibrated"):

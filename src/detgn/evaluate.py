@@ -164,10 +164,10 @@ def evaluate(
     ``members``: one ``mpjpe_mm``-shaped dict per member). With ``samples > 0`` and a ``sample``
     method, ``apd_mm`` holds the APD (:func:`detgn.metrics.apd`, predicted joints, mm) of the
     ``M x samples`` MC-dropout samples per action, and ``apd_members_mm`` that of each member's own
-    ``samples``. With ``uncertainty=True`` (needs ``samples >= 2``), ``uncertainty`` holds the
-    report of :class:`detgn.uncertainty.report.UncertaintyCollector` (coverage, recalibrated
-    coverage, volume, NLL, energy score, and the isotropic baseline), using the stored
-    ``calibration`` when given.
+    ``samples``. With ``uncertainty=True`` (needs ``samples >= 2``), the keys of
+    :meth:`detgn.uncertainty.report.UncertaintyCollector.report` are added (``coverage``,
+    ``coverage_recalibrated``, ``volume_mm3``, ``nll``, ``energy_score_mm``, the same under
+    ``isotropic``), using the stored ``calibration`` when given.
 
     Returns:
         JSON-ready dict with keys ``dataset``, ``model``, ``protocol``, ``subjects``,
@@ -236,7 +236,7 @@ def evaluate(
     if apd_all:
         extra.update(apd_mm=apd_all, apd_members_mm=apd_members, samples_per_member=samples)
     if collector is not None:
-        extra["uncertainty"] = collector.report(frames, calibration)
+        extra.update(collector.report(frames, calibration))
     return {
         "dataset": tw.dataset,
         "model": forecaster.name,

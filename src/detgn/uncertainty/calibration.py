@@ -25,7 +25,13 @@ import math
 import numpy as np
 from scipy.special import erf
 
-from detgn.uncertainty.ellipsoid import chi2_threshold, ellipsoid_mahalanobis_sq, joint_ellipsoids
+from detgn.uncertainty.ellipsoid import (
+    Ellipsoids,
+    chi2_threshold,
+    ellipsoid_mahalanobis_sq,
+    ellipsoids_from_covariance,
+    joint_ellipsoids,
+)
 
 LEVELS = (0.5, 0.9, 0.95, 0.99)
 """Ellipsoid levels reported in the evaluation."""
@@ -143,3 +149,13 @@ def conformal_scale(d2: np.ndarray, levels=LEVELS) -> dict[float, np.ndarray]:
         rank = math.ceil((n + 1) * p)
         out[p] = np.full(t, np.inf) if rank > n else scores[:, rank - 1] / chi2_threshold(p, 3)
     return out
+
+
+def recalibrated_ellipsoids(samples: np.ndarray, calibration: dict, p: float) -> Ellipsoids:
+    """Inference-time recalibration: level-``p`` ellipsoids of ``(K, T, J, 3)`` samples (mm) with the
+    covariance of horizon ``t`` multiplied by the stored factor ``calibration["scale"][str(p)][t]``
+    (from ``detgn calibrate``; ``p`` must be one of its levels)."""
+    ell = joint_ellipsoids(samples, p)
+    factor = np.asarray(calibration["scale"][str(p)], np.float64)  # (T,)
+    cov = ell.covariance * factor.reshape(-1, *([1] * (ell.covariance.ndim - 1)))
+    return ellipsoids_from_covariance(ell.center, cov, p, floor_mm2=0.0)

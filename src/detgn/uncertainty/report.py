@@ -104,7 +104,7 @@ class UncertaintyCollector:
             iso_energy += isotropic_energy_score(mean[test], target[test], var) * share
         return {
             "levels": list(LEVELS),
-            "windows": len(d2),
+            "uncertainty_windows": len(d2),
             "recalibration": "stored with the model" if stored is not None else "cross-fitted over 2 folds",
             "coverage": by_level(coverage(d2)),
             "coverage_recalibrated": by_level(recal),
