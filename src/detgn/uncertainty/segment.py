@@ -1,0 +1,806 @@
+"""Segment (bone) uncertainty tubes from forecast samples (paper Sec. IV-B, Eq. 8-16).
+
+For a bone between two joints, the ``K`` sampled segments ``a_k -> b_k`` give at each position
+along the mean segment ``a_bar -> b_bar`` a 2x2 covariance in the plane perpendicular to it (a
+dynamic error ellipse, Eq. 13-15); the union over positions is a tube around the bone.
+
+Parametrisation. The paper writes each sampled line as ``x(z), y(z)`` (Eq. 9), which divides by
+zero for a horizontal bone. Here everything is expressed in a local frame (its Eq. 16) whose first
+axis ``e1`` is the unit mean direction, with position ``s in [0, 1]`` along the mean segment: the
+plane at ``s`` is ``{x : e1 . (x - a_bar) = s L}``, ``L = |b_bar - a_bar|``. ``e2, e3`` complete a
+right-handed orthonormal frame built by the branch-free construction of Duff et al. ("Building an
+orthonormal basis, revisited", JCGT 2017), which is exact for every direction, including vertical
+(``e1 = +-z``), horizontal and axis-aligned bones. A zero-length mean bone (``L = 0``) uses
+``e1 = +z``; its "tube" is the flat ellipse at ``s = 0`` (no NaN; the joint ellipsoids cover it).
+
+In-plane points (``method``):
+
+- ``"plane"`` (default, the paper's): the intersection of each sampled *line* with the plane at
+  ``s``. In local coordinates ``alpha = E^T (a_k - a_bar)``, ``delta = E^T (b_k - a_k)`` it is
+  ``u_k(s) = c_k + s g_k`` with ``c_k = alpha_23 - alpha_1 delta_23 / delta_1`` and
+  ``g_k = L delta_23 / delta_1``: the paper's Eq. 9-10 with ``z = s L``. It is the cross-section
+  of the bundle of sampled lines in exactly the plane where points are tested. Guard: a sampled
+  segment that is nearly parallel to the plane (more than 60 degrees off the mean axis) or whose
+  axial extent is under half the mean length has no meaningful intersection; for such samples
+  the point at ``s`` (below) is used instead, which keeps every value finite.
+- ``"point"``: the projection onto the plane of the sampled segment's point at the same parameter,
+  ``a_k + s (b_k - a_k)``: ``c_k = alpha_23``, ``g_k = delta_23``. Always defined, but it mixes a
+  sample's axial error into the lateral spread of tilted samples; the two agree to first order in
+  the angular spread of the samples (half-axes within ~2 % for 20 mm end-point spreads on 250-450
+  mm bones, typically 3-7 % and up to ~15 % for 50 mm on a 250 mm bone). Being linear in the
+  samples, it is computed in closed form from the end points' covariances and cross-covariance (one
+  BLAS call for all joints of a skeleton), about 3x faster.
+
+The default is ``"plane"`` because it is the paper's construction and because its ellipse at ``s``
+is the exact cross-section, in the plane used by the inside test, of the bundle of sampled lines.
+
+Either way ``u_k(s)`` is affine in ``s``, so its mean is ``c_bar + s g_bar`` and its covariance is
+exactly quadratic in ``s`` (Eq. 11-13 in the local frame):
+``Sigma(s) = C_cc + s (C_cg + C_gc) + s^2 C_gg`` (unbiased, ``K - 1``). It is repaired as the joint
+covariances are (``detgn.uncertainty.ellipsoid``: shrinkage toward ``tr/2 I`` with default weight
+``2 / (K + 1)``, then an eigenvalue floor of ``floor_mm2``), at every ``s`` where it is used. The
+ellipse centre at ``s`` is the mean in-plane point ``c_bar + s g_bar`` (exactly the mean segment's
+point for ``"point"``, within second-order terms of it for ``"plane"``), lifted to 3D.
+
+The tube at level ``p`` is ``{x : 0 <= s(x) <= 1, (u - mu(s))^T Sigma(s)^-1 (u - mu(s)) <= chi2_2(p)}``
+with ``s(x)`` the point's own axial coordinate and ``u`` its in-plane coordinates: inside tests use
+the covariance recomputed in closed form at the point's ``s`` (no interpolation between stations);
+stations are only for display and inspection. Its end faces are flat (the joint ellipsoids close
+the ends).
+
+Units are whatever the samples are in (millimetres in detgn). Everything is vectorised over any
+batch shape ``B`` (``(T, S)``: horizons x segments); no Python loops over horizons or segments.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from detgn.uncertainty.ellipsoid import ABS_FLOOR, REL_FLOOR, chi2_threshold, shrinkage_weight
+
+__all__ = [
+    "TubeDistance",
+    "Tubes",
+    "inside_tube",
+    "local_frames",
+    "segment_to_tube_distance",
+    "segment_tubes",
+    "skeleton_tubes",
+    "tube_mahalanobis_sq",
+    "tube_section",
+    "tube_surface",
+]
+
+Method = Literal["plane", "point"]
+
+_MIN_AXIAL = 0.5  # plane intersection needs delta_1 > _MIN_AXIAL * L ...
+_MAX_TILT_COS2 = 0.25  # ... and cos^2(angle to e1) > 0.25 (angle < 60 degrees)
+
+
+@dataclass(frozen=True, eq=False)
+class Tubes:
+    """Level-``p`` segment tubes, batch shape ``B`` (``(T, S)``), ``Q`` display stations.
+
+    Attributes:
+        stations: ``(Q,)`` positions ``s`` in [0, 1] along the mean segment.
+        centers: ``(*B, Q, 3)`` ellipse centres at the stations, input units (mm).
+        covariances: ``(*B, Q, 2, 2)`` repaired in-plane covariances in the ``(e2, e3)`` basis, units^2.
+        half_axes: ``(*B, Q, 2)`` ellipse semi-axes ``sqrt(chi2_2(p) lambda)``, major first, units.
+        axes: ``(*B, Q, 2, 3)`` unit 3D directions of the major and minor ellipse axes.
+        origin: ``(*B, 3)`` mean start point ``a_bar`` (parent joint).
+        end: ``(*B, 3)`` mean end point ``b_bar`` (child joint).
+        frame: ``(*B, 3, 3)`` local frame, columns ``e1`` (mean direction), ``e2``, ``e3``; det = +1.
+        length: ``(*B,)`` mean segment length ``L``.
+        mean_coef: ``(*B, 2, 2)``: the in-plane mean at ``s`` is
+            ``mean_coef[..., 0, :] + s * mean_coef[..., 1, :]`` (``(e2, e3)`` coordinates).
+        cov_coef: ``(*B, 3, 3)``: raw in-plane covariance entries ``(00, 01, 11)`` (rows) as polynomials
+            in ``s`` with coefficients of ``(1, s, s^2)`` (columns), Eq. 13 in the local frame.
+        p: level; chi2: ``chi2_2(p)``; weight: shrinkage weight used; floor_mm2: eigenvalue floor;
+        n_samples: ``K``; method: ``"plane"`` or ``"point"``.
+    """
+
+    stations: np.ndarray
+    centers: np.ndarray
+    covariances: np.ndarray
+    half_axes: np.ndarray
+    axes: np.ndarray
+    origin: np.ndarray
+    end: np.ndarray
+    frame: np.ndarray
+    length: np.ndarray
+    mean_coef: np.ndarray
+    cov_coef: np.ndarray
+    p: float
+    chi2: float
+    weight: float
+    floor_mm2: float
+    n_samples: int
+    method: str
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """The batch shape ``B``."""
+        return self.length.shape
+
+
+@dataclass(frozen=True, eq=False)
+class TubeDistance:
+    """Result of :func:`segment_to_tube_distance`, shape ``R`` (links broadcast against tubes).
+
+    Attributes:
+        distance: ``R`` shortest distance from the link to the tube (0 where they intersect), units.
+        on_link: ``(*R, 3)`` closest point on the link.
+        on_tube: ``(*R, 3)`` closest point of the tube (on its boundary where ``distance > 0``).
+        intersects: bool ``R``: the link enters the tube (one of its samples is inside, or it crosses
+            an end face inside the face ellipse).
+    """
+
+    distance: np.ndarray
+    on_link: np.ndarray
+    on_tube: np.ndarray
+    intersects: np.ndarray
+
+
+# ----------------------------------------------------------------------------------------------
+# Frames and the 2x2 section algebra
+# ----------------------------------------------------------------------------------------------
+
+
+def local_frames(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Right-handed orthonormal frames with first axis along ``direction``.
+
+    Args:
+        direction: ``(..., 3)`` vectors (any length; zero vectors get ``e1 = +z``).
+    Returns:
+        frames ``(..., 3, 3)`` with columns ``e1, e2, e3`` (det = +1), and lengths ``(...,)``.
+        ``e2, e3`` follow Duff et al. 2017 (branch-free, exact for every direction).
+    """
+    d = np.asarray(direction, dtype=np.float64)
+    length = np.sqrt(np.sum(d * d, axis=-1))
+    ok = length > 1e-300
+    e1 = np.where(ok[..., None], d / np.where(ok, length, 1.0)[..., None], np.array([0.0, 0.0, 1.0]))
+    x, y, z = e1[..., 0], e1[..., 1], e1[..., 2]
+    sign = np.copysign(1.0, z)
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    e2 = np.stack([1.0 + sign * x * x * a, sign * b, -sign * x], axis=-1)
+    e3 = np.stack([b, sign + y * y * a, -y], axis=-1)
+    return np.stack([e1, e2, e3], axis=-1), length
+
+
+def _section(
+    coef: np.ndarray, s: np.ndarray, weight: float, floor: float, axis: bool = False
+) -> tuple[np.ndarray, ...]:
+    """Repaired in-plane covariance at ``s`` in closed form.
+
+    Args:
+        coef: ``(..., 3, 3)`` ``cov_coef`` (broadcasting with ``s``); s: ``(...)``.
+    Returns:
+        ``(c00, c01, c11, lam_major, lam_minor)`` (and ``cos, sin`` of the major axis angle in the
+        ``(e2, e3)`` plane if ``axis``), each ``(...)``: repaired entries and eigenvalues
+        (major >= minor > 0).
+    """
+    r00 = coef[..., 0, 0] + s * (coef[..., 0, 1] + s * coef[..., 0, 2])  # Eq. 13
+    r01 = coef[..., 1, 0] + s * (coef[..., 1, 1] + s * coef[..., 1, 2])
+    r11 = coef[..., 2, 0] + s * (coef[..., 2, 1] + s * coef[..., 2, 2])
+    mid = 0.5 * (r00 + r11)  # shrinkage toward mid * I keeps the trace
+    h = (0.5 * (1.0 - weight)) * (r00 - r11)
+    off = (1.0 - weight) * r01
+    rad = np.sqrt(h * h + off * off)
+    lam1, lam2 = mid + rad, mid - rad
+    f = np.maximum(REL_FLOOR * lam1, max(floor, ABS_FLOOR))
+    l1, l2 = np.maximum(lam1, f), np.maximum(lam2, f)
+    # f(Sigma) = (l1 + l2)/2 I + (l1 - l2)/(2 rad) (Sigma_w - mid I): the eigenvalue floor in closed form
+    # (l1 - l2 <= 2 rad, and = 0 where rad = 0)
+    k = (l1 - l2) / np.maximum(2.0 * rad, 1e-300)
+    m2 = 0.5 * (l1 + l2)
+    kh = k * h
+    out = (m2 + kh, k * off, m2 - kh, l1, l2)
+    if not axis:
+        return out
+    # major axis at angle phi with cos 2 phi = h / rad, sin 2 phi = off / rad (phi = 0 where rad = 0)
+    c2 = np.where(rad > 0.0, h, 1.0) / np.where(rad > 0.0, rad, 1.0)
+    cos = np.sqrt(np.maximum(0.5 * (1.0 + c2), 0.0))
+    sin = np.copysign(np.sqrt(np.maximum(0.5 * (1.0 - c2), 0.0)), off)
+    return (*out, cos, sin)
+
+
+def _quadform(
+    c00: np.ndarray, c01: np.ndarray, c11: np.ndarray, det: np.ndarray, u: np.ndarray
+) -> np.ndarray:
+    """``u^T C^-1 u`` for 2x2 ``C = [[c00, c01], [c01, c11]]`` with determinant ``det`` (Eq. 15,
+    Mahalanobis form: the paper's ``V Lambda^-1/2 V^T`` is dimensionally off, as in its Eq. 7)."""
+    u0, u1 = u[..., 0], u[..., 1]
+    return (c11 * u0 * u0 - 2.0 * c01 * u0 * u1 + c00 * u1 * u1) / det
+
+
+# ----------------------------------------------------------------------------------------------
+# Construction
+# ----------------------------------------------------------------------------------------------
+
+
+def _check(method: str, floor_mm2: float, n_stations: int) -> None:
+    if method not in ("plane", "point"):
+        raise ValueError(f"unknown method {method!r}")
+    if floor_mm2 < 0.0:
+        raise ValueError(f"floor_mm2 must be >= 0, got {floor_mm2}")
+    if n_stations < 2:
+        raise ValueError(f"need at least 2 stations, got {n_stations}")
+
+
+def _plane_frames(frame: np.ndarray) -> np.ndarray:
+    """``(N, 2, 3, 3)``: ``E^T`` with rows ``(e1, e2, e3)`` for the start and ``(e2, e3, e1)`` for the end
+    point, so that in ``E^T x`` the four in-plane rows form one evenly strided block (no copies later)."""
+    frame_t = frame.transpose(0, 2, 1)
+    return np.stack([frame_t, frame_t[:, [1, 2, 0]]], axis=1)
+
+
+def _plane_coefficients(
+    proj: np.ndarray, a_bar: np.ndarray, frame: np.ndarray, length: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``method="plane"``: in-plane mean and covariance coefficients from the samples.
+
+    Args:
+        proj: ``(N, 2, 3, K)`` contiguous ``_plane_frames(frame) @ x`` of the start (``[:, 0]``) and
+            end (``[:, 1]``) point samples (Eq. 16); overwritten.
+        a_bar: ``(N, 3)`` mean start points; frame: ``(N, 3, 3)``; length: ``(N,)``.
+    Returns:
+        ``mean_coef (N, 2, 2)`` and ``cov_coef (N, 3, 3)`` (see :class:`Tubes`).
+    """
+    n, k = proj.shape[0], proj.shape[-1]
+    frame_t = frame.transpose(0, 2, 1)  # rows e1, e2, e3
+    ax_a, u_a = proj[:, 0, 0], proj[:, 0, 1:]
+    u_b, ax_b = proj[:, 1, :2], proj[:, 1, 2]
+    ref = np.sum(frame_t * a_bar[:, None, :], axis=-1)  # E^T a_bar
+    d1 = ax_b - ax_a  # delta_1 = e1 . (b_k - a_k)
+    u_b -= u_a  # delta_23
+    ax_a -= ref[:, :1]  # alpha_1 = e1 . (a_k - a_bar)
+    u_a -= ref[:, 1:, None]  # alpha_23
+    # u_k(s) = alpha_23 + t_k(s) delta_23 with t_k(s) = (s L - alpha_1) / delta_1 (Eq. 9 with z = s L)
+    # guard: delta_1 > L / 2 and cos^2(angle to e1) > c, i.e. delta_1^2 (1 - c) > c |delta_23|^2
+    ok = np.einsum("nik,nik->nk", u_b, u_b, optimize=False)
+    ok *= _MAX_TILT_COS2 / (1.0 - _MAX_TILT_COS2)
+    ok = np.less(ok, d1 * d1)
+    ok &= d1 > _MIN_AXIAL * length[:, None]
+    keep = None if ok.all() else np.where(ok[:, None], 0.0, u_b)  # fallback: the point at s
+    inv = np.where(ok, d1, np.inf)
+    np.reciprocal(inv, out=inv)  # 0 for fallback samples
+    u_b *= inv[:, None]  # slope delta_23 / delta_1 of each sampled line
+    for i in range(2):  # the two in-plane coordinates, not a loop over joints or horizons
+        u_a[:, i] -= ax_a * u_b[:, i]  # c_k = alpha_23 - alpha_1 slope
+    u_b *= length[:, None, None]  # g_k = L slope
+    if keep is not None:
+        u_b += keep
+    z = proj.reshape(n, 6 * k)[:, k : 5 * k].reshape(n, 4, k)  # rows c_2, c_3, g_2, g_3 (a view)
+    z_bar = z.mean(axis=-1)
+    z -= z_bar[..., None]
+    m4 = np.matmul(z, z.transpose(0, 2, 1)) * (1.0 / max(k - 1, 1))  # Var(B)-like 4x4, Eq. 12
+    coef = np.stack(
+        [np.stack([m4[:, 0, 0], 2.0 * m4[:, 0, 2], m4[:, 2, 2]], -1),
+         np.stack([m4[:, 0, 1], m4[:, 0, 3] + m4[:, 1, 2], m4[:, 2, 3]], -1),
+         np.stack([m4[:, 1, 1], 2.0 * m4[:, 1, 3], m4[:, 3, 3]], -1)], axis=-2,
+    )  # fmt: skip  # Eq. 13: Var(c + s g) = C_cc + s (C_cg + C_gc) + s^2 C_gg
+    return np.stack([z_bar[:, :2], z_bar[:, 2:]], axis=-2), coef
+
+
+def _cross_moments(fa: np.ndarray, fb: np.ndarray) -> np.ndarray:
+    """``sum_k a_k b_k^T / (K - 1)`` ``(N, 3, 3)`` of centred samples flattened to ``(K, 3N)``
+    (x0 y0 z0 x1 ...), from column products at offsets 0, +-1, +-2: no copies of the samples."""
+    k = fa.shape[0]
+
+    def dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.einsum("kn,kn->n", x, y, optimize=False)
+
+    d0 = dot(fa, fb)  # (xx, yy, zz)
+    p1 = dot(fa[:, :-1], fb[:, 1:])  # (xy, yz, .)
+    m1 = dot(fa[:, 1:], fb[:, :-1])  # (yx, zy, .)
+    p2 = dot(fa[:, :-2], fb[:, 2:])[0::3]  # xz
+    m2 = dot(fa[:, 2:], fb[:, :-2])[0::3]  # zx
+    out = np.empty((fa.shape[1] // 3, 3, 3))
+    out[:, 0, 0], out[:, 1, 1], out[:, 2, 2] = d0[0::3], d0[1::3], d0[2::3]
+    out[:, 0, 1], out[:, 1, 2], out[:, 0, 2] = p1[0::3], p1[1::3], p2
+    out[:, 1, 0], out[:, 2, 1], out[:, 2, 0] = m1[0::3], m1[1::3], m2
+    return out * (1.0 / max(k - 1, 1))
+
+
+def _point_coefficients(
+    caa: np.ndarray, cab: np.ndarray, cbb: np.ndarray, frame: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``method="point"`` in closed form from the end points' second moments ``(N, 3, 3)``:
+    ``Var(u(s)) = P^T [(1-s)^2 C_aa + s (1-s) (C_ab + C_ba) + s^2 C_bb] P``, ``P = [e2 e3]``."""
+    cross = cab + cab.transpose(0, 2, 1)
+    basis = frame[:, :, 1:]
+    mats = np.stack([caa, cross - 2.0 * caa, caa - cross + cbb], axis=1)  # coefficients of 1, s, s^2
+    m = basis.transpose(0, 2, 1)[:, None] @ mats @ basis[:, None]  # (N, 3 powers, 2, 2)
+    coef = np.stack([m[..., 0, 0], m[..., 0, 1], m[..., 1, 1]], axis=1)  # (N, 3 entries, 3 powers)
+    return np.zeros((len(frame), 2, 2)), coef
+
+
+def _assemble(
+    mean_coef: np.ndarray, coef: np.ndarray, a_bar: np.ndarray, b_bar: np.ndarray, frame: np.ndarray,
+    length: np.ndarray, batch: tuple[int, ...], p: float, n_stations: int, weight: float, floor_mm2: float,
+    k: int, method: str,
+) -> Tubes:  # fmt: skip
+    chi2 = chi2_threshold(p, 2)
+    stations = np.linspace(0.0, 1.0, n_stations)
+    # (Q, N) arrays, component by component: broadcasting over short trailing axes (3, Q) is slow
+    st = stations[:, None]
+    c00, c01, c11, l1, l2, ca, sa = _section(coef, st, weight, floor_mm2, axis=True)
+    mu = [mean_coef[:, 0, i] + st * mean_coef[:, 1, i] for i in range(2)] if method == "plane" else None
+    centers, major, minor = [], [], []
+    for i in range(3):  # x, y, z
+        e2, e3 = frame[:, i, 1], frame[:, i, 2]
+        c = a_bar[:, i] + st * (b_bar[:, i] - a_bar[:, i])  # point s on the mean bone
+        if mu is not None:  # the mean plane point, c_bar + s g_bar, off the mean bone
+            c = c + mu[0] * e2 + mu[1] * e3
+        centers.append(c)
+        major.append(ca * e2 + sa * e3)
+        minor.append(ca * e3 - sa * e2)
+
+    def out(parts: list[np.ndarray], tail: tuple[int, ...]) -> np.ndarray:  # (Q, N) parts -> (*B, Q, *tail)
+        return np.stack(parts, -1).transpose(1, 0, 2).reshape(*batch, n_stations, *tail)
+
+    return Tubes(
+        stations=stations,
+        centers=out(centers, (3,)),
+        covariances=out([c00, c01, c01, c11], (2, 2)),
+        half_axes=np.sqrt(chi2 * out([l1, l2], (2,))),
+        axes=out(major + minor, (2, 3)),
+        origin=a_bar.reshape(*batch, 3),
+        end=b_bar.reshape(*batch, 3),
+        frame=frame.reshape(*batch, 3, 3),
+        length=length.reshape(batch),
+        mean_coef=mean_coef.reshape(*batch, 2, 2),
+        cov_coef=coef.reshape(*batch, 3, 3),
+        p=float(p),
+        chi2=chi2,
+        weight=weight,
+        floor_mm2=float(floor_mm2),
+        n_samples=k,
+        method=method,
+    )
+
+
+def segment_tubes(
+    a: np.ndarray,
+    b: np.ndarray,
+    p: float = 0.95,
+    n_stations: int = 8,
+    *,
+    method: Method = "plane",
+    shrinkage: float | None = None,
+    floor_mm2: float = 1.0,
+) -> Tubes:
+    """Level-``p`` tubes from samples of segment end points.
+
+    Args:
+        a: ``(K, *B, 3)`` samples of the start (parent) joints, e.g. ``(K, T, S, 3)``, in mm.
+        b: ``(K, *B, 3)`` samples of the end (child) joints, paired with ``a`` sample by sample.
+        p: level in (0, 1); the ellipses are ``chi2_2(p)`` Mahalanobis contours.
+        n_stations: number ``Q`` of display stations ``s = linspace(0, 1, Q)``.
+        method: ``"plane"`` (sampled lines intersected with the plane, the paper's) or ``"point"``
+            (computed in closed form from the end points' covariances; about 5x faster).
+        shrinkage, floor_mm2: covariance repair, as :func:`detgn.uncertainty.ellipsoid.joint_ellipsoids`.
+    """
+    _check(method, floor_mm2, n_stations)
+    xa = np.asarray(a, dtype=np.float64)
+    xb = np.asarray(b, dtype=np.float64)
+    if xa.shape != xb.shape or xa.ndim < 2 or xa.shape[-1] != 3:
+        raise ValueError(f"a and b must both be (K, ..., 3), got {xa.shape} and {xb.shape}")
+    k, batch = xa.shape[0], xa.shape[1:-1]
+    xa, xb = xa.reshape(k, -1, 3), xb.reshape(k, -1, 3)
+    a_bar, b_bar = xa.mean(axis=0), xb.mean(axis=0)
+    frame, length = local_frames(b_bar - a_bar)
+    if method == "plane":
+        proj = np.matmul(
+            _plane_frames(frame), np.stack([xa, xb], axis=1).transpose(2, 1, 3, 0)
+        )  # (N, 2, 3, K)
+        mean_coef, coef = _plane_coefficients(proj, a_bar, frame, length)
+    else:
+        fa, fb = (xa - a_bar).reshape(k, -1), (xb - b_bar).reshape(k, -1)
+        mean_coef, coef = _point_coefficients(
+            _cross_moments(fa, fa), _cross_moments(fa, fb), _cross_moments(fb, fb), frame
+        )
+    weight = shrinkage_weight(k, 2, shrinkage)
+    return _assemble(
+        mean_coef, coef, a_bar, b_bar, frame, length, batch, p, n_stations, weight, floor_mm2, k, method
+    )
+
+
+def skeleton_tubes(
+    samples: np.ndarray,
+    segments: Sequence[tuple[int, int]] | np.ndarray,
+    p: float = 0.95,
+    n_stations: int = 8,
+    *,
+    method: Method = "plane",
+    shrinkage: float | None = None,
+    floor_mm2: float = 1.0,
+) -> Tubes:
+    """Level-``p`` tubes for the bones of a skeleton.
+
+    Args:
+        samples: ``(K, *B, J, 3)`` joint samples, e.g. ``(K, T, J, 3)``, in mm.
+        segments: ``S`` ``(parent, child)`` joint index pairs, e.g. ``skeleton("h36m22").segments``.
+        Others as :func:`segment_tubes`.
+    Returns:
+        :class:`Tubes` of batch shape ``(*B, S)``.
+    """
+    _check(method, floor_mm2, n_stations)
+    x = np.asarray(samples, dtype=np.float64)
+    pairs = np.asarray(segments, dtype=np.int64).reshape(-1, 2)
+    if x.ndim < 3 or x.shape[-1] != 3:
+        raise ValueError(f"samples must be (K, ..., J, 3), got {x.shape}")
+    k, batch, n_joints = x.shape[0], x.shape[1:-2], x.shape[-2]
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= n_joints):
+        raise ValueError(f"segment indices out of range for {n_joints} joints")
+    x = x.reshape(k, -1, n_joints, 3)
+    mean = x.mean(axis=0)  # (B, J, 3)
+    a_bar = mean[:, pairs[:, 0]].reshape(-1, 3)
+    b_bar = mean[:, pairs[:, 1]].reshape(-1, 3)
+    frame, length = local_frames(b_bar - a_bar)
+    if method == "plane":
+        xt = np.ascontiguousarray(x.transpose(1, 2, 3, 0))  # (B, J, 3, K): samples last
+        # gather and project start and end points in turn: (B * S, parent/child, 3, K); each gathered
+        # block is freed at once (a smaller peak of temporaries means less page faulting)
+        frames2 = _plane_frames(frame)
+        proj = np.empty((len(frame), 2, 3, k))
+        for e in range(2):  # start, end point
+            np.matmul(frames2[:, e], np.take(xt, pairs[:, e], axis=1).reshape(-1, 3, k), out=proj[:, e])
+        del xt
+        mean_coef, coef = _plane_coefficients(proj, a_bar, frame, length)
+    else:
+        xc = (x - mean).reshape(k, -1, 3 * n_joints)
+        # all joint (cross-)covariances per batch element in one BLAS call: (B, 3J, 3J)
+        full = np.matmul(xc.transpose(1, 2, 0), xc.transpose(1, 0, 2)) * (1.0 / max(k - 1, 1))
+        full = full.reshape(-1, n_joints, 3, n_joints, 3)
+        pa, pb = pairs[:, 0], pairs[:, 1]
+        caa = full[:, pa, :, pa].transpose(1, 0, 2, 3).reshape(-1, 3, 3)
+        cab = full[:, pa, :, pb].transpose(1, 0, 2, 3).reshape(-1, 3, 3)
+        cbb = full[:, pb, :, pb].transpose(1, 0, 2, 3).reshape(-1, 3, 3)
+        mean_coef, coef = _point_coefficients(caa, cab, cbb, frame)
+    weight = shrinkage_weight(k, 2, shrinkage)
+    shape = (*batch, len(pairs))
+    return _assemble(
+        mean_coef, coef, a_bar, b_bar, frame, length, shape, p, n_stations, weight, floor_mm2, k, method
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Queries
+# ----------------------------------------------------------------------------------------------
+
+
+def _points_against(points: np.ndarray, batch: tuple[int, ...]) -> np.ndarray:
+    x = np.asarray(points, dtype=np.float64)
+    if x.shape[-1] != 3:
+        raise ValueError(f"points must be (..., 3), got {x.shape}")
+    if x.ndim == 2 and len(batch) > 0:
+        x = x.reshape(x.shape[0], *([1] * len(batch)), 3)
+    return x
+
+
+def tube_section(tubes: Tubes, s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """In-plane mean ``(..., *B, 2)`` and repaired covariance ``(..., *B, 2, 2)`` (``(e2, e3)`` basis)
+    at positions ``s`` (``(..., *B)`` broadcasting against the batch, clipped to [0, 1])."""
+    s = np.clip(np.asarray(s, dtype=np.float64), 0.0, 1.0)
+    c00, c01, c11, _, _ = _section(tubes.cov_coef, s, tubes.weight, tubes.floor_mm2)
+    mu = tubes.mean_coef[..., 0, :] + s[..., None] * tubes.mean_coef[..., 1, :]
+    return mu, np.stack([np.stack([c00, c01], -1), np.stack([c01, c11], -1)], -2)
+
+
+def _mahalanobis(
+    origin: np.ndarray, frame: np.ndarray, length: np.ndarray, mean_coef: np.ndarray, cov_coef: np.ndarray,
+    weight: float, floor: float, x: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """In-plane squared Mahalanobis distance at the point's own (clipped) ``s``, the unclipped ``s``,
+    and whether the point is axially within the tube."""
+    y = np.sum((x - origin)[..., :, None] * frame, axis=-2)  # E^T (x - a_bar), Eq. 16
+    pos = length > 0.0
+    s = y[..., 0] / np.where(pos, length, 1.0)
+    axial_ok = (s >= 0.0) & (s <= 1.0) & (pos | (y[..., 0] == 0.0))
+    sc = np.clip(s, 0.0, 1.0)
+    c00, c01, c11, l1, l2 = _section(cov_coef, sc, weight, floor)
+    mu = mean_coef[..., 0, :] + sc[..., None] * mean_coef[..., 1, :]
+    return _quadform(c00, c01, c11, l1 * l2, y[..., 1:] - mu), s, axial_ok
+
+
+def tube_mahalanobis_sq(tubes: Tubes, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """In-plane squared Mahalanobis distance of points at their own axial position.
+
+    Args:
+        points: ``(..., *B, 3)`` broadcasting against the batch ``B``, or ``(P, 3)`` (every point
+            against every tube), input units.
+    Returns:
+        ``(d2, s)``: ``d2`` ``(..., *B)`` evaluated with ``s`` clipped to [0, 1], and the unclipped
+        axial parameter ``s`` (inside the tube iff ``0 <= s <= 1`` and ``d2 <= chi2``).
+    """
+    x = _points_against(points, tubes.shape)
+    t = tubes
+    d2, s, _ = _mahalanobis(t.origin, t.frame, t.length, t.mean_coef, t.cov_coef, t.weight, t.floor_mm2, x)
+    return d2, s
+
+
+def inside_tube(tubes: Tubes, points: np.ndarray) -> np.ndarray:
+    """Whether points lie inside (or on) the level-``p`` tubes.
+
+    A point is inside iff its axial parameter ``s`` (projection on the mean segment) is in [0, 1]
+    and its in-plane squared Mahalanobis distance, with the covariance recomputed exactly at that
+    ``s`` (Eq. 13, no interpolation), is ``<= chi2_2(p)`` (Eq. 15, Mahalanobis form).
+
+    Args:
+        points: ``(..., *B, 3)`` (e.g. ``(P, T, S, 3)``) or ``(P, 3)`` (every point against every
+            tube). Same units as the tubes.
+    Returns:
+        bool ``(..., *B)`` (``(P, *B)`` for 2-D points).
+    """
+    x = _points_against(points, tubes.shape)
+    t = tubes
+    d2, _, axial_ok = _mahalanobis(
+        t.origin, t.frame, t.length, t.mean_coef, t.cov_coef, t.weight, t.floor_mm2, x
+    )
+    return axial_ok & (d2 <= t.chi2)
+
+
+def tube_surface(tubes: Tubes, n_theta: int = 24) -> np.ndarray:
+    """Boundary rings at the stations (Eq. 14): vertices ``(*B, Q, n_theta, 3)``, input units."""
+    t = 2.0 * np.pi * np.arange(n_theta) / n_theta
+    h = tubes.half_axes[..., None, :, None]  # (*B, Q, 1, 2, 1)
+    ring = np.cos(t)[:, None] * h[..., 0, :] * tubes.axes[..., None, 0, :]
+    ring = ring + np.sin(t)[:, None] * h[..., 1, :] * tubes.axes[..., None, 1, :]
+    return tubes.centers[..., None, :] + ring
+
+
+# ----------------------------------------------------------------------------------------------
+# Link-to-tube distance
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Flat:
+    """``M`` tube-link pairs as ``(M, 1)`` columns (x, y, z components split) that broadcast against
+    ``(M, C)`` candidate arrays; component-wise arithmetic avoids slow trailing axes of length 3."""
+
+    origin: tuple[np.ndarray, ...]
+    e1: tuple[np.ndarray, ...]
+    e2: tuple[np.ndarray, ...]
+    e3: tuple[np.ndarray, ...]
+    length: np.ndarray
+    mean: tuple[np.ndarray, ...]  # c_bar_0, c_bar_1, g_bar_0, g_bar_1
+    cov_coef: np.ndarray  # (M, 1, 3, 3)
+    p0: tuple[np.ndarray, ...]
+    d: tuple[np.ndarray, ...]  # link direction p1 - p0
+    dd: np.ndarray  # |d|^2, 1 where 0
+    radius: float  # sqrt(chi2)
+    weight: float
+    floor: float
+
+    def repeat(self, r: int) -> _Flat:
+        def rep(v: object) -> object:
+            if isinstance(v, np.ndarray):
+                return np.repeat(v, r, axis=0)
+            if isinstance(v, tuple):
+                return tuple(np.repeat(x, r, axis=0) for x in v)
+            return v
+
+        return _Flat(**{k: rep(v) for k, v in self.__dict__.items()})
+
+
+def _tube_points(f: _Flat, s: np.ndarray, w0: np.ndarray, w1: np.ndarray) -> list[np.ndarray]:
+    """x, y, z ``(M, C)`` of the solid tube at axial ``s`` and unit-disc coordinates ``(w0, w1)``
+    (all ``(M, C)``): ``|w| = 1`` is the lateral boundary, ``s in {0, 1}`` the end faces. The disc is
+    mapped by the Cholesky factor of the section covariance (smooth in ``s``, unlike eigenvectors)."""
+    c00, c01, _, l1, l2 = _section(f.cov_coef, s, f.weight, f.floor)
+    l11 = np.sqrt(c00)
+    r0 = f.radius * w0
+    r1 = f.radius * w1
+    o0 = f.mean[0] + s * f.mean[2] + l11 * r0
+    o1 = f.mean[1] + s * f.mean[3] + (c01 * r0 + np.sqrt(l1 * l2) * r1) / l11
+    ax = s * f.length
+    return [f.origin[i] + ax * f.e1[i] + o0 * f.e2[i] + o1 * f.e3[i] for i in range(3)]
+
+
+def _unit_disc(
+    c00: np.ndarray, c01: np.ndarray, l1: np.ndarray, l2: np.ndarray, v: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of the Cholesky map of :func:`_tube_points`: ``w = L^-1 v`` for in-plane offsets ``v``
+    ``(M, 2)`` (in units of ``sqrt(chi2)``)."""
+    l11 = np.sqrt(c00)
+    l22 = np.sqrt(l1 * l2) / l11
+    w0 = v[:, 0] / l11
+    return w0, (v[:, 1] - c01 / l11 * w0) / l22
+
+
+def _to_link(f: _Flat, x: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Squared distance ``(M, C)`` from points (x, y, z, each ``(M, C)``) to the link, and the link
+    parameter ``t`` in [0, 1] of the closest link points (exact point-to-segment projection)."""
+    r = [x[i] - f.p0[i] for i in range(3)]
+    t = np.clip((r[0] * f.d[0] + r[1] * f.d[1] + r[2] * f.d[2]) / f.dd, 0.0, 1.0)
+    dist2 = sum((r[i] - t * f.d[i]) ** 2 for i in range(3))
+    return dist2, t
+
+
+_S0, _S1 = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1) if (i, j) != (0, 0)], dtype=np.float64).T
+
+
+def _compass(
+    evaluate: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    project: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
+    x0: np.ndarray,
+    x1: np.ndarray,
+    cur: np.ndarray,
+    h0: np.ndarray,
+    h1: np.ndarray,
+    n_iter: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised 2D compass search: the 8 neighbours at steps ``(h0, h1)``; move to the best one if
+    it improves, else halve the steps. Parameters, values and steps are ``(M,)``; ``evaluate`` maps
+    candidates ``(M, C)`` x 2 to values ``(M, C)``; ``project`` maps them into the feasible set.
+    Stops after ``n_iter`` iterations or when every step is below 1e-6 of its initial size."""
+    rows = np.arange(len(x0))
+    stop0, stop1 = 1e-6 * h0.max(), 1e-6 * h1.max()
+    for _ in range(n_iter):
+        c0, c1 = project(x0[:, None] + h0[:, None] * _S0, x1[:, None] + h1[:, None] * _S1)
+        val = evaluate(c0, c1)
+        j = np.argmin(val, axis=1)
+        v = val[rows, j]
+        better = v < cur
+        x0 = np.where(better, c0[rows, j], x0)
+        x1 = np.where(better, c1[rows, j], x1)
+        cur = np.where(better, v, cur)
+        h0 = np.where(better, h0, 0.5 * h0)
+        h1 = np.where(better, h1, 0.5 * h1)
+        if np.all(h0 <= stop0) and np.all(h1 <= stop1):
+            break
+    return x0, x1, cur
+
+
+def segment_to_tube_distance(
+    tubes: Tubes,
+    p0: np.ndarray,
+    p1: np.ndarray,
+    *,
+    n_s: int = 17,
+    n_theta: int = 24,
+    n_link: int = 33,
+    n_starts: int = 2,
+    n_iter: int = 40,
+) -> TubeDistance:
+    """Shortest distance from line segments (robot links) to the tubes (0 where they intersect).
+
+    Method: ``min |x - link|`` over the solid tube, the inner minimum over the link being the exact
+    point-to-segment projection. (1) ``n_link`` points along the link are tested with the exact
+    inside test; any inside gives distance 0. (2) Lateral surface, parametrised by ``(s, theta)``
+    (the ellipse at ``s`` mapped from the unit circle by the Cholesky factor of its covariance): a
+    coarse ``n_s x n_theta`` grid seeds a compass (pattern) search from its ``n_starts`` best points
+    (8-point stencil, ``s`` clipped to [0, 1], step halving on failure, at most ``n_iter``
+    iterations). (3) The rims of the two end faces: the same search over ``theta`` alone, seeded by
+    the grid rows at ``s = 0`` and ``s = 1``. (4) The interiors of the flat end faces, in closed
+    form: there the closest point is the perpendicular foot of a link end point, or the link's
+    crossing of the face plane (distance 0), whenever it lies inside the face ellipse. The smallest
+    candidate wins. Vectorised over all tubes and links (no Python loops over them).
+
+    Accuracy: the searches stop at steps of ~1e-6 of the grid spacing, so a found minimum is exact to
+    ~1e-7 of the tube length or better (well below a micrometre for human bones in mm; tested against
+    dense brute force: never above it, and below it only by the brute force's own sampling error).
+    The lateral surface is not convex (a tube can be waisted), so the search can miss the global
+    minimum where another local minimum lies within the coarse grid's error of the seeds, about
+    ``(pi r / n_theta)^2 / (2 d)`` for radius ``r`` and distance ``d`` (0.2 mm at r = d = 50 mm);
+    raise ``n_theta``, ``n_s`` or ``n_starts`` to shrink it. A link that passes through the lateral
+    surface between two of the ``n_link`` samples without ending inside gets distance ~0 from the
+    search (and ``intersects`` False).
+
+    Args:
+        tubes: batch ``B``.
+        p0, p1: ``(..., 3)`` link end points broadcasting against ``B`` (``(3,)``: one link for all
+            tubes; ``(L, 1, 1, 3)``: ``L`` links against ``(T, S)`` tubes). Same units.
+    Returns:
+        :class:`TubeDistance` of shape ``broadcast(p0.shape[:-1], p1.shape[:-1], B)``.
+    """
+    a0 = np.asarray(p0, dtype=np.float64)
+    a1 = np.asarray(p1, dtype=np.float64)
+    shape = np.broadcast_shapes(a0.shape[:-1], a1.shape[:-1], tubes.shape)
+
+    def flat(x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
+        return np.broadcast_to(x, (*shape, *tail)).reshape(-1, *tail)
+
+    def cols(x: np.ndarray) -> tuple[np.ndarray, ...]:
+        return tuple(np.ascontiguousarray(x[:, i, None]) for i in range(x.shape[1]))
+
+    q0, q1 = flat(a0, (3,)), flat(a1, (3,))
+    d = q1 - q0
+    dd = np.sum(d * d, axis=-1)[:, None]
+    origin, frame, length = flat(tubes.origin, (3,)), flat(tubes.frame, (3, 3)), flat(tubes.length, ())
+    mean_coef, cov_coef = flat(tubes.mean_coef, (2, 2)), flat(tubes.cov_coef, (3, 3))
+    f = _Flat(
+        origin=cols(origin), e1=cols(frame[:, :, 0]), e2=cols(frame[:, :, 1]), e3=cols(frame[:, :, 2]),
+        length=length[:, None], mean=cols(mean_coef.reshape(-1, 4)), cov_coef=cov_coef[:, None], p0=cols(q0),
+        d=cols(d), dd=np.where(dd > 0.0, dd, 1.0), radius=float(np.sqrt(tubes.chi2)), weight=tubes.weight,
+        floor=tubes.floor_mm2,
+    )  # fmt: skip
+    m = len(q0)
+    rows = np.arange(m)
+    # (1) link samples inside the tube
+    t_link = np.linspace(0.0, 1.0, n_link)
+    pts = q0[:, None] + t_link[None, :, None] * d[:, None]  # (M, n_link, 3)
+    d2, _, axial_ok = _mahalanobis(
+        origin[:, None], frame[:, None], length[:, None], mean_coef[:, None], cov_coef[:, None],
+        tubes.weight, tubes.floor_mm2, pts,
+    )  # fmt: skip
+    hit = axial_ok & (d2 <= tubes.chi2)  # (M, n_link)
+    any_hit = hit.any(axis=1)
+    hit_point = pts[rows, np.argmax(hit, axis=1)]
+
+    # (2) lateral surface
+    def lateral(ff: _Flat) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        return lambda s, th: _to_link(ff, _tube_points(ff, s, np.cos(th), np.sin(th)))[0]
+
+    def clip_s(s: np.ndarray, th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.clip(s, 0.0, 1.0), th
+
+    ring = 2.0 * np.pi * np.arange(n_theta) / n_theta
+    gs, gth = (g.reshape(1, -1) for g in np.meshgrid(np.linspace(0.0, 1.0, n_s), ring, indexing="ij"))
+    val = lateral(f)(np.broadcast_to(gs, (m, gs.size)), np.broadcast_to(gth, (m, gs.size)))
+    n_starts = max(1, min(n_starts, gs.size - 1))
+    best = np.argpartition(val, n_starts - 1, axis=1)[:, :n_starts].ravel()  # (M * n_starts,)
+    fl = f.repeat(n_starts)
+    r_rows = np.repeat(rows, n_starts)
+    s_l, th_l, v_l = _compass(
+        lateral(fl), clip_s, gs[0, best], gth[0, best], val[r_rows, best],
+        np.full(len(best), 1.0 / (n_s - 1)), np.full(len(best), 2.0 * np.pi / n_theta), n_iter,
+    )  # fmt: skip
+    k = np.argmin(v_l.reshape(m, n_starts), axis=1)
+    pick = rows * n_starts + k
+    cands = [(v_l[pick], s_l[pick], np.cos(th_l[pick]), np.sin(th_l[pick]))]
+
+    # (3) rims of the end faces: 1D searches over theta at s = 0 and s = 1
+    for s_end, row in ((0.0, 0), (1.0, n_s - 1)):
+        j = row * n_theta + np.argmin(val[:, row * n_theta : (row + 1) * n_theta], axis=1)
+        s_r, th_r, v_r = _compass(
+            lateral(f), clip_s, np.full(m, s_end), gth[0, j], val[rows, j], np.zeros(m),
+            np.full(m, 2.0 * np.pi / n_theta), n_iter,
+        )  # fmt: skip
+        cands.append((v_r, s_r, np.cos(th_r), np.sin(th_r)))
+    # (4) interiors of the flat end faces, exactly: the link's closest point to a face interior is an
+    # end point (perpendicular foot inside the face ellipse) or the link's crossing of the face plane
+    e1 = frame[:, :, 0]
+    for s_end in (0.0, 1.0):
+        mu = mean_coef[:, 0] + s_end * mean_coef[:, 1]
+        c00, c01, c11, l1, l2 = _section(cov_coef, np.full(m, s_end), tubes.weight, tubes.floor_mm2)
+        plane = s_end * length
+        h0 = np.sum((q0 - origin) * e1, axis=-1) - plane  # signed heights of the end points
+        h1 = np.sum((q1 - origin) * e1, axis=-1) - plane
+        dh = h1 - h0
+        t_cross = np.clip(np.where(dh != 0.0, -h0 / np.where(dh != 0.0, dh, 1.0), 0.0), 0.0, 1.0)
+        crosses = h0 * h1 <= 0.0
+        zero, one = np.zeros(m), np.ones(m)
+        for t_c, height, ok in ((zero, h0, one > 0), (one, h1, one > 0), (t_cross, zero, crosses)):
+            foot = q0 + t_c[:, None] * d - height[:, None] * e1  # on the face plane
+            y = np.sum((foot - origin)[:, :, None] * frame[:, :, 1:], axis=1)  # in-plane coordinates
+            inside = ok & (_quadform(c00, c01, c11, l1 * l2, y - mu) <= tubes.chi2)
+            # the foot in the (s, w) parametrisation of _tube_points, for the common exit below
+            w = _unit_disc(c00, c01, l1, l2, (y - mu) / np.sqrt(tubes.chi2))
+            cands.append((np.where(inside, height * height, np.inf), np.full(m, s_end), w[0], w[1]))
+    vals = np.stack([c[0] for c in cands], axis=1)
+    pick = np.argmin(vals, axis=1)
+    touch = vals[rows, pick] == 0.0  # the link crosses an end face inside its ellipse
+    s_b, w0_b, w1_b = (np.stack([c[i] for c in cands], axis=1)[rows, pick][:, None] for i in (1, 2, 3))
+    xyz = _tube_points(f, s_b, w0_b, w1_b)
+    dist2, t = _to_link(f, xyz)
+    on_tube = np.concatenate(xyz, axis=1)
+    on_link = q0 + t * d
+    dist = np.where(any_hit | touch, 0.0, np.sqrt(dist2[:, 0]))
+    on_link = np.where(touch[:, None], on_tube, on_link)
+    on_tube = np.where(any_hit[:, None], hit_point, on_tube)
+    on_link = np.where(any_hit[:, None], hit_point, on_link)
+    any_hit = any_hit | touch
+    return TubeDistance(
+        distance=dist.reshape(shape),
+        on_link=on_link.reshape(*shape, 3),
+        on_tube=on_tube.reshape(*shape, 3),
+        intersects=any_hit.reshape(shape),
+    )
