@@ -60,7 +60,13 @@ from typing import Literal
 
 import numpy as np
 
-from detgn.uncertainty.ellipsoid import ABS_FLOOR, REL_FLOOR, chi2_threshold, shrinkage_weight
+from detgn.uncertainty.ellipsoid import (
+    ABS_FLOOR,
+    REL_FLOOR,
+    _points_against,
+    chi2_threshold,
+    shrinkage_weight,
+)
 
 __all__ = [
     "TubeDistance",
@@ -473,15 +479,6 @@ def skeleton_tubes(
 # ----------------------------------------------------------------------------------------------
 # Queries
 # ----------------------------------------------------------------------------------------------
-
-
-def _points_against(points: np.ndarray, batch: tuple[int, ...]) -> np.ndarray:
-    x = np.asarray(points, dtype=np.float64)
-    if x.shape[-1] != 3:
-        raise ValueError(f"points must be (..., 3), got {x.shape}")
-    if x.ndim == 2 and len(batch) > 0:
-        x = x.reshape(x.shape[0], *([1] * len(batch)), 3)
-    return x
 
 
 def tube_section(tubes: Tubes, s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
