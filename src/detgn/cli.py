@@ -64,10 +64,13 @@ class CalibrateConfig:
     model: Path
     """Trained run folder."""
     dataset: Literal["h36m", "cmu"] = "h36m"
+    """Dataset format of --root."""
     root: Path = Path("../shared/data/h36m")
+    """Dataset folder."""
     subjects: tuple[str, ...] = ("S11",)
     """Validation subjects to fit on (never the test subject)."""
     protocol: Literal["srnn8", "mao256", "all"] = "mao256"
+    """Windows to fit on."""
     samples: int = 32
     """MC-dropout samples per member."""
 
