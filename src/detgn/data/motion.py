@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -49,23 +48,3 @@ class Motion:
     @property
     def joint_names(self) -> tuple[str, ...]:
         return self.skeleton.joint_names
-
-
-def check_finite(values: np.ndarray, source: str | Path, first_line: int = 1, frame_step: int = 1) -> None:
-    """Raise :class:`DataError` naming the first frame (and its source line) with a NaN or inf value.
-
-    Args:
-        values: ``(T, ...)`` array, one frame per row.
-        source: the file the values came from.
-        first_line: source line number (1-based) of row 0; row ``i`` is at ``first_line + i * frame_step``
-            when rows are lines (ignored otherwise: pass 0).
-        frame_step: source lines per row.
-    """
-    bad = ~np.isfinite(values.reshape(values.shape[0], -1))
-    if bad.any():
-        row, col = np.argwhere(bad)[0]
-        where = f"line {first_line + row * frame_step}, " if first_line else ""
-        raise DataError(
-            f"{source}: {where}frame {row}: non-finite value {values.reshape(values.shape[0], -1)[row, col]} "
-            f"at column {col}; {int(bad.any(axis=1).sum())} frame(s) affected"
-        )

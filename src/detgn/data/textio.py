@@ -18,8 +18,6 @@ def read_text(path: Path) -> str:
         raw = path.read_bytes()
         if path.suffix == ".gz":
             raw = gzip.decompress(raw)
-    except FileNotFoundError:
-        raise
     except (EOFError, gzip.BadGzipFile, zlib.error) as err:
         raise DataError(f"{path}: truncated or corrupt gzip file ({err})") from err
     try:
@@ -36,8 +34,8 @@ def read_float_table(path: Path, delimiter: str | None, columns: int) -> np.ndar
         delimiter: column separator, ``None`` for any whitespace.
         columns: the number of values every line must have.
     Returns:
-        ``(rows, columns)`` float64 array. Non-finite values are returned as parsed (callers check
-        them with :func:`detgn.data.motion.check_finite`, which names the frame).
+        ``(rows, columns)`` float64 array. Non-finite values are returned as parsed; callers reject
+        them naming the frame and its line (:func:`line_numbers`).
     Raises:
         DataError: naming the file and the 1-based line number of the first malformed line.
     """
