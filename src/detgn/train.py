@@ -93,6 +93,10 @@ class TrainConfig:
     """Continue from out/last.safetensors."""
 
 
+_NOT_COMPARED_ON_RESUME = ("resume", "epochs", "max_steps", "threads")
+"""Settings a resumed run may change; all others must match the checkpoint's."""
+
+
 def member_ids(cfg: TrainConfig) -> list[int]:
     return [cfg.member] if cfg.member is not None else list(range(cfg.members))
 
@@ -259,7 +263,7 @@ def train(cfg: TrainConfig) -> Path:
     if cfg.resume and last_path.exists():
         tensors, meta = read_safetensors(last_path)
         saved = json.loads(meta["state"])
-        if saved["train_config"] != _jsonable(cfg, exclude=("resume", "epochs", "max_steps", "threads")):
+        if saved["train_config"] != _jsonable(cfg, exclude=_NOT_COMPARED_ON_RESUME):
             raise SystemExit(f"{last_path}: saved with a different training config; refusing to resume")
         model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model/")})
         best = {k[5:]: v for k, v in tensors.items() if k.startswith("best/")}
@@ -357,7 +361,7 @@ def _save_checkpoint(out, cfg, model, best, opt, state, history, info) -> None:
             {
                 "state": state,
                 "history": history,
-                "train_config": _jsonable(cfg, exclude=("resume", "epochs", "max_steps", "threads")),
+                "train_config": _jsonable(cfg, exclude=_NOT_COMPARED_ON_RESUME),
             }
         )
     }

@@ -16,7 +16,6 @@ measurement), non-unit quaternions, wrong shapes and unreadable files are :class
 from __future__ import annotations
 
 import re
-import warnings
 import zipfile
 import zlib
 from collections.abc import Iterable
@@ -25,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from detgn.data.motion import DataError, Motion
+from detgn.data.motion import DataError, Motion, skip_invalid_file
 from detgn.skeleton import skeleton
 
 QUATERNION_ORDER = "wxyz"
@@ -233,8 +232,5 @@ def load_handover(
         try:
             recordings.append(load_handover_file(path))
         except DataError as err:
-            if not skip_invalid:
-                raise
-            warnings.warn(f"skipping invalid handover file: {err}", stacklevel=2)
-            invalid.append(path)
+            skip_invalid_file(err, path, skip_invalid, invalid, "handover")
     return recordings, missing + invalid

@@ -27,14 +27,13 @@ right shoulder is exactly (0, 0, 0) on every line; it is a :class:`DataError` (o
 from __future__ import annotations
 
 import re
-import warnings
 from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 
 from detgn.data.cache import cached_arrays
-from detgn.data.motion import DataError, Motion
+from detgn.data.motion import DataError, Motion, skip_invalid_file
 from detgn.data.textio import line_numbers, read_float_table
 from detgn.skeleton import Skeleton, skeleton
 
@@ -177,8 +176,5 @@ def load_icl(
                 try:
                     motions.append(load_icl_file(path, fps, use_cache))
                 except DataError as err:
-                    if not skip_invalid:
-                        raise
-                    warnings.warn(f"skipping invalid ICL assembly file: {err}", stacklevel=2)
-                    invalid.append(path)
+                    skip_invalid_file(err, path, skip_invalid, invalid, "ICL assembly")
     return motions, missing + invalid

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -48,3 +50,11 @@ class Motion:
     @property
     def joint_names(self) -> tuple[str, ...]:
         return self.skeleton.joint_names
+
+
+def skip_invalid_file(err: DataError, path: Path, skip_invalid: bool, invalid: list[Path], what: str) -> None:
+    """In a bulk loader's ``except DataError``: re-raise, or (``skip_invalid``) warn and list ``path``."""
+    if not skip_invalid:
+        raise err
+    warnings.warn(f"skipping invalid {what} file: {err}", stacklevel=3)
+    invalid.append(path)
