@@ -93,8 +93,8 @@ class TrainConfig:
     """Continue from out/last.safetensors."""
 
 
-_NOT_COMPARED_ON_RESUME = ("resume", "epochs", "max_steps", "threads")
-"""Settings a resumed run may change; all others must match the checkpoint's."""
+_NOT_COMPARED_ON_RESUME = ("resume", "epochs", "max_steps", "threads", "out")
+"""Settings a resumed run may change (a run folder may be moved); all others must match the checkpoint's."""
 
 
 def member_ids(cfg: TrainConfig) -> list[int]:
@@ -263,7 +263,8 @@ def train(cfg: TrainConfig) -> Path:
     if cfg.resume and last_path.exists():
         tensors, meta = read_safetensors(last_path)
         saved = json.loads(meta["state"])
-        if saved["train_config"] != _jsonable(cfg, exclude=_NOT_COMPARED_ON_RESUME):
+        compared = {k: v for k, v in saved["train_config"].items() if k not in _NOT_COMPARED_ON_RESUME}
+        if compared != _jsonable(cfg, exclude=_NOT_COMPARED_ON_RESUME):
             raise SystemExit(f"{last_path}: saved with a different training config; refusing to resume")
         model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model/")})
         best = {k[5:]: v for k, v in tensors.items() if k.startswith("best/")}
