@@ -42,20 +42,29 @@ trigonometric eigenvalues, eigenvectors from cross products of the most separate
 is robust for repeated eigenvalues and about 2x faster than batched LAPACK for a forecast's 550
 matrices. ``solver="lapack"`` uses batched ``np.linalg.eigh``; both agree to ~1e-12 relative to
 the matrix scale (see the tests).
+
+Backends: the sample moments and the analytic eigen-decomposition have compiled twins
+(:mod:`detgn.uncertainty._kernels`, numba) that run in one pass without temporaries;
+``backend="auto"`` (default) uses them when numba is installed, ``"numpy"`` forces the numpy code
+(the reference), ``"numba"`` requires the kernels. Both give the same results to rounding (~1e-15
+relative); only eigenvectors of repeated eigenvalues, which are not unique, may differ.
 """
 
 from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Literal
 
 import numpy as np
 from scipy.stats import chi2 as _chi2
 
 __all__ = [
+    "Backend",
     "Ellipsoids",
     "chi2_threshold",
+    "compiled_kernels",
     "ellipsoid_mahalanobis_sq",
     "ellipsoids_from_covariance",
     "inside",
@@ -68,6 +77,7 @@ __all__ = [
 ]
 
 Solver = Literal["analytic", "lapack"]
+Backend = Literal["auto", "numba", "numpy"]
 
 REL_FLOOR = 1e-12  # eigenvalues are kept >= REL_FLOOR * largest eigenvalue
 ABS_FLOOR = 1e-100  # and >= ABS_FLOOR (units^2), whatever floor_mm2 is
@@ -79,6 +89,31 @@ def chi2_threshold(p: float, dof: int) -> float:
     if not 0.0 < p < 1.0:
         raise ValueError(f"level p must be in (0, 1), got {p}")
     return float(_chi2.ppf(p, dof))
+
+
+@functools.lru_cache(maxsize=1)
+def _import_kernels() -> ModuleType | None:
+    try:
+        from detgn.uncertainty import _kernels
+    except ImportError:  # numba missing (or built for another numpy): the numpy path is used
+        return None
+    return _kernels
+
+
+def compiled_kernels(backend: Backend) -> ModuleType | None:
+    """The compiled kernels module for ``backend``, or ``None`` for the numpy path.
+
+    ``"auto"``: the kernels if numba imports, else ``None``; ``"numba"``: the kernels or ImportError;
+    ``"numpy"``: ``None``. numba is imported on the first call, not with this module.
+    """
+    if backend == "numpy":
+        return None
+    if backend not in ("auto", "numba"):
+        raise ValueError(f"unknown backend {backend!r}")
+    kernels = _import_kernels()
+    if kernels is None and backend == "numba":
+        raise ImportError("backend='numba' needs numba (pip install numba)")
+    return kernels
 
 
 def shrinkage_weight(n_samples: int, dim: int, shrinkage: float | None = None) -> float:
@@ -280,6 +315,25 @@ def _sample_moments(x: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
     return mean, (s00, s01, s02, s11, s12, s22)
 
 
+def _samples_last(x: np.ndarray) -> np.ndarray:
+    """``(K, *S, 3)`` samples as a contiguous ``(*S, 3, K)`` copy: each coordinate's samples in one
+    contiguous row, the layout that the compiled kernels (and the tubes' plane method) read."""
+    return np.ascontiguousarray(np.moveaxis(x, 0, -1))
+
+
+def _moments(
+    x: np.ndarray, kernels: ModuleType | None, xt: np.ndarray | None = None
+) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """:func:`_sample_moments` of ``x (K, N, 3)``, compiled when ``kernels`` is given (from
+    ``xt = _samples_last(x)`` if already made, of any shape ``(..., 3, K)`` with ``N`` rows)."""
+    if kernels is None:
+        return _sample_moments(x)
+    if xt is None:
+        xt = _samples_last(x)
+    mean, cov = kernels.joint_moments(xt.reshape(-1, 3, x.shape[0]))
+    return mean, tuple(cov)
+
+
 def _build(
     center: np.ndarray,
     entries: tuple[np.ndarray, ...],
@@ -289,10 +343,26 @@ def _build(
     floor_mm2: float,
     solver: Solver,
     n_samples: int,
+    kernels: ModuleType | None = None,
 ) -> Ellipsoids:
     if floor_mm2 < 0.0:
         raise ValueError(f"floor_mm2 must be >= 0, got {floor_mm2}")
     chi2 = chi2_threshold(p, 3)
+    if solver == "analytic" and kernels is not None:  # the whole repair and decomposition, compiled
+        half, vecs, quat, vals, cov = kernels.ellipsoid_arrays(
+            np.stack(entries), weight, floor_mm2, chi2, REL_FLOOR, ABS_FLOOR
+        )
+        return Ellipsoids(
+            center=center.reshape(*batch, 3),
+            half_axes=half.reshape(*batch, 3),
+            rotation=vecs.reshape(*batch, 3, 3),
+            quaternion_xyzw=quat.reshape(*batch, 4),
+            eigenvalues=vals.reshape(*batch, 3),
+            covariance=cov.reshape(*batch, 3, 3),
+            p=float(p),
+            chi2=chi2,
+            n_samples=n_samples,
+        )
     s00, s01, s02, s11, s12, s22 = entries
     if weight > 0.0:
         tau = (s00 + s11 + s22) / 3.0
@@ -328,6 +398,7 @@ def joint_ellipsoids(
     shrinkage: float | None = None,
     floor_mm2: float = 1.0,
     solver: Solver = "analytic",
+    backend: Backend = "auto",
 ) -> Ellipsoids:
     """Level-``p`` ellipsoids per joint and horizon from forecast samples.
 
@@ -337,6 +408,7 @@ def joint_ellipsoids(
         shrinkage: weight of the scaled identity; ``None`` = ``3 / (K + 2)`` (module docstring).
         floor_mm2: absolute eigenvalue floor in units^2 (mm^2).
         solver: ``"analytic"`` (closed form, default) or ``"lapack"`` (``np.linalg.eigh``).
+        backend: ``"auto"``, ``"numba"`` or ``"numpy"`` (module docstring).
     Returns:
         :class:`Ellipsoids` of batch shape ``B``.
     """
@@ -344,13 +416,20 @@ def joint_ellipsoids(
     if x.ndim < 2 or x.shape[-1] != 3:
         raise ValueError(f"samples must be (K, ..., 3), got {x.shape}")
     k, batch = x.shape[0], x.shape[1:-1]
-    mean, entries = _sample_moments(x.reshape(k, -1, 3))
+    kernels = compiled_kernels(backend)
+    mean, entries = _moments(x.reshape(k, -1, 3), kernels)
     weight = shrinkage_weight(k, 3, shrinkage)
-    return _build(mean, entries, batch, p, weight, floor_mm2, solver, k)
+    return _build(mean, entries, batch, p, weight, floor_mm2, solver, k, kernels)
 
 
 def ellipsoids_from_covariance(
-    mean: np.ndarray, cov: np.ndarray, p: float = 0.95, *, floor_mm2: float = 1.0, solver: Solver = "analytic"
+    mean: np.ndarray,
+    cov: np.ndarray,
+    p: float = 0.95,
+    *,
+    floor_mm2: float = 1.0,
+    solver: Solver = "analytic",
+    backend: Backend = "auto",
 ) -> Ellipsoids:
     """Level-``p`` ellipsoids from given means ``(*B, 3)`` and covariances ``(*B, 3, 3)`` (symmetrised;
     only the eigenvalue floor of the repair applies, no shrinkage)."""
@@ -360,7 +439,7 @@ def ellipsoids_from_covariance(
     batch = mu.shape[:-1]
     c = np.broadcast_to(c, (*batch, 3, 3)).reshape(-1, 3, 3)
     entries = (c[:, 0, 0], c[:, 0, 1], c[:, 0, 2], c[:, 1, 1], c[:, 1, 2], c[:, 2, 2])
-    return _build(mu.reshape(-1, 3), entries, batch, p, 0.0, floor_mm2, solver, 0)
+    return _build(mu.reshape(-1, 3), entries, batch, p, 0.0, floor_mm2, solver, 0, compiled_kernels(backend))
 
 
 # ----------------------------------------------------------------------------------------------

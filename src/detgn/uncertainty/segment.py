@@ -56,6 +56,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Literal
 
 import numpy as np
@@ -63,14 +64,22 @@ import numpy as np
 from detgn.uncertainty.ellipsoid import (
     ABS_FLOOR,
     REL_FLOOR,
+    Backend,
+    Ellipsoids,
+    Solver,
+    _build,
+    _moments,
     _points_against,
+    _samples_last,
     chi2_threshold,
+    compiled_kernels,
     shrinkage_weight,
 )
 
 __all__ = [
     "TubeDistance",
     "Tubes",
+    "forecast_boundaries",
     "inside_tube",
     "local_frames",
     "segment_to_tube_distance",
@@ -85,6 +94,7 @@ Method = Literal["plane", "point"]
 
 _MIN_AXIAL = 0.5  # plane intersection needs delta_1 > _MIN_AXIAL * L ...
 _MAX_TILT_COS2 = 0.25  # ... and cos^2(angle to e1) > 0.25 (angle < 60 degrees)
+_TILT = _MAX_TILT_COS2 / (1.0 - _MAX_TILT_COS2)  # the same as |delta_23|^2 _TILT < delta_1^2
 
 
 @dataclass(frozen=True, eq=False)
@@ -245,17 +255,15 @@ def _plane_frames(frame: np.ndarray) -> np.ndarray:
     return np.stack([frame_t, frame_t[:, [1, 2, 0]]], axis=1)
 
 
-def _plane_coefficients(
-    proj: np.ndarray, a_bar: np.ndarray, frame: np.ndarray, length: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """``method="plane"``: in-plane mean and covariance coefficients from the samples.
+def _plane_samples(proj: np.ndarray, a_bar: np.ndarray, frame: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """``method="plane"``: each sample's in-plane intercept and slope ``z = (c_2, c_3, g_2, g_3)``.
 
     Args:
         proj: ``(N, 2, 3, K)`` contiguous ``_plane_frames(frame) @ x`` of the start (``[:, 0]``) and
             end (``[:, 1]``) point samples (Eq. 16); overwritten.
         a_bar: ``(N, 3)`` mean start points; frame: ``(N, 3, 3)``; length: ``(N,)``.
     Returns:
-        ``mean_coef (N, 2, 2)`` and ``cov_coef (N, 3, 3)`` (see :class:`Tubes`).
+        ``z`` ``(N, 4, K)``, a view into ``proj``.
     """
     n, k = proj.shape[0], proj.shape[-1]
     frame_t = frame.transpose(0, 2, 1)  # rows e1, e2, e3
@@ -269,7 +277,7 @@ def _plane_coefficients(
     # u_k(s) = alpha_23 + t_k(s) delta_23 with t_k(s) = (s L - alpha_1) / delta_1 (Eq. 9 with z = s L)
     # guard: delta_1 > L / 2 and cos^2(angle to e1) > c, i.e. delta_1^2 (1 - c) > c |delta_23|^2
     ok = np.einsum("nik,nik->nk", u_b, u_b, optimize=False)
-    ok *= _MAX_TILT_COS2 / (1.0 - _MAX_TILT_COS2)
+    ok *= _TILT
     ok = np.less(ok, d1 * d1)
     ok &= d1 > _MIN_AXIAL * length[:, None]
     keep = None if ok.all() else np.where(ok[:, None], 0.0, u_b)  # fallback: the point at s
@@ -281,16 +289,29 @@ def _plane_coefficients(
     u_b *= length[:, None, None]  # g_k = L slope
     if keep is not None:
         u_b += keep
-    z = proj.reshape(n, 6 * k)[:, k : 5 * k].reshape(n, 4, k)  # rows c_2, c_3, g_2, g_3 (a view)
-    z_bar = z.mean(axis=-1)
-    z -= z_bar[..., None]
-    m4 = np.matmul(z, z.transpose(0, 2, 1)) * (1.0 / max(k - 1, 1))  # Var(B)-like 4x4, Eq. 12
+    return proj.reshape(n, 6 * k)[:, k : 5 * k].reshape(n, 4, k)  # rows c_2, c_3, g_2, g_3 (a view)
+
+
+def _plane_coefficients(z_bar: np.ndarray, m4: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``mean_coef (N, 2, 2)`` and ``cov_coef (N, 3, 3)`` (see :class:`Tubes`) from the mean ``(N, 4)``
+    and covariance ``(N, 4, 4)`` of the samples' ``z = (c_2, c_3, g_2, g_3)``."""
     coef = np.stack(
         [np.stack([m4[:, 0, 0], 2.0 * m4[:, 0, 2], m4[:, 2, 2]], -1),
          np.stack([m4[:, 0, 1], m4[:, 0, 3] + m4[:, 1, 2], m4[:, 2, 3]], -1),
          np.stack([m4[:, 1, 1], 2.0 * m4[:, 1, 3], m4[:, 3, 3]], -1)], axis=-2,
     )  # fmt: skip  # Eq. 13: Var(c + s g) = C_cc + s (C_cg + C_gc) + s^2 C_gg
     return np.stack([z_bar[:, :2], z_bar[:, 2:]], axis=-2), coef
+
+
+def _plane_moments(
+    proj: np.ndarray, a_bar: np.ndarray, frame: np.ndarray, length: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean ``(N, 4)`` and covariance ``(N, 4, 4)`` (divisor ``K - 1``, Eq. 12) of :func:`_plane_samples`."""
+    z = _plane_samples(proj, a_bar, frame, length)
+    k = z.shape[-1]
+    z_bar = z.mean(axis=-1)
+    z -= z_bar[..., None]
+    return z_bar, np.matmul(z, z.transpose(0, 2, 1)) * (1.0 / max(k - 1, 1))
 
 
 def _cross_moments(fa: np.ndarray, fb: np.ndarray) -> np.ndarray:
@@ -326,17 +347,17 @@ def _point_coefficients(
     return np.zeros((len(frame), 2, 2)), coef
 
 
-def _assemble(
-    mean_coef: np.ndarray, coef: np.ndarray, a_bar: np.ndarray, b_bar: np.ndarray, frame: np.ndarray,
-    length: np.ndarray, batch: tuple[int, ...], p: float, n_stations: int, weight: float, floor_mm2: float,
-    k: int, method: str,
-) -> Tubes:  # fmt: skip
-    chi2 = chi2_threshold(p, 2)
-    stations = np.linspace(0.0, 1.0, n_stations)
+def _stations(
+    coef: np.ndarray, mean_coef: np.ndarray, a_bar: np.ndarray, b_bar: np.ndarray, frame: np.ndarray,
+    stations: np.ndarray, weight: float, floor_mm2: float, chi2: float, off_axis: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """The ellipses at the ``Q`` stations of ``N`` tubes: centres ``(N, Q, 3)``, repaired covariances
+    ``(N, Q, 2, 2)``, half-axes ``(N, Q, 2)``, axes ``(N, Q, 2, 3)``. The in-plane mean
+    (``mean_coef``) is added to the centres only if ``off_axis`` (it is 0 for ``"point"``)."""
     # (Q, N) arrays, component by component: broadcasting over short trailing axes (3, Q) is slow
     st = stations[:, None]
     c00, c01, c11, l1, l2, ca, sa = _section(coef, st, weight, floor_mm2, axis=True)
-    mu = [mean_coef[:, 0, i] + st * mean_coef[:, 1, i] for i in range(2)] if method == "plane" else None
+    mu = [mean_coef[:, 0, i] + st * mean_coef[:, 1, i] for i in range(2)] if off_axis else None
     centers, major, minor = [], [], []
     for i in range(3):  # x, y, z
         e2, e3 = frame[:, i, 1], frame[:, i, 2]
@@ -347,15 +368,32 @@ def _assemble(
         major.append(ca * e2 + sa * e3)
         minor.append(ca * e3 - sa * e2)
 
-    def out(parts: list[np.ndarray], tail: tuple[int, ...]) -> np.ndarray:  # (Q, N) parts -> (*B, Q, *tail)
-        return np.stack(parts, -1).transpose(1, 0, 2).reshape(*batch, n_stations, *tail)
+    def out(parts: list[np.ndarray], tail: tuple[int, ...]) -> np.ndarray:  # (Q, N) parts -> (N, Q, *tail)
+        return np.stack(parts, -1).transpose(1, 0, 2).reshape(-1, len(stations), *tail)
 
+    half = np.sqrt(chi2 * out([l1, l2], (2,)))
+    return out(centers, (3,)), out([c00, c01, c01, c11], (2, 2)), half, out(major + minor, (2, 3))
+
+
+def _assemble(
+    mean_coef: np.ndarray, coef: np.ndarray, a_bar: np.ndarray, b_bar: np.ndarray, frame: np.ndarray,
+    length: np.ndarray, batch: tuple[int, ...], p: float, n_stations: int, weight: float, floor_mm2: float,
+    k: int, method: str, kernels: ModuleType | None,
+) -> Tubes:  # fmt: skip
+    chi2 = chi2_threshold(p, 2)
+    stations = np.linspace(0.0, 1.0, n_stations)
+    args = (coef, mean_coef, a_bar, b_bar, frame, stations, weight, floor_mm2, chi2)
+    if kernels is not None:
+        centers, covs, half, axes = kernels.tube_stations(*args, REL_FLOOR, ABS_FLOOR, method == "plane")
+    else:
+        centers, covs, half, axes = _stations(*args, method == "plane")
+    q = (n_stations,)
     return Tubes(
         stations=stations,
-        centers=out(centers, (3,)),
-        covariances=out([c00, c01, c01, c11], (2, 2)),
-        half_axes=np.sqrt(chi2 * out([l1, l2], (2,))),
-        axes=out(major + minor, (2, 3)),
+        centers=centers.reshape(*batch, *q, 3),
+        covariances=covs.reshape(*batch, *q, 2, 2),
+        half_axes=half.reshape(*batch, *q, 2),
+        axes=axes.reshape(*batch, *q, 2, 3),
         origin=a_bar.reshape(*batch, 3),
         end=b_bar.reshape(*batch, 3),
         frame=frame.reshape(*batch, 3, 3),
@@ -380,6 +418,7 @@ def segment_tubes(
     method: Method = "plane",
     shrinkage: float | None = None,
     floor_mm2: float = 1.0,
+    backend: Backend = "auto",
 ) -> Tubes:
     """Level-``p`` tubes from samples of segment end points.
 
@@ -389,8 +428,9 @@ def segment_tubes(
         p: level in (0, 1); the ellipses are ``chi2_2(p)`` Mahalanobis contours.
         n_stations: number ``Q`` of display stations ``s = linspace(0, 1, Q)``.
         method: ``"plane"`` (sampled lines intersected with the plane, the paper's) or ``"point"``
-            (computed in closed form from the end points' covariances; about 5x faster).
+            (computed in closed form from the end points' covariances; faster in numpy).
         shrinkage, floor_mm2: covariance repair, as :func:`detgn.uncertainty.ellipsoid.joint_ellipsoids`.
+        backend: ``"auto"`` (compiled kernels when numba is installed), ``"numba"`` or ``"numpy"``.
     """
     _check(method, floor_mm2, n_stations)
     xa = np.asarray(a, dtype=np.float64)
@@ -399,13 +439,19 @@ def segment_tubes(
         raise ValueError(f"a and b must both be (K, ..., 3), got {xa.shape} and {xb.shape}")
     k, batch = xa.shape[0], xa.shape[1:-1]
     xa, xb = xa.reshape(k, -1, 3), xb.reshape(k, -1, 3)
+    kernels = compiled_kernels(backend)
+    if kernels is not None:  # as a skeleton of N two-joint bodies: (K, N, J = 2, 3)
+        x = np.stack([xa, xb], axis=2)
+        tubes, _ = _skeleton(x, x.mean(axis=0), _ONE_BONE, batch, p, n_stations, method, shrinkage,
+                             floor_mm2, kernels)  # fmt: skip
+        return tubes
     a_bar, b_bar = xa.mean(axis=0), xb.mean(axis=0)
     frame, length = local_frames(b_bar - a_bar)
     if method == "plane":
         proj = np.matmul(
             _plane_frames(frame), np.stack([xa, xb], axis=1).transpose(2, 1, 3, 0)
         )  # (N, 2, 3, K)
-        mean_coef, coef = _plane_coefficients(proj, a_bar, frame, length)
+        mean_coef, coef = _plane_coefficients(*_plane_moments(proj, a_bar, frame, length))
     else:
         fa, fb = (xa - a_bar).reshape(k, -1), (xb - b_bar).reshape(k, -1)
         mean_coef, coef = _point_coefficients(
@@ -413,8 +459,105 @@ def segment_tubes(
         )
     weight = shrinkage_weight(k, 2, shrinkage)
     return _assemble(
-        mean_coef, coef, a_bar, b_bar, frame, length, batch, p, n_stations, weight, floor_mm2, k, method
+        mean_coef, coef, a_bar, b_bar, frame, length, batch, p, n_stations, weight, floor_mm2, k, method, None
     )
+
+
+_ONE_BONE = np.array([[0, 1]], dtype=np.int64)
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # order of the covariance entries
+_FULL = (0, 1, 2, 1, 3, 4, 2, 4, 5)  # the entry of each 3x3 element, row by row
+
+
+def _point_moments(
+    x: np.ndarray, xt: np.ndarray | None, mean: np.ndarray, pairs: np.ndarray, kernels: ModuleType | None,
+    entries: tuple[np.ndarray, ...] | None,
+) -> tuple[tuple[np.ndarray, ...], np.ndarray]:  # fmt: skip
+    """Joint covariance entries (6 of ``(B * J,)``, as ``ellipsoid._sample_moments``; ``entries`` if
+    given) and the bones' cross-covariances ``C_ab`` ``(B * S, 3, 3)`` of ``x (K, B, J, 3)``
+    (``xt = _samples_last(x)``, needed with ``kernels``)."""
+    k, n_joints = x.shape[0], x.shape[2]
+    if kernels is not None:
+        assert xt is not None
+        if entries is None:
+            entries = tuple(kernels.joint_moments(xt.reshape(-1, 3, k))[1])
+        return entries, kernels.bone_cross_moments(xt, mean, pairs)
+    xc = (x - mean).reshape(k, -1, 3 * n_joints)
+    # all joint (cross-)covariances per batch element in one BLAS call: (B, 3J, 3J)
+    full = np.matmul(xc.transpose(1, 2, 0), xc.transpose(1, 0, 2)) * (1.0 / max(k - 1, 1))
+    full = full.reshape(-1, n_joints, 3, n_joints, 3)
+    if entries is None:  # the diagonal blocks are the joints' covariances
+        jj = np.arange(n_joints)
+        blocks = full[:, jj, :, jj].transpose(1, 0, 2, 3).reshape(-1, 3, 3)
+        entries = tuple(blocks[:, i, j] for i, j in _UPPER)
+    cab = full[:, pairs[:, 0], :, pairs[:, 1]].transpose(1, 0, 2, 3).reshape(-1, 3, 3)
+    return entries, cab
+
+
+def _skeleton(
+    x: np.ndarray, mean: np.ndarray, pairs: np.ndarray, shape: tuple[int, ...], p: float, n_stations: int,
+    method: str, shrinkage: float | None, floor_mm2: float, kernels: ModuleType | None,
+    entries: tuple[np.ndarray, ...] | None = None, xt: np.ndarray | None = None,
+) -> tuple[Tubes, tuple[np.ndarray, ...] | None]:  # fmt: skip
+    """Tubes of batch ``shape`` (``B * S`` elements) for the bones ``pairs (S, 2)`` of joint samples
+    ``x (K, B, J, 3)`` with means ``mean (B, J, 3)`` (``xt = _samples_last(x)`` if already made).
+    ``method="point"`` needs the joints' covariance entries (6 of ``(B * J,)``): pass them if known;
+    they are returned (``None`` for ``"plane"``)."""
+    k, n_joints = x.shape[0], x.shape[2]
+    a_bar = mean[:, pairs[:, 0]].reshape(-1, 3)
+    b_bar = mean[:, pairs[:, 1]].reshape(-1, 3)
+    frame, length = local_frames(b_bar - a_bar)
+    if xt is None and (method == "plane" or kernels is not None):
+        xt = _samples_last(x)  # (B, J, 3, K)
+    if method == "plane" and kernels is not None:
+        mean_coef, coef = _plane_coefficients(
+            *kernels.plane_moments(xt, pairs, frame, a_bar, length, _MIN_AXIAL, _TILT)
+        )
+    elif method == "plane":
+        # gather and project start and end points in turn: (B * S, parent/child, 3, K); each gathered
+        # block is freed at once (a smaller peak of temporaries means less page faulting)
+        frames2 = _plane_frames(frame)
+        proj = np.empty((len(frame), 2, 3, k))
+        for e in range(2):  # start, end point
+            np.matmul(frames2[:, e], np.take(xt, pairs[:, e], axis=1).reshape(-1, 3, k), out=proj[:, e])
+        mean_coef, coef = _plane_coefficients(*_plane_moments(proj, a_bar, frame, length))
+    else:
+        entries, cab = _point_moments(x, xt, mean, pairs, kernels, entries)
+        cov = np.stack([entries[e] for e in _FULL], -1).reshape(-1, n_joints, 3, 3)
+        caa = cov[:, pairs[:, 0]].reshape(-1, 3, 3)
+        cbb = cov[:, pairs[:, 1]].reshape(-1, 3, 3)
+        mean_coef, coef = _point_coefficients(caa, cab, cbb, frame)
+    weight = shrinkage_weight(k, 2, shrinkage)
+    tubes = _assemble(
+        mean_coef,
+        coef,
+        a_bar,
+        b_bar,
+        frame,
+        length,
+        shape,
+        p,
+        n_stations,
+        weight,
+        floor_mm2,
+        k,
+        method,
+        kernels,
+    )
+    return tubes, entries
+
+
+def _joint_samples(
+    samples: np.ndarray, segments: Sequence[tuple[int, int]] | np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Checked ``(K, B, J, 3)`` float64 samples (all batch axes flattened) and ``(S, 2)`` bone pairs."""
+    x = np.asarray(samples, dtype=np.float64)
+    pairs = np.asarray(segments, dtype=np.int64).reshape(-1, 2)
+    if x.ndim < 3 or x.shape[-1] != 3:
+        raise ValueError(f"samples must be (K, ..., J, 3), got {x.shape}")
+    n_joints = x.shape[-2]
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= n_joints):
+        raise ValueError(f"segment indices out of range for {n_joints} joints")
+    return x.reshape(x.shape[0], -1, n_joints, 3), pairs
 
 
 def skeleton_tubes(
@@ -426,6 +569,7 @@ def skeleton_tubes(
     method: Method = "plane",
     shrinkage: float | None = None,
     floor_mm2: float = 1.0,
+    backend: Backend = "auto",
 ) -> Tubes:
     """Level-``p`` tubes for the bones of a skeleton.
 
@@ -437,43 +581,75 @@ def skeleton_tubes(
         :class:`Tubes` of batch shape ``(*B, S)``.
     """
     _check(method, floor_mm2, n_stations)
-    x = np.asarray(samples, dtype=np.float64)
-    pairs = np.asarray(segments, dtype=np.int64).reshape(-1, 2)
-    if x.ndim < 3 or x.shape[-1] != 3:
-        raise ValueError(f"samples must be (K, ..., J, 3), got {x.shape}")
-    k, batch, n_joints = x.shape[0], x.shape[1:-2], x.shape[-2]
-    if pairs.size and (pairs.min() < 0 or pairs.max() >= n_joints):
-        raise ValueError(f"segment indices out of range for {n_joints} joints")
-    x = x.reshape(k, -1, n_joints, 3)
+    x, pairs = _joint_samples(samples, segments)
+    shape = (*np.shape(samples)[1:-2], len(pairs))
+    kernels = compiled_kernels(backend)
     mean = x.mean(axis=0)  # (B, J, 3)
-    a_bar = mean[:, pairs[:, 0]].reshape(-1, 3)
-    b_bar = mean[:, pairs[:, 1]].reshape(-1, 3)
-    frame, length = local_frames(b_bar - a_bar)
-    if method == "plane":
-        xt = np.ascontiguousarray(x.transpose(1, 2, 3, 0))  # (B, J, 3, K): samples last
-        # gather and project start and end points in turn: (B * S, parent/child, 3, K); each gathered
-        # block is freed at once (a smaller peak of temporaries means less page faulting)
-        frames2 = _plane_frames(frame)
-        proj = np.empty((len(frame), 2, 3, k))
-        for e in range(2):  # start, end point
-            np.matmul(frames2[:, e], np.take(xt, pairs[:, e], axis=1).reshape(-1, 3, k), out=proj[:, e])
-        del xt
-        mean_coef, coef = _plane_coefficients(proj, a_bar, frame, length)
-    else:
-        xc = (x - mean).reshape(k, -1, 3 * n_joints)
-        # all joint (cross-)covariances per batch element in one BLAS call: (B, 3J, 3J)
-        full = np.matmul(xc.transpose(1, 2, 0), xc.transpose(1, 0, 2)) * (1.0 / max(k - 1, 1))
-        full = full.reshape(-1, n_joints, 3, n_joints, 3)
-        pa, pb = pairs[:, 0], pairs[:, 1]
-        caa = full[:, pa, :, pa].transpose(1, 0, 2, 3).reshape(-1, 3, 3)
-        cab = full[:, pa, :, pb].transpose(1, 0, 2, 3).reshape(-1, 3, 3)
-        cbb = full[:, pb, :, pb].transpose(1, 0, 2, 3).reshape(-1, 3, 3)
-        mean_coef, coef = _point_coefficients(caa, cab, cbb, frame)
-    weight = shrinkage_weight(k, 2, shrinkage)
-    shape = (*batch, len(pairs))
-    return _assemble(
-        mean_coef, coef, a_bar, b_bar, frame, length, shape, p, n_stations, weight, floor_mm2, k, method
+    tubes, _ = _skeleton(x, mean, pairs, shape, p, n_stations, method, shrinkage, floor_mm2, kernels)
+    return tubes
+
+
+def forecast_boundaries(
+    samples: np.ndarray,
+    segments: Sequence[tuple[int, int]] | np.ndarray,
+    p: float = 0.95,
+    n_stations: int = 8,
+    *,
+    method: Method = "plane",
+    shrinkage: float | None = None,
+    floor_mm2: float = 1.0,
+    solver: Solver = "analytic",
+    backend: Backend = "auto",
+) -> tuple[Ellipsoids, Tubes]:
+    """Joint ellipsoids and bone tubes of one forecast, the samples' moments computed once.
+
+    The same as ``joint_ellipsoids(samples, p, ...)`` and ``skeleton_tubes(samples, segments, p,
+    n_stations, ...)`` (to rounding), faster: the joint means are shared, and for ``method="point"``
+    also the joint covariances (the tubes' end-point covariances are the ellipsoids' raw ones).
+
+    Args:
+        samples: ``(K, *B, J, 3)`` joint samples, e.g. ``(K, T, J, 3)`` with ``K = M x S``, in mm.
+        segments: ``S`` ``(parent, child)`` joint index pairs.
+        p: level of both the ellipsoids (``chi2_3(p)``) and the tube sections (``chi2_2(p)``).
+        n_stations, method: as :func:`skeleton_tubes`; solver: as :func:`joint_ellipsoids`.
+        shrinkage, floor_mm2: covariance repair of both (default weights ``3 / (K + 2)`` and
+            ``2 / (K + 1)``).
+        backend: ``"auto"`` (compiled kernels when numba is installed), ``"numba"`` or ``"numpy"``.
+    Returns:
+        ``(ellipsoids, tubes)`` of batch shapes ``(*B, J)`` and ``(*B, S)``.
+    """
+    _check(method, floor_mm2, n_stations)
+    x, pairs = _joint_samples(samples, segments)
+    batch = np.shape(samples)[1:-2]
+    k, n_joints = x.shape[0], x.shape[2]
+    kernels = compiled_kernels(backend)
+    entries = xt = None
+    if kernels is not None or method == "plane":
+        xt = _samples_last(x)  # (B, J, 3, K), made once for both
+        mean, entries = _moments(x.reshape(k, -1, 3), kernels, xt)
+        mean = mean.reshape(-1, n_joints, 3)
+    else:  # numpy "point": the joint covariances come with the tubes' BLAS call
+        mean = x.mean(axis=0)
+    tubes, entries = _skeleton(
+        x,
+        mean,
+        pairs,
+        (*batch, len(pairs)),
+        p,
+        n_stations,
+        method,
+        shrinkage,
+        floor_mm2,
+        kernels,
+        entries,
+        xt,
     )
+    assert entries is not None
+    weight = shrinkage_weight(k, 3, shrinkage)
+    ellipsoids = _build(
+        mean.reshape(-1, 3), entries, (*batch, n_joints), p, weight, floor_mm2, solver, k, kernels
+    )
+    return ellipsoids, tubes
 
 
 # ----------------------------------------------------------------------------------------------
