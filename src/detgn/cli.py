@@ -16,6 +16,7 @@ import tyro
 
 from detgn.evaluate import evaluate, format_table, test_windows
 from detgn.forecast import BASELINES, make_forecaster
+from detgn.uncertainty.calibration import CALIBRATION_FILE
 
 
 @dataclass(frozen=True)
@@ -130,9 +131,6 @@ def run_eval(cfg: EvalConfig) -> dict:
     return result
 
 
-CALIBRATION_FILE = "calibration.json"
-
-
 def _stored_calibration(cfg: EvalConfig) -> dict | None:
     """The run's stored recalibration, if it was fitted on subjects disjoint from the evaluated ones."""
     path = Path(cfg.model) / CALIBRATION_FILE
@@ -232,6 +230,80 @@ def run_assemble(cfg: AssembleConfig) -> Path:
     return path
 
 
+@dataclass(frozen=True)
+class ExportConfig:
+    """Export a trained ensemble with live MC dropout as one ONNX graph (onnxruntime draws new samples
+    on every run). Input ``observed_mm`` (N, C) mm; outputs ``mean_mm`` (T, J, 3), ``samples_mm``
+    (M * S, T, J, 3) mm."""
+
+    model: Path
+    """Trained run folder (its best.safetensors) or a .safetensors ensemble."""
+    onnx: Path = Path("model.onnx")
+    """The .onnx file to write."""
+    samples: int = 32
+    """S, MC-dropout samples per member, fixed in the graph."""
+    opset: int = 18
+    """ONNX opset (>= 17)."""
+    exporter: Literal["dynamo", "legacy"] = "legacy"
+    """torch.onnx exporter: legacy (TorchScript tracing, fast to export) or dynamo (torch.export)."""
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Latency of the streaming predictor's step (forward pass + ellipsoids) per backend and (M, S)."""
+
+    presets: tuple[str, ...] = ("paper", "cpu")
+    """Model presets to time (random weights: speed does not depend on them)."""
+    runs: tuple[Path, ...] = ()
+    """Also time these trained run folders."""
+    backends: tuple[Literal["torch", "torch-bf16", "onnx"], ...] = ("torch", "torch-bf16", "onnx")
+    """Predictor backends."""
+    ensembles: tuple[str, ...] = ("1x1", "3x1", "3x32")
+    """(M members) x (S samples per member) cases."""
+    steps: int = 500
+    """Timed steps per case (after the window is full and the warm-up)."""
+    warmup: int = 50
+    """Untimed steps per case."""
+    threads: int = 0
+    """Network threads (0: library default)."""
+    json: Path | None = Path("bench_predictor.json")
+    """Write the rows and the machine to this file."""
+
+
+def run_export(cfg: ExportConfig) -> Path:
+    """Write the ONNX sampling graph of a trained ensemble."""
+    from detgn.export import export_onnx
+    from detgn.model.io import load_ensemble
+
+    file = cfg.model / "best.safetensors" if cfg.model.is_dir() else cfg.model
+    model, info = load_ensemble(file)
+    export_onnx(model, cfg.onnx, cfg.samples, info, fps=float(info.get("fps", 25.0)), opset=cfg.opset,
+                exporter=cfg.exporter)  # fmt: skip
+    mc = model.cfg
+    print(f"wrote {cfg.onnx}: {mc.members} members x {cfg.samples} samples, {mc.input_frames} -> "
+          f"{mc.output_frames} frames")
+    return cfg.onnx
+
+
+def run_bench(cfg: BenchConfig) -> list[dict]:
+    """Run ``detgn bench``: print the table, write JSON, return the rows."""
+    from detgn.bench import benchmark, machine
+
+    ensembles = []
+    for e in cfg.ensembles:
+        m, _, s = e.partition("x")
+        if not (m.isdigit() and s.isdigit()):
+            raise SystemExit(f"--ensembles: {e!r} is not MxS (e.g. 3x32)")
+        ensembles.append((int(m), int(s)))
+    models = (*cfg.presets, *(str(r) for r in cfg.runs))
+    rows = benchmark(models, cfg.backends, tuple(ensembles), steps=cfg.steps, warmup=cfg.warmup,
+                     threads=cfg.threads)  # fmt: skip
+    if cfg.json is not None:
+        _write_json(cfg.json, {"machine": machine(), "rows": rows})
+        print(f"wrote {cfg.json}")
+    return rows
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``detgn`` console script."""
     from detgn.train import TrainConfig
@@ -243,6 +315,8 @@ def main(argv: list[str] | None = None) -> None:
             "assemble": AssembleConfig,
             "calibrate": CalibrateConfig,
             "demo": DemoConfig,
+            "export": ExportConfig,
+            "bench": BenchConfig,
         },
         args=argv if argv is not None else sys.argv[1:],
         prog="detgn",
@@ -259,6 +333,10 @@ def main(argv: list[str] | None = None) -> None:
         run_calibrate(cfg)
     elif isinstance(cfg, DemoConfig):
         run_demo(cfg)
+    elif isinstance(cfg, ExportConfig):
+        run_export(cfg)
+    elif isinstance(cfg, BenchConfig):
+        run_bench(cfg)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,9 @@ from detgn.uncertainty.ellipsoid import (
 LEVELS = (0.5, 0.9, 0.95, 0.99)
 """Ellipsoid levels reported in the evaluation."""
 
+CALIBRATION_FILE = "calibration.json"
+"""Name of the stored recalibration in a run folder (written by ``detgn calibrate``)."""
+
 
 def gaussian_scores(samples: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Squared Mahalanobis distance of the truth and log-determinant of the predictive covariance.

@@ -1,0 +1,189 @@
+"""Latency of :meth:`detgn.predictor.Predictor.step` per backend and ensemble size (``detgn bench``).
+
+Each configuration (preset or run, backend, ``M``, ``S``) runs in its own spawned process, so its
+peak resident memory (``ru_maxrss``, which includes the Python and library runtime) and its thread
+settings are its own. A configuration feeds a synthetic 25 fps stream (a rest pose plus a slow
+random walk, mm) until the window is full, runs ``warmup`` steps, then times ``steps`` calls of
+``step``, each including the forward pass and the level-``p`` joint ellipsoids. Latencies are
+wall-clock milliseconds per step (p50, p99, max) and the median process CPU time per step (which
+leaves out time spent waiting for a core on a loaded machine). The model weights are random unless
+a run folder is given: the cost does not depend on their values.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import platform
+import resource
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+ENSEMBLES: tuple[tuple[int, int], ...] = ((1, 1), (3, 1), (3, 32))
+"""(M, S) pairs of the benchmark: one model, the ensemble, the ensemble with paper-size MC sampling."""
+
+
+@dataclass(frozen=True)
+class BenchCase:
+    """One benchmarked configuration."""
+
+    model: str
+    """A preset name (``paper``, ``cpu``; random weights) or a run folder."""
+    backend: str
+    """Predictor backend (``torch``, ``torch-bf16``, ``onnx``)."""
+    members: int
+    """M (a run folder's ensemble must have at least M members; the first M are used)."""
+    samples: int
+    """S, MC-dropout samples per member."""
+    steps: int = 500
+    """Timed steps."""
+    warmup: int = 50
+    """Untimed steps after the window is full."""
+    threads: int = 0
+    """Network threads (0: library default)."""
+    p: float = 0.95
+    """Ellipsoid level."""
+    seed: int = 0
+    """Seed of the weights (presets) and of the synthetic stream."""
+
+
+def _model(case: BenchCase):
+    import torch
+
+    from detgn.model.io import load_ensemble, member_state
+    from detgn.model.tgn import PRESETS, TGN, preset
+
+    if case.model in PRESETS:
+        torch.manual_seed(case.seed)
+        model = TGN(preset(case.model, members=case.members))
+        with torch.no_grad():  # an untrained head forecasts zero velocity; give the samples a spread
+            model.fc_w.normal_(0.0, 0.02)
+        return model.eval(), {}
+    path = Path(case.model)
+    model, info = load_ensemble(path / "best.safetensors" if path.is_dir() else path)
+    if model.cfg.members < case.members:
+        raise ValueError(f"{case.model}: {model.cfg.members} members, the case needs {case.members}")
+    small = TGN(replace(model.cfg, members=case.members))
+    small.load_state_dict(member_state(model, list(range(case.members))))
+    return small.eval(), info
+
+
+def run_case(case: BenchCase) -> dict:
+    """Time one configuration in this process; returns the result row (ms, MiB)."""
+    from detgn.predictor import Predictor, PredictorConfig
+
+    model, info = _model(case)
+    cfg = PredictorConfig(backend=case.backend, samples=case.samples, p=case.p, threads=case.threads or None)
+    predictor = Predictor(model, info, cfg)
+    rng = np.random.default_rng(case.seed)
+    joints, ctx = predictor.joints, predictor.context_joints
+    pose = rng.normal(0.0, 300.0, (joints, 3))
+    context = rng.normal(0.0, 300.0, (ctx, 3)) if ctx else None
+    walk = rng.normal(0.0, 2.0, (case.warmup + case.steps + model.cfg.input_frames, joints, 3)).cumsum(0)
+    wall, cpu = np.empty(case.steps), np.empty(case.steps)
+    i = 0
+    for i in range(model.cfg.input_frames + case.warmup):
+        predictor.step(pose + walk[i], i / predictor.fps, context)
+    ok = 0
+    for k in range(case.steps):
+        i += 1
+        c0, t0 = time.process_time(), time.perf_counter()
+        result = predictor.step(pose + walk[i], i / predictor.fps, context)
+        wall[k], cpu[k] = time.perf_counter() - t0, time.process_time() - c0
+        ok += result.ok
+    wall, cpu = wall * 1e3, cpu * 1e3
+    params = sum(p.numel() for p in model.parameters()) // model.cfg.members
+    return {
+        **asdict(case),
+        "params_per_member": params,
+        "joints": joints,
+        "output_frames": model.cfg.output_frames,
+        "input_frames": model.cfg.input_frames,
+        "forecasts": ok,
+        "p50_ms": float(np.percentile(wall, 50)),
+        "p99_ms": float(np.percentile(wall, 99)),
+        "max_ms": float(wall.max()),
+        "cpu_p50_ms": float(np.percentile(cpu, 50)),
+        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+
+
+def _child(case: BenchCase, queue) -> None:
+    try:
+        queue.put(run_case(case))
+    except Exception as err:  # reported by the parent with the case
+        queue.put({"error": f"{type(err).__name__}: {err}"})
+
+
+def run_isolated(case: BenchCase) -> dict:
+    """:func:`run_case` in a fresh spawned process (own peak memory, own threads)."""
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_child, args=(case, queue))
+    proc.start()
+    row = queue.get()
+    proc.join()
+    if "error" in row:
+        raise RuntimeError(f"bench case {case}: {row['error']}")
+    return row
+
+
+def machine() -> dict:
+    """What the numbers were measured on."""
+    import torch
+
+    try:
+        import onnxruntime
+
+        ort = onnxruntime.__version__
+    except ImportError:
+        ort = None
+    return {
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "onnxruntime": ort,
+        "torch_threads_default": torch.get_num_threads(),
+    }
+
+
+def format_rows(rows: list[dict]) -> str:
+    """The result table, one row per configuration."""
+    head = (
+        f"{'model':<10} {'params/M':>9} {'backend':<11} {'M':>2} {'S':>3} {'p50 ms':>8} {'p99 ms':>8} "
+        f"{'max ms':>8} {'cpu p50':>8} {'peak MiB':>9}"
+    )
+    lines = [head]
+    for r in rows:
+        lines.append(
+            f"{Path(r['model']).name:<10} {r['params_per_member'] / 1e6:>8.2f}M {r['backend']:<11} "
+            f"{r['members']:>2} {r['samples']:>3} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} "
+            f"{r['max_ms']:>8.2f} "
+            f"{r['cpu_p50_ms']:>8.2f} {r['peak_rss_mib']:>9.0f}"
+        )
+    return "\n".join(lines)
+
+
+def benchmark(
+    models: tuple[str, ...],
+    backends: tuple[str, ...],
+    ensembles: tuple[tuple[int, int], ...] = ENSEMBLES,
+    isolate: bool = True,
+    **case: int | float,
+) -> list[dict]:
+    """Every ``model x backend x (M, S)`` case (:class:`BenchCase` fields in ``case``), printed as it
+    finishes; returns the rows."""
+    rows = []
+    print(format_rows([]))
+    for model in models:
+        for backend in backends:
+            for m, s in ensembles:
+                c = BenchCase(model=model, backend=backend, members=m, samples=s, **case)
+                row = run_isolated(c) if isolate else run_case(c)
+                rows.append(row)
+                print(format_rows([row]).splitlines()[1], flush=True)
+    return rows

@@ -1,0 +1,83 @@
+"""One observation in, the point forecast and ``M x S`` MC-dropout samples out, in one forward pass.
+
+:class:`SamplingGraph` is the inference graph shared by every backend of the streaming predictor
+(torch fp32, torch bf16 autocast, and the ONNX export run by onnxruntime), so the backends differ
+only in arithmetic and random numbers, never in what they compute.
+
+The observation is repeated into ``1 + S`` batch rows that pass through all ``M`` members at once:
+row 0 has dropout off (the deterministic ensemble forecast, the point forecast of the evaluation
+contract) and rows ``1..S`` draw their own MC-dropout masks. The masks are explicit
+``torch.rand_like`` draws compared with a per-row rate (``RandomUniformLike`` in ONNX), so dropout
+stays random after export; ``nn.Dropout`` would export as the identity.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from detgn.model.ensemble import MM_PER_M
+from detgn.model.layers import MemberDropout
+from detgn.model.tgn import TGN
+
+
+class RowDropout(nn.Module):
+    """:class:`MemberDropout` with a drop rate per batch row, always on (also in ``eval()``).
+
+    Input ``(M, B, ..., W)`` with ``B`` the fixed number of rows; row ``b`` is dropped at rate
+    ``rates[b]`` (0 keeps it unchanged: ``rand >= 0`` always holds) and rescaled by ``1 / (1 - rate)``.
+    ``spatial`` drops whole channels (last axis) for all steps, as :class:`MemberDropout`.
+    """
+
+    def __init__(self, rates: torch.Tensor, spatial: bool) -> None:
+        super().__init__()
+        self.spatial = spatial
+        self.register_buffer("rate", rates.view(1, -1, 1, 1), persistent=False)  # (1, B, 1, 1)
+        self.register_buffer("scale", 1.0 / (1.0 - self.rate), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        like = x[:, :, :1] if self.spatial else x  # (M, B, 1, W) masks whole channels
+        keep = torch.rand_like(like, dtype=torch.float32) >= self.rate
+        return x * (keep.to(x.dtype) * self.scale.to(x.dtype))
+
+
+def _swap_dropout(module: nn.Module, samples: int) -> None:
+    """Replace every :class:`MemberDropout` below ``module`` by a :class:`RowDropout` over ``1 + S`` rows."""
+    for name, child in module.named_children():
+        if isinstance(child, MemberDropout):
+            rates = torch.full((1 + samples,), float(child.p))
+            rates[0] = 0.0  # row 0: the deterministic forecast
+            setattr(module, name, RowDropout(rates, child.spatial))
+        else:
+            _swap_dropout(child, samples)
+
+
+class SamplingGraph(nn.Module):
+    """The deterministic ensemble forecast and ``S`` MC-dropout samples per member, mm in and out.
+
+    ``forward(observed_mm)``: ``(N, C)`` the observed window, oldest first, ``C = C_x + C_y`` node
+    values in mm (human joints flattened ``x, y, z`` per joint, then the context nodes). Returns
+    ``mean_mm`` ``(T, J, 3)`` (all members, dropout off, averaged) and ``samples_mm``
+    ``(M * S, T, J, 3)`` member-major (``[m * S + s]``, as :meth:`EnsembleForecaster.sample`), mm.
+    The model is copied; the original is left untouched.
+    """
+
+    def __init__(self, model: TGN, samples: int) -> None:
+        super().__init__()
+        if samples < 0:
+            raise ValueError(f"samples must be >= 0, got {samples}")
+        self.cfg = model.cfg
+        self.samples = samples
+        self.model = copy.deepcopy(model).eval()
+        _swap_dropout(self.model, samples)
+
+    def forward(self, observed_mm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        cfg, s = self.cfg, self.samples
+        x = (observed_mm / MM_PER_M).unsqueeze(0).expand(1 + s, -1, -1)  # (1 + S, N, C) metres
+        y = self.model(x).float() * MM_PER_M  # (1 + S, M, T, C_x) mm
+        y = y.reshape(1 + s, cfg.members, cfg.output_frames, cfg.human_nodes // 3, 3)
+        mean = y[0].mean(dim=0)  # (T, J, 3)
+        samples = y[1:].transpose(0, 1).reshape(cfg.members * s, *y.shape[2:])  # (M S, T, J, 3)
+        return mean, samples

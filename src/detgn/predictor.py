@@ -1,0 +1,401 @@
+"""Streaming forecasting for real-time use: one pose in per :meth:`Predictor.step`, a forecast out.
+
+Next to a robot the poses come one at a time from a tracker, at its own rate, with dropped frames,
+joints it lost, and timestamps that repeat or go backwards. :class:`Predictor` keeps the
+observation window, resamples it to the model's rate and runs the ensemble with MC dropout; each
+step returns a :class:`StepResult` whose :class:`Status` says what happened, and a
+:class:`Forecast` only when the input was good enough to forecast from.
+
+Behaviour on faulty input (every case is tested):
+
+- **Rates.** Frames may arrive at any rate (timestamps in seconds, strictly increasing). The
+  window is the ``N`` instants ``t - (N - 1 - k) / fps`` (``k = 0..N-1``) ending at the newest
+  frame's timestamp ``t``, at the model's ``fps`` (25), each linearly interpolated between the two
+  stored frames around it (no anti-alias filter: a much faster source is sampled, not averaged).
+  At the model's own rate the window is exactly the last ``N`` frames. The forecast starts at
+  ``t``: horizon ``k`` is ``(k + 1) / fps`` seconds after it.
+- **Window not yet full**: until the frames span ``(N - 1) / fps`` seconds (0.36 s for 10 frames
+  at 25 fps), ``Status.FILLING``, no forecast.
+- **Dropped frames (gaps).** A gap up to ``max_gap_s`` (default 0.12 s: 3 frame periods at 25 fps)
+  is bridged by the interpolation; a longer one resets the window (``Status.GAP_RESET``): the new
+  frame starts a new window, which must fill again before the next forecast.
+- **Duplicate and out-of-order timestamps** (equal to, or earlier than, the last accepted one):
+  the frame is rejected (``Status.DUPLICATE_TIMESTAMP``, ``Status.OUT_OF_ORDER``) and the state is
+  unchanged; frames are never reordered. A NaN or infinite timestamp is ``Status.INVALID_TIMESTAMP``.
+- **Missing joints**: a joint with any non-finite coordinate (mark lost joints with NaN) is
+  missing. Its last good value is held for up to ``max_hold_frames`` consecutive input frames
+  (forecasts report the held joints in :attr:`Forecast.held_joints`); one more missing frame
+  refuses to forecast and resets the window (``Status.MISSING_JOINTS``, the message names the
+  joints), so no forecast is ever made from a joint held longer than that. A joint missing before
+  any good value of it (e.g. right after a reset) has nothing to hold: ``Status.MISSING_JOINTS``.
+  Context joints (partner, robot: the model's ``context_nodes / 3`` extra input joints) are treated
+  the same way.
+
+Units: poses and context in mm, timestamps and horizons in seconds, covariances in mm^2.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from dataclasses import dataclass, fields
+from enum import StrEnum
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+
+from detgn.model.io import load_ensemble
+from detgn.model.sampling import SamplingGraph
+from detgn.model.tgn import TGN
+from detgn.uncertainty.calibration import CALIBRATION_FILE, recalibrated_ellipsoids
+from detgn.uncertainty.ellipsoid import Ellipsoids, joint_ellipsoids
+
+Backend = Literal["torch", "torch-bf16", "onnx"]
+BACKENDS: tuple[str, ...] = ("torch", "torch-bf16", "onnx")
+
+
+class Status(StrEnum):
+    """What a :meth:`Predictor.step` did with its frame."""
+
+    OK = "ok"
+    """A forecast was made."""
+    FILLING = "filling"
+    """The frame was stored; the window does not yet span ``N`` frames at the model's rate."""
+    GAP_RESET = "gap_reset"
+    """The time since the previous frame exceeded ``max_gap_s``: the window restarted at this frame."""
+    MISSING_JOINTS = "missing_joints"
+    """Joints missing longer than ``max_hold_frames`` (or with no earlier value): no forecast, reset."""
+    DUPLICATE_TIMESTAMP = "duplicate_timestamp"
+    """Same timestamp as the last accepted frame: rejected, state unchanged."""
+    OUT_OF_ORDER = "out_of_order"
+    """Timestamp earlier than the last accepted frame: rejected, state unchanged."""
+    INVALID_TIMESTAMP = "invalid_timestamp"
+    """NaN or infinite timestamp: rejected, state unchanged."""
+
+
+@dataclass(frozen=True)
+class PredictorConfig:
+    """How a :class:`Predictor` runs and how it treats faulty input."""
+
+    backend: Backend = "torch"
+    """``torch`` (fp32), ``torch-bf16`` (bf16 autocast: AMX on CPUs that have it) or ``onnx``
+    (onnxruntime on the exported sampling graph, :mod:`detgn.export`)."""
+    samples: int = 32
+    """S, MC-dropout samples per member (``M x S`` in all; paper: 32). 0: mean only, no ellipsoids."""
+    p: float = 0.95
+    """Level of the joint ellipsoids (probability mass inside); with a stored recalibration it must
+    be one of its levels (0.5, 0.9, 0.95, 0.99)."""
+    recalibrate: bool = True
+    """Scale the covariances by the stored split-conformal factors (``RUN/calibration.json`` from
+    ``detgn calibrate``) when there are any; :attr:`Forecast.recalibrated` says whether they were."""
+    max_hold_frames: int = 2
+    """k: a missing joint's last good value is held for up to this many consecutive input frames."""
+    max_gap_s: float = 0.12
+    """Longest time between two frames bridged by interpolation (s); a longer gap resets the window."""
+    threads: int | None = None
+    """CPU threads for the network (torch: process-wide ``torch.set_num_threads``; onnx: the
+    session's intra-op threads). None: the library default."""
+    onnx_path: Path | None = None
+    """``onnx`` backend: an exported graph to load (its S must equal ``samples``); None: export the
+    model into a temporary file when the predictor is made."""
+    fps: float | None = None
+    """The model's frame rate; None: the run's ``info["fps"]``, else 25."""
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.samples < 0:
+            raise ValueError(f"samples must be >= 0, got {self.samples}")
+        if not 0.0 < self.p < 1.0:
+            raise ValueError(f"p must be in (0, 1), got {self.p}")
+        if self.max_hold_frames < 0:
+            raise ValueError(f"max_hold_frames must be >= 0, got {self.max_hold_frames}")
+        if not self.max_gap_s > 0.0:
+            raise ValueError(f"max_gap_s must be > 0, got {self.max_gap_s}")
+        if self.fps is not None and not self.fps > 0.0:
+            raise ValueError(f"fps must be > 0, got {self.fps}")
+
+
+@dataclass(frozen=True, eq=False)
+class Forecast:
+    """One forecast of the human joints, mm, starting at the input frame's timestamp.
+
+    Attributes:
+        timestamp: the input frame's timestamp (s); horizon ``k`` lies ``horizons_s[k]`` after it.
+        horizons_s: ``(T,)`` seconds after ``timestamp``, ``(k + 1) / fps``.
+        joint_names: ``J`` names, the order of the joint axis.
+        mean: ``(T, J, 3)`` the point forecast: all members with dropout off, averaged, mm.
+        samples: ``(M * S, T, J, 3)`` MC-dropout samples, member-major, mm; None when ``S = 0``.
+        covariances: ``(T, J, 3, 3)`` the covariances of the ellipsoids (sample covariance,
+            repaired, times the recalibration factor of level ``p`` where applied), mm^2; or None.
+        ellipsoids: level-``p`` :class:`Ellipsoids` of batch shape ``(T, J)``, centred on the sample
+            mean; or None.
+        p: the ellipsoids' level.
+        recalibrated: whether the stored conformal factors were applied.
+        held_joints: names of joints (``context{j}`` for context joints) held from an earlier frame
+            somewhere in the window.
+    """
+
+    timestamp: float
+    horizons_s: np.ndarray
+    joint_names: tuple[str, ...]
+    mean: np.ndarray
+    samples: np.ndarray | None
+    covariances: np.ndarray | None
+    ellipsoids: Ellipsoids | None
+    p: float
+    recalibrated: bool
+    held_joints: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """The outcome of one :meth:`Predictor.step`: a status, a message saying why, maybe a forecast."""
+
+    status: Status
+    message: str
+    forecast: Forecast | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status is Status.OK
+
+
+class _TorchBackend:
+    """The sampling graph in torch, fp32 or under bf16 autocast; numpy in and out."""
+
+    def __init__(self, model: TGN, samples: int, bf16: bool) -> None:
+        self.graph = SamplingGraph(model, samples)
+        self.bf16 = bf16
+
+    def run(self, observed_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = torch.from_numpy(observed_mm)
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+            mean, samples = self.graph(x)
+        return mean.numpy(), samples.numpy()
+
+
+def _onnx_backend(model: TGN, info: dict, cfg: PredictorConfig, fps: float):
+    from detgn.export import OnnxSampler, export_onnx  # optional dependency: imported on use
+
+    path = cfg.onnx_path
+    if path is None:
+        path = Path(tempfile.mkdtemp(prefix="detgn-onnx-")) / "model.onnx"
+        export_onnx(model, path, cfg.samples, info, fps=fps)
+    sampler = OnnxSampler(path, threads=cfg.threads)
+    if sampler.samples != cfg.samples or sampler.cfg != model.cfg:
+        raise ValueError(
+            f"{path}: exported with S={sampler.samples} and another config; the predictor has "
+            f"S={cfg.samples} (export it again with --samples {cfg.samples})"
+        )
+    return sampler
+
+
+def load_calibration(path: Path, p: float, output_frames: int) -> dict:
+    """A stored ``calibration.json``, checked for use at level ``p`` over ``output_frames`` horizons."""
+    stored = json.loads(Path(path).read_text())
+    scale = stored.get("scale", {}).get(str(p))
+    if scale is None:
+        raise ValueError(f"{path}: no factors for p={p} in 'scale' (levels: {list(stored.get('scale', {}))})")
+    if len(scale) != output_frames:
+        raise ValueError(f"{path}: 'scale' has {len(scale)} horizons, the model forecasts {output_frames}")
+    if not np.all(np.isfinite(scale)):
+        raise ValueError(f"{path}: 'scale' for p={p} is not finite (too few calibration windows)")
+    return stored
+
+
+class Predictor:
+    """A streaming DE-TGN forecaster: :meth:`step` one frame at a time (see the module docstring).
+
+    Args:
+        model: the ensemble (``M`` members); ``human_nodes / 3`` joints, ``context_nodes`` extra.
+        info: the run's info (``"joints"``: joint names; ``"fps"``: the model's rate).
+        config: backend, samples, level and the fault handling.
+        calibration: a stored recalibration (the dict of ``calibration.json``), or None.
+    """
+
+    def __init__(
+        self,
+        model: TGN,
+        info: dict | None = None,
+        config: PredictorConfig | None = None,
+        calibration: dict | None = None,
+    ) -> None:
+        self.config = cfg = config or PredictorConfig()
+        self.info = info = info or {}
+        mc = model.cfg
+        if mc.human_nodes % 3 or mc.context_nodes % 3:
+            raise ValueError(f"human_nodes={mc.human_nodes}, context_nodes={mc.context_nodes}: not 3 a joint")
+        self.joints, self.context_joints = mc.human_nodes // 3, mc.context_nodes // 3
+        self.input_frames, self.output_frames = mc.input_frames, mc.output_frames
+        self.fps = float(cfg.fps or info.get("fps", 25.0))
+        names = tuple(info.get("joints", ())) or tuple(f"joint{j}" for j in range(self.joints))
+        if len(names) != self.joints:
+            raise ValueError(f"info['joints'] names {len(names)} joints, the model has {self.joints}")
+        self.joint_names = names
+        context = [f"context{j}" for j in range(self.context_joints)]
+        self._node_names = np.repeat([*names, *context], 3)  # (C,) the joint of every node
+        self.calibration = calibration if cfg.recalibrate and cfg.samples > 0 else None
+        self.horizons_s = np.arange(1, mc.output_frames + 1) / self.fps
+        self.window_s = (mc.input_frames - 1) / self.fps
+        self._offsets = (np.arange(mc.input_frames) - (mc.input_frames - 1)) / self.fps  # (N,) s
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        if cfg.backend == "onnx":
+            self.backend = _onnx_backend(model, info, cfg, self.fps)
+        else:
+            self.backend = _TorchBackend(model, cfg.samples, bf16=cfg.backend == "torch-bf16")
+        self.reset()
+
+    @classmethod
+    def from_run(cls, path: Path | str, **config) -> Predictor:
+        """Load a run folder (``best.safetensors`` and, if present, ``calibration.json``) or a weights
+        file; keyword arguments are :class:`PredictorConfig` fields, e.g. ``backend="onnx"``."""
+        known = {f.name for f in fields(PredictorConfig)}
+        unknown = set(config) - known
+        if unknown:
+            raise TypeError(f"unknown Predictor option(s) {sorted(unknown)}; known: {sorted(known)}")
+        cfg = PredictorConfig(**config)
+        path = Path(path)
+        model, info = load_ensemble(path / "best.safetensors" if path.is_dir() else path)
+        calib_file = (path if path.is_dir() else path.parent) / CALIBRATION_FILE
+        calibration = None
+        if cfg.recalibrate and cfg.samples > 0 and calib_file.is_file():
+            calibration = load_calibration(calib_file, cfg.p, model.cfg.output_frames)
+        return cls(model, info, cfg, calibration)
+
+    def reset(self) -> None:
+        """Forget every frame (the next one starts a new window, timestamps may start over)."""
+        self._times: list[float] = []
+        self._values: list[np.ndarray] = []  # (C,) mm per stored frame, all finite
+        self._held: list[np.ndarray] = []  # (C,) bool: node held from an earlier frame
+        self._missing_run = np.zeros(3 * (self.joints + self.context_joints), np.int64)
+        self._last_t: float | None = None
+
+    def _clear_window(self) -> None:
+        self._times, self._values, self._held = [], [], []
+
+    def _node_vector(self, frame: np.ndarray, context: np.ndarray | None) -> np.ndarray:
+        """``(C,)`` float64 mm: the frame's joints flattened, then the context; shapes checked."""
+        frame = np.asarray(frame, np.float64)
+        if frame.shape != (self.joints, 3):
+            raise ValueError(f"frame must be ({self.joints}, 3) mm, got {frame.shape}")
+        if self.context_joints == 0:
+            if context is not None:
+                raise ValueError("context given, but the model has no context nodes (context_nodes=0)")
+            return frame.reshape(-1)
+        if context is None:
+            raise ValueError(f"the model needs context ({self.context_joints}, 3) mm with every frame")
+        ctx = np.asarray(context, np.float64)
+        if ctx.shape != (self.context_joints, 3):
+            raise ValueError(f"context must be ({self.context_joints}, 3) mm, got {ctx.shape}")
+        return np.concatenate([frame.reshape(-1), ctx.reshape(-1)])
+
+    def _missing(self, vec: np.ndarray) -> np.ndarray:
+        """``(C,)`` bool: nodes without a value; a joint is missing as a whole if any coordinate is."""
+        return np.repeat((~np.isfinite(vec)).reshape(-1, 3).any(axis=1), 3)
+
+    def _names(self, nodes: np.ndarray) -> list[str]:
+        return list(dict.fromkeys(self._node_names[nodes]))  # joints once each, in order
+
+    def step(self, frame: np.ndarray, timestamp: float, context: np.ndarray | None = None) -> StepResult:
+        """Add one frame and forecast from the window ending at it.
+
+        Args:
+            frame: ``(J, 3)`` human joint positions, mm, in the model's joint order; NaN marks a
+                missing joint.
+            timestamp: capture time in seconds (any origin), strictly increasing.
+            context: ``(J_context, 3)`` context joints (partner / robot, ``context_nodes / 3``), mm,
+                after the human joints in the model's input; required when the model has
+                ``context_nodes > 0``; NaN marks a missing joint.
+        Returns:
+            :class:`StepResult`; ``.forecast`` is set only when ``.status`` is ``Status.OK``.
+        """
+        vec = self._node_vector(frame, context)
+        t = float(timestamp)
+        if not np.isfinite(t):
+            return StepResult(Status.INVALID_TIMESTAMP, f"timestamp {timestamp!r} not finite: frame rejected")
+        if self._last_t is not None and t <= self._last_t:
+            status = Status.DUPLICATE_TIMESTAMP if t == self._last_t else Status.OUT_OF_ORDER
+            return StepResult(status, f"timestamp {t!r} s <= last accepted {self._last_t!r} s: rejected")
+        self._last_t = t
+        gap = None
+        if self._times and t - self._times[-1] > self.config.max_gap_s:
+            gap = t - self._times[-1]
+            self._clear_window()
+        missing = self._missing(vec)
+        self._missing_run = np.where(missing, self._missing_run + 1, 0)
+        if missing.any():
+            k = self.config.max_hold_frames
+            if not self._times or self._missing_run.max() > k:
+                why = f"missing > max_hold_frames={k} frames" if self._times else "no earlier value to hold"
+                too_long = missing & ((self._missing_run > k) | (not self._times))
+                names = ", ".join(self._names(too_long))
+                self._clear_window()
+                return StepResult(
+                    Status.MISSING_JOINTS, f"{names}: {why}; window reset, no forecast until it refills"
+                )
+            vec = np.where(missing, self._values[-1], vec)
+        self._times.append(t)
+        self._values.append(vec)
+        self._held.append(missing)
+        self._prune(t)
+        if gap is not None:
+            return StepResult(
+                Status.GAP_RESET,
+                f"gap of {gap:.3f} s > max_gap_s={self.config.max_gap_s} s: window restarted at {t} s",
+            )
+        span = t - self._times[0]
+        if span < self.window_s - 1e-3 / self.fps:
+            return StepResult(
+                Status.FILLING,
+                f"window not full: {span:.3f} of {self.window_s:.3f} s "
+                f"({self.input_frames} frames at {self.fps:g} fps)",
+            )
+        return StepResult(Status.OK, "ok", self._forecast(t))
+
+    def _prune(self, t: float) -> None:
+        """Drop frames that no window instant can need (keep one at or before the window's start)."""
+        start = t - self.window_s
+        drop = 0
+        while drop + 1 < len(self._times) and self._times[drop + 1] <= start:
+            drop += 1
+        if drop:
+            del self._times[:drop], self._values[:drop], self._held[:drop]
+
+    def _window(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(N, C)`` float32 mm at the instants ``t + offsets``, interpolated; and ``(C,)`` held nodes."""
+        times = np.asarray(self._times)
+        values = np.asarray(self._values)  # (n, C)
+        held = np.any(self._held, axis=0)
+        if len(times) == 1:
+            return np.repeat(values, self.input_frames, axis=0).astype(np.float32), held
+        q = np.clip(t + self._offsets, times[0], times[-1])  # (N,)
+        i = np.clip(np.searchsorted(times, q, side="right") - 1, 0, len(times) - 2)
+        w = ((q - times[i]) / (times[i + 1] - times[i]))[:, None]
+        window = values[i] * (1.0 - w) + values[i + 1] * w  # (N, C)
+        return window.astype(np.float32), held
+
+    def _forecast(self, t: float) -> Forecast:
+        observed, held = self._window(t)
+        mean, samples = self.backend.run(observed)
+        ell = None
+        if self.config.samples > 0:
+            if self.calibration is not None:
+                ell = recalibrated_ellipsoids(samples, self.calibration, self.config.p)
+            else:
+                ell = joint_ellipsoids(samples, self.config.p)
+        return Forecast(
+            timestamp=t,
+            horizons_s=self.horizons_s,
+            joint_names=self.joint_names,
+            mean=mean,
+            samples=samples if self.config.samples > 0 else None,
+            covariances=None if ell is None else ell.covariance,
+            ellipsoids=ell,
+            p=self.config.p,
+            recalibrated=self.calibration is not None,
+            held_joints=tuple(self._names(held)),
+        )

@@ -1,0 +1,98 @@
+"""ONNX export: MC dropout stays random in onnxruntime, and matches the torch model in distribution;
+the deterministic mean matches torch; the predictor's onnx backend and ``detgn export``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from test_predictor import NAMES, N, T, grid, pose, tiny_model
+
+from detgn.cli import main
+from detgn.export import OnnxSampler, export_onnx
+from detgn.model.io import save_ensemble
+from detgn.model.sampling import SamplingGraph
+from detgn.predictor import Predictor, PredictorConfig
+
+S = 64
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    model = tiny_model(members=2, seed=1)
+    path = export_onnx(model, tmp_path_factory.mktemp("onnx") / "m.onnx", S, {"joints": list(NAMES)})
+    return model, path
+
+
+def observation() -> np.ndarray:
+    """``(N, C)`` mm, a realistic pose window (hundreds of mm, tens of mm of motion)."""
+    return np.stack([pose(k / 25.0).reshape(-1) for k in range(N)]).astype(np.float32)
+
+
+def test_metadata_round_trip(exported):
+    model, path = exported
+    sampler = OnnxSampler(path)
+    assert sampler.cfg == model.cfg and sampler.samples == S
+    assert sampler.info["joints"] == list(NAMES) and sampler.fps == 25.0
+
+
+def test_deterministic_mean_matches_torch(exported):
+    model, path = exported
+    x = observation()
+    with torch.inference_mode():
+        mean_torch, _ = SamplingGraph(model, S)(torch.from_numpy(x))
+    mean_onnx, _ = OnnxSampler(path).run(x)
+    scale = np.abs(mean_torch.numpy()).max()
+    assert scale > 100.0  # mm-scale values
+    np.testing.assert_allclose(mean_onnx, mean_torch.numpy(), atol=1e-4 * scale, rtol=0)
+    again, _ = OnnxSampler(path).run(x)
+    np.testing.assert_array_equal(again, mean_onnx)  # dropout off in the mean row
+
+
+def test_samples_are_random_and_match_torch_in_distribution(exported):
+    model, path = exported
+    x = observation()
+    sampler = OnnxSampler(path)
+    draws = 8
+    onnx = np.concatenate([sampler.run(x)[1].reshape(2, S, T, -1) for _ in range(draws)], axis=1)
+    a, b = sampler.run(x)[1], sampler.run(x)[1]
+    assert np.abs(a - b).max() > 1.0  # a new draw every run
+    assert np.abs(a[0] - a[1]).max() > 1.0  # and every sample its own masks
+    graph = SamplingGraph(model, S * draws)
+    torch.manual_seed(0)
+    with torch.inference_mode():
+        ref = graph(torch.from_numpy(x))[1].numpy().reshape(2, S * draws, T, -1)  # (M, K, T, C_x)
+    n = S * draws
+    for m in range(2):  # per member: mean within sampling error, spread within 15 %
+        mo, mt = onnx[m].mean(0), ref[m].mean(0)
+        so, st = onnx[m].std(0), ref[m].std(0)
+        assert st.mean() > 1.0  # the reference itself is spread out
+        z2 = (mo - mt) ** 2 / ((so**2 + st**2) / n + 1e-12)
+        assert z2.mean() < 1.5  # E[z^2] = 1 when both estimate the same mean
+        ratio = np.median(so / st)
+        assert 0.85 < ratio < 1.15
+
+
+def test_predictor_onnx_backend_matches_torch_backend(exported):
+    model, path = exported
+    info = {"joints": list(NAMES)}
+    fo = Predictor(model, info, PredictorConfig(backend="onnx", samples=S, onnx_path=path))
+    ft = Predictor(model, info, PredictorConfig(backend="torch", samples=S))
+    ro, rt = [p.step(pose(t), t) for t in grid(N) for p in (fo, ft)][-2:]
+    assert ro.ok and rt.ok
+    scale = np.abs(rt.forecast.mean).max()
+    np.testing.assert_allclose(ro.forecast.mean, rt.forecast.mean, atol=1e-4 * scale, rtol=0)
+    assert ro.forecast.samples.shape == (2 * S, T, len(NAMES), 3)
+    assert ro.forecast.ellipsoids.shape == (T, len(NAMES))
+    with pytest.raises(ValueError, match="S=64"):
+        Predictor(model, info, PredictorConfig(backend="onnx", samples=8, onnx_path=path))
+
+
+def test_cli_export(tmp_path):
+    model = tiny_model(members=1, seed=2)
+    save_ensemble(model, tmp_path / "run" / "best.safetensors", {"joints": list(NAMES)})
+    out = tmp_path / "x.onnx"
+    main(["export", "--model", str(tmp_path / "run"), "--onnx", str(out), "--samples", "3"])
+    sampler = OnnxSampler(out)
+    mean, samples = sampler.run(observation())
+    assert mean.shape == (T, len(NAMES), 3) and samples.shape == (3, T, len(NAMES), 3)
