@@ -25,6 +25,7 @@ def test_joint_counts():
         "cmu38": 38,
         "cmu25": 25,
         "zed34": 34,
+        "zed21": 21,
         "arm6": 6,
     }
 

@@ -14,6 +14,7 @@ from typing import Annotated, Literal
 import numpy as np
 import tyro
 
+from detgn.data.hrc import task_for_model
 from detgn.evaluate import evaluate, format_table, test_windows
 from detgn.forecast import BASELINES, make_forecaster
 from detgn.uncertainty.calibration import CALIBRATION_FILE
@@ -25,8 +26,9 @@ class EvalConfig:
 
     model: str = "zero-velocity"
     """Forecaster: a baseline (zero-velocity, constant-velocity) or a trained run folder / .safetensors."""
-    dataset: Literal["h36m", "cmu"] = "h36m"
-    """Dataset format of --root."""
+    dataset: Literal["h36m", "cmu", "handover", "icl", "npz"] = "h36m"
+    """Dataset format of --root (handover, icl, npz: node-group datasets; --subjects then names split
+    parts: train, val, test)."""
     root: Path = Path("../shared/data/h36m")
     """Dataset folder (Human3.6M: holds S1, S5, ...; CMU: holds train/, test/)."""
     subjects: tuple[str, ...] = ("S11",)
@@ -45,6 +47,16 @@ class EvalConfig:
     """Also report coverage, recalibrated coverage, volume, NLL and energy score (needs --samples)."""
     json: Path | None = None
     """Also write the results as JSON to this file."""
+    target: str = ""
+    """Node-group datasets: the forecast group (default: the model's, else the dataset's)."""
+    context: tuple[str, ...] | None = None
+    """Node-group datasets: context groups fed to the model (default: the model's, else none)."""
+    fps: float | None = None
+    """Node-group datasets: resample to this rate (default: the model's, else 25; 0: keep)."""
+    split_seed: int | None = None
+    """Node-group datasets: seed of the split (default: the model's, else 0)."""
+    stride: int = 1
+    """Node-group datasets: step between windows (1: every window, protocol all)."""
 
 
 @dataclass(frozen=True)
@@ -102,6 +114,8 @@ def run_eval(cfg: EvalConfig) -> dict:
         cfg.input_frames,
         cfg.output_frames,
         cfg.actions or None,
+        task_for_model(getattr(forecaster, "info", None), cfg.target, cfg.context, cfg.fps, cfg.split_seed),
+        cfg.stride,
     )
     if not tw.starts:
         raise SystemExit(f"no windows to evaluate under {cfg.root} for {cfg.subjects}; missing: {tw.missing}")

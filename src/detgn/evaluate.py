@@ -14,8 +14,9 @@ import numpy as np
 
 from detgn.data.cmu import CMU_ACTIONS, load_cmu
 from detgn.data.h36m import H36M_ACTIONS, load_h36m, subject_name
+from detgn.data.hrc import GROUPED_DATASETS, GroupTask, action_of, eval_joints, load_part
 from detgn.data.motion import Motion
-from detgn.data.windows import cmu_protocol_starts, gather_windows, h36m_protocol_starts
+from detgn.data.windows import cmu_protocol_starts, gather_windows, h36m_protocol_starts, training_starts
 from detgn.forecast import Forecaster
 from detgn.metrics import apd, mpjpe_at_frame
 from detgn.skeleton import CMU_EVAL, H36M_EVAL, EvalJoints
@@ -23,7 +24,7 @@ from detgn.skeleton import CMU_EVAL, H36M_EVAL, EvalJoints
 STANDARD_HORIZONS_MS = (80, 160, 320, 400, 560, 720, 880, 1000, 2000)
 """Horizons the literature reports; those that fall on a forecast frame are reported."""
 
-DATASETS = ("h36m", "cmu")
+DATASETS = ("h36m", "cmu", "handover", "icl", "npz")
 
 
 def horizons(output_frames: int, fps: float) -> list[tuple[int, int]]:
@@ -50,6 +51,9 @@ class EvalWindows:
         missing: actions that could not be evaluated as the protocol requires (``S7/discussion``
             style when several subjects are requested).
         missing_files: every requested file that was absent.
+        context_joints: node-group datasets: the windows carry this many context joints (partner, robot)
+            after the full skeleton's joints; fed to forecasters that take context (see :meth:`split`).
+        input_groups: node-group datasets: the target group, then the context groups.
     """
 
     dataset: str
@@ -62,19 +66,45 @@ class EvalWindows:
     starts: dict[str, list[tuple[Motion, np.ndarray]]] = field(default_factory=dict)
     missing: list[str] = field(default_factory=list)
     missing_files: list[str] = field(default_factory=list)
+    context_joints: int = 0
+    input_groups: tuple[str, ...] = ()
 
     def windows(self, action: str) -> np.ndarray:
-        """``(W, N + T, J_full, 3)`` float32 windows of ``action`` in mm, in protocol order."""
+        """``(W, N + T, J_full + context_joints, 3)`` float32 windows of ``action``, mm, protocol order."""
         length = self.input_frames + self.output_frames
         parts = [gather_windows(m.positions, s, length) for m, s in self.starts.get(action, [])]
         if not parts:
-            return np.zeros((0, length, self.eval_joints.skeleton.num_joints, 3), np.float32)
+            joints = self.eval_joints.skeleton.num_joints + self.context_joints
+            return np.zeros((0, length, joints, 3), np.float32)
         return np.concatenate(parts)
+
+    def split(self, chunk: np.ndarray, context_joints: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """What a forecaster sees and what it is scored against.
+
+        Args:
+            chunk: ``(B, N + T, J_full + self.context_joints, 3)`` windows (from :meth:`windows`).
+            context_joints: the forecaster's context joints: 0 (it sees the predicted joints only) or
+                ``self.context_joints`` (the context joints follow the predicted ones).
+        Returns:
+            ``observed`` ``(B, N, J_pred [+ context_joints], 3)`` and ``future`` ``(B, T, J_full, 3)``, mm.
+        """
+        if context_joints not in (0, self.context_joints):
+            raise ValueError(
+                f"the forecaster takes {context_joints} context joints; these windows carry "
+                f"{self.context_joints} (groups {'+'.join(self.input_groups) or 'none'}): evaluate with "
+                "the groups it was trained on"
+            )
+        n, j = self.input_frames, self.eval_joints.skeleton.num_joints
+        observed = chunk[:, :n, list(self.eval_joints.predicted)]
+        if context_joints:
+            observed = np.concatenate([observed, chunk[:, :n, j:]], axis=2)
+        return observed, chunk[:, n:, :j]
 
     def folds(self, action: str) -> np.ndarray:
         """``(W,)`` 0/1 fold of each window of ``action``: parity of its recording's sub-sequence."""
         parts = [
-            np.full(len(s), int(m.meta.get("subsequence", 0)) % 2) for m, s in self.starts.get(action, [])
+            np.full(len(s), int(m.meta.get("fold", m.meta.get("subsequence", 0))) % 2)
+            for m, s in self.starts.get(action, [])
         ]
         return np.concatenate(parts) if parts else np.zeros(0, int)
 
@@ -90,19 +120,30 @@ def test_windows(
     input_frames: int,
     output_frames: int,
     actions: tuple[str, ...] | None = None,
+    task: GroupTask | None = None,
+    stride: int = 1,
 ) -> EvalWindows:
     """Load the data of ``subjects`` and lay out the windows of ``protocol``.
 
     Args:
-        dataset: ``h36m`` (subjects ``S5``, ``S11``, ...) or ``cmu`` (subjects are split folders,
-            e.g. ``test``).
+        dataset: ``h36m`` (subjects ``S5``, ``S11``, ...), ``cmu`` (subjects are split folders,
+            e.g. ``test``), or a node-group dataset ``handover``, ``icl``, ``npz`` (subjects are split
+            parts ``train``, ``val``, ``test``; see :mod:`detgn.data.hrc`).
         root: the dataset folder.
-        subjects: subjects (H3.6M) or splits (CMU).
-        protocol: ``srnn8``, ``mao256`` or ``all`` (see :mod:`detgn.data.windows`).
-        input_frames: ``N``; output_frames: ``T`` (25 fps frames).
+        subjects: subjects (H3.6M), splits (CMU) or split parts (node-group datasets).
+        protocol: ``srnn8``, ``mao256`` or ``all`` (see :mod:`detgn.data.windows`); node-group
+            datasets: ``all`` only.
+        input_frames: ``N``; output_frames: ``T`` (25 fps frames; node-group datasets: ``task.fps``).
         actions: restrict to these actions (default: all of the dataset's).
+        task: node-group datasets: target and context groups, fps, split seed (default
+            :class:`GroupTask()`: the dataset's default target, no context, 25 fps, seed 0).
+        stride: node-group datasets: step between windows (1: every window, protocol ``all``; ``k > 1``
+            is reported as protocol ``stride{k}``).
     """
     root = Path(root)
+    if dataset in GROUPED_DATASETS:
+        n, t = input_frames, output_frames
+        return _grouped_windows(dataset, root, subjects, protocol, n, t, actions, task, stride)
     if dataset == "h36m":
         subjects = tuple(subject_name(s) for s in subjects)
         actions = actions or H36M_ACTIONS
@@ -133,6 +174,53 @@ def test_windows(
     else:
         raise ValueError(f"unknown dataset {dataset!r}; choose from {DATASETS}")
     tw.missing_files = [str(p) for p in loaded.missing]
+    return tw
+
+
+def _grouped_windows(
+    dataset: str,
+    root: Path,
+    parts: tuple[str, ...],
+    protocol: str,
+    input_frames: int,
+    output_frames: int,
+    actions: tuple[str, ...] | None,
+    task: GroupTask | None,
+    stride: int,
+) -> EvalWindows:
+    """Every ``stride``-th window of the recordings of the split ``parts`` (target group, then context)."""
+    if protocol != "all":
+        raise ValueError(f"protocol {protocol!r} is not defined for {dataset}; use 'all' (every window)")
+    protocol = "all" if stride == 1 else f"stride{stride}"
+    task = (task or GroupTask()).resolved(dataset)
+    length = input_frames + output_frames
+    tw: EvalWindows | None = None
+    missing_files: list[str] = []
+    ordinal = 0
+    for part in parts:
+        recordings, skipped = load_part(dataset, root, part, task)
+        missing_files += [str(p) for p in skipped]
+        for rec in recordings:
+            target = rec.group(task.target)
+            if tw is None:
+                ej = eval_joints(dataset, target)
+                context = sum(rec.group(c).skeleton.num_joints for c in task.context)
+                fps = rec.fps
+                groups = (task.target, *task.context)
+                tw = EvalWindows(dataset, protocol, tuple(parts), input_frames, output_frames, fps, ej,
+                                 context_joints=context, input_groups=groups)  # fmt: skip
+            action = action_of(dataset, rec)
+            if actions and action not in actions:
+                continue
+            motion = rec.in_units("mm").stacked(task.target, task.context)
+            motion.meta["fold"] = ordinal
+            ordinal += 1
+            starts = training_starts(motion.num_frames, length, stride)
+            tw.starts.setdefault(action, []).append((motion, starts))
+    if tw is None:
+        raise FileNotFoundError(f"{root}: no {dataset} recordings in part(s) {', '.join(parts)}")
+    tw.missing = sorted(set(actions or ()) - set(tw.starts))
+    tw.missing_files = missing_files
     return tw
 
 
@@ -177,6 +265,7 @@ def evaluate(
     """
     ej = tw.eval_joints
     pred_idx = list(ej.predicted)
+    context = getattr(forecaster, "context_joints", 0)
     hz = horizons(tw.output_frames, tw.fps)
     frames = [k for _, k in hz]
     has_members = hasattr(forecaster, "forecast_members")
@@ -197,8 +286,7 @@ def evaluate(
         apd_sum, apd_member_sum = 0.0, np.zeros(n_members)
         for b in range(0, len(win), batch_size):
             chunk = win[b : b + batch_size]
-            observed = chunk[:, : tw.input_frames, pred_idx]  # (B, N, J_pred, 3)
-            future = chunk[:, tw.input_frames :]  # (B, T, J_full, 3)
+            observed, future = tw.split(chunk, context)  # (B, N, J_pred [+ context], 3), (B, T, J_full, 3)
             if has_members:
                 members = np.asarray(forecaster.forecast_members(observed, tw.output_frames))
                 preds = [members.mean(axis=0), *members]
@@ -251,6 +339,7 @@ def evaluate(
         "windows": tw.counts(),
         "missing": list(tw.missing),
         "missing_files": list(tw.missing_files),
+        **({"input_groups": list(tw.input_groups)} if tw.input_groups else {}),
         **extra,
     }
 

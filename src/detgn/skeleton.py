@@ -132,6 +132,10 @@ class Skeleton:
         # Segments of the subset: one per kept parent link, unless the links between the two joints
         # have no length (they coincide in every pose).
         segs = []
+        if self.offsets_mm is None and self._segments is not None:
+            # explicit links (keypoint skeletons such as arm6): keep those between kept joints
+            kept = [(a, b) for a, b in self._segments if a in new_of_old and b in new_of_old]
+            segs = [(new_of_old[a], new_of_old[b]) for a, b in kept]
         for new, old in enumerate(indices):
             p = parents[new]
             if p < 0:
@@ -323,12 +327,14 @@ def _preset(name: str) -> Skeleton:
         return _preset("cmu38").subset(CMU_EVAL.predicted, "cmu25")
     if name == "zed34":
         return Skeleton("zed34", _ZED34_NAMES, _ZED34_PARENTS)
+    if name == "zed21":
+        return _preset("zed34").subset(_ZED21, "zed21")
     if name == "arm6":
         return _arm6()
     raise KeyError(f"unknown skeleton preset {name!r}; known: {', '.join(PRESETS)}")
 
 
-PRESETS = ("h36m32", "h36m22", "h36m17", "cmu38", "cmu25", "zed34", "arm6")
+PRESETS = ("h36m32", "h36m22", "h36m17", "cmu38", "cmu25", "zed34", "zed21", "arm6")
 
 
 def skeleton(name: str) -> Skeleton:
@@ -345,6 +351,10 @@ def skeleton(name: str) -> Skeleton:
     - ``cmu38``: the 38-joint CMU exp-map skeleton (offsets x 70, mm-scale as in LTD); ``cmu25``:
       its 25 moving joints (LTD).
     - ``zed34``: ZED BODY_34 keypoints (handover data, metres).
+    - ``zed21``: the 21 body joints of ``zed34`` the handover experiments forecast: pelvis, spine,
+      neck, head, shoulders, elbows, wrists, hands, hips, knees, ankles, feet. Dropped: the face
+      (nose, eyes, ears), hand tips, thumbs, heels and clavicles, which the ZED SDK places around the
+      kept joints, and which would cost ``(34 / 21)^2``, 2.6x, the dense attention's compute.
     - ``arm6``: wrists, elbows, shoulders of the ICL assembly data, in the file's column order.
     """
     return _preset(name)
@@ -352,6 +362,7 @@ def skeleton(name: str) -> Skeleton:
 
 # Evaluation joint sets (the literature's conventions, see DESIGN.md section 2).
 _H36M17 = (0, 1, 2, 3, 6, 7, 8, 12, 13, 14, 15, 17, 18, 19, 25, 26, 27)
+_ZED21 = (0, 1, 2, 3, 5, 6, 7, 8, 12, 13, 14, 15, 18, 19, 20, 21, 22, 23, 24, 25, 26)
 
 H36M_EVAL = EvalJoints(
     skeleton=_preset("h36m32"),
@@ -370,3 +381,7 @@ CMU_EVAL = EvalJoints(
 )
 """CMU: 25 predicted joints (LTD); the 38-joint average copies 16, 20, 29 from 15, 24, 27 from 23 and
 33, 36 from 32, and takes 0, 1, 2, 7, 8, 13 from the ground truth."""
+
+ARM6_EVAL = EvalJoints(skeleton=_arm6(), predicted=(0, 1, 2, 3), copies=(), from_ground_truth=(4, 5))
+"""ICL assembly arms: wrists and elbows are predicted; the shoulders, fixed in every trial of the release
+(see :mod:`detgn.data.icl`), come from the ground truth in the 6-joint average."""

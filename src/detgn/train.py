@@ -10,6 +10,10 @@ Choices the paper leaves open (documented in ``config.json`` of every run):
   (up to floating-point reduction order) and members can be spread over machines;
 - model selection: each member keeps the weights of its best epoch on the validation protocol
   (S11, ``mao256``); training stops when no member improved for ``patience`` epochs.
+
+Node-group datasets (``handover``, ``icl``, ``npz``; :mod:`detgn.data.hrc`) train on the ``train`` part
+of their seeded split and validate on ``val`` (every window, protocol ``all``); ``target`` is forecast
+and the ``context`` groups are extra input nodes (``TGNConfig.context_nodes``), after the target's.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from tqdm import tqdm
 
 from detgn.data.cmu import CMU_ACTIONS, load_cmu
 from detgn.data.h36m import H36M_ACTIONS, H36M_TRAIN_SUBJECTS, H36M_VALIDATION_SUBJECTS, load_h36m
+from detgn.data.hrc import GROUPED_DATASETS, GroupTask, eval_joints, load_part
 from detgn.data.windows import training_starts
 from detgn.evaluate import test_windows
 from detgn.model.ensemble import MM_PER_M
@@ -41,16 +46,17 @@ from detgn.skeleton import CMU_EVAL, H36M_EVAL
 class TrainConfig:
     """Train a DE-TGN ensemble."""
 
-    dataset: Literal["h36m", "cmu"] = "h36m"
-    """Dataset format of --root."""
+    dataset: Literal["h36m", "cmu", "handover", "icl", "npz"] = "h36m"
+    """Dataset format of --root (handover, icl, npz: node-group datasets, see detgn.data.hrc)."""
     root: Path = Path("../shared/data/h36m")
     """Dataset folder."""
     train_subjects: tuple[str, ...] = H36M_TRAIN_SUBJECTS
-    """Training subjects (CMU: split folders)."""
+    """Training subjects (CMU: split folders; node-group datasets: ignored, the split's train part)."""
     val_subjects: tuple[str, ...] = H36M_VALIDATION_SUBJECTS
-    """Validation subjects for early stopping and model selection (never the test subject)."""
+    """Validation subjects for early stopping and model selection (never the test subject; node-group
+    datasets: ignored, the split's val part)."""
     val_protocol: Literal["srnn8", "mao256", "all"] = "mao256"
-    """Validation windows (CMU: srnn8 or all)."""
+    """Validation windows (CMU: srnn8 or all; node-group datasets: always all)."""
     actions: tuple[str, ...] = ()
     """Train and validate on these actions only (default: all of the dataset's)."""
     input_frames: int = 10
@@ -91,6 +97,25 @@ class TrainConfig:
     """Run folder: config.json, metrics.csv, last.safetensors (resume), best.safetensors (model)."""
     resume: bool = False
     """Continue from out/last.safetensors."""
+    target: str = ""
+    """Node-group datasets: the group to forecast ("": receiver for handover, human for icl and npz)."""
+    context: tuple[str, ...] = ()
+    """Node-group datasets: groups observed as extra input nodes, not forecast (e.g. giver, robot)."""
+    fps: float = 25.0
+    """Node-group datasets: resample the recordings to this rate, linear interpolation on time (0: keep)."""
+    split_seed: int = 0
+    """Node-group datasets: seed of the train/val/test split."""
+    val_stride: int = 1
+    """Node-group datasets: step between validation windows (1: every window)."""
+
+    @property
+    def grouped(self) -> bool:
+        return self.dataset in GROUPED_DATASETS
+
+    @property
+    def task(self) -> GroupTask:
+        """Node-group datasets: target, context, fps and split seed, with the dataset's default target."""
+        return GroupTask(self.target, self.context, self.fps, self.split_seed).resolved(self.dataset)
 
 
 _NOT_COMPARED_ON_RESUME = ("resume", "epochs", "max_steps", "threads", "out")
@@ -101,9 +126,12 @@ def member_ids(cfg: TrainConfig) -> list[int]:
     return [cfg.member] if cfg.member is not None else list(range(cfg.members))
 
 
-def model_config(cfg: TrainConfig, joints: int, input_scale: float = 1.0) -> TGNConfig:
+def model_config(
+    cfg: TrainConfig, joints: int, input_scale: float = 1.0, context_joints: int = 0
+) -> TGNConfig:
     over: dict = {"input_frames": cfg.input_frames, "output_frames": cfg.output_frames}
     over.update(human_nodes=joints * 3, members=len(member_ids(cfg)), input_scale=input_scale)
+    over.update(context_nodes=context_joints * 3)
     if cfg.dropout is not None:
         over.update(dropout=cfg.dropout, spatial_dropout=cfg.dropout)
     return preset(cfg.preset, **over)
@@ -122,17 +150,23 @@ def init_members(mcfg: TGNConfig, seed: int, members: list[int]) -> TGN:
 
 
 class TrainingWindows:
-    """All training windows of the predicted joints, in metres, as one array plus start indices."""
+    """All training windows of the predicted joints (then any context joints), in metres, as one array
+    plus start indices."""
 
     def __init__(self, cfg: TrainConfig) -> None:
+        self.length = cfg.input_frames + cfg.output_frames
+        self.context_joints = 0
+        if cfg.grouped:
+            self._grouped(cfg)
+            return
         ej = H36M_EVAL if cfg.dataset == "h36m" else CMU_EVAL
+        self.joint_names = ej.predicted_skeleton.joint_names
         if cfg.dataset == "h36m":
             loaded = load_h36m(cfg.root, cfg.train_subjects, cfg.actions or H36M_ACTIONS)
         else:
             loaded = load_cmu(cfg.root, cfg.train_subjects, cfg.actions or CMU_ACTIONS)
         if not loaded.motions:
             raise SystemExit(f"no training data under {cfg.root} for {cfg.train_subjects}")
-        self.length = cfg.input_frames + cfg.output_frames
         parts, starts, offset = [], [], 0
         for m in loaded.motions:
             parts.append(m.positions[:, list(ej.predicted)] / MM_PER_M)  # (frames, J, 3) metres
@@ -142,6 +176,25 @@ class TrainingWindows:
         self.starts = np.concatenate(starts)
         self.missing = loaded.missing
         self.joints = len(ej.predicted)
+
+    def _grouped(self, cfg: TrainConfig) -> None:
+        task = cfg.task
+        recordings, self.missing = load_part(cfg.dataset, cfg.root, "train", task)
+        if not recordings:
+            raise SystemExit(f"no {cfg.dataset} training recordings under {cfg.root}")
+        ej = eval_joints(cfg.dataset, recordings[0].group(task.target))
+        self.joints = len(ej.predicted)
+        self.joint_names = ej.predicted_skeleton.joint_names
+        parts, starts, offset = [], [], 0
+        for rec in recordings:
+            stacked = rec.in_units("m").stacked(task.target, task.context)  # (frames, J_tgt + J_ctx, 3)
+            keep = [*ej.predicted, *range(ej.skeleton.num_joints, stacked.skeleton.num_joints)]
+            parts.append(stacked.positions[:, keep])
+            starts.append(training_starts(stacked.num_frames, self.length, cfg.stride) + offset)
+            offset += stacked.num_frames
+        self.context_joints = parts[0].shape[1] - self.joints
+        self.frames = np.concatenate(parts).astype(np.float32)  # (all frames, J + J_context, 3) metres
+        self.starts = np.concatenate(starts)
 
     def motion_scale(self, input_frames: int, sample: int = 50) -> float:
         """``1 / std`` of the observation relative to its last frame, over every ``sample``-th window:
@@ -181,27 +234,33 @@ def mpjpe_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 class Validation:
     """The validation protocol's windows (predicted joints, metres) and per-member MPJPE on them."""
 
-    def __init__(self, cfg: TrainConfig) -> None:
+    def __init__(self, cfg: TrainConfig, context_joints: int = 0) -> None:
         tw = test_windows(
             cfg.dataset,
             cfg.root,
-            cfg.val_subjects,
-            cfg.val_protocol,
+            ("val",) if cfg.grouped else cfg.val_subjects,
+            "all" if cfg.grouped else cfg.val_protocol,
             cfg.input_frames,
             cfg.output_frames,
             cfg.actions or None,
+            cfg.task if cfg.grouped else None,
+            cfg.val_stride,
         )
         pred = list(tw.eval_joints.predicted)
-        win = np.concatenate([tw.windows(a)[:, :, pred] for a in tw.starts]) / MM_PER_M
-        win = torch.from_numpy(win.reshape(*win.shape[:2], -1).astype(np.float32))  # (W, L, C)
-        self.observed, self.future = win[:, : cfg.input_frames], win[:, cfg.input_frames :]
-        self.protocol = f"{cfg.dataset} {'/'.join(tw.subjects)} {cfg.val_protocol}, {len(win)} windows"
+        splits = [tw.split(tw.windows(a), context_joints) for a in tw.starts]
+
+        def nodes(x: np.ndarray) -> torch.Tensor:  # (W, frames, J, 3) mm -> (W, frames, 3 J) metres
+            return torch.from_numpy((x.reshape(*x.shape[:2], -1) / MM_PER_M).astype(np.float32))
+
+        self.observed = nodes(np.concatenate([o for o, _ in splits]))  # (W, N, C)
+        self.future = nodes(np.concatenate([f[:, :, pred] for _, f in splits]))  # (W, T, C_x)
+        self.protocol = f"{cfg.dataset} {'/'.join(tw.subjects)} {tw.protocol}, {len(self.observed)} windows"
         # the zero-velocity baseline on the same windows and metric, for the curve in metrics.csv
-        last = self.observed[:, None, -1:].expand(-1, 1, cfg.output_frames, -1)
+        last = self.observed[:, None, -1:, : self.future.shape[-1]].expand(-1, 1, cfg.output_frames, -1)
         self.zero_velocity_mm = float(mpjpe_loss(last, self.future[:, None])[0]) * MM_PER_M
 
     @torch.no_grad()
-    def mpjpe_mm(self, model: TGN, bf16: bool, chunk: int = 512) -> tuple[np.ndarray, float]:
+    def mpjpe_mm(self, model: TGN, bf16: bool, chunk: int = 128) -> tuple[np.ndarray, float]:
         """Per-member and ensemble-mean MPJPE (mm) averaged over all future frames and windows."""
         model.eval()
         sums, ens = torch.zeros(model.cfg.members), 0.0
@@ -244,8 +303,8 @@ def train(cfg: TrainConfig) -> Path:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     data = TrainingWindows(cfg)
-    val = Validation(cfg)
-    mcfg = model_config(cfg, data.joints, round(data.motion_scale(cfg.input_frames), 3))
+    val = Validation(cfg, data.context_joints)
+    mcfg = model_config(cfg, data.joints, round(data.motion_scale(cfg.input_frames), 3), data.context_joints)
     ids = member_ids(cfg)
     model = init_members(mcfg, cfg.seed, ids)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
@@ -254,16 +313,20 @@ def train(cfg: TrainConfig) -> Path:
     best = {k: v.clone() for k, v in model.state_dict().items()}
     info = {
         "dataset": cfg.dataset,
-        "joints": list((H36M_EVAL if cfg.dataset == "h36m" else CMU_EVAL).predicted_skeleton.joint_names),
+        "joints": list(data.joint_names),
         "members": ids,
         "units_inside": "m",
         "validation": val.protocol,
+        **({"groups": cfg.task.to_dict()} if cfg.grouped else {}),
     }
     last_path, best_path = out / "last.safetensors", out / "best.safetensors"
     if cfg.resume and last_path.exists():
         tensors, meta = read_safetensors(last_path)
         saved = json.loads(meta["state"])
         compared = {k: v for k, v in saved["train_config"].items() if k not in _NOT_COMPARED_ON_RESUME}
+        # settings added after a checkpoint was written are compared at their defaults
+        defaults = _jsonable(TrainConfig(), exclude=_NOT_COMPARED_ON_RESUME)
+        compared = {**{k: v for k, v in defaults.items() if k not in compared}, **compared}
         if compared != _jsonable(cfg, exclude=_NOT_COMPARED_ON_RESUME):
             raise SystemExit(f"{last_path}: saved with a different training config; refusing to resume")
         model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model/")})
@@ -300,7 +363,7 @@ def train(cfg: TrainConfig) -> Path:
                    desc=f"epoch {epoch + 1}/{cfg.epochs}", mininterval=1.0)  # fmt: skip
         for step_idx in order:
             win = data.batch(data.starts[step_idx])  # (B, M, L, C)
-            obs, fut = win[:, :, : cfg.input_frames], win[:, :, cfg.input_frames :]
+            obs, fut = win[:, :, : cfg.input_frames], win[:, :, cfg.input_frames :, : mcfg.human_nodes]
             with _autocast(cfg.bf16):
                 pred = model(obs)
             losses = mpjpe_loss(pred, fut)

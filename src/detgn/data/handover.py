@@ -189,6 +189,19 @@ def handover_file(root: Path, index: int, variant: str = "normal") -> Path:
     return Path(root) / f"motion_{variant}_{int(index)}.npz"
 
 
+def handover_indices(root: Path, variant: str = "normal") -> list[int]:
+    """Sorted motion indices of the ``motion_{variant}_{i}.npz`` files in the folder ``root``.
+
+    Raises:
+        FileNotFoundError: ``root`` is not a folder.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: no such handover data folder")
+    matches = (_NAME.match(p.name) for p in root.iterdir())
+    return sorted(int(m.group(2)) for m in matches if m and m.group(1) == variant)
+
+
 def load_handover(
     root: Path,
     indices: Iterable[int] | None = None,
@@ -213,11 +226,7 @@ def load_handover(
     """
     root = Path(root)
     if indices is None:
-        if not root.is_dir():
-            raise FileNotFoundError(f"{root}: no such handover data folder")
-        found = sorted(
-            int(m.group(2)) for p in root.iterdir() if (m := _NAME.match(p.name)) and m.group(1) == variant
-        )
+        found = handover_indices(root, variant)
         wanted = list(range(found[-1] + 1)) if found else []
     else:
         wanted = sorted({int(i) for i in indices})

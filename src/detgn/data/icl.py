@@ -127,6 +127,23 @@ def icl_file(root: Path, task: int, human: int, trial: int) -> Path | None:
     return None
 
 
+def icl_trials(root: Path) -> list[tuple[int, int, int]]:
+    """``(task, human, trial)`` of every trial file under ``root`` (valid or not), sorted.
+
+    Raises:
+        FileNotFoundError: ``root`` is not a folder.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: no such ICL assembly data folder")
+    out = []
+    for task in _ids(root, "Task", None):
+        for human in _ids(root / f"Task{task}", "Human", None):
+            trials = _ids(root / f"Task{task}" / f"Human{human}", "trial", None, ".txt")
+            out += [(task, human, t) for t in trials]
+    return out
+
+
 def load_icl(
     root: Path,
     tasks: Iterable[int] | None = None,
