@@ -8,9 +8,11 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2 as chi2_dist
 
 from detgn.skeleton import skeleton
+from detgn.uncertainty import ellipsoid as ellipsoid_module
 from detgn.uncertainty.ellipsoid import (
     _eigh3_analytic,
     _eigh3_lapack,
+    compiled_kernels,
     ellipsoids_from_covariance,
     inside,
     joint_ellipsoids,
@@ -20,6 +22,7 @@ from detgn.uncertainty.ellipsoid import (
     volume,
 )
 from detgn.uncertainty.segment import (
+    forecast_boundaries,
     inside_tube,
     local_frames,
     segment_to_tube_distance,
@@ -531,3 +534,163 @@ def test_rigid_motion_invariance():
     assert r0.distance.shape == t0.shape
     np.testing.assert_allclose(r1.distance, r0.distance, rtol=1e-6, atol=1e-6)
     np.testing.assert_array_equal(r1.intersects, r0.intersects)
+
+
+# ----------------------------------------------------------------------------------------------
+# Compiled kernels (numba) against the numpy reference, and the combined entry point
+# ----------------------------------------------------------------------------------------------
+
+needs_numba = pytest.mark.skipif(compiled_kernels("auto") is None, reason="numba is not installed")
+ELLIPSOID_FIELDS = ("center", "half_axes", "eigenvalues", "covariance")
+TUBE_FIELDS = (
+    "centers",
+    "covariances",
+    "half_axes",
+    "origin",
+    "end",
+    "frame",
+    "length",
+    "mean_coef",
+    "cov_coef",
+)
+
+
+def _assert_same_ellipsoids(fast, ref, scale):
+    """Equal to rounding; axes compared where the eigenvalues are separated (else they are not unique)."""
+    for field in ELLIPSOID_FIELDS:
+        got, want = getattr(fast, field), getattr(ref, field)
+        tol = scale**2 if field in ("eigenvalues", "covariance") else scale
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-10 * tol, err_msg=field)
+    lam = ref.eigenvalues  # (rounding noise, e.g. of identical samples without a floor, has no axes)
+    gap = np.min(np.abs(np.diff(lam, axis=-1)), axis=-1) > 1e-6 * np.maximum(lam[..., 0], scale**2)
+    np.testing.assert_allclose(fast.rotation[gap], ref.rotation[gap], atol=1e-8)
+    np.testing.assert_allclose(fast.quaternion_xyzw[gap], ref.quaternion_xyzw[gap], atol=1e-8)
+    np.testing.assert_allclose(np.linalg.det(fast.rotation), 1.0, atol=1e-12)
+    np.testing.assert_allclose(
+        Rotation.from_quat(fast.quaternion_xyzw.reshape(-1, 4)).as_matrix(),
+        fast.rotation.reshape(-1, 3, 3),
+        atol=1e-12,
+    )
+    assert np.all(fast.quaternion_xyzw[..., 3] >= 0.0)
+
+
+def _assert_same_tubes(fast, ref, scale):
+    for field in TUBE_FIELDS:
+        got, want = getattr(fast, field), getattr(ref, field)
+        tol = scale**2 if field in ("covariances", "cov_coef") else scale
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-10 * tol, err_msg=field)
+    # axes of (nearly) circular sections are not unique: compare where the half-axes differ
+    ha = ref.half_axes
+    gap = ha[..., 0] - ha[..., 1] > 1e-6 * np.maximum(ha[..., 0], scale)
+    np.testing.assert_allclose(np.abs(np.sum(fast.axes * ref.axes, -1))[gap], 1.0, atol=1e-9)
+    assert (fast.weight, fast.chi2, fast.method) == (ref.weight, ref.chi2, ref.method)
+
+
+def _forecast(rng, k=96, t=5, spread=20.0):
+    """Samples ``(K, T, 22, 3)`` in mm around a random pose: joints 300 mm apart, end-point spreads
+    from ``spread / 10`` to ``spread``."""
+    rest = rng.normal(size=(22, 3)) * 300.0
+    return rest + rng.normal(size=(k, t, 22, 3)) * rng.uniform(0.1, 1.0, (t, 22, 3)) * spread
+
+
+def _degenerate_joint_samples(case, rng):
+    """``(K, 4, 3)`` samples of four joints in awkward configurations."""
+    base = np.array([300.0, -50.0, 1000.0])
+    if case == "K1":
+        return np.broadcast_to(base, (1, 4, 3)).copy()
+    if case == "K2":
+        return base + rng.normal(size=(2, 4, 3)) * 30
+    if case == "identical":
+        return np.broadcast_to(base, (50, 4, 3)).copy()
+    if case == "coplanar":
+        return base + (rng.normal(size=(200, 4, 3)) * [40.0, 10.0, 0.0]) @ ROT.T
+    if case == "near_degenerate":
+        return _gaussian(rng, COVS["near_degenerate"], 500)[:, None, :] + np.arange(4)[:, None] * 100.0
+    if case == "diagonal_repeated":  # exactly axis-aligned, two equal variances
+        return base + rng.choice([-1.0, 1.0], size=(64, 4, 3)) * [5.0, 5.0, 2.0]
+    return base + rng.normal(size=(96, 4, 3)) * [30.0, 1e-3, 7.0]  # "tiny": far below the 1 mm^2 floor
+
+
+@needs_numba
+@pytest.mark.filterwarnings("error")
+@pytest.mark.parametrize(
+    "case", ["forecast", "K1", "K2", "identical", "coplanar", "near_degenerate", "diagonal_repeated", "tiny"]
+)
+def test_compiled_ellipsoids_match_numpy(case):
+    rng = np.random.default_rng(30)
+    x = _forecast(rng) if case == "forecast" else _degenerate_joint_samples(case, rng)
+    scale = float(np.max(x.std(axis=0))) + 1.0
+    for kwargs in ({}, {"shrinkage": 0.0, "floor_mm2": 0.0}, {"shrinkage": 0.5, "floor_mm2": 4.0}):
+        fast = joint_ellipsoids(x, 0.9, backend="numba", **kwargs)
+        _assert_same_ellipsoids(fast, joint_ellipsoids(x, 0.9, backend="numpy", **kwargs), scale)
+        lapack = joint_ellipsoids(x, 0.9, solver="lapack", backend="numpy", **kwargs)
+        np.testing.assert_allclose(fast.eigenvalues, lapack.eigenvalues, rtol=1e-9, atol=1e-10 * scale**2)
+        np.testing.assert_allclose(fast.covariance, lapack.covariance, rtol=1e-9, atol=1e-10 * scale**2)
+
+
+@needs_numba
+@pytest.mark.filterwarnings("error")
+def test_compiled_eigensolver_on_special_matrices():
+    """Random, repeated, near-singular, zero and exactly diagonal spectra (as the numpy solver's test)."""
+    a = _special_matrices(np.random.default_rng(1))
+    mean = np.zeros((len(a), 3))
+    fast = ellipsoids_from_covariance(mean, a, 0.9, floor_mm2=0.0, backend="numba")
+    ref = ellipsoids_from_covariance(mean, a, 0.9, floor_mm2=0.0, backend="numpy")
+    _assert_same_ellipsoids(fast, ref, np.abs(a).max(axis=(1, 2)).max())
+    scale = np.abs(a).max(axis=(1, 2))[:, None, None] + 1e-300
+    assert np.all(np.abs(fast.covariance - a) <= 1e-12 * scale + 1e-11 * np.max(scale))
+
+
+@needs_numba
+@pytest.mark.filterwarnings("error")
+@pytest.mark.parametrize("method", ["plane", "point"])
+def test_compiled_tubes_match_numpy(method):
+    rng = np.random.default_rng(31)
+    segs = skeleton("h36m22").segments
+    x = _forecast(rng, k=96, t=4)
+    # bone 0 of horizon 1 very uncertain (the plane guard falls back for many samples); horizon 2 with
+    # every sample identical; in horizon 3 bone 0 has length 0 in every sample (frame e1 = +z; a mean
+    # bone of length ~0 by cancellation would have a frame set by rounding, different in each backend)
+    x[:, 1, 1] = x[:, 1, 0] + 60.0 + rng.normal(size=(96, 3)) * 150.0
+    x[:, 2] = x[0, 2]
+    x[:, 3, 1] = x[:, 3, 0]
+    for kwargs in ({}, {"shrinkage": 0.0, "floor_mm2": 0.0}):
+        fast = skeleton_tubes(x, segs, 0.9, 7, method=method, backend="numba", **kwargs)
+        ref = skeleton_tubes(x, segs, 0.9, 7, method=method, backend="numpy", **kwargs)
+        _assert_same_tubes(fast, ref, 100.0)
+        if kwargs:  # without the floor, the sections of identical samples are rounding noise
+            continue
+        pts = x.mean(0)[None] + rng.normal(size=(20, 4, 22, 3)) * 30.0
+        pts = pts[:, :, [c for _, c in segs]] * 0.5 + pts[:, :, [p for p, _ in segs]] * 0.5
+        d_fast, _ = tube_mahalanobis_sq(fast, pts)
+        d_ref, _ = tube_mahalanobis_sq(ref, pts)
+        np.testing.assert_allclose(d_fast, d_ref, rtol=1e-8)
+    a, b = _bone_samples(rng, "oblique")  # the pairwise entry point takes the same kernels
+    fast = segment_tubes(a[:, None], b[:, None], 0.95, method=method, backend="numba")
+    _assert_same_tubes(
+        fast, segment_tubes(a[:, None], b[:, None], 0.95, method=method, backend="numpy"), 50.0
+    )
+
+
+@pytest.mark.parametrize("backend", ["numpy", pytest.param("numba", marks=needs_numba)])
+@pytest.mark.parametrize("method", ["plane", "point"])
+def test_forecast_boundaries_equals_separate_calls(method, backend):
+    rng = np.random.default_rng(32)
+    segs = skeleton("h36m22").segments
+    x = _forecast(rng, k=40, t=3)
+    ell, tubes = forecast_boundaries(x, segs, 0.9, 6, method=method, backend=backend)
+    assert ell.shape == (3, 22) and tubes.shape == (3, len(segs))
+    _assert_same_ellipsoids(ell, joint_ellipsoids(x, 0.9, backend="numpy"), 20.0)
+    _assert_same_tubes(tubes, skeleton_tubes(x, segs, 0.9, 6, method=method, backend="numpy"), 20.0)
+
+
+def test_backend_selection(monkeypatch):
+    assert compiled_kernels("numpy") is None
+    with pytest.raises(ValueError, match="backend"):
+        joint_ellipsoids(np.zeros((4, 1, 3)), backend="fortran")
+    # without numba, "auto" falls back to numpy and "numba" says what is missing
+    monkeypatch.setattr(ellipsoid_module, "_import_kernels", lambda: None)
+    x = np.random.default_rng(33).normal(size=(10, 2, 3))
+    assert joint_ellipsoids(x, backend="auto").covariance.shape == (2, 3, 3)
+    with pytest.raises(ImportError, match="numba"):
+        joint_ellipsoids(x, backend="numba")

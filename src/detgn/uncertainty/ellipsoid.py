@@ -350,7 +350,7 @@ def _build(
     chi2 = chi2_threshold(p, 3)
     if solver == "analytic" and kernels is not None:  # the whole repair and decomposition, compiled
         half, vecs, quat, vals, cov = kernels.ellipsoid_arrays(
-            np.stack(entries), weight, floor_mm2, chi2, REL_FLOOR, ABS_FLOOR
+            np.stack(entries), float(weight), float(floor_mm2), chi2, REL_FLOOR, ABS_FLOOR
         )
         return Ellipsoids(
             center=center.reshape(*batch, 3),

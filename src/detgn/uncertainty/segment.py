@@ -29,10 +29,19 @@ In-plane points (``method``):
   the angular spread of the samples (half-axes within ~2 % for 20 mm end-point spreads on 250-450
   mm bones, typically 3-7 % and up to ~15 % for 50 mm on a 250 mm bone). Being linear in the
   samples, it is computed in closed form from the end points' covariances and cross-covariance (one
-  BLAS call for all joints of a skeleton), about 3x faster.
+  BLAS call for all joints of a skeleton), about 3x faster in numpy.
 
 The default is ``"plane"`` because it is the paper's construction and because its ellipse at ``s``
 is the exact cross-section, in the plane used by the inside test, of the bundle of sampled lines.
+With the compiled kernels (below) it is also the faster of the two, so the streaming path keeps it.
+
+Backends: the per-sample work (plane intersections and their moments, the end points' moments) and
+the station ellipses have compiled twins (:mod:`detgn.uncertainty._kernels`, numba), used by
+``backend="auto"`` when numba is installed; ``"numpy"`` runs the reference code above. They agree
+to rounding. :func:`forecast_boundaries` computes a forecast's ellipsoids and tubes together, the
+moments once: for 96 samples x 25 horizons x 22 joints and 19 bones at 8 stations, ~1.6 ms of CPU
+on a loaded 2-core Xeon (plane, compiled) against ~8 ms for the numpy path
+(``benchmarks/bench_uncertainty.py``, ``docs/UNCERTAINTY.md``).
 
 Either way ``u_k(s)`` is affine in ``s``, so its mean is ``c_bar + s g_bar`` and its covariance is
 exactly quadratic in ``s`` (Eq. 11-13 in the local frame):
@@ -382,7 +391,7 @@ def _assemble(
 ) -> Tubes:  # fmt: skip
     chi2 = chi2_threshold(p, 2)
     stations = np.linspace(0.0, 1.0, n_stations)
-    args = (coef, mean_coef, a_bar, b_bar, frame, stations, weight, floor_mm2, chi2)
+    args = (coef, mean_coef, a_bar, b_bar, frame, stations, float(weight), float(floor_mm2), chi2)
     if kernels is not None:
         centers, covs, half, axes = kernels.tube_stations(*args, REL_FLOOR, ABS_FLOOR, method == "plane")
     else:
