@@ -1,0 +1,303 @@
+"""detgn's own recording format, version 1: node groups, joint names, links, fps, units, frame.
+
+A recording is one :class:`~detgn.data.groups.GroupedMotion`: named node groups (``human``, ``robot``,
+``partner``, ``object``, ...), each ``(T, J_g, 3)`` with its joint names and link list, all sharing one
+frame count, frame rate, unit and coordinate frame. Two encodings carry the same content.
+
+**NPZ** (``numpy.savez_compressed``; read with ``allow_pickle=False``, so only plain arrays):
+
+=====================  ==========================  ==================================================
+key                    value                       meaning
+=====================  ==========================  ==================================================
+``format``             ``"detgn-motion"``          identifies the file
+``format_version``     ``1``                       integer; readers refuse newer versions
+``fps``                float > 0                   frames per second
+``units``              ``"m"`` or ``"mm"``         length unit of every position
+``frame``              string                      the coordinate frame, e.g. ``"world, z up"``
+``groups``             ``(G,)`` strings            group names, in order
+``<g>/positions``      ``(T, J_g, 3)`` float       positions of group ``g``; the same ``T`` for all
+``<g>/joints``         ``(J_g,)`` strings          unique joint (marker, link end) names of ``g``
+``<g>/links``          ``(K_g, 2)`` int            segments of ``g`` as joint index pairs (may be empty)
+``meta``               JSON string (optional)      free-form description (subject, task, source)
+=====================  ==========================  ==================================================
+
+**CSV**: ``#`` header lines, then one header row of column names and one row per frame::
+
+    # detgn-motion 1
+    # fps: 30
+    # units: mm
+    # frame: world, z up
+    # links: {"human": [["RShoulder", "RElbow"], ["RElbow", "RWrist"]], "robot": [["base", "tool"]]}
+    human/RShoulder/x,human/RShoulder/y,human/RShoulder/z,human/RElbow/x,...,robot/tool/z
+    412.1,-80.3,1350.2,...
+
+Columns are ``group/joint/axis`` with ``axis`` in ``x, y, z`` in that order per joint; a group's joints
+are contiguous; group and joint names may not contain ``/``. ``links`` (optional, JSON) names the
+segments by joint name. The first line must be ``# detgn-motion <version>``.
+
+Values must be finite: a gap (a missing marker) is an error naming the file, group, joint and frame;
+fill gaps before converting. Readers raise :class:`~detgn.data.motion.DataError` naming the file and
+the field (and line or frame) for anything else that is wrong: missing fields or groups, mismatched
+frame counts, unknown units, bad shapes.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from detgn.data.groups import UNIT_SCALE, GroupedMotion, link_skeleton
+from detgn.data.motion import DataError, Motion
+
+FORMAT = "detgn-motion"
+FORMAT_VERSION = 1
+SUFFIXES = (".npz", ".csv")
+_REQUIRED = ("format", "format_version", "fps", "units", "frame", "groups")
+_AXES = ("x", "y", "z")
+
+
+def _check_units(path: Path, units: str) -> str:
+    if units not in UNIT_SCALE:
+        raise DataError(f"{path}: field units: unknown units {units!r}; use one of {', '.join(UNIT_SCALE)}")
+    return units
+
+
+def _check_fps(path: Path, fps: float) -> float:
+    if not np.isfinite(fps) or fps <= 0:
+        raise DataError(f"{path}: field fps: {fps} is not a positive frame rate")
+    return float(fps)
+
+
+def _check_version(path: Path, fmt: str, version: int) -> None:
+    if fmt != FORMAT:
+        raise DataError(f"{path}: field format: {fmt!r}, expected {FORMAT!r}")
+    if version > FORMAT_VERSION or version < 1:
+        raise DataError(
+            f"{path}: field format_version: {version}; this detgn reads versions 1 to {FORMAT_VERSION}"
+        )
+
+
+def _group_motion(
+    path: Path, name: str, positions: np.ndarray, joints: list[str], links: list[tuple[int, int]], fps: float,
+    units: str,
+) -> Motion:  # fmt: skip
+    """Validate one group and build its :class:`Motion` (skeleton from the joint names and links)."""
+    if "/" in name or not name:
+        raise DataError(f"{path}: group name {name!r}: must be non-empty and contain no '/'")
+    if positions.ndim != 3 or positions.shape[2] != 3 or positions.shape[1] != len(joints):
+        raise DataError(
+            f"{path}: field {name}/positions: shape {positions.shape}, expected (T, {len(joints)}, 3) for "
+            f"the {len(joints)} joints of {name}/joints"
+        )
+    if not np.issubdtype(positions.dtype, np.number):
+        raise DataError(f"{path}: field {name}/positions: dtype {positions.dtype}, expected numbers")
+    bad = ~np.isfinite(positions).all(axis=-1)
+    if bad.any():
+        frame, joint = (int(i) for i in np.argwhere(bad)[0])
+        raise DataError(
+            f"{path}: group {name}, joint {joints[joint]}, frame {frame}: missing or non-finite position (a "
+            f"gap); {int(bad.any(axis=1).sum())} frame(s) affected; fill gaps before converting"
+        )
+    try:
+        skel = link_skeleton(name, joints, links)
+    except ValueError as err:
+        raise DataError(f"{path}: fields {name}/joints, {name}/links: {err}") from err
+    meta = {"source": str(path), "group": name}
+    return Motion(np.ascontiguousarray(positions, dtype=np.float32), fps, units, skel, meta)
+
+
+def _scalar(path: Path, data: np.lib.npyio.NpzFile, key: str) -> np.ndarray:
+    value = data[key]
+    if value.size != 1:
+        raise DataError(f"{path}: field {key}: expected one value, got shape {value.shape}")
+    return value.reshape(())
+
+
+def read_npz(path: Path) -> GroupedMotion:
+    """Read a version-1 ``.npz`` recording (see the module doc); a :class:`DataError` names what is wrong."""
+    path = Path(path)
+    try:
+        data = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
+        raise DataError(f"{path}: not a readable .npz file (truncated or corrupt?): {err}") from err
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise DataError(f"{path}: a single .npy array, expected a detgn-motion .npz archive")
+    with data:
+        missing = [k for k in _REQUIRED if k not in data.files]
+        if missing:
+            raise DataError(f"{path}: missing field(s) {', '.join(missing)} (has {', '.join(data.files)})")
+        try:
+            _check_version(
+                path, str(_scalar(path, data, "format")), int(_scalar(path, data, "format_version"))
+            )
+            fps = _check_fps(path, float(_scalar(path, data, "fps")))
+            units = _check_units(path, str(_scalar(path, data, "units")))
+            frame = str(_scalar(path, data, "frame"))
+            names = [str(g) for g in np.atleast_1d(data["groups"])]
+            meta = json.loads(str(_scalar(path, data, "meta"))) if "meta" in data.files else {}
+        except (TypeError, ValueError) as err:
+            raise DataError(f"{path}: a header field is malformed: {err}") from err
+        if not names:
+            raise DataError(f"{path}: field groups: no node groups")
+        groups = {}
+        for g in names:
+            keys = [f"{g}/positions", f"{g}/joints", f"{g}/links"]
+            absent = [k for k in keys if k not in data.files]
+            if absent:
+                raise DataError(
+                    f"{path}: group {g!r} listed in field groups but field(s) {', '.join(absent)} absent"
+                )
+            links = data[keys[2]]
+            if links.size and (
+                links.ndim != 2 or links.shape[1] != 2 or not np.issubdtype(links.dtype, np.integer)
+            ):
+                raise DataError(
+                    f"{path}: field {keys[2]}: shape {links.shape} {links.dtype}, expected (K, 2) int"
+                )
+            pairs = [(int(a), int(b)) for a, b in links.reshape(-1, 2)]
+            joints = [str(j) for j in np.atleast_1d(data[keys[1]])]
+            groups[g] = _group_motion(path, g, data[keys[0]], joints, pairs, fps, units)
+    return GroupedMotion(groups, frame, {**meta, "source": str(path)})
+
+
+def _header(path: Path, lines: list[str]) -> tuple[int, dict[str, str], int]:
+    """``(version, {key: value}, index of the column-name line)`` of a CSV recording."""
+    if not lines or not lines[0].startswith("#"):
+        raise DataError(f"{path}: line 1: expected '# {FORMAT} <version>' (not a detgn-motion CSV)")
+    first = lines[0][1:].split()
+    if len(first) != 2 or not first[1].isdigit():
+        raise DataError(f"{path}: line 1: expected '# {FORMAT} <version>', got {lines[0]!r}")
+    _check_version(path, first[0], int(first[1]))
+    fields, i = {}, 1
+    while i < len(lines) and lines[i].startswith("#"):
+        key, sep, value = lines[i][1:].partition(":")
+        if not sep:
+            raise DataError(f"{path}: line {i + 1}: expected '# key: value', got {lines[i]!r}")
+        fields[key.strip()] = value.strip()
+        i += 1
+    for key in ("fps", "units", "frame"):
+        if key not in fields:
+            raise DataError(f"{path}: header: missing field {key} ('# {key}: ...')")
+    return int(first[1]), fields, i
+
+
+def read_csv(path: Path) -> GroupedMotion:
+    """Read a version-1 ``.csv`` recording (see the module doc); a :class:`DataError` names what is wrong."""
+    path = Path(path)
+    lines = path.read_text().splitlines()
+    _, fields, at = _header(path, lines)
+    try:
+        fps = _check_fps(path, float(fields["fps"]))
+    except ValueError as err:
+        raise DataError(f"{path}: field fps: {fields['fps']!r} is not a number") from err
+    units = _check_units(path, fields["units"])
+    try:
+        links_by_name = json.loads(fields.get("links", "{}"))
+    except json.JSONDecodeError as err:
+        raise DataError(f"{path}: field links: not JSON: {err}") from err
+    if at >= len(lines):
+        raise DataError(f"{path}: no column-name line after the header")
+    columns = [c.strip() for c in lines[at].split(",")]
+    layout: dict[str, list[str]] = {}
+    for k in range(0, len(columns), 3):
+        triple = [c.split("/") for c in columns[k : k + 3]]
+        ok = len(triple) == 3 and all(len(t) == 3 for t in triple)
+        if not ok or [t[2] for t in triple] != list(_AXES) or len({(t[0], t[1]) for t in triple}) != 1:
+            raise DataError(
+                f"{path}: line {at + 1}, columns {k + 1}-{k + 3} ({', '.join(columns[k : k + 3])}): expected "
+                "group/joint/x, group/joint/y, group/joint/z"
+            )
+        group, joint = triple[0][0], triple[0][1]
+        if group in layout and list(layout)[-1] != group:
+            raise DataError(f"{path}: line {at + 1}: the columns of group {group!r} are not contiguous")
+        layout.setdefault(group, []).append(joint)
+    rows = []
+    for i, line in enumerate(lines[at + 1 :], start=at + 2):
+        if not line.strip():
+            continue
+        cells = line.split(",")
+        if len(cells) != len(columns):
+            raise DataError(
+                f"{path}: line {i}: {len(cells)} values, expected {len(columns)} (one per column)"
+            )
+        try:
+            rows.append([float(c) if c.strip() else np.nan for c in cells])
+        except ValueError as err:
+            raise DataError(f"{path}: line {i}: not a number: {err}") from err
+    if not rows:
+        raise DataError(f"{path}: no frames")
+    values = np.asarray(rows, dtype=np.float64).reshape(len(rows), -1, 3)
+    unknown = set(links_by_name) - set(layout)
+    if unknown:
+        raise DataError(f"{path}: field links: group(s) {', '.join(sorted(unknown))} have no columns")
+    groups, start = {}, 0
+    for g, joints in layout.items():
+        index = {j: n for n, j in enumerate(joints)}
+        pairs = []
+        for link in links_by_name.get(g, []):
+            if len(link) != 2 or any(j not in index for j in link):
+                raise DataError(
+                    f"{path}: field links: {g}: {link} is not a pair of joints of {g} ({', '.join(joints)})"
+                )
+            pairs.append((index[link[0]], index[link[1]]))
+        groups[g] = _group_motion(path, g, values[:, start : start + len(joints)], joints, pairs, fps, units)
+        start += len(joints)
+    return GroupedMotion(groups, fields["frame"], {"source": str(path)})
+
+
+def read_recording(path: Path) -> GroupedMotion:
+    """Read a recording in detgn's format, ``.npz`` or ``.csv`` by suffix."""
+    path = Path(path)
+    if path.suffix == ".npz":
+        return read_npz(path)
+    if path.suffix == ".csv":
+        return read_csv(path)
+    raise DataError(f"{path}: unknown suffix {path.suffix!r}; detgn-motion files are {' or '.join(SUFFIXES)}")
+
+
+def write_recording(path: Path, rec: GroupedMotion) -> Path:
+    """Write ``rec`` in format version 1, ``.npz`` or ``.csv`` by the suffix of ``path``; returns ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for g in rec.groups:
+        if "/" in g or any("/" in j for j in rec.groups[g].joint_names):
+            raise ValueError(f"group and joint names may not contain '/': group {g!r}")
+    if path.suffix == ".npz":
+        meta = json.dumps({k: v for k, v in rec.meta.items() if k != "source"})
+        arrays: dict[str, np.ndarray] = {
+            "format": np.array(FORMAT), "format_version": np.array(FORMAT_VERSION),
+            "fps": np.array(float(rec.fps)), "units": np.array(rec.units), "frame": np.array(rec.frame),
+            "groups": np.array(list(rec.groups)), "meta": np.array(meta),
+        }  # fmt: skip
+        for g, m in rec.groups.items():
+            arrays[f"{g}/positions"] = m.positions.astype(np.float32)
+            arrays[f"{g}/joints"] = np.array(m.joint_names)
+            arrays[f"{g}/links"] = np.array(m.skeleton.segments, dtype=np.int64).reshape(-1, 2)
+        tmp = path.with_name(f".{path.stem}.tmp.npz")
+        np.savez_compressed(tmp, **arrays)
+        tmp.replace(path)
+        return path
+    if path.suffix != ".csv":
+        raise ValueError(f"{path}: unknown suffix; use {' or '.join(SUFFIXES)}")
+    links = {
+        g: [[m.joint_names[a], m.joint_names[b]] for a, b in m.skeleton.segments]
+        for g, m in rec.groups.items()
+    }
+    links = {g: v for g, v in links.items() if v}
+    head = [f"# {FORMAT} {FORMAT_VERSION}", f"# fps: {rec.fps:g}", f"# units: {rec.units}",
+            f"# frame: {rec.frame}", f"# links: {json.dumps(links)}"]  # fmt: skip
+    cols = [f"{g}/{j}/{a}" for g, m in rec.groups.items() for j in m.joint_names for a in _AXES]
+    values = np.concatenate([m.positions.reshape(rec.num_frames, -1) for m in rec.groups.values()], axis=1)
+    body = "\n".join(",".join(f"{v:.9g}" for v in row) for row in values)
+    path.write_text("\n".join([*head, ",".join(cols), body]) + "\n")
+    return path
+
+
+def list_recordings(folder: Path) -> list[Path]:
+    """The ``.npz`` and ``.csv`` files directly in ``folder``, sorted by name."""
+    return sorted(p for p in Path(folder).iterdir() if p.is_file() and p.suffix in SUFFIXES)
