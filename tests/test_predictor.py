@@ -236,3 +236,15 @@ def test_bf16_backend_is_close_to_fp32(model):
     fa, fb = feed(a, grid(N))[-1].forecast, feed(b, grid(N))[-1].forecast
     displacement = np.abs(fa.mean - pose(grid(N)[-1])).max()
     assert np.abs(fa.mean - fb.mean).max() <= 0.05 * displacement + 0.5  # bf16: ~3 significant digits
+
+
+def test_bench_rows_time_every_step(model, tmp_path):
+    from detgn.bench import benchmark, format_rows
+
+    save_ensemble(model, tmp_path / "best.safetensors", {"joints": list(NAMES)})
+    rows = benchmark((str(tmp_path),), ("torch",), ((1, 2),), isolate=False, steps=7, warmup=2)
+    (row,) = rows
+    assert row["forecasts"] == 7 and row["members"] == 1 and row["samples"] == 2
+    assert 0.0 < row["p50_ms"] <= row["p99_ms"] <= row["max_ms"] and row["peak_rss_mib"] > 0.0
+    assert row["params_per_member"] == sum(p.numel() for p in model.parameters()) // 2
+    assert "torch" in format_rows(rows)
