@@ -109,3 +109,105 @@ def test_csv_errors(tmp_path):
         DataError, match=r"bad.csv: field links: human: \['RShoulder', 'Hand'\] is not a pair"
     ):
         read_csv(bad)
+
+
+def test_c3d_converter(tmp_path):
+    ezc3d = pytest.importorskip("ezc3d")
+    from detgn.convert import c3d_to_recording
+
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ("P1:RSHO", "P1:RELB", "UR5:base", "UR5:tool", "extra")
+    c["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
+    points = np.ones((4, 5, 30))
+    points[:3] = np.random.default_rng(1).normal(size=(3, 5, 30)) * 500
+    c["data"]["points"] = points
+    c.write(str(tmp_path / "take.c3d"))
+    links = {"human": [["RSHO", "RELB"]], "robot": [["base", "tool"]]}
+    rec = c3d_to_recording(tmp_path / "take.c3d", {"P1": "human", "UR5": "robot"}, "markers", links)
+    assert list(rec.groups) == ["human", "robot", "markers"]
+    assert (rec.fps, rec.units, rec.num_frames) == (100.0, "mm", 30)
+    np.testing.assert_allclose(rec.group("robot").positions[:, 1], points[:3, 3].T, rtol=1e-5)
+    assert rec.group("robot").skeleton.segments == ((0, 1),)
+    # a gap is named by marker and frame, or the marker is left out on request
+    points[:3, 3, 12] = np.nan
+    c["data"]["points"] = points
+    c.write(str(tmp_path / "gap.c3d"))
+    with pytest.raises(DataError, match=r"gap.c3d: marker UR5:tool, frame 12: gap"):
+        c3d_to_recording(tmp_path / "gap.c3d")
+    rec = c3d_to_recording(tmp_path / "gap.c3d", drop_gappy=True)
+    assert rec.group("UR5").joint_names == ("base",)
+    c["parameters"]["POINT"]["UNITS"]["value"] = ["in"]
+    c.write(str(tmp_path / "inch.c3d"))
+    with pytest.raises(DataError, match=r"inch.c3d: parameter POINT:UNITS: unknown units 'in'"):
+        c3d_to_recording(tmp_path / "inch.c3d")
+
+
+def test_generic_csv_converter_and_cli(tmp_path):
+    from detgn.cli import main
+    from detgn.convert import csv_to_recording
+
+    t = np.arange(12) / 30.0
+    cols = [
+        "time",
+        "RShoulder_x",
+        "RShoulder_y",
+        "RShoulder_z",
+        "robot/tool.X",
+        "robot/tool.Y",
+        "robot/tool.Z",
+    ]
+    rows = [[f"{ti:.6f}", *(f"{v:.3f}" for v in np.arange(6) + 10 * i)] for i, ti in enumerate(t)]
+    src = tmp_path / "take.csv"
+    src.write_text("\n".join([",".join(cols)] + [",".join(r) for r in rows]))
+    rec = csv_to_recording(src, None, "mm", time_column="time")
+    assert rec.fps == pytest.approx(30.0, rel=1e-4) and list(rec.groups) == ["human", "robot"]
+    np.testing.assert_allclose(rec.group("robot").positions[2, 0], [23, 24, 25])
+    main(["convert", str(src), "--out", str(tmp_path / "take.npz"), "--units", "m", "--fps", "30"])
+    back = read_recording(tmp_path / "take.npz")
+    assert back.units == "m" and back.group("human").joint_names == ("RShoulder",)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a_x,a_y\n1,2\n")
+    with pytest.raises(DataError, match=r"bad.csv: line 1, column 1 \('a_x'\): expected three columns"):
+        csv_to_recording(bad, 30.0, "mm")
+    bad.write_text("a_x,a_y,a_z\n1,2,3\n1,2\n")
+    with pytest.raises(DataError, match=r"bad.csv: line 3: 2 values, expected 3"):
+        csv_to_recording(bad, 30.0, "mm")
+    bad.write_text("time,a_x,a_y,a_z\n0,1,2,3\n0.1,1,2,3\n0.3,1,2,3\n")
+    with pytest.raises(DataError, match=r"bad.csv: column time: timestamps are not uniform"):
+        csv_to_recording(bad, None, "mm", time_column="time")
+
+
+def test_train_and_eval_on_own_recordings_with_robot_context(tmp_path):
+    """A folder of detgn-motion files trains with --dataset npz and the robot as context, end to end."""
+    from detgn.cli import main
+
+    rng = np.random.default_rng(0)
+    human = link_skeleton("human", ["RShoulder", "RElbow", "RWrist"], [(0, 1), (1, 2)])
+    robot = link_skeleton("robot", ["base", "tool"], [(0, 1)])
+    data = tmp_path / "data"
+    for i in range(10):
+        walk = np.cumsum(rng.normal(scale=0.01, size=(60, 1, 3)), axis=0)
+        groups = {
+            "human": Motion((walk + rng.normal(size=(1, 3, 3))).astype(np.float32), 30.0, "m", human),
+            "robot": Motion(
+                (walk[:, :, ::-1] + rng.normal(size=(1, 2, 3))).astype(np.float32), 30.0, "m", robot
+            ),
+        }
+        write_recording(data / f"take{i:02d}{'.csv' if i % 2 else '.npz'}", GroupedMotion(groups, "world"))
+    run = tmp_path / "run"
+    main(["train", "--dataset", "npz", "--root", str(data), "--context", "robot", "--input-frames", "10",
+          "--output-frames", "10", "--members", "2", "--preset", "cpu", "--max-steps", "2",
+          "--batch-size", "4", "--out", str(run)])  # fmt: skip
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["model"]["human_nodes"] == 9 and cfg["model"]["context_nodes"] == 6
+    out = tmp_path / "test.json"
+    main(["eval", "--model", str(run), "--dataset", "npz", "--root", str(data), "--subjects", "test",
+          "--protocol", "all", "--input-frames", "10", "--output-frames", "10", "--samples", "3",
+          "--uncertainty", "--json", str(out)])  # fmt: skip
+    result = json.loads(out.read_text())
+    assert result["input_groups"] == ["human", "robot"] and result["subjects"] == ["test"]
+    assert result["fps"] == 25.0 and result["horizons_ms"] == [80, 160, 320, 400]
+    assert len(result["members"]) == 2 and "coverage" in result and "3" in result["mpjpe_mm"]
+    # the windows: test part = 1 file of 60 frames at 30 fps -> 50 at 25 fps -> 31 windows of 20
+    assert result["windows"] == {"npz": 31}

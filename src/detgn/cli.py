@@ -320,6 +320,7 @@ def run_bench(cfg: BenchConfig) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``detgn`` console script."""
+    from detgn.convert import ConvertConfig
     from detgn.train import TrainConfig
 
     cfg = tyro.extras.subcommand_cli_from_dict(
@@ -327,6 +328,7 @@ def main(argv: list[str] | None = None) -> None:
             "eval": Annotated[EvalConfig, tyro.conf.arg(name="")],
             "train": TrainConfig,
             "assemble": AssembleConfig,
+            "convert": ConvertConfig,
             "calibrate": CalibrateConfig,
             "demo": DemoConfig,
             "export": ExportConfig,
@@ -343,6 +345,10 @@ def main(argv: list[str] | None = None) -> None:
         train(cfg)
     elif isinstance(cfg, AssembleConfig):
         run_assemble(cfg)
+    elif isinstance(cfg, ConvertConfig):
+        from detgn.convert import convert
+
+        convert(cfg)
     elif isinstance(cfg, CalibrateConfig):
         run_calibrate(cfg)
     elif isinstance(cfg, DemoConfig):
