@@ -98,7 +98,7 @@ def test_missing_subsequence_reported_under_mao256_and_evaluated_under_all(tmp_p
 
 
 def test_demo_on_the_shipped_clip(tmp_path):
-    out = run_demo(DemoConfig(out=tmp_path))
+    out = run_demo(DemoConfig(out=tmp_path, samples=4, gif=False))
     zv = json.loads((out / "zero-velocity.json").read_text())
     cv = json.loads((out / "constant-velocity.json").read_text())
     assert zv["dataset"] == "cmu" and set(zv["mpjpe_mm"]) == {"25", "38"} and zv["windows"]["walking"] > 100

@@ -7,16 +7,14 @@ import os
 import sys
 import tempfile
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal
 
-import numpy as np
 import tyro
 
 from detgn.data.hrc import task_for_model
 from detgn.evaluate import evaluate, format_table, test_windows
-from detgn.forecast import BASELINES, make_forecaster
+from detgn.forecast import make_forecaster
 from detgn.uncertainty.calibration import CALIBRATION_FILE
 
 
@@ -86,14 +84,68 @@ class CalibrateConfig:
     """Windows to fit on."""
     samples: int = 32
     """MC-dropout samples per member."""
+    actions: tuple[str, ...] = ()
+    """Fit on these actions only (default: all of the dataset's)."""
 
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """Evaluate the baselines on the real CMU clip shipped with detgn (no dataset needed)."""
+    """Forecast a held-out CMU walking clip with the pretrained ensemble shipped with detgn (no dataset
+    needed): MPJPE and coverage next to the baselines, and the pictures of ``detgn viz``."""
 
     out: Path | None = None
     """Output folder (default: a new temporary folder, printed)."""
+    samples: int = 32
+    """MC-dropout samples per member."""
+    window: int = 60
+    """Which of the clip's windows the grid and the animation show."""
+    gif: bool = True
+    """Also write the animation (forecast.gif)."""
+    seed: int = 0
+    """Seed of the MC-dropout masks."""
+
+
+@dataclass(frozen=True)
+class VizConfig:
+    """Draw a trained ensemble's forecast of one window and its uncertainty (headless): forecast_grid.png,
+    forecast.gif, error_vs_horizon.png, reliability.png, JSON, and optionally forecast.rrd / forecast_bag/."""
+
+    model: Path
+    """Trained run folder (or .safetensors); its calibration.json, if any, recalibrates the ellipsoids."""
+    dataset: Literal["h36m", "cmu"] = "h36m"
+    """Dataset format of --root or --file."""
+    root: Path = Path("../shared/data/h36m")
+    """Dataset folder."""
+    subject: str = "S11"
+    """Human3.6M subject or CMU split folder of the window."""
+    action: str = "walking"
+    """Action of the window."""
+    protocol: Literal["srnn8", "mao256", "all"] = "all"
+    """Windows of the action to choose from (and to evaluate on for the error and reliability plots)."""
+    window: int = 0
+    """Index of the drawn window among the protocol's windows of the action."""
+    file: Path | None = None
+    """A recording in the --dataset format instead (every window at stride 1); overrides --root."""
+    out: Path = Path("viz")
+    """Output folder."""
+    samples: int = 32
+    """MC-dropout samples per member."""
+    p: float = 0.95
+    """Level of the drawn ellipsoids and tubes."""
+    horizons_ms: tuple[float, ...] = (80.0, 400.0, 720.0, 1000.0)
+    """Columns of the grid (ms after the last observed frame)."""
+    max_windows: int = 512
+    """At most this many windows (evenly spaced) for the error and reliability plots."""
+    gif: bool = True
+    """Also write the animation."""
+    rerun: bool = False
+    """Also write a rerun recording forecast.rrd (extra: rerun)."""
+    ros: bool = False
+    """Also write a ROS 2 bag of MarkerArray, forecast_bag/ (extra: ros)."""
+    calibrated: bool = True
+    """Use the run's calibration.json (if fitted on other subjects) for the ellipsoids and tubes."""
+    seed: int = 0
+    """Seed of the MC-dropout masks."""
 
 
 def _write_json(path: Path, payload: dict) -> None:
@@ -119,7 +171,7 @@ def run_eval(cfg: EvalConfig) -> dict:
     )
     if not tw.starts:
         raise SystemExit(f"no windows to evaluate under {cfg.root} for {cfg.subjects}; missing: {tw.missing}")
-    calibration = _stored_calibration(cfg) if cfg.uncertainty else None
+    calibration = _stored_calibration(cfg.model, cfg.subjects, cfg.output_frames) if cfg.uncertainty else None
     result = evaluate(
         forecaster, tw, samples=cfg.samples, uncertainty=cfg.uncertainty, calibration=calibration
     )
@@ -145,16 +197,13 @@ def run_eval(cfg: EvalConfig) -> dict:
     return result
 
 
-def _stored_calibration(cfg: EvalConfig) -> dict | None:
+def _stored_calibration(model: Path | str, subjects: tuple[str, ...], output_frames: int) -> dict | None:
     """The run's stored recalibration, if it was fitted on subjects disjoint from the evaluated ones."""
-    path = Path(cfg.model) / CALIBRATION_FILE
+    path = Path(model) / CALIBRATION_FILE
     if not path.is_file():
         return None
     stored = json.loads(path.read_text())
-    if (
-        set(stored["fitted_on"]["subjects"]) & set(cfg.subjects)
-        or stored["output_frames"] != cfg.output_frames
-    ):
+    if set(stored["fitted_on"]["subjects"]) & set(subjects) or stored["output_frames"] != output_frames:
         return None  # scoring on the fitting data would flatter it: cross-fit instead
     return stored
 
@@ -180,47 +229,68 @@ def format_uncertainty(result: dict) -> str:
     return "\n".join(lines)
 
 
-def demo_clip_root() -> Path:
-    """Folder of the shipped CMU clip, laid out as a CMU root (``train/walking/walking_1.txt.gz``)."""
-    return Path(str(resources.files("detgn") / "assets" / "cmu"))
-
-
 def run_demo(cfg: DemoConfig) -> Path:
-    """Run ``detgn demo``: both baselines on the shipped clip, protocol ``all``, 10 -> 25 frames."""
+    """Run ``detgn demo`` (:func:`detgn.demo.run_demo`); returns the output folder."""
+    from detgn.demo import run_demo as demo
+
     out = cfg.out or Path(tempfile.mkdtemp(prefix="detgn-demo-"))
-    out.mkdir(parents=True, exist_ok=True)
-    for name in BASELINES:
-        print(f"== {name}")
-        run_eval(
-            EvalConfig(
-                model=name, dataset="cmu", root=demo_clip_root(), subjects=("train",), protocol="all",
-                actions=("walking",), json=out / f"{name}.json",
-            )
-        )  # fmt: skip
-    print(f"results in {out}")
+    demo(out, samples=cfg.samples, window=cfg.window, gif=cfg.gif, seed=cfg.seed)
     return out
+
+
+def run_viz(cfg: VizConfig) -> Path:
+    """Run ``detgn viz``: evaluate on the action's windows, draw one; returns the output folder."""
+    import torch
+
+    from detgn.model.ensemble import EnsembleForecaster
+    from detgn.viz.render import VizOptions, motion_windows, render
+
+    torch.manual_seed(cfg.seed)
+    forecaster = EnsembleForecaster.from_path(cfg.model)
+    mc = forecaster.model.cfg
+    if cfg.file is not None:
+        from detgn.data.cmu import load_cmu_file
+        from detgn.data.h36m import load_h36m_file
+        from detgn.skeleton import CMU_EVAL, H36M_EVAL
+
+        load, ej = (load_cmu_file, CMU_EVAL) if cfg.dataset == "cmu" else (load_h36m_file, H36M_EVAL)
+        tw = motion_windows(load(cfg.file), ej, mc.input_frames, mc.output_frames, cfg.action)
+        where = f"{cfg.file.name}"
+    else:
+        n, t = mc.input_frames, mc.output_frames
+        tw = test_windows(cfg.dataset, cfg.root, (cfg.subject,), cfg.protocol, n, t, (cfg.action,))
+        if cfg.action not in tw.starts:
+            raise SystemExit(f"no {cfg.action} windows for {cfg.subject} under {cfg.root} ({cfg.protocol})")
+        where = f"{cfg.dataset} {cfg.subject} {cfg.action} ({cfg.protocol})"
+    calibration = _stored_calibration(cfg.model, tw.subjects, mc.output_frames) if cfg.calibrated else None
+    options = VizOptions(
+        p=cfg.p, horizons_ms=cfg.horizons_ms, samples=cfg.samples, max_windows=cfg.max_windows, gif=cfg.gif,
+        rerun=cfg.rerun, ros=cfg.ros,
+    )  # fmt: skip
+    title = f"{Path(cfg.model).name}: {where}, window {cfg.window}"
+    res = render(forecaster, tw, cfg.action, cfg.window, cfg.out, options, calibration, title)
+    for kind, file in res.files.items():
+        print(f"{kind:<24} {file}")
+    return cfg.out
 
 
 def run_calibrate(cfg: CalibrateConfig) -> Path:
     """Fit and write ``calibration.json`` into the run folder."""
     from detgn.model.ensemble import EnsembleForecaster
-    from detgn.uncertainty.report import UncertaintyCollector
+    from detgn.uncertainty.report import collect_uncertainty
 
     forecaster = EnsembleForecaster.from_path(cfg.model)
     mc = forecaster.model.cfg
-    tw = test_windows(cfg.dataset, cfg.root, cfg.subjects, cfg.protocol, mc.input_frames, mc.output_frames)
-    pred = list(tw.eval_joints.predicted)
-    collector = UncertaintyCollector()
-    for action in tw.starts:
-        win = tw.windows(action)
-        for b in range(0, len(win), 512):
-            chunk = win[b : b + 512]
-            obs, fut = chunk[:, : mc.input_frames, pred], chunk[:, mc.input_frames :, pred]
-            s = forecaster.sample(obs, mc.output_frames, cfg.samples)
-            collector.add(s, forecaster.forecast(obs, mc.output_frames), fut, np.zeros(len(chunk), int))
-    fitted = collector.fit()
+    n, t, actions = mc.input_frames, mc.output_frames, cfg.actions or None
+    tw = test_windows(cfg.dataset, cfg.root, cfg.subjects, cfg.protocol, n, t, actions)
+    fitted = collect_uncertainty(forecaster, tw, cfg.samples, energy=False).fit()  # fit() ignores the folds
     fitted.update(
-        fitted_on={"dataset": cfg.dataset, "subjects": list(tw.subjects), "protocol": cfg.protocol},
+        fitted_on={
+            "dataset": cfg.dataset,
+            "subjects": list(tw.subjects),
+            "protocol": cfg.protocol,
+            "actions": list(tw.starts),
+        },
         samples_per_member=cfg.samples,
         output_frames=mc.output_frames,
     )
@@ -333,6 +403,7 @@ def main(argv: list[str] | None = None) -> None:
             "demo": DemoConfig,
             "export": ExportConfig,
             "bench": BenchConfig,
+            "viz": VizConfig,
         },
         args=argv if argv is not None else sys.argv[1:],
         prog="detgn",
@@ -357,6 +428,8 @@ def main(argv: list[str] | None = None) -> None:
         run_export(cfg)
     elif isinstance(cfg, BenchConfig):
         run_bench(cfg)
+    elif isinstance(cfg, VizConfig):
+        run_viz(cfg)
 
 
 if __name__ == "__main__":

@@ -29,6 +29,32 @@ from detgn.uncertainty.calibration import (
 )
 
 
+def collect_uncertainty(
+    forecaster, tw, samples: int, batch_size: int = 128, energy: bool = True
+) -> UncertaintyCollector:
+    """Sample the forecaster on every window of ``tw`` (a :class:`detgn.evaluate.EvalWindows`) and
+    collect its uncertainty quantities (predicted joints, mm), for :meth:`UncertaintyCollector.fit` or
+    :meth:`UncertaintyCollector.report`.
+
+    Args:
+        forecaster: has ``forecast(observed, T)`` and ``sample(observed, T, samples)`` (mm).
+        samples: MC-dropout samples per member (``M x samples`` in all).
+        batch_size: windows per forward pass.
+        energy: also accumulate the energy score (needed by ``report``, not by ``fit``).
+    """
+    pred = list(tw.eval_joints.predicted)
+    n, t = tw.input_frames, tw.output_frames
+    collector = UncertaintyCollector()
+    for action in tw.starts:
+        win, folds = tw.windows(action), tw.folds(action)
+        for b in range(0, len(win), batch_size):
+            chunk = win[b : b + batch_size]  # (B, N + T, J_full, 3)
+            obs, fut = chunk[:, :n, pred], chunk[:, n:, pred]
+            s = np.asarray(forecaster.sample(obs, t, samples))  # (M * S, B, T, J, 3)
+            collector.add(s, forecaster.forecast(obs, t), fut, folds[b : b + batch_size], energy)
+    return collector
+
+
 class UncertaintyCollector:
     """Accumulates the per-window quantities of the uncertainty report."""
 
@@ -36,16 +62,22 @@ class UncertaintyCollector:
         self.d2, self.logdet, self.mean, self.target, self.fold = [], [], [], [], []
         self.energy_sum, self.count = 0.0, 0
 
-    def add(self, samples: np.ndarray, mean: np.ndarray, target: np.ndarray, fold: np.ndarray) -> None:
-        """samples ``(K, B, T, J, 3)``, mean and target ``(B, T, J, 3)`` mm, fold ``(B,)`` 0/1."""
+    def add(
+        self, samples: np.ndarray, mean: np.ndarray, target: np.ndarray, fold: np.ndarray, energy: bool = True
+    ) -> None:
+        """samples ``(K, B, T, J, 3)``, mean and target ``(B, T, J, 3)`` mm, fold ``(B,)`` 0/1.
+
+        ``energy=False`` skips the energy score (``O(K^2)`` per unit; :meth:`fit` does not need it,
+        :meth:`report` then cannot be called)."""
         d2, logdet = gaussian_scores(samples, target)
         self.d2.append(d2)
         self.logdet.append(logdet)
         self.mean.append(np.asarray(mean, np.float64))
         self.target.append(np.asarray(target, np.float64))
         self.fold.append(np.asarray(fold))
-        self.energy_sum = self.energy_sum + energy_score(samples, target) * len(target)
-        self.count += len(target)
+        if energy:
+            self.energy_sum = self.energy_sum + energy_score(samples, target) * len(target)
+            self.count += len(target)
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.concatenate(getattr(self, k)) for k in ("d2", "logdet", "mean", "target", "fold")}

@@ -1,0 +1,59 @@
+"""Copy a trained run into the package as the demo model: fp16 weights, SHA-256 sum, recalibration.
+
+Usage::
+
+    python scripts/ship_demo_model.py runs/cmu-demo-10-25
+
+writes ``src/detgn/assets/models/cmu-demo-10-25.safetensors`` (the run's ``best.safetensors`` with
+its floating-point tensors stored as float16; they are widened back to float32 on loading), its
+``.sha256`` and ``cmu-demo-10-25.calibration.json`` (the run's ``calibration.json``), and prints
+the MPJPE of the fp32 and fp16 weights on the demo clip (they must agree).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from detgn.data.cmu import load_cmu_file
+from detgn.demo import MODEL_NAME, assets, demo_clip_path, sha256
+from detgn.evaluate import evaluate
+from detgn.model.ensemble import EnsembleForecaster
+from detgn.model.io import atomic_save, read_safetensors
+from detgn.skeleton import CMU_EVAL
+from detgn.viz.render import motion_windows
+
+
+def ship(run: Path) -> Path:
+    tensors, metadata = read_safetensors(run / "best.safetensors")
+    half = {k: v.half() if v.is_floating_point() else v for k, v in tensors.items()}
+    info = json.loads(metadata.get("info", "{}"))
+    info.update(stored_dtype="float16", shipped_from=str(run))
+    metadata = {**metadata, "info": json.dumps(info)}
+    dest = assets() / "models" / f"{MODEL_NAME}.safetensors"
+    atomic_save(half, dest, metadata)
+    dest.chmod(0o644)  # a package file, readable by all
+    dest.with_name(dest.name + ".sha256").write_text(f"{sha256(dest)}  {dest.name}\n")
+    shutil.copyfile(run / "calibration.json", dest.with_name(f"{MODEL_NAME}.calibration.json"))
+    return dest
+
+
+def check(run: Path, dest: Path) -> None:
+    clip = load_cmu_file(demo_clip_path(), use_cache=False)
+    tw = motion_windows(clip, CMU_EVAL, 10, 25, "walking")
+    res = [evaluate(EnsembleForecaster.from_path(p), tw)["mpjpe_mm"]["25"]["average"] for p in (run, dest)]
+    diff = np.abs(np.subtract(*res)).max()
+    print("fp32:", " ".join(f"{v:.3f}" for v in res[0]))
+    print("fp16:", " ".join(f"{v:.3f}" for v in res[1]))
+    print(f"max |fp32 - fp16| = {diff:.4f} mm; {dest} {dest.stat().st_size / 1e6:.2f} MB sha256 {sha256(dest)}")
+
+
+if __name__ == "__main__":
+    torch.set_num_threads(1)
+    source = Path(sys.argv[1])
+    check(source, ship(source))

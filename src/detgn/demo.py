@@ -1,0 +1,147 @@
+"""``detgn demo``: the shipped pretrained ensemble on the shipped held-out CMU clip, with pictures.
+
+Assets (``src/detgn/assets``; how the model was trained: README, "Pictures and the demo"):
+
+- ``models/cmu-demo-10-25.safetensors``: a DE-TGN ensemble (3 members, ``cpu`` preset, 10 -> 25
+  frames, the 25 predicted CMU joints) trained on the CMU training files except the last file of each
+  action; its SHA-256 is in ``cmu-demo-10-25.safetensors.sha256`` and is checked before loading.
+- ``models/cmu-demo-10-25.calibration.json``: its split-conformal recalibration (``detgn calibrate``)
+  fitted on the held-out files of the other six actions (not on the demo clip).
+- ``cmu/val/walking/walking_5.txt.gz``: the demo clip, a CMU walking recording held out from
+  training (used for early stopping only).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tempfile
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+MODEL_NAME = "cmu-demo-10-25"
+CLIP = ("cmu", "val", "walking", "walking_5.txt.gz")
+
+
+class ChecksumError(ValueError):
+    """A shipped asset whose SHA-256 differs from the committed sum; the message names the file."""
+
+
+def assets() -> Path:
+    """The package's asset folder."""
+    return Path(str(resources.files("detgn") / "assets"))
+
+
+def sha256(path: Path) -> str:
+    """Hex SHA-256 of a file."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def verify(path: Path, sum_file: Path) -> None:
+    """Raise :class:`ChecksumError` unless ``path`` has the SHA-256 written in ``sum_file``
+    (``sha256sum`` format: ``<hex>  <name>``)."""
+    if not sum_file.is_file():
+        raise ChecksumError(f"{sum_file}: checksum file missing for {path}")
+    expected = sum_file.read_text().split()[0].lower()
+    got = sha256(path)
+    if got != expected:
+        raise ChecksumError(f"{path}: SHA-256 {got} does not match {expected} in {sum_file}; reinstall detgn")
+
+
+def shipped_model_path() -> Path:
+    """The shipped weights, after the checksum check."""
+    path = assets() / "models" / f"{MODEL_NAME}.safetensors"
+    verify(path, path.with_name(path.name + ".sha256"))
+    return path
+
+
+def shipped_calibration() -> dict:
+    """The shipped model's stored recalibration (``calibration.json`` format)."""
+    return json.loads((assets() / "models" / f"{MODEL_NAME}.calibration.json").read_text())
+
+
+def demo_clip_path() -> Path:
+    """The shipped held-out CMU clip."""
+    return assets().joinpath(*CLIP)
+
+
+def _row(label: str, values: list[float], fmt: str = "7.1f") -> str:
+    return f"{label:<28}" + " ".join(f"{v:{fmt}}" for v in values)
+
+
+def summary(res: object) -> str:
+    """The demo's printed tables: MPJPE (model, members, baselines) and coverage per horizon."""
+    m = res.model
+    joints = str(len(res.scene.predicted))
+    hz = m["horizons_ms"]
+    lines = [
+        f"MPJPE (mm) at the horizon frame, {joints} predicted joints, {sum(m['windows'].values())} windows",
+        _row("horizon (ms)", hz, "7.0f"),
+    ]
+    for name, r in res.baselines.items():
+        lines.append(_row(name, r["mpjpe_mm"][joints]["average"]))
+    for k, member in enumerate(m.get("members", [])):
+        lines.append(_row(f"DE-TGN member {k}", member[joints]["average"]))
+    lines.append(_row("DE-TGN (ensemble mean)", m["mpjpe_mm"][joints]["average"]))
+    zv = np.array(res.baselines["zero-velocity"]["mpjpe_mm"][joints]["average"])
+    gain = 100.0 * (1.0 - np.array(m["mpjpe_mm"][joints]["average"]) / zv)
+    lines.append(_row("  change vs zero-velocity (%)", list(-gain), "+7.0f"))
+    lines += [
+        "",
+        f"Coverage: fraction of true joint positions inside the level-p ellipsoid of the "
+        f"{m['samples_per_member']} x {len(m.get('members', [])) or 1} MC-dropout samples "
+        f"(calibrated: = p; recalibration {m['recalibration']})",
+        _row("horizon (ms)", hz, "7.0f"),
+    ]
+    for p in m["levels"]:
+        lines.append(_row(f"p = {p:<5} raw", m["coverage"][str(p)], "7.3f"))
+        lines.append(_row(f"p = {p:<5} recalibrated", m["coverage_recalibrated"][str(p)], "7.3f"))
+    return "\n".join(lines)
+
+
+def run_demo(
+    out: Path | None = None, samples: int = 32, window: int = 60, gif: bool = True, seed: int = 0
+) -> object:
+    """Forecast the shipped clip with the shipped model, print the tables, write the pictures.
+
+    Args:
+        out: output folder (default: a new temporary folder).
+        samples: MC-dropout samples per member.
+        window: which of the clip's windows the grid and GIF show.
+        gif: also write the animation.
+        seed: torch seed of the MC-dropout masks.
+    Returns:
+        the :class:`detgn.viz.render.VizResult`.
+    """
+    import torch
+
+    from detgn.data.cmu import load_cmu_file
+    from detgn.model.ensemble import EnsembleForecaster
+    from detgn.skeleton import CMU_EVAL
+    from detgn.viz.render import VizOptions, motion_windows, render
+
+    torch.manual_seed(seed)
+    out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="detgn-demo-"))
+    forecaster = EnsembleForecaster.from_path(shipped_model_path())
+    forecaster.name = f"de-tgn {MODEL_NAME} (shipped)"
+    cfg = forecaster.model.cfg
+    clip = load_cmu_file(demo_clip_path(), use_cache=False)
+    tw = motion_windows(clip, CMU_EVAL, cfg.input_frames, cfg.output_frames, "walking")
+    name = Path(CLIP[-1]).name.split(".")[0]
+    print(
+        f"model: {MODEL_NAME}, {cfg.members} members, {cfg.input_frames} -> {cfg.output_frames} frames; "
+        f"clip: CMU {name} (held out from training), {clip.num_frames} frames at {clip.fps:g} fps"
+    )
+    res = render(
+        forecaster, tw, "walking", window, out, VizOptions(samples=samples, gif=gif),
+        calibration=shipped_calibration(), title=f"CMU {name} (held out from training), window {window}",
+    )  # fmt: skip
+    print(summary(res))
+    print(f"pictures and JSON in {out}")
+    return res

@@ -1,0 +1,260 @@
+"""A ROS 2 bag of ``visualization_msgs/msg/MarkerArray`` for RViz or Foxglove, written without ROS.
+
+Needs the optional extra ``ros`` (``pip install "detgn[ros]"``, package ``rosbags``). The bag is a
+folder (``metadata.yaml`` + one sqlite3 file, rosbag2 format 9, CDR, ROS 2 Humble message
+definitions). One message per topic and motion frame, stamped ``(i + 1) / fps`` seconds (``i = 0`` the
+first observed frame). Positions in metres in a z-up frame ``world`` (the data's vertical axis
+rotated to +z, :func:`detgn.viz.scene.to_z_up`).
+
+Topics:
+
+- ``/detgn/ground_truth``: ``LINE_LIST`` bones (observed frames, then the true future).
+- ``/detgn/forecast/mean``: ``LINE_LIST`` bones of the ensemble mean (future frames).
+- ``/detgn/forecast/samples``: one ``LINE_LIST`` with the bones of the MC-dropout samples.
+- ``/detgn/uncertainty/joints``: one ``SPHERE`` per predicted joint: pose = ellipsoid centre and
+  orientation (the rotation of its axes), scale = the full diameters ``2 x half-axes`` (RViz scales a
+  unit-diameter sphere), level ``p``.
+- ``/detgn/uncertainty/segments``: one ``TRIANGLE_LIST`` with the bone tubes.
+- ``/detgn/partner``: ``LINE_LIST`` links and ``SPHERE_LIST`` nodes of the robot / partner (only
+  when the scene has one).
+Marker ids are stable from frame to frame, so each message replaces the previous one.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from detgn.uncertainty.ellipsoid import rotation_to_quaternion_xyzw
+from detgn.viz.scene import (
+    PARTNER_COLOUR,
+    SIDE_COLOURS,
+    Boundaries,
+    ForecastScene,
+    joint_sides,
+    rgba,
+    segment_sides,
+    to_z_up,
+    tube_mesh,
+    z_up_rotation,
+)
+
+M_PER_MM = 1e-3
+FRAME_ID = "world"
+TOPICS = (
+    "/detgn/ground_truth",
+    "/detgn/forecast/mean",
+    "/detgn/forecast/samples",
+    "/detgn/uncertainty/joints",
+    "/detgn/uncertainty/segments",
+    "/detgn/partner",
+)
+
+
+def write_bag(
+    scene: ForecastScene, bounds: Boundaries, path: Path, max_samples: int = 32, overwrite: bool = True
+) -> Path:
+    """Write the scene and its boundaries as a rosbag2 folder at ``path``.
+
+    Args:
+        scene: the window (mm); bounds: its boundaries (:func:`detgn.viz.scene.boundaries`).
+        path: the bag folder (replaced if it exists and ``overwrite``).
+        max_samples: at most this many samples (evenly picked) in ``/detgn/forecast/samples``; the
+            tubes use a coarser mesh than the pictures (8 vertices per ring, every other station): a
+            rosbags message is built point by point in Python.
+    Returns:
+        ``path``.
+    """
+    try:
+        from rosbags.rosbag2 import Writer
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError as err:
+        raise ImportError('writing ROS 2 bags needs rosbags: pip install "detgn[ros]"') from err
+
+    path = Path(path)
+    if path.exists():
+        if not overwrite:
+            raise FileExistsError(f"{path} exists")
+        shutil.rmtree(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    msgs = _Messages(ts)
+    up = scene.up
+    skel = scene.skeleton
+    segs = skel.segments
+    bone_col = [rgba(SIDE_COLOURS[s]) for s in segment_sides(skel, segs)]
+    sides = joint_sides(skel)
+    pred = list(scene.predicted)
+    tube_sides = segment_sides(skel, scene.uncertain_segments)
+    turn = z_up_rotation(up)
+    n, t = scene.input_frames, scene.output_frames
+    rot = turn @ bounds.ellipsoids.rotation  # (T, Jp, 3, 3) axes in the z-up frame
+    quat = rotation_to_quaternion_xyzw(rot)
+
+    def bone_points(pose: np.ndarray) -> np.ndarray:  # (2 S, 3) m, z up
+        ends = np.stack([pose[[a for a, _ in segs]], pose[[b for _, b in segs]]], axis=1)
+        return to_z_up(ends.reshape(-1, 3), up) * M_PER_MM
+
+    def twice(colours: list) -> list:
+        return [c for c in colours for _ in range(2)]
+
+    with Writer(path, version=9) as writer:
+        topics = [tp for tp in TOPICS if tp != "/detgn/partner" or scene.partner is not None]
+        conns = {topic: writer.add_connection(topic, msgs.ARRAY, typestore=ts) for topic in topics}
+        k = scene.samples.shape[0]
+        picked = np.unique(np.linspace(0, k - 1, min(k, max_samples)).round().astype(int))
+        for i in range(n + t):
+            stamp_ns = round((i + 1) * 1e9 / scene.fps)
+            f = i - n
+            truth = scene.observed[i] if f < 0 else scene.truth[f]
+            out = {
+                "/detgn/ground_truth": [
+                    msgs.lines(stamp_ns, "ground_truth", 0, bone_points(truth), twice(bone_col), 0.012)
+                ]
+            }
+            if scene.partner is not None:
+                p = to_z_up(scene.partner[i], up) * M_PER_MM
+                green = rgba(PARTNER_COLOUR)
+                part = [msgs.spheres(stamp_ns, "partner", 1, p, green, 0.04)]
+                if scene.partner_segments:
+                    ends = np.stack(
+                        [
+                            p[[a for a, _ in scene.partner_segments]],
+                            p[[b for _, b in scene.partner_segments]],
+                        ],
+                        1,
+                    )
+                    part.append(
+                        msgs.lines(
+                            stamp_ns, "partner", 0, ends.reshape(-1, 3), [green] * (2 * len(ends)), 0.03
+                        )
+                    )
+                out["/detgn/partner"] = part
+            if f >= 0:
+                out["/detgn/forecast/mean"] = [
+                    msgs.lines(stamp_ns, "mean", 0, bone_points(scene.mean[f]), twice(bone_col), 0.01)
+                ]
+                pts = np.concatenate([bone_points(s) for s in scene.samples[picked, f]])
+                faint = [(r, g, b, 0.2) for r, g, b, _ in twice(bone_col)] * len(picked)
+                out["/detgn/forecast/samples"] = [msgs.lines(stamp_ns, "samples", 0, pts, faint, 0.003)]
+                ell = bounds.ellipsoids
+                centres = to_z_up(ell.center[f], up) * M_PER_MM
+                diam = 2.0 * ell.half_axes[f] * M_PER_MM
+                out["/detgn/uncertainty/joints"] = [
+                    msgs.sphere(stamp_ns, "joint_ellipsoids", j, centres[j], quat[f, j], diam[j],
+                                rgba(SIDE_COLOURS[sides[pred[j]]], 0.35))
+                    for j in range(len(pred))
+                ]  # fmt: skip
+                verts, tris, seg_of = tube_mesh(bounds.tubes, f, n_theta=8, station_step=2)
+                tri_pts = to_z_up(verts[tris.reshape(-1)], up) * M_PER_MM
+                tri_col = [rgba(SIDE_COLOURS[tube_sides[s]], 0.25) for s in seg_of[tris.reshape(-1)]]
+                out["/detgn/uncertainty/segments"] = [
+                    msgs.triangles(stamp_ns, "segment_tubes", 0, tri_pts, tri_col)
+                ]
+            for topic, markers in out.items():
+                writer.write(conns[topic], stamp_ns, ts.serialize_cdr(msgs.array(markers), msgs.ARRAY))
+    return path
+
+
+class _Messages:
+    """Builders of ``visualization_msgs`` messages from a rosbags typestore."""
+
+    ARRAY = "visualization_msgs/msg/MarkerArray"
+
+    def __init__(self, ts: object) -> None:
+        t = ts.types
+        self.Marker = t["visualization_msgs/msg/Marker"]
+        self.MarkerArray = t[self.ARRAY]
+        self.Header = t["std_msgs/msg/Header"]
+        self.Time = t["builtin_interfaces/msg/Time"]
+        self.Duration = t["builtin_interfaces/msg/Duration"]
+        self.Pose = t["geometry_msgs/msg/Pose"]
+        self.Point = t["geometry_msgs/msg/Point"]
+        self.Quaternion = t["geometry_msgs/msg/Quaternion"]
+        self.Vector3 = t["geometry_msgs/msg/Vector3"]
+        self.Color = t["std_msgs/msg/ColorRGBA"]
+        self.no_image = t["sensor_msgs/msg/CompressedImage"](
+            header=self.Header(stamp=self.Time(sec=0, nanosec=0), frame_id=""), format="",
+            data=np.zeros(0, np.uint8),
+        )  # fmt: skip
+        self.no_mesh = t["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8))
+
+    def _colour(self, c: tuple[float, ...]) -> object:
+        return self.Color(r=float(c[0]), g=float(c[1]), b=float(c[2]), a=float(c[3]))
+
+    def _marker(
+        self, stamp_ns: int, ns: str, ident: int, kind: int, *, pose: object = None,
+        scale: tuple = (1.0, 1.0, 1.0), colour: tuple = (1.0, 1.0, 1.0, 1.0),
+        points: np.ndarray | None = None, colours: list | None = None,
+    ) -> object:  # fmt: skip
+        m = self.Marker
+        pts = np.zeros((0, 3)) if points is None else np.asarray(points, np.float64)
+        header = self.Header(
+            stamp=self.Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9), frame_id=FRAME_ID
+        )
+        identity = self.Pose(
+            position=self.Point(x=0.0, y=0.0, z=0.0), orientation=self.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+        )
+        return m(
+            header=header, ns=ns, id=ident, type=kind, action=m.ADD, pose=pose or identity,
+            scale=self.Vector3(x=float(scale[0]), y=float(scale[1]), z=float(scale[2])),
+            color=self._colour(colour), lifetime=self.Duration(sec=0, nanosec=0), frame_locked=False,
+            points=[self.Point(x=float(x), y=float(y), z=float(z)) for x, y, z in pts],
+            colors=[self._colour(c) for c in (colours or [])], texture_resource="",
+            texture=self.no_image, uv_coordinates=[], text="", mesh_resource="", mesh_file=self.no_mesh,
+            mesh_use_embedded_materials=False,
+        )  # fmt: skip
+
+    def lines(
+        self, stamp_ns: int, ns: str, ident: int, points: np.ndarray, colours: list, width_m: float
+    ) -> object:
+        """``LINE_LIST``: consecutive point pairs are segments; ``width_m`` is the line width (scale.x)."""
+        return self._marker(
+            stamp_ns,
+            ns,
+            ident,
+            self.Marker.LINE_LIST,
+            scale=(width_m, 0.0, 0.0),
+            points=points,
+            colours=colours,
+        )
+
+    def spheres(
+        self, stamp_ns: int, ns: str, ident: int, points: np.ndarray, colour: tuple, diam_m: float
+    ) -> object:
+        """``SPHERE_LIST`` of equal spheres of diameter ``diam_m``."""
+        return self._marker(
+            stamp_ns, ns, ident, self.Marker.SPHERE_LIST, scale=(diam_m,) * 3, colour=colour, points=points
+        )
+
+    def sphere(
+        self, stamp_ns: int, ns: str, ident: int, centre: np.ndarray, quat_xyzw: np.ndarray,
+        diam_m: np.ndarray, colour: tuple,
+    ) -> object:  # fmt: skip
+        """``SPHERE`` scaled to an ellipsoid: full diameters along its (rotated) axes."""
+        pose = self.Pose(
+            position=self.Point(x=float(centre[0]), y=float(centre[1]), z=float(centre[2])),
+            orientation=self.Quaternion(
+                x=float(quat_xyzw[0]), y=float(quat_xyzw[1]), z=float(quat_xyzw[2]), w=float(quat_xyzw[3])
+            ),
+        )
+        return self._marker(
+            stamp_ns, ns, ident, self.Marker.SPHERE, pose=pose, scale=tuple(diam_m), colour=colour
+        )
+
+    def triangles(self, stamp_ns: int, ns: str, ident: int, points: np.ndarray, colours: list) -> object:
+        """``TRIANGLE_LIST``: consecutive point triples are triangles, one colour per vertex."""
+        return self._marker(
+            stamp_ns,
+            ns,
+            ident,
+            self.Marker.TRIANGLE_LIST,
+            points=points,
+            colours=colours,
+            colour=(1, 1, 1, 1),
+        )
+
+    def array(self, markers: list) -> object:
+        return self.MarkerArray(markers=markers)

@@ -1,0 +1,261 @@
+"""One forecast window to draw, its uncertainty boundaries, and the colours every picture uses.
+
+A :class:`ForecastScene` holds a window on the full skeleton of the data (e.g. CMU's 38 joints): the
+observed frames, the ground truth, the ensemble mean, each member and the MC-dropout samples. The
+forecaster predicts only ``predicted`` joints; the others are filled as the evaluation fills them
+(copies of predicted joints, constant joints from the ground truth, see
+:meth:`detgn.skeleton.EvalJoints.full_from_predicted`), so the drawn skeleton is the one that is scored.
+All positions are in millimetres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from detgn.skeleton import EvalJoints, Skeleton
+from detgn.uncertainty.calibration import recalibrated_ellipsoids
+from detgn.uncertainty.ellipsoid import Ellipsoids, joint_ellipsoids
+from detgn.uncertainty.segment import Tubes, skeleton_tubes, tube_surface
+
+SIDE_COLOURS = {"left": "#1f5fbf", "right": "#d62728", "centre": "#4d4d4d"}
+"""Limb colours by the person's side (blue left, red right, dark grey spine and head)."""
+PARTNER_COLOUR = "#2ca02c"
+"""Robot or partner nodes (green, as the robot arm in the paper's Fig. 5)."""
+TRUTH_OVERLAY_COLOUR = "#a3a3a3"
+"""The ground truth drawn faintly behind a forecast."""
+
+
+_TO_Z_UP = {  # proper rotations taking the data's vertical axis to +z
+    "z": np.eye(3),
+    "y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),  # (x, y, z) -> (x, -z, y)
+    "x": np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]),  # (x, y, z) -> (y, z, x)
+}
+
+
+def z_up_rotation(up: str) -> np.ndarray:
+    """``(3, 3)`` rotation (det +1) that takes the data axis ``up`` (``"x"``, ``"y"``, ``"z"``) to +z."""
+    return _TO_Z_UP[up]
+
+
+def to_z_up(points: np.ndarray, up: str) -> np.ndarray:
+    """``(..., 3)`` points with vertical axis ``up`` rotated to a z-up frame, same units."""
+    return np.asarray(points, np.float64) @ _TO_Z_UP[up].T
+
+
+def rgba(hex_colour: str, alpha: float = 1.0) -> tuple[float, float, float, float]:
+    """``"#rrggbb"`` and an opacity as an RGBA tuple in [0, 1]."""
+    h = hex_colour.lstrip("#")
+    return (int(h[0:2], 16) / 255.0, int(h[2:4], 16) / 255.0, int(h[4:6], 16) / 255.0, alpha)
+
+
+def joint_sides(skel: Skeleton) -> list[str]:
+    """``"left"``, ``"right"`` or ``"centre"`` for each joint of ``skel`` (by joint name)."""
+    left, right = set(skel.left), set(skel.right)
+    return ["left" if j in left else "right" if j in right else "centre" for j in range(skel.num_joints)]
+
+
+def segment_sides(skel: Skeleton, segments: tuple[tuple[int, int], ...]) -> list[str]:
+    """Side of each ``(parent, child)`` segment: the child's side, else the parent's, else centre."""
+    sides = joint_sides(skel)
+    return [sides[c] if sides[c] != "centre" else sides[p] for p, c in segments]
+
+
+@dataclass(frozen=True, eq=False)
+class ForecastScene:
+    """A forecast window on the full skeleton, in mm.
+
+    Attributes:
+        skeleton: the full skeleton of the data; its ``segments`` are the drawn bones.
+        observed: ``(N, J, 3)`` observed frames, oldest first.
+        truth: ``(T, J, 3)`` ground-truth future frames.
+        mean: ``(T, J, 3)`` the point forecast (ensemble mean, dropout off).
+        members: ``(M, T, J, 3)`` each member's forecast, or ``None``.
+        samples: ``(K, T, J, 3)`` MC-dropout samples (``K = M x S``).
+        predicted: indices of the joints the forecaster predicts (the others carry no uncertainty).
+        fps: frames per second; future frame ``k`` lies ``(k + 1) / fps`` s after the last observed one.
+        title: what the window is (dataset, file, window), shown on every picture.
+        partner: ``(N + T, P, 3)`` robot or partner nodes over the whole window (drawn as given), or ``None``.
+        partner_segments: ``(a, b)`` index pairs into the partner nodes, drawn as links.
+        up: the data's vertical axis (``"y"`` for the Human3.6M and CMU releases).
+    """
+
+    skeleton: Skeleton
+    observed: np.ndarray
+    truth: np.ndarray
+    mean: np.ndarray
+    members: np.ndarray | None
+    samples: np.ndarray
+    predicted: tuple[int, ...]
+    fps: float
+    title: str
+    partner: np.ndarray | None = None
+    partner_segments: tuple[tuple[int, int], ...] = ()
+    up: str = "y"
+
+    def __post_init__(self) -> None:
+        j = self.skeleton.num_joints
+        t = self.truth.shape[0]
+        checks = {
+            "observed": (self.observed, (j, 3), 3),
+            "truth": (self.truth, (j, 3), 3),
+            "mean": (self.mean, (t, j, 3), 3),
+            "samples": (self.samples, (t, j, 3), 4),
+        }
+        if self.members is not None:
+            checks["members"] = (self.members, (t, j, 3), 4)
+        for name, (arr, tail, ndim) in checks.items():
+            if arr.ndim != ndim or arr.shape[-len(tail) :] != tail:
+                raise ValueError(
+                    f"ForecastScene.{name}: shape {arr.shape}, expected (..., {tail}) ({ndim}-D)"
+                )
+        if self.partner is not None:
+            n = self.observed.shape[0] + t
+            if self.partner.ndim != 3 or self.partner.shape[0] != n or self.partner.shape[2] != 3:
+                raise ValueError(f"ForecastScene.partner: shape {self.partner.shape}, expected ({n}, P, 3)")
+        if self.up not in ("x", "y", "z"):
+            raise ValueError(f"ForecastScene.up: {self.up!r}, expected 'x', 'y' or 'z'")
+
+    @property
+    def input_frames(self) -> int:
+        return self.observed.shape[0]
+
+    @property
+    def output_frames(self) -> int:
+        return self.truth.shape[0]
+
+    def horizon_ms(self, frame: int) -> float:
+        """Milliseconds after the last observed frame of future frame ``frame`` (0-based)."""
+        return (frame + 1) * 1000.0 / self.fps
+
+    @property
+    def uncertain_segments(self) -> tuple[tuple[int, int], ...]:
+        """Bones with at least one predicted end: those that get a tube."""
+        pred = set(self.predicted)
+        return tuple((a, b) for a, b in self.skeleton.segments if a in pred or b in pred)
+
+
+def forecast_scene(
+    forecaster: object,
+    window: np.ndarray,
+    eval_joints: EvalJoints,
+    input_frames: int,
+    samples: int,
+    title: str,
+    *,
+    fps: float = 25.0,
+    partner: np.ndarray | None = None,
+    partner_segments: tuple[tuple[int, int], ...] = (),
+    up: str = "y",
+) -> ForecastScene:
+    """Run the forecaster on one window and lay the result out on the full skeleton.
+
+    Args:
+        forecaster: has ``forecast`` and ``sample`` (mm), optionally ``forecast_members``
+            (:class:`detgn.model.ensemble.EnsembleForecaster`).
+        window: ``(N + T, J_full, 3)`` the window, mm.
+        eval_joints: which joints are predicted and how the full skeleton is assembled.
+        input_frames: ``N``.
+        samples: MC-dropout samples per member.
+    """
+    window = np.asarray(window, np.float32)
+    pred = list(eval_joints.predicted)
+    obs, truth = window[:input_frames], window[input_frames:]
+    t = truth.shape[0]
+    x = obs[None, :, pred]  # (1, N, J_pred, 3)
+    if hasattr(forecaster, "forecast_members"):
+        members = np.asarray(forecaster.forecast_members(x, t))[:, 0]  # (M, T, J_pred, 3)
+        mean = members.mean(axis=0)
+    else:
+        members, mean = None, np.asarray(forecaster.forecast(x, t))[0]
+    draws = np.asarray(forecaster.sample(x, t, samples))[:, 0]  # (K, T, J_pred, 3)
+
+    def full(p: np.ndarray) -> np.ndarray:
+        return eval_joints.full_from_predicted(p, np.broadcast_to(truth, (*p.shape[:-3], *truth.shape)))
+
+    return ForecastScene(
+        skeleton=eval_joints.skeleton,
+        observed=obs,
+        truth=truth,
+        mean=full(mean),
+        members=None if members is None else full(members),
+        samples=full(draws),
+        predicted=tuple(eval_joints.predicted),
+        fps=fps,
+        title=title,
+        partner=partner,
+        partner_segments=partner_segments,
+        up=up,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class Boundaries:
+    """The level-``p`` uncertainty boundaries of a scene.
+
+    Attributes:
+        ellipsoids: batch ``(T, len(scene.predicted))``: one ellipsoid per predicted joint and frame, mm.
+        tubes: batch ``(T, len(scene.uncertain_segments))``: one tube per bone and frame, mm.
+        p: the level.
+        recalibrated: whether the stored conformal factors were applied.
+    """
+
+    ellipsoids: Ellipsoids
+    tubes: Tubes
+    p: float
+    recalibrated: bool
+
+
+def boundaries(
+    scene: ForecastScene, p: float = 0.95, calibration: dict | None = None, n_stations: int = 8
+) -> Boundaries:
+    """Joint ellipsoids and segment tubes of the scene's samples at level ``p``.
+
+    With a ``calibration`` (``calibration.json`` of ``detgn calibrate``) holding level ``p``, the joint
+    ellipsoids are recalibrated (:func:`detgn.uncertainty.calibration.recalibrated_ellipsoids`); the
+    tubes get the same per-horizon factor ``c_t`` by scaling the samples' deviations from their mean by
+    ``sqrt(c_t)`` (which multiplies every sample covariance, and so each section covariance, by ``c_t``).
+    """
+    pred = list(scene.predicted)
+    x = scene.samples.astype(np.float64)  # (K, T, J, 3)
+    factor = None
+    if calibration is not None and str(p) in calibration.get("scale", {}):
+        factor = np.asarray(calibration["scale"][str(p)], np.float64)  # (T,)
+        if factor.shape != (scene.output_frames,):
+            raise ValueError(
+                f"calibration has {factor.shape[0]} horizons, the scene {scene.output_frames} frames"
+            )
+        ell = recalibrated_ellipsoids(x[:, :, pred], calibration, p)
+        centre = x.mean(axis=0, keepdims=True)
+        x = centre + (x - centre) * np.sqrt(factor)[None, :, None, None]
+    else:
+        ell = joint_ellipsoids(x[:, :, pred], p)
+    tubes = skeleton_tubes(x, scene.uncertain_segments, p, n_stations)
+    return Boundaries(ellipsoids=ell, tubes=tubes, p=p, recalibrated=factor is not None)
+
+
+def tube_mesh(
+    tubes: Tubes, frame: int, n_theta: int = 16, station_step: int = 1
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Triangle mesh of the tubes of one future frame (the rings of
+    :func:`detgn.uncertainty.segment.tube_surface` joined station to station; open ends, which the
+    joint ellipsoids close).
+
+    Args:
+        tubes: batch ``(T, S)``; frame: the future frame.
+        n_theta: vertices per ring; station_step: use every ``station_step``-th station (and the last).
+    Returns:
+        vertices ``(S * Q * n_theta, 3)`` (mm, data frame), triangles ``(F, 3)`` (vertex indices) and
+        the segment of each vertex ``(S * Q * n_theta,)``.
+    """
+    rings = tube_surface(tubes, n_theta)[frame]  # (S, Q, R, 3)
+    q_all = rings.shape[1]
+    rings = rings[:, np.unique(np.r_[0:q_all:station_step, q_all - 1])]
+    n_seg, q, r = rings.shape[:3]
+    ids = np.arange(n_seg * q * r).reshape(n_seg, q, r)
+    nxt = (np.arange(r) + 1) % r
+    a, b = ids[:, :-1], ids[:, :-1][..., nxt]
+    c, d = ids[:, 1:][..., nxt], ids[:, 1:]
+    tris = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return rings.reshape(-1, 3), tris, np.repeat(np.arange(n_seg), q * r)
