@@ -50,7 +50,8 @@ def check(run: Path, dest: Path) -> None:
     diff = np.abs(np.subtract(*res)).max()
     print("fp32:", " ".join(f"{v:.3f}" for v in res[0]))
     print("fp16:", " ".join(f"{v:.3f}" for v in res[1]))
-    print(f"max |fp32 - fp16| = {diff:.4f} mm; {dest} {dest.stat().st_size / 1e6:.2f} MB sha256 {sha256(dest)}")
+    size = dest.stat().st_size / 1e6
+    print(f"max |fp32 - fp16| = {diff:.4f} mm; {dest} {size:.2f} MB sha256 {sha256(dest)}")
 
 
 if __name__ == "__main__":
