@@ -38,10 +38,11 @@ from __future__ import annotations
 
 import json
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from enum import StrEnum
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import torch
@@ -51,6 +52,9 @@ from detgn.model.sampling import SamplingGraph
 from detgn.model.tgn import TGN
 from detgn.uncertainty.calibration import CALIBRATION_FILE, recalibrated_ellipsoids
 from detgn.uncertainty.ellipsoid import Ellipsoids, joint_ellipsoids
+
+if TYPE_CHECKING:
+    from detgn.uncertainty.proximity import Proximity
 
 Backend = Literal["torch", "torch-bf16", "onnx"]
 BACKENDS: tuple[str, ...] = ("torch", "torch-bf16", "onnx")
@@ -377,6 +381,33 @@ class Predictor:
         w = ((q - times[i]) / (times[i + 1] - times[i]))[:, None]
         window = values[i] * (1.0 - w) + values[i + 1] * w  # (N, C)
         return window.astype(np.float32), held
+
+    def proximity(
+        self,
+        forecast: Forecast,
+        partner: np.ndarray,
+        links: Sequence[tuple[int, int]],
+        segments: Sequence[tuple[int, int]] | None = None,
+    ) -> Proximity:
+        """Minimum distance of each partner/robot link to the forecast's level-``p`` segment tubes over
+        the horizon, with the step and the points where it occurs
+        (:func:`detgn.uncertainty.proximity.forecast_proximity`; tubes from the raw MC samples).
+
+        Args:
+            forecast: a forecast with samples (``PredictorConfig.samples > 0``).
+            partner: ``(T, J_p, 3)`` partner points over the horizon (e.g. the robot's plan) or
+                ``(J_p, 3)`` held at their current place, mm.
+            links: the partner's links as index pairs into its points.
+            segments: the human's bones as joint index pairs (default: the run's ``info["segments"]``).
+        """
+        from detgn.uncertainty.proximity import forecast_proximity
+
+        if forecast.samples is None:
+            raise ValueError("proximity needs MC samples: make the Predictor with samples > 0")
+        bones = segments if segments is not None else self.info.get("segments")
+        if not bones:
+            raise ValueError("no human segments: pass segments=, or use a run whose info lists them")
+        return forecast_proximity(forecast.samples, [tuple(b) for b in bones], partner, links, forecast.p)
 
     def _forecast(self, t: float) -> Forecast:
         observed, held = self._window(t)

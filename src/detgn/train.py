@@ -156,11 +156,13 @@ class TrainingWindows:
     def __init__(self, cfg: TrainConfig) -> None:
         self.length = cfg.input_frames + cfg.output_frames
         self.context_joints = 0
+        self.fps = 25.0  # Human3.6M and CMU are read at 25 fps
         if cfg.grouped:
             self._grouped(cfg)
             return
         ej = H36M_EVAL if cfg.dataset == "h36m" else CMU_EVAL
         self.joint_names = ej.predicted_skeleton.joint_names
+        self.segments = ej.predicted_skeleton.segments
         if cfg.dataset == "h36m":
             loaded = load_h36m(cfg.root, cfg.train_subjects, cfg.actions or H36M_ACTIONS)
         else:
@@ -185,6 +187,8 @@ class TrainingWindows:
         ej = eval_joints(cfg.dataset, recordings[0].group(task.target))
         self.joints = len(ej.predicted)
         self.joint_names = ej.predicted_skeleton.joint_names
+        self.segments = ej.predicted_skeleton.segments
+        self.fps = recordings[0].fps
         parts, starts, offset = [], [], 0
         for rec in recordings:
             stacked = rec.in_units("m").stacked(task.target, task.context)  # (frames, J_tgt + J_ctx, 3)
@@ -314,6 +318,8 @@ def train(cfg: TrainConfig) -> Path:
     info = {
         "dataset": cfg.dataset,
         "joints": list(data.joint_names),
+        "segments": [list(pair) for pair in data.segments],
+        "fps": data.fps,
         "members": ids,
         "units_inside": "m",
         "validation": val.protocol,
