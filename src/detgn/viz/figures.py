@@ -22,23 +22,13 @@ from matplotlib.ticker import MaxNLocator
 from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
 from detgn.uncertainty.ellipsoid import surface_mesh
-from detgn.viz.scene import (
-    PARTNER_COLOUR,
-    SIDE_COLOURS,
-    TRUTH_OVERLAY_COLOUR,
-    Boundaries,
-    ForecastScene,
-    joint_sides,
-    rgba,
-    segment_sides,
-    to_z_up,
-    tube_mesh,
-)
+from detgn.viz import scene as sc
+from detgn.viz.scene import Boundaries, ForecastScene, link_ends, tube_mesh, with_alpha
 
 
 def _to_plot(points: np.ndarray, up: str) -> np.ndarray:
     """``(..., 3)`` data coordinates to plot coordinates (z up), same units."""
-    return to_z_up(points, up)
+    return sc.to_z_up(points, up)
 
 
 @dataclass(frozen=True)
@@ -107,11 +97,9 @@ def _draw_ground(ax: object, view: _View) -> None:
     ax.add_collection3d(Line3DCollection(lines, colors=[(0.55, 0.53, 0.48, 0.5)], linewidths=0.5))
 
 
-def _bones(
-    pose: np.ndarray, segments: tuple[tuple[int, int], ...], up: str
-) -> np.ndarray:  # (S, 2, 3) plot coordinates
-    p = _to_plot(pose, up)
-    return np.stack([p[[a for a, _ in segments]], p[[b for _, b in segments]]], axis=1)
+def _bones(pose: np.ndarray, segments: tuple[tuple[int, int], ...], up: str) -> np.ndarray:
+    """``(S, 2, 3)`` bone end points in plot coordinates."""
+    return link_ends(_to_plot(pose, up), segments)
 
 
 def _draw_pose(
@@ -126,22 +114,21 @@ def _draw_pose(
 ) -> None:
     """One skeleton (``(J, 3)`` mm): bones coloured by side (or all ``colour``), joints as dots."""
     segs = scene.skeleton.segments
-    colours = [colour or SIDE_COLOURS[s] for s in segment_sides(scene.skeleton, segs)]
+    colours = colour if colour is not None else scene.bone_colours
     ax.add_collection3d(
         Line3DCollection(_bones(pose, segs, scene.up), colors=colours, linewidths=width, alpha=alpha)
     )
     if joints:
         p = _to_plot(pose[list(scene.predicted)], scene.up)
-        jc = [colour or SIDE_COLOURS[joint_sides(scene.skeleton)[j]] for j in scene.predicted]
+        jc = colour if colour is not None else scene.joint_colours
         ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=4, c=jc, alpha=alpha, depthshade=False, linewidths=0)
 
 
 def _draw_samples(ax: object, scene: ForecastScene, frame: int) -> None:
     """All samples of one frame as thin translucent skeletons (one collection)."""
     segs = scene.skeleton.segments
-    sides = segment_sides(scene.skeleton, segs)
     lines = np.concatenate([_bones(s, segs, scene.up) for s in scene.samples[:, frame]])
-    colours = [SIDE_COLOURS[s] for s in sides] * scene.samples.shape[0]
+    colours = np.tile(scene.bone_colours[:, :3], (scene.samples.shape[0], 1))
     alpha = float(np.clip(6.0 / scene.samples.shape[0], 0.04, 0.5))
     ax.add_collection3d(Line3DCollection(lines, colors=colours, linewidths=0.6, alpha=alpha))
 
@@ -152,11 +139,9 @@ def _draw_partner(ax: object, scene: ForecastScene, index: int) -> None:
         return
     p = _to_plot(scene.partner[index], scene.up)
     if scene.partner_segments:
-        lines = np.stack(
-            [p[[a for a, _ in scene.partner_segments]], p[[b for _, b in scene.partner_segments]]], 1
-        )
-        ax.add_collection3d(Line3DCollection(lines, colors=PARTNER_COLOUR, linewidths=3.0))
-    ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=10, c=PARTNER_COLOUR, depthshade=False)
+        lines = link_ends(p, scene.partner_segments)
+        ax.add_collection3d(Line3DCollection(lines, colors=sc.PARTNER_COLOUR, linewidths=3.0))
+    ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=10, c=sc.PARTNER_COLOUR, depthshade=False)
 
 
 def _draw_boundaries(ax: object, scene: ForecastScene, bounds: Boundaries, frame: int) -> None:
@@ -164,12 +149,10 @@ def _draw_boundaries(ax: object, scene: ForecastScene, bounds: Boundaries, frame
     (so that matplotlib sorts their depth together), translucent, coloured by side."""
     verts, faces = surface_mesh(bounds.ellipsoids, n_theta=14, n_phi=7)  # (T, Jp, V, 3), (F, 3)
     tri = _to_plot(verts[frame], scene.up)[:, faces]  # (Jp, F, 3, 3)
-    jsides = joint_sides(scene.skeleton)
-    jcol = np.repeat([rgba(SIDE_COLOURS[jsides[j]], 0.30) for j in scene.predicted], faces.shape[0], axis=0)
+    jcol = np.repeat(with_alpha(scene.joint_colours, 0.30), faces.shape[0], axis=0)
     verts_t, tris_t, seg_of = tube_mesh(bounds.tubes, frame, n_theta=14)
     tube_tri = _to_plot(verts_t, scene.up)[tris_t]  # (F_t, 3, 3)
-    ssides = segment_sides(scene.skeleton, scene.uncertain_segments)
-    tcol = np.array([rgba(SIDE_COLOURS[ssides[k]], 0.16) for k in seg_of[tris_t[:, 0]]])
+    tcol = with_alpha(scene.tube_colours, 0.16)[seg_of[tris_t[:, 0]]]
     polys = [*tri.reshape(-1, 3, 3), *tube_tri]
     ax.add_collection3d(
         Poly3DCollection(polys, facecolors=np.concatenate([jcol, tcol]), edgecolor="none", linewidths=0)
@@ -178,21 +161,22 @@ def _draw_boundaries(ax: object, scene: ForecastScene, bounds: Boundaries, frame
 
 def _legend_handles(scene: ForecastScene, bounds: Boundaries | None) -> list:
     handles = [
-        Line2D([], [], color=SIDE_COLOURS["left"], lw=2.5, label="left limbs"),
-        Line2D([], [], color=SIDE_COLOURS["right"], lw=2.5, label="right limbs"),
-        Line2D([], [], color=SIDE_COLOURS["centre"], lw=2.5, label="spine and head"),
-        Line2D([], [], color=TRUTH_OVERLAY_COLOUR, lw=2.5, label="ground truth (behind forecasts)"),
+        Line2D([], [], color=sc.SIDE_COLOURS["left"], lw=2.5, label="left limbs"),
+        Line2D([], [], color=sc.SIDE_COLOURS["right"], lw=2.5, label="right limbs"),
+        Line2D([], [], color=sc.SIDE_COLOURS["centre"], lw=2.5, label="spine and head"),
+        Line2D([], [], color=sc.TRUTH_OVERLAY_COLOUR, lw=2.5, label="ground truth (behind forecasts)"),
     ]
     if bounds is not None:
         recal = ", recalibrated" if bounds.recalibrated else ""
         handles.append(
             Patch(
-                facecolor=rgba(SIDE_COLOURS["left"], 0.3), label=f"p = {bounds.p:g} ellipsoid / tube{recal}"
+                facecolor=sc.rgba(sc.SIDE_COLOURS["left"], 0.3),
+                label=f"p = {bounds.p:g} ellipsoid / tube{recal}",
             )
         )
         handles.append(Line2D([], [], ls="", marker="o", ms=4, color="black", label="true joint position"))
     if scene.partner is not None:
-        handles.append(Line2D([], [], color=PARTNER_COLOUR, lw=3, label="robot / partner"))
+        handles.append(Line2D([], [], color=sc.PARTNER_COLOUR, lw=3, label="robot / partner"))
     handles.append(Patch(facecolor=(0.80, 0.78, 0.72, 0.6), label="ground plane (250 mm grid)"))
     return handles
 
@@ -256,13 +240,13 @@ def forecast_grid(
                     f"+{_ms(scene.horizon_ms(f))} (frame {f + 1}/{scene.output_frames})", fontsize=10
                 )
             elif r == 1:
-                _draw_pose(ax, scene, scene.truth[f], colour=TRUTH_OVERLAY_COLOUR, width=1.5, joints=False)
+                _draw_pose(ax, scene, scene.truth[f], colour=sc.TRUTH_OVERLAY_COLOUR, width=1.5, joints=False)
                 _draw_pose(ax, scene, scene.mean[f])
                 ax.set_title(
                     f"mean joint error {_joint_errors(scene, scene.mean[f], f):.0f} mm", fontsize=9, pad=-4
                 )
             elif r == 2:
-                _draw_pose(ax, scene, scene.truth[f], colour=TRUTH_OVERLAY_COLOUR, width=1.5, joints=False)
+                _draw_pose(ax, scene, scene.truth[f], colour=sc.TRUTH_OVERLAY_COLOUR, width=1.5, joints=False)
                 _draw_samples(ax, scene, f)
                 spread = np.linalg.norm(scene.samples[:, f, pred] - scene.mean[f, pred], axis=-1).mean()
                 ax.set_title(f"spread {spread:.0f} mm (mean distance to the mean)", fontsize=9, pad=-4)
@@ -346,7 +330,7 @@ def forecast_gif(
                     _draw_pose(ax, scene, scene.truth[f])
                 elif k == 1:
                     _draw_pose(
-                        ax, scene, scene.truth[f], colour=TRUTH_OVERLAY_COLOUR, width=1.5, joints=False
+                        ax, scene, scene.truth[f], colour=sc.TRUTH_OVERLAY_COLOUR, width=1.5, joints=False
                     )
                     _draw_samples(ax, scene, f)
                     _draw_pose(ax, scene, scene.mean[f])

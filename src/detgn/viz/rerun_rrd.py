@@ -23,21 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from detgn.viz.scene import (
-    PARTNER_COLOUR,
-    SIDE_COLOURS,
-    Boundaries,
-    ForecastScene,
-    joint_sides,
-    rgba,
-    segment_sides,
-    tube_mesh,
-)
+from detgn.viz.scene import PARTNER_COLOUR, Boundaries, ForecastScene, link_ends, rgba, tube_mesh, with_alpha
 
 M_PER_MM = 1e-3
 
 
-def _u8(colours: list[tuple[float, float, float, float]]) -> np.ndarray:
+def _u8(colours: np.ndarray) -> np.ndarray:
+    """``(..., 4)`` RGBA in [0, 1] as rerun's uint8."""
     return np.round(np.asarray(colours) * 255.0).astype(np.uint8)
 
 
@@ -59,22 +51,17 @@ def write_rrd(scene: ForecastScene, bounds: Boundaries, path: Path, application_
     path.parent.mkdir(parents=True, exist_ok=True)
     rec = rr.RecordingStream(application_id)
     rec.save(str(path))
-    skel = scene.skeleton
-    segs = skel.segments
-    bone_col = _u8([rgba(SIDE_COLOURS[s]) for s in segment_sides(skel, segs)])
-    sample_col = _u8([rgba(SIDE_COLOURS[s], 0.15) for s in segment_sides(skel, segs)])
-    sides = joint_sides(skel)
+    segs = scene.skeleton.segments
     pred = list(scene.predicted)
-    joint_col = _u8([rgba(SIDE_COLOURS[sides[j]]) for j in pred])
-    ell_col = _u8([rgba(SIDE_COLOURS[sides[j]], 0.35) for j in pred])
-    tube_sides = segment_sides(skel, scene.uncertain_segments)
-    tube_col = _u8([rgba(SIDE_COLOURS[s], 0.25) for s in tube_sides])
+    bone_col, sample_col = _u8(scene.bone_colours), _u8(with_alpha(scene.bone_colours, 0.15))
+    joint_col, ell_col = _u8(scene.joint_colours), _u8(with_alpha(scene.joint_colours, 0.35))
+    tube_col = _u8(with_alpha(scene.tube_colours, 0.25))
 
     rec.log("world", getattr(rr.ViewCoordinates, f"RIGHT_HAND_{scene.up.upper()}_UP"), static=True)
     _log_ground(rec, rr, scene)
 
     def bones(pose: np.ndarray) -> np.ndarray:  # (S, 2, 3) m
-        return np.stack([pose[[a for a, _ in segs]], pose[[b for _, b in segs]]], axis=1) * M_PER_MM
+        return link_ends(pose, segs) * M_PER_MM
 
     n, t = scene.input_frames, scene.output_frames
     for i in range(n + t):
@@ -151,10 +138,8 @@ def _log_ground(rec: object, rr: object, scene: ForecastScene) -> None:
 
 def _log_partner(rec: object, rr: object, scene: ForecastScene, index: int) -> None:
     p = scene.partner[index] * M_PER_MM
-    colour = _u8([rgba(PARTNER_COLOUR)])[0]
+    colour = _u8(np.array([rgba(PARTNER_COLOUR)]))[0]
     rec.log("world/partner/nodes", rr.Points3D(p, colors=colour, radii=0.02))
     if scene.partner_segments:
-        links = np.stack(
-            [p[[a for a, _ in scene.partner_segments]], p[[b for _, b in scene.partner_segments]]], 1
-        )
+        links = link_ends(p, scene.partner_segments)
         rec.log("world/partner/links", rr.LineStrips3D(links, colors=colour, radii=0.015))

@@ -28,18 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from detgn.uncertainty.ellipsoid import rotation_to_quaternion_xyzw
-from detgn.viz.scene import (
-    PARTNER_COLOUR,
-    SIDE_COLOURS,
-    Boundaries,
-    ForecastScene,
-    joint_sides,
-    rgba,
-    segment_sides,
-    to_z_up,
-    tube_mesh,
-    z_up_rotation,
-)
+from detgn.viz import scene as sc
+from detgn.viz.scene import Boundaries, ForecastScene, link_ends, to_z_up, tube_mesh, with_alpha
 
 M_PER_MM = 1e-3
 FRAME_ID = "world"
@@ -82,20 +72,17 @@ def write_bag(
     ts = get_typestore(Stores.ROS2_HUMBLE)
     msgs = _Messages(ts)
     up = scene.up
-    skel = scene.skeleton
-    segs = skel.segments
-    bone_col = [rgba(SIDE_COLOURS[s]) for s in segment_sides(skel, segs)]
-    sides = joint_sides(skel)
-    pred = list(scene.predicted)
-    tube_sides = segment_sides(skel, scene.uncertain_segments)
-    turn = z_up_rotation(up)
+    segs = scene.skeleton.segments
+    bone_col = [tuple(c) for c in scene.bone_colours]
+    ell_col = with_alpha(scene.joint_colours, 0.35)
+    tube_col = with_alpha(scene.tube_colours, 0.25)
+    turn = sc.z_up_rotation(up)
     n, t = scene.input_frames, scene.output_frames
     rot = turn @ bounds.ellipsoids.rotation  # (T, Jp, 3, 3) axes in the z-up frame
     quat = rotation_to_quaternion_xyzw(rot)
 
     def bone_points(pose: np.ndarray) -> np.ndarray:  # (2 S, 3) m, z up
-        ends = np.stack([pose[[a for a, _ in segs]], pose[[b for _, b in segs]]], axis=1)
-        return to_z_up(ends.reshape(-1, 3), up) * M_PER_MM
+        return to_z_up(link_ends(pose, segs).reshape(-1, 3), up) * M_PER_MM
 
     def twice(colours: list) -> list:
         return [c for c in colours for _ in range(2)]
@@ -116,16 +103,10 @@ def write_bag(
             }
             if scene.partner is not None:
                 p = to_z_up(scene.partner[i], up) * M_PER_MM
-                green = rgba(PARTNER_COLOUR)
+                green = sc.rgba(sc.PARTNER_COLOUR)
                 part = [msgs.spheres(stamp_ns, "partner", 1, p, green, 0.04)]
                 if scene.partner_segments:
-                    ends = np.stack(
-                        [
-                            p[[a for a, _ in scene.partner_segments]],
-                            p[[b for _, b in scene.partner_segments]],
-                        ],
-                        1,
-                    )
+                    ends = link_ends(p, scene.partner_segments)
                     part.append(
                         msgs.lines(
                             stamp_ns, "partner", 0, ends.reshape(-1, 3), [green] * (2 * len(ends)), 0.03
@@ -143,13 +124,12 @@ def write_bag(
                 centres = to_z_up(ell.center[f], up) * M_PER_MM
                 diam = 2.0 * ell.half_axes[f] * M_PER_MM
                 out["/detgn/uncertainty/joints"] = [
-                    msgs.sphere(stamp_ns, "joint_ellipsoids", j, centres[j], quat[f, j], diam[j],
-                                rgba(SIDE_COLOURS[sides[pred[j]]], 0.35))
-                    for j in range(len(pred))
-                ]  # fmt: skip
+                    msgs.sphere(stamp_ns, "joint_ellipsoids", j, centres[j], quat[f, j], diam[j], tuple(c))
+                    for j, c in enumerate(ell_col)
+                ]
                 verts, tris, seg_of = tube_mesh(bounds.tubes, f, n_theta=8, station_step=2)
                 tri_pts = to_z_up(verts[tris.reshape(-1)], up) * M_PER_MM
-                tri_col = [rgba(SIDE_COLOURS[tube_sides[s]], 0.25) for s in seg_of[tris.reshape(-1)]]
+                tri_col = [tuple(c) for c in tube_col[seg_of[tris.reshape(-1)]]]
                 out["/detgn/uncertainty/segments"] = [
                     msgs.triangles(stamp_ns, "segment_tubes", 0, tri_pts, tri_col)
                 ]

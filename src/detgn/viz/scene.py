@@ -62,6 +62,19 @@ def segment_sides(skel: Skeleton, segments: tuple[tuple[int, int], ...]) -> list
     return [sides[c] if sides[c] != "centre" else sides[p] for p, c in segments]
 
 
+def link_ends(points: np.ndarray, links: tuple[tuple[int, int], ...]) -> np.ndarray:
+    """``(..., L, 2, 3)`` end points of the ``(a, b)`` links between ``(..., P, 3)`` points."""
+    idx = np.asarray(links, dtype=np.int64).reshape(-1, 2)
+    return np.stack([points[..., idx[:, 0], :], points[..., idx[:, 1], :]], axis=-2)
+
+
+def with_alpha(colours: np.ndarray, alpha: float) -> np.ndarray:
+    """``(..., 4)`` RGBA colours with the opacity replaced by ``alpha``."""
+    out = np.array(colours, dtype=np.float64, copy=True)
+    out[..., 3] = alpha
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class ForecastScene:
     """A forecast window on the full skeleton, in mm.
@@ -134,6 +147,24 @@ class ForecastScene:
         """Bones with at least one predicted end: those that get a tube."""
         pred = set(self.predicted)
         return tuple((a, b) for a, b in self.skeleton.segments if a in pred or b in pred)
+
+    @property
+    def bone_colours(self) -> np.ndarray:
+        """``(S, 4)`` opaque RGBA of ``skeleton.segments``, by side."""
+        return np.array([rgba(SIDE_COLOURS[s]) for s in segment_sides(self.skeleton, self.skeleton.segments)])
+
+    @property
+    def joint_colours(self) -> np.ndarray:
+        """``(len(predicted), 4)`` opaque RGBA of the predicted joints, by side."""
+        sides = joint_sides(self.skeleton)
+        return np.array([rgba(SIDE_COLOURS[sides[j]]) for j in self.predicted])
+
+    @property
+    def tube_colours(self) -> np.ndarray:
+        """``(len(uncertain_segments), 4)`` opaque RGBA of the tubes, by side."""
+        return np.array(
+            [rgba(SIDE_COLOURS[s]) for s in segment_sides(self.skeleton, self.uncertain_segments)]
+        )
 
 
 def forecast_scene(
