@@ -211,3 +211,13 @@ def test_train_and_eval_on_own_recordings_with_robot_context(tmp_path):
     assert len(result["members"]) == 2 and "coverage" in result and "3" in result["mpjpe_mm"]
     # the windows: test part = 1 file of 60 frames at 30 fps -> 50 at 25 fps -> 31 windows of 20
     assert result["windows"] == {"npz": 31}
+    # the streaming predictor of docs/OWN_DATA.md: robot as context, proximity of the robot's link
+    from detgn.predictor import Predictor
+
+    pred = Predictor.from_run(run, samples=4)
+    assert pred.fps == 25.0 and pred.joint_names == ("RShoulder", "RElbow", "RWrist")
+    take = read_recording(data / "take00.npz").in_units("mm")
+    human, robot = take.group("human").positions, take.group("robot").positions
+    results = [pred.step(human[k], k / 25.0, context=robot[k]) for k in range(10)]
+    near = pred.proximity(results[-1].forecast, robot[9], [(0, 1)])
+    assert near.distance.shape == (1,) and 0 <= near.step[0] < 10 and near.segment[0] in (0, 1)

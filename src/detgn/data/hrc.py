@@ -192,6 +192,12 @@ def load_part(dataset: str, root: Path, part: str, task: GroupTask) -> tuple[lis
         for name in (task.target, *task.context):
             r.group(name)
         out.append(r.resampled(task.fps) if task.fps else r)
+    rates = {r.fps for r in out}
+    if len(rates) > 1:
+        raise DataError(
+            f"{root}: recordings at different rates {sorted(rates)} fps; "
+            "resample them (fps > 0) to use them together"
+        )
     return out, skipped
 
 
