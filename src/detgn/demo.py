@@ -110,6 +110,10 @@ def run_demo(
 ) -> object:
     """Forecast the shipped clip with the shipped model, print the tables, write the pictures.
 
+    The pictures draw the model's own uncertainty (MC dropout and ensemble); the shipped recalibration
+    was fitted on other actions and, on this walking clip, inflates the ellipsoids far beyond what is
+    needed (its coverage is printed and plotted next to the raw one).
+
     Args:
         out: output folder (default: a new temporary folder).
         samples: MC-dropout samples per member.
@@ -139,7 +143,7 @@ def run_demo(
         f"clip: CMU {name} (held out from training), {clip.num_frames} frames at {clip.fps:g} fps"
     )
     res = render(
-        forecaster, tw, "walking", window, out, VizOptions(samples=samples, gif=gif),
+        forecaster, tw, "walking", window, out, VizOptions(samples=samples, gif=gif, draw_recalibrated=False),
         calibration=shipped_calibration(), title=f"CMU {name} (held out from training), window {window}",
     )  # fmt: skip
     print(summary(res))

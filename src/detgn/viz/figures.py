@@ -413,6 +413,7 @@ def reliability(
     fig = Figure(figsize=(6.4, 6.0), dpi=110)
     ax = fig.add_subplot(1, 1, 1)
     ax.plot([0, 1], [0, 1], color="black", ls=":", lw=1.2, label="perfectly calibrated")
+    ax.plot([], [], color="grey", lw=1.8, label="lines: the model's own ellipsoids")
     cmap = mpl.colormaps["viridis"]
     hz = sorted(coverage)
     for i, ms in enumerate(hz):
@@ -423,9 +424,11 @@ def reliability(
             ax.plot(ps, [recalibrated[ms][p] for p in ps], ls="", marker="s", ms=5, color=col,
                     markeredgecolor="black", markeredgewidth=0.5)  # fmt: skip
     if recalibrated:
-        ax.plot([], [], ls="", marker="s", color="white", markeredgecolor="black", label="recalibrated")
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1)
+        ax.plot(
+            [], [], ls="", marker="s", color="white", markeredgecolor="black", label="squares: recalibrated"
+        )
+    ax.set_xlim(0, 1.01)
+    ax.set_ylim(0, 1.02)
     ax.set_aspect("equal")
     ax.set_xlabel("nominal level p of the joint ellipsoid")
     ax.set_ylabel("empirical coverage (fraction of true joints inside)")

@@ -38,6 +38,8 @@ class VizOptions:
         samples: MC-dropout samples per member.
         max_windows: at most this many windows (evenly spaced) for the error and reliability plots.
         gif, rerun, ros: also write ``forecast.gif``, ``forecast.rrd``, ``forecast_bag/``.
+        draw_recalibrated: with a calibration, draw the recalibrated boundaries (else the model's
+            own); the numbers and the reliability plot show both either way.
         elev, azim: camera angles of the 3D panels (degrees).
     """
 
@@ -48,6 +50,7 @@ class VizOptions:
     gif: bool = True
     rerun: bool = False
     ros: bool = False
+    draw_recalibrated: bool = True
     elev: float = 12.0
     azim: float = -60.0
 
@@ -155,7 +158,7 @@ def render(
     title = title or f"{tw.dataset} {'/'.join(tw.subjects)} {action}, window {window}"
     frames = sorted({min(max(round(ms * tw.fps / 1000.0) - 1, 0), t - 1) for ms in options.horizons_ms})
     scene = forecast_scene(forecaster, wins[window], tw.eval_joints, n, options.samples, title, fps=tw.fps)
-    bounds = boundaries(scene, options.p, calibration)
+    bounds = boundaries(scene, options.p, calibration if options.draw_recalibrated else None)
     res = VizResult(scene=scene)
     res.files["grid"] = figures.forecast_grid(
         scene, bounds, frames, out / "forecast_grid.png", elev=options.elev, azim=options.azim
