@@ -27,6 +27,7 @@ from typing import Literal
 import numpy as np
 import tyro
 
+from detgn.data.fileformat import number_rows
 from detgn.data.groups import GroupedMotion, link_skeleton
 from detgn.data.motion import DataError, Motion
 
@@ -190,19 +191,7 @@ def csv_to_recording(
         k += 3
     if not names:
         raise DataError(f"{path}: line 1: no position columns (<joint>_x, <joint>_y, <joint>_z)")
-    table = []
-    for i, row in enumerate(rows[1:], start=2):
-        if not any(c.strip() for c in row):
-            continue
-        if len(row) != len(header):
-            raise DataError(f"{path}: line {i}: {len(row)} values, expected {len(header)} (one per column)")
-        try:
-            table.append([float(c) if c.strip() else np.nan for c in row])
-        except ValueError as err:
-            raise DataError(f"{path}: line {i}: not a number: {err}") from err
-    if not table:
-        raise DataError(f"{path}: no frames")
-    values = np.asarray(table)
+    values = number_rows(path, list(enumerate(rows[1:], start=2)), len(header))
     if fps is None:
         if time_column is None or time_column not in header:
             raise DataError(f"{path}: no frame rate: give fps, or time_column naming a column of seconds")

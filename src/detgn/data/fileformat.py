@@ -44,13 +44,12 @@ frame counts, unknown units, bad shapes.
 from __future__ import annotations
 
 import json
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from detgn.data.groups import UNIT_SCALE, GroupedMotion, link_skeleton
-from detgn.data.motion import DataError, Motion
+from detgn.data.motion import DataError, Motion, open_npz
 
 FORMAT = "detgn-motion"
 FORMAT_VERSION = 1
@@ -119,14 +118,7 @@ def _scalar(path: Path, data: np.lib.npyio.NpzFile, key: str) -> np.ndarray:
 def read_npz(path: Path) -> GroupedMotion:
     """Read a version-1 ``.npz`` recording (see the module doc); a :class:`DataError` names what is wrong."""
     path = Path(path)
-    try:
-        data = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
-        raise DataError(f"{path}: not a readable .npz file (truncated or corrupt?): {err}") from err
-    if not isinstance(data, np.lib.npyio.NpzFile):
-        raise DataError(f"{path}: a single .npy array, expected a detgn-motion .npz archive")
+    data = open_npz(path, "detgn-motion fields")
     with data:
         missing = [k for k in _REQUIRED if k not in data.files]
         if missing:
@@ -186,6 +178,25 @@ def _header(path: Path, lines: list[str]) -> tuple[int, dict[str, str], int]:
     return int(first[1]), fields, i
 
 
+def number_rows(path: Path, rows: list[tuple[int, list[str]]], n_columns: int) -> np.ndarray:
+    """``(R, n_columns)`` float64 of text rows ``(line number, cells)``; blank rows are dropped, an empty
+    cell is NaN (a gap, reported by the caller). A :class:`DataError` names the file and line of a row
+    of the wrong length or a non-number, or says there are no rows."""
+    table = []
+    for i, cells in rows:
+        if not any(c.strip() for c in cells):
+            continue
+        if len(cells) != n_columns:
+            raise DataError(f"{path}: line {i}: {len(cells)} values, expected {n_columns} (one per column)")
+        try:
+            table.append([float(c) if c.strip() else np.nan for c in cells])
+        except ValueError as err:
+            raise DataError(f"{path}: line {i}: not a number: {err}") from err
+    if not table:
+        raise DataError(f"{path}: no frames")
+    return np.asarray(table, dtype=np.float64)
+
+
 def read_csv(path: Path) -> GroupedMotion:
     """Read a version-1 ``.csv`` recording (see the module doc); a :class:`DataError` names what is wrong."""
     path = Path(path)
@@ -216,22 +227,8 @@ def read_csv(path: Path) -> GroupedMotion:
         if group in layout and list(layout)[-1] != group:
             raise DataError(f"{path}: line {at + 1}: the columns of group {group!r} are not contiguous")
         layout.setdefault(group, []).append(joint)
-    rows = []
-    for i, line in enumerate(lines[at + 1 :], start=at + 2):
-        if not line.strip():
-            continue
-        cells = line.split(",")
-        if len(cells) != len(columns):
-            raise DataError(
-                f"{path}: line {i}: {len(cells)} values, expected {len(columns)} (one per column)"
-            )
-        try:
-            rows.append([float(c) if c.strip() else np.nan for c in cells])
-        except ValueError as err:
-            raise DataError(f"{path}: line {i}: not a number: {err}") from err
-    if not rows:
-        raise DataError(f"{path}: no frames")
-    values = np.asarray(rows, dtype=np.float64).reshape(len(rows), -1, 3)
+    rows = [(i, line.split(",")) for i, line in enumerate(lines[at + 1 :], start=at + 2)]
+    values = number_rows(path, rows, len(columns)).reshape(-1, len(columns) // 3, 3)  # (T, P, 3)
     unknown = set(links_by_name) - set(layout)
     if unknown:
         raise DataError(f"{path}: field links: group(s) {', '.join(sorted(unknown))} have no columns")

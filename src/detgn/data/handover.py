@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from detgn.data.motion import DataError, Motion, skip_invalid_file
+from detgn.data.motion import DataError, Motion, open_npz, skip_invalid_file
 from detgn.skeleton import skeleton
 
 QUATERNION_ORDER = "wxyz"
@@ -71,14 +71,7 @@ class HandoverRecording:
 
 
 def _read_fields(path: Path) -> dict[str, np.ndarray]:
-    try:
-        data = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
-        raise DataError(f"{path}: not a readable .npz file (truncated or corrupt?): {err}") from err
-    if not isinstance(data, np.lib.npyio.NpzFile):
-        raise DataError(f"{path}: a single .npy array, expected an .npz archive of {', '.join(FIELDS)}")
+    data = open_npz(path, ", ".join(FIELDS))
     with data:
         missing = [k for k in FIELDS if k not in data.files]
         if missing:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -50,6 +51,20 @@ class Motion:
     @property
     def joint_names(self) -> tuple[str, ...]:
         return self.skeleton.joint_names
+
+
+def open_npz(path: Path, expected: str) -> np.lib.npyio.NpzFile:
+    """``np.load(path, allow_pickle=False)`` as an archive; an unreadable file or a single ``.npy``
+    array is a :class:`DataError` naming the file (``expected`` says what the archive should hold)."""
+    try:
+        data = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
+        raise DataError(f"{path}: not a readable .npz file (truncated or corrupt?): {err}") from err
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise DataError(f"{path}: a single .npy array, expected an .npz archive of {expected}")
+    return data
 
 
 def skip_invalid_file(err: DataError, path: Path, skip_invalid: bool, invalid: list[Path], what: str) -> None:
