@@ -157,7 +157,13 @@ def render(
     n, t = tw.input_frames, tw.output_frames
     title = title or f"{tw.dataset} {'/'.join(tw.subjects)} {action}, window {window}"
     frames = sorted({min(max(round(ms * tw.fps / 1000.0) - 1, 0), t - 1) for ms in options.horizons_ms})
-    scene = forecast_scene(forecaster, wins[window], tw.eval_joints, n, options.samples, title, fps=tw.fps)
+    j = tw.eval_joints.skeleton.num_joints  # windows may carry context joints (partner, robot) after these
+    model_input, _ = tw.split(wins[window : window + 1], getattr(forecaster, "context_joints", 0))
+    partner = wins[window][:, j:] if wins.shape[2] > j else None
+    scene = forecast_scene(
+        forecaster, wins[window][:, :j], tw.eval_joints, n, options.samples, title, fps=tw.fps,
+        partner=partner, model_input=model_input[0],
+    )  # fmt: skip
     bounds = boundaries(scene, options.p, calibration if options.draw_recalibrated else None)
     res = VizResult(scene=scene)
     res.files["grid"] = figures.forecast_grid(

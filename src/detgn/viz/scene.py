@@ -179,6 +179,7 @@ def forecast_scene(
     partner: np.ndarray | None = None,
     partner_segments: tuple[tuple[int, int], ...] = (),
     up: str = "y",
+    model_input: np.ndarray | None = None,
 ) -> ForecastScene:
     """Run the forecaster on one window and lay the result out on the full skeleton.
 
@@ -189,12 +190,17 @@ def forecast_scene(
         eval_joints: which joints are predicted and how the full skeleton is assembled.
         input_frames: ``N``.
         samples: MC-dropout samples per member.
+        partner: ``(N + T, P, 3)`` robot / partner nodes to draw (mm), or ``None``.
+        model_input: ``(N, J_in, 3)`` what the forecaster observes, when it is more than the predicted
+            joints of ``window`` (context joints after them, :meth:`detgn.evaluate.EvalWindows.split`).
     """
     window = np.asarray(window, np.float32)
     pred = list(eval_joints.predicted)
     obs, truth = window[:input_frames], window[input_frames:]
     t = truth.shape[0]
-    x = obs[None, :, pred]  # (1, N, J_pred, 3)
+    x = (
+        obs[None, :, pred] if model_input is None else np.asarray(model_input, np.float32)[None]
+    )  # (1, N, J_in, 3)
     if hasattr(forecaster, "forecast_members"):
         members = np.asarray(forecaster.forecast_members(x, t))[:, 0]  # (M, T, J_pred, 3)
         mean = members.mean(axis=0)
