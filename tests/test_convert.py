@@ -201,6 +201,9 @@ def test_train_and_eval_on_own_recordings_with_robot_context(tmp_path):
           "--batch-size", "4", "--out", str(run)])  # fmt: skip
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["model"]["human_nodes"] == 9 and cfg["model"]["context_nodes"] == 6
+    # the recalibration fitted on the val part is stored with the run and used on the test part
+    main(["calibrate", "--model", str(run), "--dataset", "npz", "--root", str(data), "--subjects", "val",
+          "--protocol", "all", "--samples", "3"])  # fmt: skip
     out = tmp_path / "test.json"
     main(["eval", "--model", str(run), "--dataset", "npz", "--root", str(data), "--subjects", "test",
           "--protocol", "all", "--input-frames", "10", "--output-frames", "10", "--samples", "3",
@@ -209,6 +212,7 @@ def test_train_and_eval_on_own_recordings_with_robot_context(tmp_path):
     assert result["input_groups"] == ["human", "robot"] and result["subjects"] == ["test"]
     assert result["fps"] == 25.0 and result["horizons_ms"] == [80, 160, 320, 400]
     assert len(result["members"]) == 2 and "coverage" in result and "3" in result["mpjpe_mm"]
+    assert result["recalibration"] == "stored with the model"
     # the windows: test part = 1 file of 60 frames at 30 fps -> 50 at 25 fps -> 31 windows of 20
     assert result["windows"] == {"npz": 31}
     # the streaming predictor of docs/OWN_DATA.md: robot as context, proximity of the robot's link

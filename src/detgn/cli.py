@@ -74,8 +74,9 @@ class CalibrateConfig:
 
     model: Path
     """Trained run folder."""
-    dataset: Literal["h36m", "cmu"] = "h36m"
-    """Dataset format of --root."""
+    dataset: Literal["h36m", "cmu", "handover", "icl", "npz"] = "h36m"
+    """Dataset format of --root (node-group datasets: --subjects names split parts, e.g. val; the groups,
+    fps and split seed are the run's)."""
     root: Path = Path("../shared/data/h36m")
     """Dataset folder."""
     subjects: tuple[str, ...] = ("S11",)
@@ -282,7 +283,8 @@ def run_calibrate(cfg: CalibrateConfig) -> Path:
     forecaster = EnsembleForecaster.from_path(cfg.model)
     mc = forecaster.model.cfg
     n, t, actions = mc.input_frames, mc.output_frames, cfg.actions or None
-    tw = test_windows(cfg.dataset, cfg.root, cfg.subjects, cfg.protocol, n, t, actions)
+    task = task_for_model(forecaster.info)
+    tw = test_windows(cfg.dataset, cfg.root, cfg.subjects, cfg.protocol, n, t, actions, task)
     fitted = collect_uncertainty(forecaster, tw, cfg.samples, energy=False).fit()  # fit() ignores the folds
     fitted.update(
         fitted_on={

@@ -43,13 +43,15 @@ def collect_uncertainty(
         energy: also accumulate the energy score (needed by ``report``, not by ``fit``).
     """
     pred = list(tw.eval_joints.predicted)
-    n, t = tw.input_frames, tw.output_frames
+    t = tw.output_frames
+    context = getattr(forecaster, "context_joints", 0)  # partner/robot joints the model also observes
     collector = UncertaintyCollector()
     for action in tw.starts:
         win, folds = tw.windows(action), tw.folds(action)
         for b in range(0, len(win), batch_size):
-            chunk = win[b : b + batch_size]  # (B, N + T, J_full, 3)
-            obs, fut = chunk[:, :n, pred], chunk[:, n:, pred]
+            chunk = win[b : b + batch_size]  # (B, N + T, J_full [+ context], 3)
+            obs, fut = tw.split(chunk, context)
+            fut = fut[:, :, pred]
             s = np.asarray(forecaster.sample(obs, t, samples))  # (M * S, B, T, J, 3)
             collector.add(s, forecaster.forecast(obs, t), fut, folds[b : b + batch_size], energy)
     return collector
