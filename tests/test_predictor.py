@@ -91,7 +91,7 @@ def test_window_fills_then_forecasts_like_the_offline_model(model, oracle):
 @pytest.mark.parametrize("fps_in", [30.0, 60.0, 12.5])
 def test_other_input_rates_are_resampled_on_timestamps(model, oracle, fps_in):
     pred = make(model, samples=0)
-    times = grid(int(fps_in * 0.6), start=3.0, fps=fps_in)
+    times = grid(int(fps_in * 0.4), start=3.0, fps=fps_in)
     results = feed(pred, times)
     first_ok = next(i for i, r in enumerate(results) if r.ok)
     assert times[first_ok] - times[0] >= (N - 1) / FPS - 1e-9  # not before the window spans N frames
