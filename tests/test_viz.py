@@ -100,9 +100,14 @@ def test_grid_png_and_gif(scene, tmp_path):
         assert 0.01 < _non_blank(img) < 0.6  # something drawn, not a solid fill
     with pytest.raises(ValueError, match="frame 25"):
         figures.forecast_grid(scene, bounds, [25], tmp_path / "bad.png")
-    gif = figures.forecast_gif(scene, bounds, tmp_path / "f.gif", dpi=30)
+    # the animation has one frame per motion frame: observed, then forecast (a 3 + 4 frame cut, for speed)
+    from dataclasses import replace
+
+    short = replace(scene, observed=scene.observed[-3:], truth=scene.truth[:4], mean=scene.mean[:4],
+                    members=scene.members[:, :4], samples=scene.samples[:, :4])  # fmt: skip
+    gif = figures.forecast_gif(short, boundaries(short, 0.95), tmp_path / "f.gif", dpi=30)
     with Image.open(gif) as img:
-        assert img.format == "GIF" and img.n_frames == N + T
+        assert img.format == "GIF" and img.n_frames == 3 + 4
         assert img.info["duration"] == pytest.approx(1000 / 25, abs=1)
 
 
@@ -238,14 +243,14 @@ def test_shipped_model_checksum(tmp_path):
 
 
 def test_demo_end_to_end_on_the_shipped_assets(tmp_path, capsys):
-    res = run_demo(tmp_path, samples=4, gif=False)
+    res = run_demo(tmp_path, samples=4, gif=False, max_windows=24)
     out = capsys.readouterr().out
     assert "zero-velocity" in out and "DE-TGN (ensemble mean)" in out and "recalibrated" in out
     assert str(tmp_path) in out
     model = json.loads((tmp_path / "de-tgn.json").read_text())
     zv = json.loads((tmp_path / "zero-velocity.json").read_text())
     assert model["recalibration"] == "stored with the model"
-    assert model["windows"] == zv["windows"] == {"walking": 131}
+    assert model["windows"] == zv["windows"] == {"walking": 24}
     # the trained ensemble beats repeating the last pose at the long horizons of a held-out clip
     assert model["mpjpe_mm"]["25"]["average"][-1] < zv["mpjpe_mm"]["25"]["average"][-1]
     for name in ("forecast_grid.png", "error_vs_horizon.png", "reliability.png"):

@@ -106,7 +106,12 @@ def summary(res: object) -> str:
 
 
 def run_demo(
-    out: Path | None = None, samples: int = 32, window: int = 60, gif: bool = True, seed: int = 0
+    out: Path | None = None,
+    samples: int = 32,
+    window: int = 60,
+    gif: bool = True,
+    seed: int = 0,
+    max_windows: int = 512,
 ) -> object:
     """Forecast the shipped clip with the shipped model, print the tables, write the pictures.
 
@@ -120,6 +125,7 @@ def run_demo(
         window: which of the clip's windows the grid and GIF show.
         gif: also write the animation.
         seed: torch seed of the MC-dropout masks.
+        max_windows: at most this many of the clip's 131 windows (evenly spaced) behind the numbers.
     Returns:
         the :class:`detgn.viz.render.VizResult`.
     """
@@ -142,10 +148,9 @@ def run_demo(
         f"model: {MODEL_NAME}, {cfg.members} members, {cfg.input_frames} -> {cfg.output_frames} frames; "
         f"clip: CMU {name} (held out from training), {clip.num_frames} frames at {clip.fps:g} fps"
     )
-    res = render(
-        forecaster, tw, "walking", window, out, VizOptions(samples=samples, gif=gif, draw_recalibrated=False),
-        calibration=shipped_calibration(), title=f"CMU {name} (held out from training), window {window}",
-    )  # fmt: skip
+    options = VizOptions(samples=samples, gif=gif, draw_recalibrated=False, max_windows=max_windows)
+    title = f"CMU {name} (held out from training), window {window}"
+    res = render(forecaster, tw, "walking", window, out, options, shipped_calibration(), title)
     print(summary(res))
     print(f"pictures and JSON in {out}")
     return res
