@@ -12,8 +12,6 @@ the MPJPE of the fp32 and fp16 weights on the demo clip (they must agree).
 
 from __future__ import annotations
 
-import json
-import shutil
 import sys
 from pathlib import Path
 
@@ -21,26 +19,12 @@ import numpy as np
 import torch
 
 from detgn.data.cmu import load_cmu_file
-from detgn.demo import MODEL_NAME, assets, demo_clip_path, sha256
+from detgn.demo import MODEL_NAME, demo_clip_path
 from detgn.evaluate import evaluate
 from detgn.model.ensemble import EnsembleForecaster
-from detgn.model.io import atomic_save, read_safetensors
+from detgn.model.shipped import sha256, ship
 from detgn.skeleton import CMU_EVAL
 from detgn.viz.render import motion_windows
-
-
-def ship(run: Path) -> Path:
-    tensors, metadata = read_safetensors(run / "best.safetensors")
-    half = {k: v.half() if v.is_floating_point() else v for k, v in tensors.items()}
-    info = json.loads(metadata.get("info", "{}"))
-    info.update(stored_dtype="float16", shipped_from=str(run))
-    metadata = {**metadata, "info": json.dumps(info)}
-    dest = assets() / "models" / f"{MODEL_NAME}.safetensors"
-    atomic_save(half, dest, metadata)
-    dest.chmod(0o644)  # a package file, readable by all
-    dest.with_name(dest.name + ".sha256").write_text(f"{sha256(dest)}  {dest.name}\n")
-    shutil.copyfile(run / "calibration.json", dest.with_name(f"{MODEL_NAME}.calibration.json"))
-    return dest
 
 
 def check(run: Path, dest: Path) -> None:
@@ -57,4 +41,4 @@ def check(run: Path, dest: Path) -> None:
 if __name__ == "__main__":
     torch.set_num_threads(1)
     source = Path(sys.argv[1])
-    check(source, ship(source))
+    check(source, ship(source, MODEL_NAME))

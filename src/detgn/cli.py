@@ -15,6 +15,7 @@ import tyro
 from detgn.data.hrc import task_for_model
 from detgn.evaluate import evaluate, format_table, test_windows
 from detgn.forecast import make_forecaster
+from detgn.model.shipped import resolve_model
 from detgn.uncertainty.calibration import CALIBRATION_FILE
 
 
@@ -200,7 +201,7 @@ def run_eval(cfg: EvalConfig) -> dict:
 
 def _stored_calibration(model: Path | str, subjects: tuple[str, ...], output_frames: int) -> dict | None:
     """The run's stored recalibration, if it was fitted on subjects disjoint from the evaluated ones."""
-    path = Path(model) / CALIBRATION_FILE
+    path = resolve_model(model)[1]
     if not path.is_file():
         return None
     stored = json.loads(path.read_text())

@@ -13,57 +13,26 @@ Assets (``src/detgn/assets``; how the model was trained: README, "Pictures and t
 
 from __future__ import annotations
 
-import hashlib
-import json
 import tempfile
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
+
+from detgn.model import shipped
+from detgn.model.shipped import ChecksumError, assets, sha256, verify  # noqa: F401  (the demo's API)
 
 MODEL_NAME = "cmu-demo-10-25"
 CLIP = ("cmu", "val", "walking", "walking_5.txt.gz")
 
 
-class ChecksumError(ValueError):
-    """A shipped asset whose SHA-256 differs from the committed sum; the message names the file."""
-
-
-def assets() -> Path:
-    """The package's asset folder."""
-    return Path(str(resources.files("detgn") / "assets"))
-
-
-def sha256(path: Path) -> str:
-    """Hex SHA-256 of a file."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def verify(path: Path, sum_file: Path) -> None:
-    """Raise :class:`ChecksumError` unless ``path`` has the SHA-256 written in ``sum_file``
-    (``sha256sum`` format: ``<hex>  <name>``)."""
-    if not sum_file.is_file():
-        raise ChecksumError(f"{sum_file}: checksum file missing for {path}")
-    expected = sum_file.read_text().split()[0].lower()
-    got = sha256(path)
-    if got != expected:
-        raise ChecksumError(f"{path}: SHA-256 {got} does not match {expected} in {sum_file}; reinstall detgn")
-
-
 def shipped_model_path() -> Path:
-    """The shipped weights, after the checksum check."""
-    path = assets() / "models" / f"{MODEL_NAME}.safetensors"
-    verify(path, path.with_name(path.name + ".sha256"))
-    return path
+    """The shipped demo weights, after the checksum check."""
+    return shipped.shipped_model_path(MODEL_NAME)
 
 
 def shipped_calibration() -> dict:
-    """The shipped model's stored recalibration (``calibration.json`` format)."""
-    return json.loads((assets() / "models" / f"{MODEL_NAME}.calibration.json").read_text())
+    """The shipped demo model's stored recalibration (``calibration.json`` format)."""
+    return shipped.shipped_calibration(MODEL_NAME)
 
 
 def demo_clip_path() -> Path:

@@ -58,14 +58,18 @@ BASELINES: dict[str, type] = {ZeroVelocity.name: ZeroVelocity, ConstantVelocity.
 
 
 def make_forecaster(name: str) -> Forecaster:
-    """A forecaster by name: ``zero-velocity``, ``constant-velocity``, or the path of a trained run
-    folder / ``.safetensors`` ensemble."""
+    """A forecaster by name: ``zero-velocity``, ``constant-velocity``, a shipped model
+    (:func:`detgn.model.shipped.shipped_names`), or the path of a trained run folder / ``.safetensors``
+    ensemble."""
+    from detgn.model.shipped import shipped_names
+
     if name in BASELINES:
         return BASELINES[name]()
-    if Path(name).exists():
+    if Path(name).exists() or name in shipped_names():
         from detgn.model.ensemble import EnsembleForecaster  # torch is only needed for trained models
 
-        return EnsembleForecaster.from_path(Path(name))
+        return EnsembleForecaster.from_path(name)
     raise ValueError(
-        f"unknown model {name!r}: not a baseline ({', '.join(BASELINES)}) nor an existing run path"
+        f"unknown model {name!r}: not a baseline ({', '.join(BASELINES)}), a shipped model "
+        f"({', '.join(shipped_names())}) nor an existing run path"
     )

@@ -49,8 +49,9 @@ import torch
 
 from detgn.model.io import load_ensemble
 from detgn.model.sampling import SamplingGraph
+from detgn.model.shipped import resolve_model
 from detgn.model.tgn import TGN
-from detgn.uncertainty.calibration import CALIBRATION_FILE, recalibrated_ellipsoids
+from detgn.uncertainty.calibration import recalibrated_ellipsoids
 from detgn.uncertainty.ellipsoid import Ellipsoids, joint_ellipsoids
 
 if TYPE_CHECKING:
@@ -255,16 +256,16 @@ class Predictor:
 
     @classmethod
     def from_run(cls, path: Path | str, **config) -> Predictor:
-        """Load a run folder (``best.safetensors`` and, if present, ``calibration.json``) or a weights
-        file; keyword arguments are :class:`PredictorConfig` fields, e.g. ``backend="onnx"``."""
+        """Load a run folder (``best.safetensors`` and, if present, ``calibration.json``), a weights
+        file or a shipped model name; keyword arguments are :class:`PredictorConfig` fields, e.g.
+        ``backend="onnx"``."""
         known = {f.name for f in fields(PredictorConfig)}
         unknown = set(config) - known
         if unknown:
             raise TypeError(f"unknown Predictor option(s) {sorted(unknown)}; known: {sorted(known)}")
         cfg = PredictorConfig(**config)
-        path = Path(path)
-        model, info = load_ensemble(path / "best.safetensors" if path.is_dir() else path)
-        calib_file = (path if path.is_dir() else path.parent) / CALIBRATION_FILE
+        weights, calib_file = resolve_model(path)
+        model, info = load_ensemble(weights)
         calibration = None
         if cfg.recalibrate and cfg.samples > 0 and calib_file.is_file():
             calibration = load_calibration(calib_file, cfg.p, model.cfg.output_frames)

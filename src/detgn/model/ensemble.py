@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from detgn.model.io import load_ensemble
+from detgn.model.shipped import resolve_model
 from detgn.model.tgn import TGN
 
 MM_PER_M = 1000.0  # the network works in metres; the evaluation in millimetres
@@ -36,10 +37,8 @@ class EnsembleForecaster:
 
     @classmethod
     def from_path(cls, path: Path, device: str = "cpu") -> EnsembleForecaster:
-        """Load a run folder (its ``best.safetensors``) or a weights file."""
-        path = Path(path)
-        file = path / "best.safetensors" if path.is_dir() else path
-        model, info = load_ensemble(file)
+        """Load a run folder (its ``best.safetensors``), a weights file or a shipped model name."""
+        model, info = load_ensemble(resolve_model(path)[0])
         return cls(model, name=str(path), info=info, device=device)
 
     @property

@@ -1,0 +1,103 @@
+"""Pretrained ensembles shipped inside the package (``src/detgn/assets/models``).
+
+Each shipped model ``NAME`` is three files: ``NAME.safetensors`` (the run's ``best.safetensors`` with
+its floating-point tensors stored as float16, widened back to float32 on loading), its SHA-256 in
+``NAME.safetensors.sha256`` (``sha256sum`` format), checked before every load, and optionally
+``NAME.calibration.json`` (the run's stored recalibration, ``detgn calibrate``). A shipped name can
+be given wherever a run folder can (``detgn eval --model h36m-10-25``); loading needs no dataset.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from importlib import resources
+from pathlib import Path
+
+from detgn.uncertainty.calibration import CALIBRATION_FILE
+
+
+class ChecksumError(ValueError):
+    """A shipped asset whose SHA-256 differs from the committed sum; the message names the file."""
+
+
+def assets() -> Path:
+    """The package's asset folder."""
+    return Path(str(resources.files("detgn") / "assets"))
+
+
+def models_dir() -> Path:
+    return assets() / "models"
+
+
+def sha256(path: Path) -> str:
+    """Hex SHA-256 of a file."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def verify(path: Path, sum_file: Path) -> None:
+    """Raise :class:`ChecksumError` unless ``path`` has the SHA-256 written in ``sum_file``
+    (``sha256sum`` format: ``<hex>  <name>``)."""
+    if not sum_file.is_file():
+        raise ChecksumError(f"{sum_file}: checksum file missing for {path}")
+    expected = sum_file.read_text().split()[0].lower()
+    got = sha256(path)
+    if got != expected:
+        raise ChecksumError(f"{path}: SHA-256 {got} does not match {expected} in {sum_file}; reinstall detgn")
+
+
+def shipped_names() -> list[str]:
+    """Names of the shipped models."""
+    return sorted(p.name.removesuffix(".safetensors") for p in models_dir().glob("*.safetensors"))
+
+
+def shipped_model_path(name: str) -> Path:
+    """The shipped weights ``name``, after the checksum check."""
+    path = models_dir() / f"{name}.safetensors"
+    if not path.is_file():
+        raise FileNotFoundError(f"no shipped model {name!r} (shipped: {', '.join(shipped_names())})")
+    verify(path, path.with_name(path.name + ".sha256"))
+    return path
+
+
+def shipped_calibration_path(name: str) -> Path:
+    """Where the shipped model's stored recalibration is (the file may be absent)."""
+    return models_dir() / f"{name}.calibration.json"
+
+
+def shipped_calibration(name: str) -> dict:
+    """The shipped model's stored recalibration (``calibration.json`` format)."""
+    return json.loads(shipped_calibration_path(name).read_text())
+
+
+def resolve_model(model: str | Path) -> tuple[Path, Path]:
+    """``(weights, calibration.json)`` of a shipped model name, a run folder or a weights file (the
+    calibration file may be absent); a shipped model's weights are checksum-verified."""
+    if str(model) in shipped_names():
+        return shipped_model_path(str(model)), shipped_calibration_path(str(model))
+    path = Path(model)
+    folder = path if path.is_dir() else path.parent
+    return (path / "best.safetensors" if path.is_dir() else path), folder / CALIBRATION_FILE
+
+
+def ship(run: Path, name: str) -> Path:
+    """Copy ``run``'s ``best.safetensors`` into the package as shipped model ``name`` (float16), with its
+    SHA-256 and, if the run has one, its ``calibration.json``; returns the weights' path."""
+    from detgn.model.io import atomic_save, read_safetensors
+
+    tensors, metadata = read_safetensors(Path(run) / "best.safetensors")
+    half = {k: v.half() if v.is_floating_point() else v for k, v in tensors.items()}
+    info = json.loads(metadata.get("info", "{}"))
+    info.update(stored_dtype="float16", shipped_from=str(run))
+    dest = models_dir() / f"{name}.safetensors"
+    atomic_save(half, dest, {**metadata, "info": json.dumps(info)})
+    dest.chmod(0o644)  # a package file, readable by all
+    dest.with_name(dest.name + ".sha256").write_text(f"{sha256(dest)}  {dest.name}\n")
+    if (Path(run) / CALIBRATION_FILE).is_file():
+        shutil.copyfile(Path(run) / CALIBRATION_FILE, shipped_calibration_path(name))
+    return dest

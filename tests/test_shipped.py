@@ -1,0 +1,30 @@
+"""Shipped models are found by name, checksum-verified, and resolve like run folders."""
+
+import numpy as np
+import pytest
+
+from detgn.forecast import make_forecaster
+from detgn.model import shipped
+
+
+def test_shipped_model_by_name_forecasts_without_data():
+    assert "cmu-demo-10-25" in shipped.shipped_names()
+    f = make_forecaster("cmu-demo-10-25")
+    cfg = f.model.cfg
+    obs = np.zeros((2, cfg.input_frames, cfg.human_nodes // 3, 3), np.float32) + 100.0
+    out = f.forecast(obs, cfg.output_frames)
+    assert out.shape == (2, cfg.output_frames, cfg.human_nodes // 3, 3) and np.isfinite(out).all()
+
+
+def test_resolve_model_run_folder_and_file(tmp_path):
+    weights, calib = shipped.resolve_model(tmp_path)
+    assert weights == tmp_path / "best.safetensors" and calib == tmp_path / "calibration.json"
+    weights, calib = shipped.resolve_model(tmp_path / "x.safetensors")
+    assert weights == tmp_path / "x.safetensors" and calib == tmp_path / "calibration.json"
+    weights, calib = shipped.resolve_model("cmu-demo-10-25")
+    assert weights.parent == shipped.models_dir() and calib.name == "cmu-demo-10-25.calibration.json"
+
+
+def test_unknown_name_lists_the_shipped_models():
+    with pytest.raises(ValueError, match="cmu-demo-10-25"):
+        make_forecaster("no-such-model")
