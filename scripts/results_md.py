@@ -72,7 +72,10 @@ def uncertainty(result: dict) -> list[str]:
             lines.append(
                 _row(f"{name} coverage p={p}, recalibrated", block["coverage_recalibrated"][p], "{:.3f}")
             )
-        lines.append(_row(f"{name} volume p=0.95 (mm³)", block["volume_mm3"]["0.95"], "{:,.0f}"))
+        lines.append(_row(f"{name} volume p=0.95, raw (mm³)", block["volume_mm3"]["0.95"], "{:,.0f}"))
+        if "volume_mm3_recalibrated" in block:
+            recal = block["volume_mm3_recalibrated"]["0.95"]
+            lines.append(_row(f"{name} volume p=0.95, recalibrated (mm³)", recal, "{:,.0f}"))
         lines.append(_row(f"{name} NLL (nats)", block["nll"]))
         lines.append(_row(f"{name} energy score (mm)", block["energy_score_mm"]))
     return lines

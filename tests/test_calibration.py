@@ -103,7 +103,7 @@ def test_eval_uncertainty_end_to_end(tmp_path):
     main(["eval", *args.split(), "--samples", "4", "--uncertainty", "--json", str(out)])
     u = json.loads(out.read_text())
     for block in (u, u["isotropic"]):
-        for key in ("coverage", "coverage_recalibrated", "volume_mm3"):
+        for key in ("coverage", "coverage_recalibrated", "volume_mm3", "volume_mm3_recalibrated"):
             assert set(block[key]) == {str(p) for p in LEVELS} and len(block[key]["0.9"]) == 4
         assert len(block["nll"]) == 4 and all(v > 0 for v in block["energy_score_mm"])
     assert u["recalibration"] == "cross-fitted over 2 folds"

@@ -224,6 +224,10 @@ def format_uncertainty(result: dict) -> str:
             f"{name:<9} {'volume_mm3 p=0.95':<30} "
             + " ".join(f"{v:7.0f}" for v in block["volume_mm3"]["0.95"])
         )
+        lines.append(
+            f"{name:<9} {'volume_mm3 p=0.95 recal.':<30} "
+            + " ".join(f"{v:7.0f}" for v in block["volume_mm3_recalibrated"]["0.95"])
+        )
         lines.append(f"{name:<9} {'nll (nats)':<30} " + " ".join(f"{v:7.2f}" for v in block["nll"]))
         lines.append(
             f"{name:<9} {'energy_score_mm':<30} " + " ".join(f"{v:7.2f}" for v in block["energy_score_mm"])

@@ -119,6 +119,8 @@ class UncertaintyCollector:
             {p: np.zeros(d2.shape[1]) for p in LEVELS},
         )
         iso_energy = np.zeros(d2.shape[1])
+        # sharpness after recalibration: the volumes the recalibrated coverages come with
+        vol, iso_vol = ({p: np.zeros(d2.shape[1]) for p in LEVELS} for _ in range(2))
         for f in (0, 1):
             test, fit = fold == f, fold != f
             if stored is not None:
@@ -132,9 +134,13 @@ class UncertaintyCollector:
                 iso_scale = conformal_scale(iso_fit_d2)
             iso_d2[test], iso_logdet[test] = isotropic_scores(mean[test], target[test], var)
             share = test.sum() / len(fold)
+            model_vol = mean_volume_mm3(logdet[test], scale=scale)
+            iso_model_vol = mean_volume_mm3(iso_logdet[test], scale=iso_scale)
             for p in LEVELS:
                 recal[p] += coverage(d2[test], (p,), scale)[p] * share
                 iso_recal[p] += coverage(iso_d2[test], (p,), iso_scale)[p] * share
+                vol[p] += model_vol[p] * share
+                iso_vol[p] += iso_model_vol[p] * share
             iso_energy += isotropic_energy_score(mean[test], target[test], var) * share
         return {
             "levels": list(LEVELS),
@@ -143,12 +149,14 @@ class UncertaintyCollector:
             "coverage": by_level(coverage(d2)),
             "coverage_recalibrated": by_level(recal),
             "volume_mm3": by_level(mean_volume_mm3(logdet)),
+            "volume_mm3_recalibrated": by_level(vol),
             "nll": at(gaussian_nll(d2, logdet)),
             "energy_score_mm": at(self.energy_sum / self.count),
             "isotropic": {
                 "coverage": by_level(coverage(iso_d2)),
                 "coverage_recalibrated": by_level(iso_recal),
                 "volume_mm3": by_level(mean_volume_mm3(iso_logdet)),
+                "volume_mm3_recalibrated": by_level(iso_vol),
                 "nll": at(gaussian_nll(iso_d2, iso_logdet)),
                 "energy_score_mm": at(iso_energy),
             },
