@@ -34,7 +34,7 @@ def averages(results: list[dict]) -> list[str]:
     """Action-averaged MPJPE (mm) of every forecaster, its members, for 22 and 32 joints."""
     hz = results[0]["horizons_ms"]
     lines = _head("average over actions (mm)", hz)
-    for joints in ("22", "32"):
+    for joints in results[0]["mpjpe_mm"]:
         for r in results:
             lines.append(_row(f"{_name(r)}, {joints} joints", r["mpjpe_mm"][joints]["average"]))
             for k, member in enumerate(r.get("members", [])):
@@ -87,17 +87,20 @@ def render(folder: Path) -> str:
     if not results:
         raise SystemExit(f"no *.json in {folder}")
     out: list[str] = []
-    for protocol in ("srnn8", "mao256", "all"):
+    order = {"srnn8": 0, "mao256": 1, "all": 2}
+    keys = {(r["protocol"], tuple(r["subjects"])) for r in results}
+    keys = sorted(keys, key=lambda k: (order.get(k[0], 3), k))
+    for protocol, subjects in keys:
         group = sorted(
-            (r for r in results if r["protocol"] == protocol), key=lambda r: "members" not in r
+            (r for r in results if (r["protocol"], tuple(r["subjects"])) == (protocol, subjects)),
+            key=lambda r: "members" not in r,
         )
-        if not group:
-            continue
         first = group[0]
         windows = sum(first["windows"].values())
+        context = f", input groups {' + '.join(first['input_groups'])}" if "input_groups" in first else ""
         out += [
-            f"#### {first['dataset']} {'/'.join(first['subjects'])}, `{protocol}` ({windows} windows), "
-            f"{first['input_frames']} -> {first['output_frames']} frames, MPJPE at the frame",
+            f"#### {first['dataset']} {'/'.join(subjects)}, `{protocol}` ({windows} windows), "
+            f"{first['input_frames']} -> {first['output_frames']} frames{context}, MPJPE at the frame",
             "",
             *averages(group),
             "",
@@ -105,10 +108,11 @@ def render(folder: Path) -> str:
         for r in group:
             if "members" not in r:
                 continue
-            out += ["<details><summary>per action</summary>", ""]
-            for joints in ("22", "32"):
-                out += [*per_action(r, joints), ""]
-            out += ["</details>", ""]
+            if len(next(iter(r["mpjpe_mm"].values()))) > 2:  # more than one action besides the average
+                out += ["<details><summary>per action</summary>", ""]
+                for joints in r["mpjpe_mm"]:
+                    out += [*per_action(r, joints), ""]
+                out += ["</details>", ""]
             if "apd_mm" in r:
                 out += [*apd(r), ""]
             if "coverage" in r:
