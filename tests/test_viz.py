@@ -11,7 +11,8 @@ from PIL import Image
 
 from detgn.cli import main
 from detgn.data.cmu import load_cmu_file
-from detgn.demo import ChecksumError, demo_clip_path, run_demo, sha256, shipped_model_path, verify
+from detgn.demo import demo_clip_path, run_demo, shipped_model_path
+from detgn.model.shipped import ChecksumError, sha256, verify
 from detgn.skeleton import CMU_EVAL
 from detgn.viz import figures
 from detgn.viz.render import VizOptions, motion_windows, render, thin_windows

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from detgn.model import shipped
-from detgn.model.shipped import ChecksumError, assets, sha256, verify  # noqa: F401  (the demo's API)
+from detgn.model.shipped import assets
 
 MODEL_NAME = "cmu-demo-10-25"
 CLIP = ("cmu", "val", "walking", "walking_5.txt.gz")
