@@ -238,6 +238,15 @@ def test_bf16_backend_is_close_to_fp32(model):
     assert np.abs(fa.mean - fb.mean).max() <= 0.05 * displacement + 0.5  # bf16: ~3 significant digits
 
 
+def test_compiled_backend_matches_eager(model):
+    """torch.compile (inductor) computes the same graph: the deterministic mean to float rounding,
+    and MC samples that still differ from each other."""
+    a, b = make(model, samples=3), make(model, samples=3, backend="torch-compile")
+    fa, fb = feed(a, grid(N))[-1].forecast, feed(b, grid(N))[-1].forecast
+    assert np.abs(fa.mean - fb.mean).max() <= 1e-3  # mm
+    assert fb.samples.shape == fa.samples.shape and np.abs(np.diff(fb.samples, axis=0)).max() > 1e-3
+
+
 def test_bench_rows_time_every_step(model, tmp_path):
     from detgn.bench import benchmark, format_rows
 

@@ -16,6 +16,7 @@ from detgn.data.hrc import task_for_model
 from detgn.evaluate import evaluate, format_table, test_windows
 from detgn.forecast import make_forecaster
 from detgn.model.shipped import resolve_model
+from detgn.predictor import Backend
 from detgn.uncertainty.calibration import CALIBRATION_FILE
 
 
@@ -347,7 +348,7 @@ class BenchConfig:
     """Model presets to time (random weights: speed does not depend on them)."""
     runs: tuple[Path, ...] = ()
     """Also time these trained run folders."""
-    backends: tuple[Literal["torch", "torch-bf16", "onnx"], ...] = ("torch", "torch-bf16", "onnx")
+    backends: tuple[Backend, ...] = ("torch", "torch-bf16", "torch-compile", "onnx")
     """Predictor backends."""
     ensembles: tuple[str, ...] = ("1x1", "3x1", "3x32")
     """(M members) x (S samples per member) cases."""
@@ -371,8 +372,10 @@ def run_export(cfg: ExportConfig) -> Path:
     export_onnx(model, cfg.onnx, cfg.samples, info, fps=float(info.get("fps", 25.0)), opset=cfg.opset,
                 exporter=cfg.exporter)  # fmt: skip
     mc = model.cfg
-    print(f"wrote {cfg.onnx}: {mc.members} members x {cfg.samples} samples, {mc.input_frames} -> "
-          f"{mc.output_frames} frames")
+    print(
+        f"wrote {cfg.onnx}: {mc.members} members x {cfg.samples} samples, {mc.input_frames} -> "
+        f"{mc.output_frames} frames"
+    )
     return cfg.onnx
 
 

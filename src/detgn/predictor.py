@@ -57,8 +57,8 @@ from detgn.uncertainty.ellipsoid import Ellipsoids, joint_ellipsoids
 if TYPE_CHECKING:
     from detgn.uncertainty.proximity import Proximity
 
-Backend = Literal["torch", "torch-bf16", "onnx"]
-BACKENDS: tuple[str, ...] = ("torch", "torch-bf16", "onnx")
+Backend = Literal["torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx"]
+BACKENDS: tuple[str, ...] = ("torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx")
 
 
 class Status(StrEnum):
@@ -85,8 +85,11 @@ class PredictorConfig:
     """How a :class:`Predictor` runs and how it treats faulty input."""
 
     backend: Backend = "torch"
-    """``torch`` (fp32), ``torch-bf16`` (bf16 autocast: AMX on CPUs that have it) or ``onnx``
-    (onnxruntime on the exported sampling graph, :mod:`detgn.export`)."""
+    """``torch`` (fp32), ``torch-bf16`` (bf16 autocast: AMX on CPUs that have it), ``onnx``
+    (onnxruntime on the exported sampling graph, :mod:`detgn.export`), or ``torch-compile`` and
+    ``torch-compile-bf16``: the torch backends with the graph compiled by ``torch.compile``
+    (inductor fuses the attention's element-wise work; needs a C++ compiler, and compiles for
+    15-60 s when the predictor is made)."""
     samples: int = 32
     """S, MC-dropout samples per member (``M x S`` in all; paper: 32). 0: mean only, no ellipsoids."""
     p: float = 0.95
@@ -169,11 +172,15 @@ class StepResult:
 
 
 class _TorchBackend:
-    """The sampling graph in torch, fp32 or under bf16 autocast; numpy in and out."""
+    """The sampling graph in torch, fp32 or under bf16 autocast, eager or compiled; numpy in and out."""
 
-    def __init__(self, model: TGN, samples: int, bf16: bool) -> None:
+    def __init__(self, model: TGN, samples: int, bf16: bool, compile: bool = False) -> None:
         self.graph = SamplingGraph(model, samples)
         self.bf16 = bf16
+        if compile:
+            # shapes never change: compile once, now, so the first real step is not the slow one
+            self.graph = torch.compile(self.graph, dynamic=False)
+            self.run(np.zeros((model.cfg.input_frames, model.cfg.nodes), dtype=np.float32))
 
     def run(self, observed_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x = torch.from_numpy(observed_mm)
@@ -251,7 +258,8 @@ class Predictor:
         if cfg.backend == "onnx":
             self.backend = _onnx_backend(model, info, cfg, self.fps)
         else:
-            self.backend = _TorchBackend(model, cfg.samples, bf16=cfg.backend == "torch-bf16")
+            b = cfg.backend
+            self.backend = _TorchBackend(model, cfg.samples, bf16=b.endswith("bf16"), compile="compile" in b)
         self.reset()
 
     @classmethod

@@ -112,10 +112,17 @@ class MemberGATLayer(nn.Module):
 
     def adjacency(self, h: torch.Tensor) -> torch.Tensor:
         """``(M, B, C, C)`` learned adjacency ``A*`` (rows sum to 1)."""
-        z = h.unsqueeze(2) @ self.u.unsqueeze(1)  # (M, B, heads, C, G)
-        s = z @ self.a.unsqueeze(1)  # (M, B, heads, C, 2): source and target scores per node
-        e = nn.functional.leaky_relu(s[..., :1] + s[..., 1].unsqueeze(-2), 0.2)  # (M, B, heads, C, C)
+        m, b, c, f = h.shape
+        heads = self.u.shape[1]
+        # the scores are linear in H: a_h . (H U_h)_i = (H (U_h a_h))_i, so fold the scoring vectors
+        # into the projection and never form z = H U_h; rows 2 h, 2 h + 1: source, target of head h
+        v = (self.u @ self.a).transpose(-1, -2).reshape(m, 1, heads * 2, f)  # (M, 1, 2 heads, F)
+        s = (v @ h.transpose(-1, -2)).view(m, b, heads, 2, c)  # (M, B, heads, 2, C), contiguous
+        e = nn.functional.leaky_relu(s[:, :, :, 0, :, None] + s[:, :, :, 1, None, :], 0.2)  # (.., C, C)
         return torch.softmax(e.float(), dim=-1).to(h.dtype).mean(dim=2)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
-        return self.adjacency(h) @ h @ self.w.unsqueeze(1) + self.b.unsqueeze(1)
+        m, b, c, f = h.shape
+        y = self.adjacency(h) @ h  # (M, B, C, F)
+        # one GEMM per member over all rows (a broadcast matmul would copy W for every row)
+        return torch.baddbmm(self.b, y.reshape(m, b * c, f), self.w).view(m, b, c, f)

@@ -4,11 +4,13 @@
 (torch fp32, torch bf16 autocast, and the ONNX export run by onnxruntime), so the backends differ
 only in arithmetic and random numbers, never in what they compute.
 
-The observation is repeated into ``1 + S`` batch rows that pass through all ``M`` members at once:
-row 0 has dropout off (the deterministic ensemble forecast, the point forecast of the evaluation
-contract) and rows ``1..S`` draw their own MC-dropout masks. The masks are explicit
-``torch.rand_like`` draws compared with a per-row rate (``RandomUniformLike`` in ONNX), so dropout
-stays random after export; ``nn.Dropout`` would export as the identity.
+The observation passes through all ``M`` members at once as ``1 + S`` batch rows: row 0 has
+dropout off (the deterministic ensemble forecast, the point forecast of the evaluation contract)
+and rows ``1..S`` draw their own MC-dropout masks. The network up to the first dropout is the same
+for every row, so it runs on one row: the first mask, of ``1 + S`` rows, broadcasts it out (and
+the residual connections broadcast with it). The masks are explicit ``torch.rand`` draws compared
+with a per-row rate (``RandomUniform`` in ONNX), so dropout stays random after export;
+``nn.Dropout`` would export as the identity.
 """
 
 from __future__ import annotations
@@ -26,9 +28,10 @@ from detgn.model.tgn import TGN
 class RowDropout(nn.Module):
     """:class:`MemberDropout` with a drop rate per batch row, always on (also in ``eval()``).
 
-    Input ``(M, B, ..., W)`` with ``B`` the fixed number of rows; row ``b`` is dropped at rate
-    ``rates[b]`` (0 keeps it unchanged: ``rand >= 0`` always holds) and rescaled by ``1 / (1 - rate)``.
-    ``spatial`` drops whole channels (last axis) for all steps, as :class:`MemberDropout`.
+    Input ``(M, B, ..., W)`` with ``B`` the number of rates or 1 (one row, broadcast to all ``B``:
+    the output always has ``B`` rows); row ``b`` is dropped at rate ``rates[b]`` (0 keeps it
+    unchanged: ``rand >= 0`` always holds) and rescaled by ``1 / (1 - rate)``. ``spatial`` drops
+    whole channels (last axis) for all steps, as :class:`MemberDropout`.
     """
 
     def __init__(self, rates: torch.Tensor, spatial: bool) -> None:
@@ -38,8 +41,9 @@ class RowDropout(nn.Module):
         self.register_buffer("scale", 1.0 / (1.0 - self.rate), persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        like = x[:, :, :1] if self.spatial else x  # (M, B, 1, W) masks whole channels
-        keep = torch.rand_like(like, dtype=torch.float32) >= self.rate
+        rows = self.rate.shape[1]
+        shape = (x.shape[0], rows, 1, x.shape[-1]) if self.spatial else (x.shape[0], rows, *x.shape[2:])
+        keep = torch.rand(shape, dtype=torch.float32, device=x.device) >= self.rate
         return x * (keep.to(x.dtype) * self.scale.to(x.dtype))
 
 
@@ -75,8 +79,10 @@ class SamplingGraph(nn.Module):
 
     def forward(self, observed_mm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         cfg, s = self.cfg, self.samples
-        x = (observed_mm / MM_PER_M).unsqueeze(0).expand(1 + s, -1, -1)  # (1 + S, N, C) metres
+        x = (observed_mm / MM_PER_M).unsqueeze(0)  # (1, N, C) metres: one row, see the module doc
         y = self.model(x).float() * MM_PER_M  # (1 + S, M, T, C_x) mm
+        if y.shape[0] != 1 + s:  # no dropout layer (all rates 0 configured away): nothing broadcast
+            y = y.expand(1 + s, -1, -1, -1)
         y = y.reshape(1 + s, cfg.members, cfg.output_frames, cfg.human_nodes // 3, 3)
         mean = y[0].mean(dim=0)  # (T, J, 3)
         samples = y[1:].transpose(0, 1).reshape(cfg.members * s, *y.shape[2:])  # (M S, T, J, 3)
