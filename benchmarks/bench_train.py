@@ -27,6 +27,7 @@ from contextlib import nullcontext
 
 import torch
 
+from detgn.bench import cpu_times, load_shares
 from detgn.model.tgn import TGN, preset
 from detgn.train import mpjpe_loss
 
@@ -71,6 +72,7 @@ def main() -> None:
         "3 members, Python loop, bf16": (single, single_opt, batches(1, 3), True, 3),
     }
     rates: dict[str, list[float]] = {k: [] for k in configs}
+    before, own0 = cpu_times(), time.process_time()
     for _ in range(args.rounds):
         for name, (models, opts, data, bf16, members) in configs.items():
             step(models, opts, data, bf16)  # warm-up (first call of a shape / dtype)
@@ -78,6 +80,7 @@ def main() -> None:
             for _ in range(args.steps):
                 step(models, opts, data, bf16)
             rates[name].append(args.steps * b * members / (time.perf_counter() - t0))
+    load = load_shares(before, cpu_times(), time.process_time() - own0)
     cpu = platform.processor() or platform.machine()
     print(
         f"machine: {cpu}, {os.cpu_count()} CPUs, torch {torch.__version__}, {torch.get_num_threads()} threads"
@@ -86,6 +89,11 @@ def main() -> None:
     shape = f"{n} -> {t} frames, {c // 3} joints, batch {b}"
     print(f"preset {args.preset}: {params:,} parameters per member, {shape}")
     print(f"median of {args.rounds} rounds x {args.steps} steps; member-samples per second")
+    if load["steal"] is not None:
+        print(
+            f"during the run: {100 * load['steal']:.0f}% of the machine's CPU time stolen by the "
+            f"hypervisor, {100 * load['busy_other']:.0f}% used by other processes"
+        )
     base = statistics.median(rates["3 members, Python loop, fp32"])
     print(f"{'configuration':<32} {'samples/s':>10} {'min':>8} {'max':>8} {'vs loop fp32':>13}")
     for name, r in rates.items():

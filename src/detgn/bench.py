@@ -8,6 +8,11 @@ random walk, mm) until the window is full, runs ``warmup`` steps, then times ``s
 wall-clock milliseconds per step (p50, p99, max) and the median process CPU time per step (which
 leaves out time spent waiting for a core on a loaded machine). The model weights are random unless
 a run folder is given: the cost does not depend on their values.
+
+On a virtual machine the hypervisor may run other guests on "our" cores: the share of the machine's
+CPU time stolen that way while a case ran (``steal``, from ``/proc/stat``) is reported with it, as
+is the share other processes of this machine used (``busy_other``): latencies measured with either
+well above zero are upper bounds.
 """
 
 from __future__ import annotations
@@ -111,6 +116,27 @@ def run_case(case: BenchCase) -> dict:
     }
 
 
+def cpu_times() -> tuple[float, float, float] | None:
+    """Machine-wide CPU time so far (all cores, s): ``(total, steal, busy)``; None without /proc/stat."""
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
+    except OSError:
+        return None
+    user, nice, system, idle, iowait, irq, softirq, steal = (float(v) for v in fields[:8])
+    tick = os.sysconf("SC_CLK_TCK")
+    total = user + nice + system + idle + iowait + irq + softirq + steal
+    return total / tick, steal / tick, (user + nice + system + irq + softirq) / tick
+
+
+def load_shares(before, after, own_cpu_s: float) -> dict:
+    """Steal and other processes' share of the machine between two :func:`cpu_times` readings."""
+    if before is None or after is None or after[0] <= before[0]:
+        return {"steal": None, "busy_other": None}
+    total = after[0] - before[0]
+    other = max(after[2] - before[2] - own_cpu_s, 0.0)
+    return {"steal": (after[1] - before[1]) / total, "busy_other": other / total}
+
+
 def _child(case: BenchCase, queue) -> None:
     try:
         queue.put(run_case(case))
@@ -123,12 +149,15 @@ def run_isolated(case: BenchCase) -> dict:
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     proc = ctx.Process(target=_child, args=(case, queue))
+    before, c0 = cpu_times(), resource.getrusage(resource.RUSAGE_CHILDREN)
     proc.start()
     row = queue.get()
     proc.join()
+    after, c1 = cpu_times(), resource.getrusage(resource.RUSAGE_CHILDREN)
     if "error" in row:
         raise RuntimeError(f"bench case {case}: {row['error']}")
-    return row
+    own = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
+    return {**row, **load_shares(before, after, own)}
 
 
 def machine() -> dict:
@@ -151,11 +180,15 @@ def machine() -> dict:
     }
 
 
+def _share(v: float | None) -> str:
+    return "-" if v is None else f"{100.0 * v:.0f}%"
+
+
 def format_rows(rows: list[dict]) -> str:
     """The result table, one row per configuration."""
     head = (
         f"{'model':<10} {'params/M':>9} {'backend':<11} {'M':>2} {'S':>3} {'p50 ms':>8} {'p99 ms':>8} "
-        f"{'max ms':>8} {'cpu p50':>8} {'peak MiB':>9}"
+        f"{'max ms':>8} {'cpu p50':>8} {'peak MiB':>9} {'steal':>6} {'other':>6}"
     )
     lines = [head]
     for r in rows:
@@ -163,7 +196,8 @@ def format_rows(rows: list[dict]) -> str:
             f"{Path(r['model']).name:<10} {r['params_per_member'] / 1e6:>8.2f}M {r['backend']:<11} "
             f"{r['members']:>2} {r['samples']:>3} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} "
             f"{r['max_ms']:>8.2f} "
-            f"{r['cpu_p50_ms']:>8.2f} {r['peak_rss_mib']:>9.0f}"
+            f"{r['cpu_p50_ms']:>8.2f} {r['peak_rss_mib']:>9.0f} {_share(r.get('steal')):>6} "
+            f"{_share(r.get('busy_other')):>6}"
         )
     return "\n".join(lines)
 
