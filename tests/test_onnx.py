@@ -11,7 +11,7 @@ from test_predictor import NAMES, N, T, grid, pose, tiny_model
 from detgn.cli import main
 from detgn.export import OnnxSampler, export_onnx
 from detgn.model.io import save_ensemble
-from detgn.model.sampling import SamplingGraph
+from detgn.model.sampling import SamplingGraph, hash_bits
 from detgn.predictor import Predictor, PredictorConfig
 
 S = 64
@@ -71,6 +71,28 @@ def test_samples_are_random_and_match_torch_in_distribution(exported):
         assert z2.mean() < 1.5  # E[z^2] = 1 when both estimate the same mean
         ratio = np.median(so / st)
         assert 0.85 < ratio < 1.15
+
+
+def test_hashed_masks_drop_at_the_rate_and_sample_like_rand(exported):
+    """The counter-hash masks of the compiled backends: uniform bits, new ones every call, and MC
+    samples distributed as with torch.rand's masks."""
+    torch.manual_seed(0)
+    bits = hash_bits((4, 50_000))
+    assert bits.min() >= 0 and bits.max() < 2**32
+    for p in (0.1, 0.5):  # the share below p 2^32 is p (binomial sd 0.0007 for 200k bits)
+        assert abs((bits < round(p * 2**32)).double().mean().item() - p) < 0.004
+    assert (hash_bits((1000,)) != hash_bits((1000,))).float().mean() > 0.99
+    model, _ = exported
+    x = torch.from_numpy(observation())
+    n = 256
+    with torch.inference_mode():
+        hashed = SamplingGraph(model, n, hashed_masks=True)(x)[1].numpy().reshape(2, n, T, -1)
+        rand = SamplingGraph(model, n)(x)[1].numpy().reshape(2, n, T, -1)
+    for m in range(2):
+        sh, sr = hashed[m].std(0), rand[m].std(0)
+        z2 = (hashed[m].mean(0) - rand[m].mean(0)) ** 2 / ((sh**2 + sr**2) / n + 1e-12)
+        # z^2 averages correlated entries: rand against rand itself ranged 0.5-1.5 over seeds
+        assert z2.mean() < 3.0 and 0.85 < np.median(sh / sr) < 1.15
 
 
 def test_predictor_onnx_backend_matches_torch_backend(exported):

@@ -175,7 +175,7 @@ class _TorchBackend:
     """The sampling graph in torch, fp32 or under bf16 autocast, eager or compiled; numpy in and out."""
 
     def __init__(self, model: TGN, samples: int, bf16: bool, compile: bool = False) -> None:
-        self.graph = SamplingGraph(model, samples)
+        self.graph = SamplingGraph(model, samples, hashed_masks=compile)  # inductor's rand is slow
         self.bf16 = bf16
         if compile:
             # shapes never change: compile once, now, so the first real step is not the slow one

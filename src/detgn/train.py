@@ -63,7 +63,7 @@ class TrainConfig:
     """N, observed frames (25 fps)."""
     output_frames: int = 25
     """T, forecast frames (25 fps)."""
-    preset: Literal["paper", "cpu"] = "cpu"
+    preset: Literal["paper", "cpu", "realtime"] = "cpu"
     """Architecture preset (see detgn.model.tgn.PRESETS)."""
     members: int = 3
     """M, ensemble members trained together."""

@@ -16,6 +16,7 @@ with a per-row rate (``RandomUniform`` in ONNX), so dropout stays random after e
 from __future__ import annotations
 
 import copy
+import math
 
 import torch
 from torch import nn
@@ -24,6 +25,28 @@ from detgn.model.ensemble import MM_PER_M
 from detgn.model.layers import MemberDropout
 from detgn.model.tgn import TGN
 
+_MASK32 = 0xFFFFFFFF
+
+
+def hash_bits(shape: tuple[int, ...], device: torch.device | None = None) -> torch.Tensor:
+    """Random 32-bit integers (int64 in ``[0, 2^32)``) of ``shape`` from a counter-based hash.
+
+    Element ``i`` is murmur3's 32-bit finaliser of ``(i * 0x9E3779B1 + seed) mod 2^32``, with one
+    seed per call from torch's generator (so ``torch.manual_seed`` still fixes the draws). Under
+    ``torch.compile`` this fuses into the kernel that uses the mask, about 1 ns an element against
+    about 39 ns for inductor's own ``rand`` on this CPU. Two calls' streams overlap (shifted) only
+    if their seeds differ by less than the element count in the hash's counter space: about
+    ``2 n / 2^32`` (1e-4 for a GAT mask).
+    """
+    seed = torch.randint(0, 2**32, (1,), dtype=torch.int64, device=device)
+    h = torch.arange(math.prod(shape), dtype=torch.int64, device=device).view(shape) * 0x9E3779B1 + seed
+    h = h & _MASK32
+    h = h ^ (h >> 16)
+    h = (h * 0x85EBCA6B) & _MASK32
+    h = h ^ (h >> 13)
+    h = (h * 0xC2B2AE35) & _MASK32
+    return h ^ (h >> 16)
+
 
 class RowDropout(nn.Module):
     """:class:`MemberDropout` with a drop rate per batch row, always on (also in ``eval()``).
@@ -31,31 +54,38 @@ class RowDropout(nn.Module):
     Input ``(M, B, ..., W)`` with ``B`` the number of rates or 1 (one row, broadcast to all ``B``:
     the output always has ``B`` rows); row ``b`` is dropped at rate ``rates[b]`` (0 keeps it
     unchanged: ``rand >= 0`` always holds) and rescaled by ``1 / (1 - rate)``. ``spatial`` drops
-    whole channels (last axis) for all steps, as :class:`MemberDropout`.
+    whole channels (last axis) for all steps, as :class:`MemberDropout`. ``hashed``: draw the masks
+    with :func:`hash_bits` instead of ``torch.rand`` (for compiled graphs; not exportable to ONNX).
     """
 
-    def __init__(self, rates: torch.Tensor, spatial: bool) -> None:
+    def __init__(self, rates: torch.Tensor, spatial: bool, hashed: bool = False) -> None:
         super().__init__()
         self.spatial = spatial
+        self.hashed = hashed
         self.register_buffer("rate", rates.view(1, -1, 1, 1), persistent=False)  # (1, B, 1, 1)
         self.register_buffer("scale", 1.0 / (1.0 - self.rate), persistent=False)
+        threshold = torch.round(self.rate.double() * 2**32).to(torch.int64)  # drop if bits < it
+        self.register_buffer("threshold", threshold, persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         rows = self.rate.shape[1]
         shape = (x.shape[0], rows, 1, x.shape[-1]) if self.spatial else (x.shape[0], rows, *x.shape[2:])
-        keep = torch.rand(shape, dtype=torch.float32, device=x.device) >= self.rate
+        if self.hashed:
+            keep = hash_bits(shape, x.device) >= self.threshold
+        else:
+            keep = torch.rand(shape, dtype=torch.float32, device=x.device) >= self.rate
         return x * (keep.to(x.dtype) * self.scale.to(x.dtype))
 
 
-def _swap_dropout(module: nn.Module, samples: int) -> None:
+def _swap_dropout(module: nn.Module, samples: int, hashed: bool) -> None:
     """Replace every :class:`MemberDropout` below ``module`` by a :class:`RowDropout` over ``1 + S`` rows."""
     for name, child in module.named_children():
         if isinstance(child, MemberDropout):
             rates = torch.full((1 + samples,), float(child.p))
             rates[0] = 0.0  # row 0: the deterministic forecast
-            setattr(module, name, RowDropout(rates, child.spatial))
+            setattr(module, name, RowDropout(rates, child.spatial, hashed))
         else:
-            _swap_dropout(child, samples)
+            _swap_dropout(child, samples, hashed)
 
 
 class SamplingGraph(nn.Module):
@@ -65,17 +95,18 @@ class SamplingGraph(nn.Module):
     values in mm (human joints flattened ``x, y, z`` per joint, then the context nodes). Returns
     ``mean_mm`` ``(T, J, 3)`` (all members, dropout off, averaged) and ``samples_mm``
     ``(M * S, T, J, 3)`` member-major (``[m * S + s]``, as :meth:`EnsembleForecaster.sample`), mm.
-    The model is copied; the original is left untouched.
+    The model is copied; the original is left untouched. ``hashed_masks``: draw the dropout masks
+    with :func:`hash_bits` (faster under ``torch.compile``; the ONNX export needs ``False``).
     """
 
-    def __init__(self, model: TGN, samples: int) -> None:
+    def __init__(self, model: TGN, samples: int, hashed_masks: bool = False) -> None:
         super().__init__()
         if samples < 0:
             raise ValueError(f"samples must be >= 0, got {samples}")
         self.cfg = model.cfg
         self.samples = samples
         self.model = copy.deepcopy(model).eval()
-        _swap_dropout(self.model, samples)
+        _swap_dropout(self.model, samples, hashed_masks)
 
     def forward(self, observed_mm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         cfg, s = self.cfg, self.samples

@@ -79,9 +79,11 @@ class TGNConfig:
 PRESETS = {
     "paper": TGNConfig(),
     "cpu": TGNConfig(tcn_width=64, gat_attention_features=16),
+    "realtime": TGNConfig(tcn_width=32, gat_attention_features=16, gat_heads=1, gat_blocks=1),
 }
 """``paper``: 3.2 M parameters per member for 22 joints, 10 -> 25 (in the paper's 2.99-3.68 M);
-``cpu``: 0.21 M, sized to train on a 2-core CPU."""
+``cpu``: 0.24 M, sized to train on a 2-core CPU; ``realtime``: 0.07 M, one GAT-Res block with one
+head and a 32-wide TCN, sized for the streaming predictor's latency target (README)."""
 
 
 def preset(name: str, **overrides) -> TGNConfig:
