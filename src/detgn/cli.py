@@ -344,7 +344,7 @@ class ExportConfig:
 class BenchConfig:
     """Latency of the streaming predictor's step (forward pass + ellipsoids) per backend and (M, S)."""
 
-    presets: tuple[str, ...] = ("paper", "cpu")
+    presets: tuple[str, ...] = ("paper", "cpu", "realtime")
     """Model presets to time (random weights: speed does not depend on them)."""
     runs: tuple[Path, ...] = ()
     """Also time these trained run folders."""
