@@ -9,7 +9,7 @@ dropout off (the deterministic ensemble forecast, the point forecast of the eval
 and rows ``1..S`` draw their own MC-dropout masks. The network up to the first dropout is the same
 for every row, so it runs on one row: the first mask, of ``1 + S`` rows, broadcasts it out (and
 the residual connections broadcast with it). The masks are explicit ``torch.rand`` draws compared
-with a per-row rate (``RandomUniform`` in ONNX), so dropout stays random after export;
+with a per-row rate (``RandomUniformLike`` in ONNX), so dropout stays random after export;
 ``nn.Dropout`` would export as the identity.
 """
 
