@@ -1,45 +1,47 @@
 #!/bin/bash
 # The HRC experiments behind docs/RESULTS.md (issue 7): trainings, their val/test evals, baselines.
 # Run from the repository root; JSON goes to runs/results/ (docs/results/hrc/ holds the copies).
+# DETGN names the detgn executable (default: the repository's .venv).
 set -euo pipefail
+detgn=${DETGN:-.venv/bin/detgn}
 mkdir -p runs/results
-.venv/bin/detgn train --dataset handover --root ../shared/data/handover --target receiver --input-frames 10 --output-frames 25 --members 3 --preset cpu --bf16 --threads 1 --samples-per-epoch 1920 --epochs 8 --val-stride 10 --out runs/handover-receiver-10-25
-.venv/bin/detgn eval --model runs/handover-receiver-10-25 --dataset handover --root ../shared/data/handover --subjects val --protocol all --stride 10 --input-frames 10 --output-frames 25 --samples 8 --uncertainty --json runs/results/handover-receiver-10-25-val.json && .venv/bin/detgn eval --model runs/handover-receiver-10-25 --dataset handover --root ../shared/data/handover --subjects test --protocol all --stride 10 --input-frames 10 --output-frames 25 --samples 8 --uncertainty --json runs/results/handover-receiver-10-25-test.json
-.venv/bin/detgn train --dataset handover --root ../shared/data/handover --target receiver --context giver --input-frames 10 --output-frames 25 --members 3 --preset cpu --bf16 --threads 1 --samples-per-epoch 1920 --epochs 8 --val-stride 10 --out runs/handover-receiver-giver-10-25
-.venv/bin/detgn eval --model runs/handover-receiver-giver-10-25 --dataset handover --root ../shared/data/handover --subjects val --protocol all --stride 10 --input-frames 10 --output-frames 25 --samples 8 --uncertainty --json runs/results/handover-receiver-giver-10-25-val.json && .venv/bin/detgn eval --model runs/handover-receiver-giver-10-25 --dataset handover --root ../shared/data/handover --subjects test --protocol all --stride 10 --input-frames 10 --output-frames 25 --samples 8 --uncertainty --json runs/results/handover-receiver-giver-10-25-test.json
-.venv/bin/detgn train --dataset handover --root ../shared/data/handover --target receiver --input-frames 10 --output-frames 50 --members 3 --preset cpu --bf16 --threads 1 --samples-per-epoch 1280 --epochs 8 --val-stride 10 --out runs/handover-receiver-10-50
-.venv/bin/detgn eval --model runs/handover-receiver-10-50 --dataset handover --root ../shared/data/handover --subjects val --protocol all --stride 10 --input-frames 10 --output-frames 50 --samples 8 --uncertainty --json runs/results/handover-receiver-10-50-val.json && .venv/bin/detgn eval --model runs/handover-receiver-10-50 --dataset handover --root ../shared/data/handover --subjects test --protocol all --stride 10 --input-frames 10 --output-frames 50 --samples 8 --uncertainty --json runs/results/handover-receiver-10-50-test.json
-.venv/bin/detgn train --dataset handover --root ../shared/data/handover --target receiver --context giver --input-frames 10 --output-frames 50 --members 3 --preset cpu --bf16 --threads 1 --samples-per-epoch 1280 --epochs 8 --val-stride 10 --out runs/handover-receiver-giver-10-50
-.venv/bin/detgn eval --model runs/handover-receiver-giver-10-50 --dataset handover --root ../shared/data/handover --subjects val --protocol all --stride 10 --input-frames 10 --output-frames 50 --samples 8 --uncertainty --json runs/results/handover-receiver-giver-10-50-val.json && .venv/bin/detgn eval --model runs/handover-receiver-giver-10-50 --dataset handover --root ../shared/data/handover --subjects test --protocol all --stride 10 --input-frames 10 --output-frames 50 --samples 8 --uncertainty --json runs/results/handover-receiver-giver-10-50-test.json
-.venv/bin/detgn train --dataset handover --root ../shared/data/handover --target giver --context receiver --input-frames 10 --output-frames 25 --members 3 --preset cpu --bf16 --threads 1 --samples-per-epoch 1920 --epochs 8 --val-stride 10 --out runs/handover-giver-receiver-10-25
-.venv/bin/detgn eval --model runs/handover-giver-receiver-10-25 --dataset handover --root ../shared/data/handover --subjects val --protocol all --stride 10 --input-frames 10 --output-frames 25 --samples 8 --uncertainty --json runs/results/handover-giver-receiver-10-25-val.json && .venv/bin/detgn eval --model runs/handover-giver-receiver-10-25 --dataset handover --root ../shared/data/handover --subjects test --protocol all --stride 10 --input-frames 10 --output-frames 25 --samples 8 --uncertainty --json runs/results/handover-giver-receiver-10-25-test.json
-.venv/bin/detgn train --dataset icl --root ../shared/data/icl_assembly --input-frames 10 --output-frames 10 --members 3 --preset cpu --bf16 --threads 1 --samples-per-epoch 3200 --epochs 8 --val-stride 5 --out runs/icl-10-10
-.venv/bin/detgn eval --model runs/icl-10-10 --dataset icl --root ../shared/data/icl_assembly --subjects val --protocol all --stride 5 --input-frames 10 --output-frames 10 --samples 16 --uncertainty --json runs/results/icl-10-10-val.json && .venv/bin/detgn eval --model runs/icl-10-10 --dataset icl --root ../shared/data/icl_assembly --subjects test --protocol all --stride 5 --input-frames 10 --output-frames 10 --samples 16 --uncertainty --json runs/results/icl-10-10-test.json
-.venv/bin/detgn train --dataset icl --root ../shared/data/icl_assembly --input-frames 10 --output-frames 25 --members 3 --preset cpu --bf16 --threads 1 --samples-per-epoch 3200 --epochs 8 --val-stride 5 --out runs/icl-10-25
-.venv/bin/detgn eval --model runs/icl-10-25 --dataset icl --root ../shared/data/icl_assembly --subjects val --protocol all --stride 5 --input-frames 10 --output-frames 25 --samples 16 --uncertainty --json runs/results/icl-10-25-val.json && .venv/bin/detgn eval --model runs/icl-10-25 --dataset icl --root ../shared/data/icl_assembly --subjects test --protocol all --stride 5 --input-frames 10 --output-frames 25 --samples 16 --uncertainty --json runs/results/icl-10-25-test.json
-.venv/bin/detgn train --dataset icl --root ../shared/data/icl_assembly --input-frames 10 --output-frames 50 --members 3 --preset cpu --bf16 --threads 1 --samples-per-epoch 3200 --epochs 8 --val-stride 5 --out runs/icl-10-50
-.venv/bin/detgn eval --model runs/icl-10-50 --dataset icl --root ../shared/data/icl_assembly --subjects val --protocol all --stride 5 --input-frames 10 --output-frames 50 --samples 16 --uncertainty --json runs/results/icl-10-50-val.json && .venv/bin/detgn eval --model runs/icl-10-50 --dataset icl --root ../shared/data/icl_assembly --subjects test --protocol all --stride 5 --input-frames 10 --output-frames 50 --samples 16 --uncertainty --json runs/results/icl-10-50-test.json
-.venv/bin/detgn eval --model zero-velocity --dataset handover --root ../shared/data/handover --target receiver --subjects val --protocol all --stride 10 --input-frames 10 --output-frames 25 --json runs/results/baseline-zero-velocity-handover-receiver-10-25-val.json > /dev/null
-.venv/bin/detgn eval --model zero-velocity --dataset handover --root ../shared/data/handover --target receiver --subjects val --protocol all --stride 10 --input-frames 10 --output-frames 50 --json runs/results/baseline-zero-velocity-handover-receiver-10-50-val.json > /dev/null
-.venv/bin/detgn eval --model zero-velocity --dataset handover --root ../shared/data/handover --target giver --subjects val --protocol all --stride 10 --input-frames 10 --output-frames 25 --json runs/results/baseline-zero-velocity-handover-giver-10-25-val.json > /dev/null
-.venv/bin/detgn eval --model zero-velocity --dataset icl --root ../shared/data/icl_assembly --subjects val --protocol all --stride 5 --input-frames 10 --output-frames 10 --json runs/results/baseline-zero-velocity-icl-10-10-val.json > /dev/null
-.venv/bin/detgn eval --model zero-velocity --dataset icl --root ../shared/data/icl_assembly --subjects val --protocol all --stride 5 --input-frames 10 --output-frames 25 --json runs/results/baseline-zero-velocity-icl-10-25-val.json > /dev/null
-.venv/bin/detgn eval --model zero-velocity --dataset icl --root ../shared/data/icl_assembly --subjects val --protocol all --stride 5 --input-frames 10 --output-frames 50 --json runs/results/baseline-zero-velocity-icl-10-50-val.json > /dev/null
-.venv/bin/detgn eval --model zero-velocity --dataset handover --root ../shared/data/handover --target receiver --subjects test --protocol all --stride 10 --input-frames 10 --output-frames 25 --json runs/results/baseline-zero-velocity-handover-receiver-10-25-test.json > /dev/null
-.venv/bin/detgn eval --model zero-velocity --dataset handover --root ../shared/data/handover --target receiver --subjects test --protocol all --stride 10 --input-frames 10 --output-frames 50 --json runs/results/baseline-zero-velocity-handover-receiver-10-50-test.json > /dev/null
-.venv/bin/detgn eval --model zero-velocity --dataset handover --root ../shared/data/handover --target giver --subjects test --protocol all --stride 10 --input-frames 10 --output-frames 25 --json runs/results/baseline-zero-velocity-handover-giver-10-25-test.json > /dev/null
-.venv/bin/detgn eval --model zero-velocity --dataset icl --root ../shared/data/icl_assembly --subjects test --protocol all --stride 5 --input-frames 10 --output-frames 10 --json runs/results/baseline-zero-velocity-icl-10-10-test.json > /dev/null
-.venv/bin/detgn eval --model zero-velocity --dataset icl --root ../shared/data/icl_assembly --subjects test --protocol all --stride 5 --input-frames 10 --output-frames 25 --json runs/results/baseline-zero-velocity-icl-10-25-test.json > /dev/null
-.venv/bin/detgn eval --model zero-velocity --dataset icl --root ../shared/data/icl_assembly --subjects test --protocol all --stride 5 --input-frames 10 --output-frames 50 --json runs/results/baseline-zero-velocity-icl-10-50-test.json > /dev/null
-.venv/bin/detgn eval --model constant-velocity --dataset handover --root ../shared/data/handover --target receiver --subjects val --protocol all --stride 10 --input-frames 10 --output-frames 25 --json runs/results/baseline-constant-velocity-handover-receiver-10-25-val.json > /dev/null
-.venv/bin/detgn eval --model constant-velocity --dataset handover --root ../shared/data/handover --target receiver --subjects val --protocol all --stride 10 --input-frames 10 --output-frames 50 --json runs/results/baseline-constant-velocity-handover-receiver-10-50-val.json > /dev/null
-.venv/bin/detgn eval --model constant-velocity --dataset handover --root ../shared/data/handover --target giver --subjects val --protocol all --stride 10 --input-frames 10 --output-frames 25 --json runs/results/baseline-constant-velocity-handover-giver-10-25-val.json > /dev/null
-.venv/bin/detgn eval --model constant-velocity --dataset icl --root ../shared/data/icl_assembly --subjects val --protocol all --stride 5 --input-frames 10 --output-frames 10 --json runs/results/baseline-constant-velocity-icl-10-10-val.json > /dev/null
-.venv/bin/detgn eval --model constant-velocity --dataset icl --root ../shared/data/icl_assembly --subjects val --protocol all --stride 5 --input-frames 10 --output-frames 25 --json runs/results/baseline-constant-velocity-icl-10-25-val.json > /dev/null
-.venv/bin/detgn eval --model constant-velocity --dataset icl --root ../shared/data/icl_assembly --subjects val --protocol all --stride 5 --input-frames 10 --output-frames 50 --json runs/results/baseline-constant-velocity-icl-10-50-val.json > /dev/null
-.venv/bin/detgn eval --model constant-velocity --dataset handover --root ../shared/data/handover --target receiver --subjects test --protocol all --stride 10 --input-frames 10 --output-frames 25 --json runs/results/baseline-constant-velocity-handover-receiver-10-25-test.json > /dev/null
-.venv/bin/detgn eval --model constant-velocity --dataset handover --root ../shared/data/handover --target receiver --subjects test --protocol all --stride 10 --input-frames 10 --output-frames 50 --json runs/results/baseline-constant-velocity-handover-receiver-10-50-test.json > /dev/null
-.venv/bin/detgn eval --model constant-velocity --dataset handover --root ../shared/data/handover --target giver --subjects test --protocol all --stride 10 --input-frames 10 --output-frames 25 --json runs/results/baseline-constant-velocity-handover-giver-10-25-test.json > /dev/null
-.venv/bin/detgn eval --model constant-velocity --dataset icl --root ../shared/data/icl_assembly --subjects test --protocol all --stride 5 --input-frames 10 --output-frames 10 --json runs/results/baseline-constant-velocity-icl-10-10-test.json > /dev/null
-.venv/bin/detgn eval --model constant-velocity --dataset icl --root ../shared/data/icl_assembly --subjects test --protocol all --stride 5 --input-frames 10 --output-frames 25 --json runs/results/baseline-constant-velocity-icl-10-25-test.json > /dev/null
-.venv/bin/detgn eval --model constant-velocity --dataset icl --root ../shared/data/icl_assembly --subjects test --protocol all --stride 5 --input-frames 10 --output-frames 50 --json runs/results/baseline-constant-velocity-icl-10-50-test.json > /dev/null
+handover=(--dataset handover --root ../shared/data/handover)
+icl=(--dataset icl --root ../shared/data/icl_assembly)
+
+# experiment NAME FRAMES SAMPLES-PER-EPOCH EVAL-STRIDE MC-SAMPLES DATASET-AND-GROUP-ARGS...:
+# train runs/NAME (10 -> FRAMES), then evaluate it on the val and the test part
+experiment() {
+  local name=$1 frames=$2 per_epoch=$3 stride=$4 samples=$5
+  shift 5
+  "$detgn" train "$@" --input-frames 10 --output-frames "$frames" --members 3 --preset cpu --bf16 --threads 1 \
+    --samples-per-epoch "$per_epoch" --epochs 8 --val-stride "$stride" --out "runs/$name"
+  local part
+  for part in val test; do
+    "$detgn" eval --model "runs/$name" "${@:1:4}" --subjects "$part" --protocol all --stride "$stride" \
+      --input-frames 10 --output-frames "$frames" --samples "$samples" --uncertainty \
+      --json "runs/results/$name-$part.json"
+  done
+}
+experiment handover-receiver-10-25 25 1920 10 8 "${handover[@]}" --target receiver
+experiment handover-receiver-giver-10-25 25 1920 10 8 "${handover[@]}" --target receiver --context giver
+experiment handover-receiver-10-50 50 1280 10 8 "${handover[@]}" --target receiver
+experiment handover-receiver-giver-10-50 50 1280 10 8 "${handover[@]}" --target receiver --context giver
+experiment handover-giver-receiver-10-25 25 1920 10 8 "${handover[@]}" --target giver --context receiver
+experiment icl-10-10 10 3200 5 16 "${icl[@]}"
+experiment icl-10-25 25 3200 5 16 "${icl[@]}"
+experiment icl-10-50 50 3200 5 16 "${icl[@]}"
+
+# the baselines on the same windows
+for baseline in zero-velocity constant-velocity; do
+  for part in val test; do
+    for spec in "handover-receiver 25 10 --target receiver" "handover-receiver 50 10 --target receiver" \
+        "handover-giver 25 10 --target giver" "icl 10 5" "icl 25 5" "icl 50 5"; do
+      read -r task frames stride target <<< "$spec"
+      # $target unquoted on purpose: "--target receiver" is two words (empty for icl)
+      if [[ $task == icl ]]; then data=("${icl[@]}"); else data=("${handover[@]}" $target); fi
+      "$detgn" eval --model "$baseline" "${data[@]}" --subjects "$part" --protocol all --stride "$stride" \
+        --input-frames 10 --output-frames "$frames" \
+        --json "runs/results/baseline-$baseline-$task-10-$frames-$part.json" > /dev/null
+    done
+  done
+done
