@@ -116,7 +116,11 @@ def run_case(case: BenchCase) -> dict:
     }
 
 
-def cpu_times() -> tuple[float, float, float] | None:
+CpuTimes = tuple[float, float, float]
+"""``(total, steal, busy)`` machine-wide CPU seconds so far, all cores (:func:`cpu_times`)."""
+
+
+def cpu_times() -> CpuTimes | None:
     """Machine-wide CPU time so far (all cores, s): ``(total, steal, busy)``; None without /proc/stat."""
     try:
         fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
@@ -128,7 +132,7 @@ def cpu_times() -> tuple[float, float, float] | None:
     return total / tick, steal / tick, (user + nice + system + irq + softirq) / tick
 
 
-def load_shares(before, after, own_cpu_s: float) -> dict:
+def load_shares(before: CpuTimes | None, after: CpuTimes | None, own_cpu_s: float) -> dict:
     """Steal and other processes' share of the machine between two :func:`cpu_times` readings."""
     if before is None or after is None or after[0] <= before[0]:
         return {"steal": None, "busy_other": None}
