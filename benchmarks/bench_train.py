@@ -8,10 +8,14 @@ per second (each member's batch counts) for:
 - M = 3 members in a Python loop (three models, three optimisers), fp32 (the baseline);
 - M = 3 members batched in one model, fp32;
 - M = 3 members batched, bf16 autocast (AMX);
-- M = 3 members in a loop, bf16 (to separate the two levers).
+- M = 3 members batched, bf16, ``torch.compile`` of forward and loss (``detgn train --compile``);
+- M = 3 members in a loop, bf16 (to separate the levers).
+
+Every configuration runs :class:`detgn.train.TrainStep`, the step ``detgn train`` runs (fused Adam).
 
 The configurations are measured round-robin over several rounds and the median is reported, so
 slow phases of a noisy machine hit all of them alike. Target (issue 3): batched bf16 >= 3x the loop.
+The compile time is printed, not counted.
 
     python benchmarks/bench_train.py [--preset paper] [--rounds 5] [--steps 4]
 """
@@ -23,23 +27,17 @@ import os
 import platform
 import statistics
 import time
-from contextlib import nullcontext
 
 import torch
 
 from detgn.bench import cpu_times, load_shares
 from detgn.model.tgn import TGN, preset
-from detgn.train import mpjpe_loss
+from detgn.train import TrainStep
 
 
-def step(models, opts, batches, bf16: bool) -> None:
-    for model, opt, (obs, fut) in zip(models, opts, batches, strict=True):
-        with torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else nullcontext():
-            pred = model(obs)
-        loss = mpjpe_loss(pred, fut).sum()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+def run(steps: list[TrainStep], batches: list[tuple[torch.Tensor, torch.Tensor]]) -> None:
+    for step, (obs, fut) in zip(steps, batches, strict=True):
+        step(obs, fut)
 
 
 def main() -> None:
@@ -60,25 +58,30 @@ def main() -> None:
             (torch.randn(b, members, n, c) * 0.3, torch.randn(b, members, t, c) * 0.3) for _ in range(models)
         ]
 
-    single = [TGN(preset(args.preset, members=1)) for _ in range(3)]
-    single_opt = [torch.optim.Adam(m.parameters(), lr=1e-4) for m in single]
+    def loop(bf16: bool) -> list[TrainStep]:
+        return [TrainStep(TGN(preset(args.preset, members=1)), 1e-4, bf16) for _ in range(3)]
+
     batched = TGN(preset(args.preset, members=3))
-    batched_opt = torch.optim.Adam(batched.parameters(), lr=1e-4)
+    compiled = TrainStep(TGN(preset(args.preset, members=3)), 1e-4, bf16=True, compile=True)
     configs = {
-        "1 member, fp32": (single[:1], single_opt[:1], batches(1, 1), False, 1),
-        "3 members, Python loop, fp32": (single, single_opt, batches(1, 3), False, 3),
-        "3 members, batched, fp32": ([batched], [batched_opt], batches(3, 1), False, 3),
-        "3 members, batched, bf16": ([batched], [batched_opt], batches(3, 1), True, 3),
-        "3 members, Python loop, bf16": (single, single_opt, batches(1, 3), True, 3),
+        "1 member, fp32": (loop(False)[:1], batches(1, 1), 1),
+        "3 members, Python loop, fp32": (loop(False), batches(1, 3), 3),
+        "3 members, batched, fp32": ([TrainStep(batched, 1e-4, bf16=False)], batches(3, 1), 3),
+        "3 members, batched, bf16": ([TrainStep(batched, 1e-4, bf16=True)], batches(3, 1), 3),
+        "3 members, batched, bf16, compiled": ([compiled], batches(3, 1), 3),
+        "3 members, Python loop, bf16": (loop(True), batches(1, 3), 3),
     }
+    t0 = time.perf_counter()
+    run(*configs["3 members, batched, bf16, compiled"][:2])
+    compile_s = time.perf_counter() - t0
     rates: dict[str, list[float]] = {k: [] for k in configs}
     before, own0 = cpu_times(), time.process_time()
     for _ in range(args.rounds):
-        for name, (models, opts, data, bf16, members) in configs.items():
-            step(models, opts, data, bf16)  # warm-up (first call of a shape / dtype)
+        for name, (steps, data, members) in configs.items():
+            run(steps, data)  # warm-up (first call of a shape / dtype)
             t0 = time.perf_counter()
             for _ in range(args.steps):
-                step(models, opts, data, bf16)
+                run(steps, data)
             rates[name].append(args.steps * b * members / (time.perf_counter() - t0))
     load = load_shares(before, cpu_times(), time.process_time() - own0)
     cpu = platform.processor() or platform.machine()
@@ -89,18 +92,20 @@ def main() -> None:
     shape = f"{n} -> {t} frames, {c // 3} joints, batch {b}"
     print(f"preset {args.preset}: {params:,} parameters per member, {shape}")
     print(f"median of {args.rounds} rounds x {args.steps} steps; member-samples per second")
+    print(f"torch.compile of the compiled configuration (first step, not timed below): {compile_s:.0f} s")
     if load["steal"] is not None:
         print(
             f"during the run: {100 * load['steal']:.0f}% of the machine's CPU time stolen by the "
             f"hypervisor, {100 * load['busy_other']:.0f}% used by other processes"
         )
     base = statistics.median(rates["3 members, Python loop, fp32"])
-    print(f"{'configuration':<32} {'samples/s':>10} {'min':>8} {'max':>8} {'vs loop fp32':>13}")
+    print(f"{'configuration':<36} {'samples/s':>10} {'min':>8} {'max':>8} {'vs loop fp32':>13}")
     for name, r in rates.items():
         med = statistics.median(r)
-        print(f"{name:<32} {med:10.1f} {min(r):8.1f} {max(r):8.1f} {med / base:12.2f}x")
-    ratio = statistics.median(rates["3 members, batched, bf16"]) / base
-    print(f"target batched bf16 >= 3x loop fp32: {'met' if ratio >= 3 else 'NOT met'} ({ratio:.2f}x)")
+        print(f"{name:<36} {med:10.1f} {min(r):8.1f} {max(r):8.1f} {med / base:12.2f}x")
+    for name in ("3 members, batched, bf16", "3 members, batched, bf16, compiled"):
+        ratio = statistics.median(rates[name]) / base
+        print(f"target {name} >= 3x loop fp32: {'met' if ratio >= 3 else 'NOT met'} ({ratio:.2f}x)")
 
 
 if __name__ == "__main__":

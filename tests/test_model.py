@@ -12,9 +12,9 @@ from detgn.cli import main
 from detgn.model.dct import dct_matrix
 from detgn.model.ensemble import EnsembleForecaster
 from detgn.model.io import CheckpointError, concat_members, load_ensemble, save_ensemble
-from detgn.model.layers import MemberConv1d
+from detgn.model.layers import MemberConv1d, MemberDropout
 from detgn.model.tgn import TGN, preset
-from detgn.train import TrainConfig, init_members, train
+from detgn.train import TrainConfig, TrainStep, init_members, train
 
 
 def tiny(**over):
@@ -163,3 +163,25 @@ def test_train_two_steps_then_eval_end_to_end(tmp_path):
     assert len(result["members"]) == 2 and result["windows"] == {"walking": 8}
     assert result["apd_mm"]["walking"] > 0 and len(result["apd_members_mm"]) == 2
     assert set(result["mpjpe_mm"]) == {"22", "32"}
+
+
+def test_compiled_train_step_matches_eager_and_drops_at_the_rate():
+    """``TrainStep(compile=True)`` (``detgn train --compile``): without dropout it takes the eager
+    step's step (same weights after two steps); with dropout its hashed masks drop at the rate."""
+    cfg = tiny(gat_blocks=1, tcn_blocks=1, dropout=0.0, spatial_dropout=0.0)
+    torch.manual_seed(0)
+    obs, fut = torch.randn(4, 2, cfg.input_frames, 12), torch.randn(4, 2, cfg.output_frames, 12)
+    eager, compiled = TGN(cfg), TGN(cfg)
+    compiled.load_state_dict(eager.state_dict())
+    steps = [TrainStep(eager, 1e-3, bf16=False), TrainStep(compiled, 1e-3, bf16=False, compile=True)]
+    for _ in range(2):
+        losses = [step(obs, fut) for step in steps]
+        torch.testing.assert_close(losses[0], losses[1], rtol=1e-5, atol=1e-6)
+    for (name, a), b in zip(eager.state_dict().items(), compiled.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=name)
+    drop = MemberDropout(0.25, spatial=True)
+    drop.hashed = True
+    kept = drop(torch.ones(2, 64, 5, 256))  # (M, B, L, W): whole channels dropped for all 5 steps
+    assert torch.equal(kept, kept[:, :, :1].expand_as(kept))
+    assert torch.equal(kept.unique(), torch.tensor([0.0, 1.0 / 0.75]))
+    assert abs(float((kept[:, :, 0] == 0).float().mean()) - 0.25) < 0.01

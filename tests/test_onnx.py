@@ -11,7 +11,8 @@ from test_predictor import NAMES, N, T, grid, pose, tiny_model
 from detgn.cli import main
 from detgn.export import OnnxSampler, export_onnx
 from detgn.model.io import save_ensemble
-from detgn.model.sampling import SamplingGraph, hash_bits
+from detgn.model.layers import hash_bits
+from detgn.model.sampling import SamplingGraph
 from detgn.predictor import Predictor, PredictorConfig
 
 S = 64

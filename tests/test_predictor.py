@@ -247,6 +247,19 @@ def test_compiled_backend_matches_eager(model):
     assert fb.samples.shape == fa.samples.shape and np.abs(np.diff(fb.samples, axis=0)).max() > 1e-3
 
 
+def test_predictor_freezes_the_collector_only_when_configured(model):
+    """``freeze_gc`` moves what is alive when the predictor is made out of the collector's reach
+    (a full collection of a compiled graph's objects stalled a step by 0.4 s)."""
+    import gc
+
+    gc.unfreeze()
+    make(model, samples=2, freeze_gc=False)
+    assert gc.get_freeze_count() == 0
+    make(model, samples=2)
+    assert gc.get_freeze_count() > 0
+    gc.unfreeze()
+
+
 def test_bench_rows_time_every_step(model, tmp_path):
     from detgn.bench import benchmark, format_rows
 

@@ -348,7 +348,7 @@ class BenchConfig:
     """Model presets to time (random weights: speed does not depend on them)."""
     runs: tuple[Path, ...] = ()
     """Also time these trained run folders."""
-    backends: tuple[Backend, ...] = ("torch", "torch-bf16", "torch-compile", "onnx")
+    backends: tuple[Backend, ...] = ("torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx")
     """Predictor backends."""
     ensembles: tuple[str, ...] = ("1x1", "3x1", "3x32")
     """(M members) x (S samples per member) cases."""

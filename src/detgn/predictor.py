@@ -36,6 +36,7 @@ Units: poses and context in mm, timestamps and horizons in seconds, covariances 
 
 from __future__ import annotations
 
+import gc
 import json
 import tempfile
 from collections.abc import Sequence
@@ -110,6 +111,11 @@ class PredictorConfig:
     model into a temporary file when the predictor is made."""
     fps: float | None = None
     """The model's frame rate; None: the run's ``info["fps"]``, else 25."""
+    freeze_gc: bool = True
+    """When the predictor is made: ``gc.collect()``, then ``gc.freeze()``, so the objects alive then
+    (a compiled graph holds about a million) are left out of every later collection. Without it,
+    a full collection stalls one step in a few hundred by about 0.4 s here (the torch-compile
+    backends; measured with ``gc.callbacks``). Process-wide, as Python's collector is."""
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -177,10 +183,8 @@ class _TorchBackend:
     def __init__(self, model: TGN, samples: int, bf16: bool, compile: bool = False) -> None:
         self.graph = SamplingGraph(model, samples, hashed_masks=compile)  # inductor's rand is slow
         self.bf16 = bf16
-        if compile:
-            # shapes never change: compile once, now, so the first real step is not the slow one
+        if compile:  # shapes never change; compiled on the first run (Predictor's warm-up)
             self.graph = torch.compile(self.graph, dynamic=False)
-            self.run(np.zeros((model.cfg.input_frames, model.cfg.nodes), dtype=np.float32))
 
     def run(self, observed_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x = torch.from_numpy(observed_mm)
@@ -260,7 +264,24 @@ class Predictor:
         else:
             b = cfg.backend
             self.backend = _TorchBackend(model, cfg.samples, bf16=b.endswith("bf16"), compile="compile" in b)
+        self._warm_up(mc.members)
+        if cfg.freeze_gc:
+            gc.collect()
+            gc.freeze()
         self.reset()
+
+    def _warm_up(self, members: int) -> None:
+        """One pass of the network and the ellipsoids on synthetic input, so the first real forecast
+        does not pay for their first calls (the numba ellipsoid kernels' took about 0.5 s here)."""
+        self.backend.run(np.zeros((self.input_frames, 3 * (self.joints + self.context_joints)), np.float32))
+        if self.config.samples > 0:
+            shape = (members * self.config.samples, self.output_frames, self.joints, 3)
+            self._ellipsoids(np.random.default_rng(0).standard_normal(shape).astype(np.float32))
+
+    def _ellipsoids(self, samples: np.ndarray) -> Ellipsoids:
+        if self.calibration is not None:
+            return recalibrated_ellipsoids(samples, self.calibration, self.config.p)
+        return joint_ellipsoids(samples, self.config.p)
 
     @classmethod
     def from_run(cls, path: Path | str, **config) -> Predictor:
@@ -421,12 +442,7 @@ class Predictor:
     def _forecast(self, t: float) -> Forecast:
         observed, held = self._window(t)
         mean, samples = self.backend.run(observed)
-        ell = None
-        if self.config.samples > 0:
-            if self.calibration is not None:
-                ell = recalibrated_ellipsoids(samples, self.calibration, self.config.p)
-            else:
-                ell = joint_ellipsoids(samples, self.config.p)
+        ell = self._ellipsoids(samples) if self.config.samples > 0 else None
         return Forecast(
             timestamp=t,
             horizons_s=self.horizons_s,

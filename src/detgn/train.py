@@ -38,6 +38,7 @@ from detgn.data.windows import training_starts
 from detgn.evaluate import test_windows
 from detgn.model.ensemble import MM_PER_M
 from detgn.model.io import atomic_save, read_safetensors, save_ensemble
+from detgn.model.layers import MemberDropout
 from detgn.model.tgn import TGN, TGNConfig, preset
 from detgn.skeleton import CMU_EVAL, H36M_EVAL
 
@@ -87,6 +88,10 @@ class TrainConfig:
     """Stop after this many epochs without a validation improvement of any member."""
     bf16: bool = False
     """bf16 autocast on the CPU (AMX); weights and optimiser stay fp32."""
+    compile: bool = False
+    """torch.compile the forward pass and loss (inductor): 1-3 min to compile at the start of every
+    (resumed) run, then faster steps (benchmarks/bench_train.py). Its dropout masks come from a
+    counter hash (detgn.model.layers.hash_bits), a different random stream from the eager run's."""
     seed: int = 0
     """Seed of initialisation, data order and dropout."""
     threads: int = 0
@@ -278,6 +283,39 @@ class Validation:
         return (sums / n).numpy() * MM_PER_M, ens / n * MM_PER_M
 
 
+class TrainStep:
+    """One optimiser step of every member: forward (bf16 autocast optional), per-member MPJPE loss,
+    backward, Adam (fused: one kernel over all parameters).
+
+    ``step(obs, fut)`` takes ``(B, M, N, C)`` observations and ``(B, M, T, C_x)`` futures (metres) and
+    returns the ``(M,)`` losses (metres, detached). ``compile``: run the forward pass and loss through
+    ``torch.compile``, with hashed dropout masks (inductor's own ``rand`` costs about 39 ns an element
+    here, more than the rest of a dropout layer).
+    """
+
+    def __init__(self, model: TGN, lr: float, bf16: bool, compile: bool = False) -> None:
+        self.model, self.bf16 = model, bf16
+        self.opt = torch.optim.Adam(model.parameters(), lr=lr, fused=True)
+        self._loss = self._eager_loss
+        if compile:
+            for mod in model.modules():
+                if isinstance(mod, MemberDropout):
+                    mod.hashed = True
+            self._loss = torch.compile(self._eager_loss)
+
+    def _eager_loss(self, obs: torch.Tensor, fut: torch.Tensor) -> torch.Tensor:
+        with _autocast(self.bf16):
+            pred = self.model(obs)
+        return mpjpe_loss(pred, fut)
+
+    def __call__(self, obs: torch.Tensor, fut: torch.Tensor) -> torch.Tensor:
+        losses = self._loss(obs, fut)
+        self.opt.zero_grad(set_to_none=True)
+        losses.sum().backward()
+        self.opt.step()
+        return losses.detach()
+
+
 def _autocast(bf16: bool):
     return torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else nullcontext()
 
@@ -311,7 +349,8 @@ def train(cfg: TrainConfig) -> Path:
     mcfg = model_config(cfg, data.joints, round(data.motion_scale(cfg.input_frames), 3), data.context_joints)
     ids = member_ids(cfg)
     model = init_members(mcfg, cfg.seed, ids)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    train_step = TrainStep(model, cfg.lr, cfg.bf16, cfg.compile)
+    opt = train_step.opt
     state = {"epoch": 0, "steps": 0, "best": [math.inf] * len(ids), "best_epoch": [-1] * len(ids), "stale": 0}
     history: list[dict] = []
     best = {k: v.clone() for k, v in model.state_dict().items()}
@@ -354,7 +393,7 @@ def train(cfg: TrainConfig) -> Path:
         f"validation: {val.protocol}; zero velocity there: {val.zero_velocity_mm:.2f} mm (mean over T frames)"
     )
     size = f"{model.parameters_per_member():,} parameters each"
-    print(f"members {ids}, {size}, preset {cfg.preset}, bf16 {cfg.bf16}")
+    print(f"members {ids}, {size}, preset {cfg.preset}, bf16 {cfg.bf16}, compile {cfg.compile}")
 
     while state["epoch"] < cfg.epochs and state["stale"] < cfg.patience:
         epoch = state["epoch"]
@@ -370,16 +409,11 @@ def train(cfg: TrainConfig) -> Path:
         for step_idx in order:
             win = data.batch(data.starts[step_idx])  # (B, M, L, C)
             obs, fut = win[:, :, : cfg.input_frames], win[:, :, cfg.input_frames :, : mcfg.human_nodes]
-            with _autocast(cfg.bf16):
-                pred = model(obs)
-            losses = mpjpe_loss(pred, fut)
-            opt.zero_grad(set_to_none=True)
-            losses.sum().backward()
-            opt.step()
-            loss_sum += losses.detach()
+            losses = train_step(obs, fut)
+            loss_sum += losses
             state["steps"] += 1
             bar.update(cfg.batch_size * len(ids))
-            bar.set_postfix(mpjpe_mm=f"{float(losses.detach().mean()) * MM_PER_M:.1f}", refresh=False)
+            bar.set_postfix(mpjpe_mm=f"{float(losses.mean()) * MM_PER_M:.1f}", refresh=False)
         bar.close()
         seconds = time.perf_counter() - t0
         members_mm, ensemble_mm = val.mpjpe_mm(model, cfg.bf16)

@@ -14,6 +14,28 @@ import math
 import torch
 from torch import nn
 
+_MASK32 = 0xFFFFFFFF
+
+
+def hash_bits(shape: tuple[int, ...], device: torch.device | None = None) -> torch.Tensor:
+    """Random 32-bit integers (int64 in ``[0, 2^32)``) of ``shape`` from a counter-based hash.
+
+    Element ``i`` is murmur3's 32-bit finaliser of ``(i * 0x9E3779B1 + seed) mod 2^32``, with one
+    seed per call from torch's generator (so ``torch.manual_seed`` still fixes the draws). Under
+    ``torch.compile`` this fuses into the kernel that uses the mask, about 1 ns an element against
+    about 39 ns for inductor's own ``rand`` on this CPU. Two calls' streams overlap (shifted) only
+    if their seeds differ by less than the element count in the hash's counter space: about
+    ``2 n / 2^32`` (1e-4 for a GAT mask).
+    """
+    seed = torch.randint(0, 2**32, (1,), dtype=torch.int64, device=device)
+    h = torch.arange(math.prod(shape), dtype=torch.int64, device=device).view(shape) * 0x9E3779B1 + seed
+    h = h & _MASK32
+    h = h ^ (h >> 16)
+    h = (h * 0x85EBCA6B) & _MASK32
+    h = h ^ (h >> 13)
+    h = (h * 0xC2B2AE35) & _MASK32
+    return h ^ (h >> 16)
+
 
 def _uniform(shape: tuple[int, ...], fan_in: int) -> nn.Parameter:
     bound = 1.0 / math.sqrt(fan_in)  # PyTorch's default Linear / Conv1d initialisation
@@ -24,7 +46,9 @@ class MemberDropout(nn.Module):
     """Dropout that is on in training and in MC-sampling mode, and off otherwise.
 
     ``spatial=True`` drops whole channels (the last axis of ``(M, B, L, W)``) for all time steps,
-    the paper's spatial dropout; otherwise elements are dropped independently.
+    the paper's spatial dropout; otherwise elements are dropped independently. ``hashed``: draw the
+    masks with :func:`hash_bits` instead of ``torch.rand`` (set by :class:`detgn.train.TrainStep`
+    when compiled: inductor's own ``rand`` is slow).
     """
 
     def __init__(self, p: float, spatial: bool = False) -> None:
@@ -32,13 +56,18 @@ class MemberDropout(nn.Module):
         self.p = p
         self.spatial = spatial
         self.mc = False  # set by TGN.mc_dropout(): keeps dropout random at inference
+        self.hashed = False
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.p == 0.0 or not (self.training or self.mc):
             return x
         shape = (*x.shape[:2], 1, x.shape[-1]) if self.spatial else x.shape
-        keep = (torch.rand(shape, device=x.device) >= self.p).to(x.dtype)
-        return x * keep / (1.0 - self.p)
+        if self.hashed:
+            keep = hash_bits(shape, x.device) >= round(self.p * 2**32)
+        else:
+            keep = torch.rand(shape, device=x.device) >= self.p
+        # a Python-float scale, not folded into a bf16 mask: bf16(1 / 0.9) is 0.16 % low
+        return x * keep.to(x.dtype) * (1.0 / (1.0 - self.p))
 
 
 class MemberLayerNorm(nn.Module):

@@ -16,36 +16,13 @@ with a per-row rate (``RandomUniformLike`` in ONNX), so dropout stays random aft
 from __future__ import annotations
 
 import copy
-import math
 
 import torch
 from torch import nn
 
 from detgn.model.ensemble import MM_PER_M
-from detgn.model.layers import MemberDropout
+from detgn.model.layers import MemberDropout, hash_bits
 from detgn.model.tgn import TGN
-
-_MASK32 = 0xFFFFFFFF
-
-
-def hash_bits(shape: tuple[int, ...], device: torch.device | None = None) -> torch.Tensor:
-    """Random 32-bit integers (int64 in ``[0, 2^32)``) of ``shape`` from a counter-based hash.
-
-    Element ``i`` is murmur3's 32-bit finaliser of ``(i * 0x9E3779B1 + seed) mod 2^32``, with one
-    seed per call from torch's generator (so ``torch.manual_seed`` still fixes the draws). Under
-    ``torch.compile`` this fuses into the kernel that uses the mask, about 1 ns an element against
-    about 39 ns for inductor's own ``rand`` on this CPU. Two calls' streams overlap (shifted) only
-    if their seeds differ by less than the element count in the hash's counter space: about
-    ``2 n / 2^32`` (1e-4 for a GAT mask).
-    """
-    seed = torch.randint(0, 2**32, (1,), dtype=torch.int64, device=device)
-    h = torch.arange(math.prod(shape), dtype=torch.int64, device=device).view(shape) * 0x9E3779B1 + seed
-    h = h & _MASK32
-    h = h ^ (h >> 16)
-    h = (h * 0x85EBCA6B) & _MASK32
-    h = h ^ (h >> 13)
-    h = (h * 0xC2B2AE35) & _MASK32
-    return h ^ (h >> 16)
 
 
 class RowDropout(nn.Module):
