@@ -51,7 +51,7 @@ import torch
 from detgn.model.io import load_ensemble
 from detgn.model.sampling import SamplingGraph
 from detgn.model.shipped import resolve_model
-from detgn.model.tgn import TGN
+from detgn.model.tgn import TGN, TGNConfig
 from detgn.uncertainty.calibration import recalibrated_ellipsoids
 from detgn.uncertainty.ellipsoid import Ellipsoids, joint_ellipsoids
 
@@ -264,18 +264,18 @@ class Predictor:
         else:
             b = cfg.backend
             self.backend = _TorchBackend(model, cfg.samples, bf16=b.endswith("bf16"), compile="compile" in b)
-        self._warm_up(mc.members)
+        self._warm_up(mc)
         if cfg.freeze_gc:
             gc.collect()
             gc.freeze()
         self.reset()
 
-    def _warm_up(self, members: int) -> None:
+    def _warm_up(self, mc: TGNConfig) -> None:
         """One pass of the network and the ellipsoids on synthetic input, so the first real forecast
         does not pay for their first calls (the numba ellipsoid kernels' took about 0.5 s here)."""
-        self.backend.run(np.zeros((self.input_frames, 3 * (self.joints + self.context_joints)), np.float32))
+        self.backend.run(np.zeros((mc.input_frames, mc.nodes), np.float32))
         if self.config.samples > 0:
-            shape = (members * self.config.samples, self.output_frames, self.joints, 3)
+            shape = (mc.members * self.config.samples, mc.output_frames, self.joints, 3)
             self._ellipsoids(np.random.default_rng(0).standard_normal(shape).astype(np.float32))
 
     def _ellipsoids(self, samples: np.ndarray) -> Ellipsoids:

@@ -38,7 +38,6 @@ from detgn.data.windows import training_starts
 from detgn.evaluate import test_windows
 from detgn.model.ensemble import MM_PER_M
 from detgn.model.io import atomic_save, read_safetensors, save_ensemble
-from detgn.model.layers import MemberDropout
 from detgn.model.tgn import TGN, TGNConfig, preset
 from detgn.skeleton import CMU_EVAL, H36M_EVAL
 
@@ -298,9 +297,8 @@ class TrainStep:
         self.opt = torch.optim.Adam(model.parameters(), lr=lr, fused=True)
         self._loss = self._eager_loss
         if compile:
-            for mod in model.modules():
-                if isinstance(mod, MemberDropout):
-                    mod.hashed = True
+            for drop in model.dropouts():
+                drop.hashed = True
             self._loss = torch.compile(self._eager_loss)
 
     def _eager_loss(self, obs: torch.Tensor, fut: torch.Tensor) -> torch.Tensor:

@@ -187,7 +187,7 @@ class TGN(nn.Module):
     @contextmanager
     def mc_dropout(self, enabled: bool = True):
         """Within the block, dropout stays random even in ``eval()`` mode (MC-dropout sampling)."""
-        drops = [mod for mod in self.modules() if isinstance(mod, MemberDropout)]
+        drops = self.dropouts()
         before = [d.mc for d in drops]
         for d in drops:
             d.mc = enabled
@@ -196,6 +196,10 @@ class TGN(nn.Module):
         finally:
             for d, was in zip(drops, before, strict=True):
                 d.mc = was
+
+    def dropouts(self) -> list[MemberDropout]:
+        """Every dropout layer (GAT element-wise and TCN spatial), in module order."""
+        return [mod for mod in self.modules() if isinstance(mod, MemberDropout)]
 
     def parameters_per_member(self) -> int:
         return sum(p.numel() for p in self.parameters()) // self.cfg.members
