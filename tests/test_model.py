@@ -181,7 +181,8 @@ def test_compiled_train_step_matches_eager_and_drops_at_the_rate():
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=name)
     drop = MemberDropout(0.25, spatial=True)
     drop.hashed = True
-    kept = drop(torch.ones(2, 64, 5, 256))  # (M, B, L, W): whole channels dropped for all 5 steps
-    assert torch.equal(kept, kept[:, :, :1].expand_as(kept))
-    assert torch.equal(kept.unique(), torch.tensor([0.0, 1.0 / 0.75]))
-    assert abs(float((kept[:, :, 0] == 0).float().mean()) - 0.25) < 0.01
+    for run in (drop, torch.compile(drop)):  # compiled: the realized mask (layers.realized)
+        kept = run(torch.ones(2, 64, 5, 256))  # (M, B, L, W): whole channels dropped for all 5 steps
+        assert torch.equal(kept, kept[:, :, :1].expand_as(kept))
+        assert torch.equal(kept.unique(), torch.tensor([0.0, 1.0 / 0.75]))
+        assert abs(float((kept[:, :, 0] == 0).float().mean()) - 0.25) < 0.01

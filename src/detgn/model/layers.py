@@ -37,6 +37,16 @@ def hash_bits(shape: tuple[int, ...], device: torch.device | None = None) -> tor
     return h ^ (h >> 16)
 
 
+def realized(t: torch.Tensor) -> torch.Tensor:
+    """``t`` unchanged; under ``torch.compile``, computed once into its own buffer.
+
+    Inductor inlines small pointwise tensors into every kernel that reads them: a spatial dropout
+    mask ``(M, B, 1, W)`` was re-hashed for each of the ``L`` time steps it broadcasts over, 2.2 of
+    the predictor's 14 ms. ``as_strided`` is one of the ops inductor must realize its input for.
+    """
+    return t.as_strided(t.shape, t.stride())
+
+
 def _uniform(shape: tuple[int, ...], fan_in: int) -> nn.Parameter:
     bound = 1.0 / math.sqrt(fan_in)  # PyTorch's default Linear / Conv1d initialisation
     return nn.Parameter(torch.empty(shape).uniform_(-bound, bound))
@@ -63,11 +73,12 @@ class MemberDropout(nn.Module):
             return x
         shape = (*x.shape[:2], 1, x.shape[-1]) if self.spatial else x.shape
         if self.hashed:
-            keep = hash_bits(shape, x.device) >= round(self.p * 2**32)
+            keep = (hash_bits(shape, x.device) >= round(self.p * 2**32)).to(x.dtype)
+            keep = realized(keep) if self.spatial else keep
         else:
-            keep = torch.rand(shape, device=x.device) >= self.p
+            keep = (torch.rand(shape, device=x.device) >= self.p).to(x.dtype)
         # a Python-float scale, not folded into a bf16 mask: bf16(1 / 0.9) is 0.16 % low
-        return x * keep.to(x.dtype) * (1.0 / (1.0 - self.p))
+        return x * keep * (1.0 / (1.0 - self.p))
 
 
 class MemberLayerNorm(nn.Module):

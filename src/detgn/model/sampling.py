@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from detgn.model.ensemble import MM_PER_M
-from detgn.model.layers import MemberDropout, hash_bits
+from detgn.model.layers import MemberDropout, hash_bits, realized
 from detgn.model.tgn import TGN
 
 
@@ -48,10 +48,12 @@ class RowDropout(nn.Module):
         rows = self.rate.shape[1]
         shape = (x.shape[0], rows, 1, x.shape[-1]) if self.spatial else (x.shape[0], rows, *x.shape[2:])
         if self.hashed:
-            keep = hash_bits(shape, x.device) >= self.threshold
+            keep = (hash_bits(shape, x.device) >= self.threshold).to(x.dtype)
+            keep = realized(keep) if self.spatial else keep
         else:
-            keep = torch.rand(shape, dtype=torch.float32, device=x.device) >= self.rate
-        return x * (keep.to(x.dtype) * self.scale.to(x.dtype))
+            keep = (torch.rand(shape, dtype=torch.float32, device=x.device) >= self.rate).to(x.dtype)
+        # the fp32 scale promotes the product: bf16(1 / 0.9) would be 0.16 % low
+        return (x * keep * self.scale).to(x.dtype)
 
 
 def _swap_dropout(module: nn.Module, samples: int, hashed: bool) -> None:
