@@ -4,7 +4,7 @@ ensemble size: the same code as ``detgn bench`` (:mod:`detgn.bench`), with its o
 For each model (presets ``paper`` and ``cpu`` with random weights, or run folders), backend (torch
 fp32, torch bf16 autocast, either compiled by torch.compile, onnxruntime) and (M, S) in
 {(1, 1), (3, 1), (3, 32)}: p50 / p99 / max wall-clock ms per step over ``--steps`` steps after a
-warm-up, the median process CPU time per step, the peak RSS of the case's own process, and the
+warm-up, the p50 and p99 process CPU time per step, the peak RSS of the case's own process, and the
 share of CPU time stolen by the hypervisor or used by other processes meanwhile; JSON with the
 machine description.
 

@@ -14,7 +14,9 @@ per second (each member's batch counts) for:
 Every configuration runs :class:`detgn.train.TrainStep`, the step ``detgn train`` runs (fused Adam).
 
 The configurations are measured round-robin over several rounds and the median is reported, so
-slow phases of a noisy machine hit all of them alike. Target (issue 3): batched bf16 >= 3x the loop.
+slow phases of a noisy machine hit all of them alike; the speed-ups are given as the ratio of the
+medians and as the median of the ratios within each round. Target (issue 3): batched bf16 >= 3x
+the loop, by both.
 The compile time is printed, not counted.
 
     python benchmarks/bench_train.py [--preset paper] [--rounds 5] [--steps 4]
@@ -98,14 +100,21 @@ def main() -> None:
             f"during the run: {100 * load['steal']:.0f}% of the machine's CPU time stolen by the "
             f"hypervisor, {100 * load['busy_other']:.0f}% used by other processes"
         )
-    base = statistics.median(rates["3 members, Python loop, fp32"])
-    print(f"{'configuration':<36} {'samples/s':>10} {'min':>8} {'max':>8} {'vs loop fp32':>13}")
+    loop = rates["3 members, Python loop, fp32"]
+    base = statistics.median(loop)
+    # the ratio within each round as well: a slow phase of the machine then hits both sides of it
+    head = f"{'configuration':<36} {'samples/s':>10} {'min':>8} {'max':>8} {'vs loop fp32':>13}"
+    print(f"{head} {'per round':>10}")
+    paired = {}
     for name, r in rates.items():
         med = statistics.median(r)
-        print(f"{name:<36} {med:10.1f} {min(r):8.1f} {max(r):8.1f} {med / base:12.2f}x")
+        paired[name] = statistics.median(x / y for x, y in zip(r, loop, strict=True))
+        print(f"{name:<36} {med:10.1f} {min(r):8.1f} {max(r):8.1f} {med / base:12.2f}x {paired[name]:9.2f}x")
     for name in ("3 members, batched, bf16", "3 members, batched, bf16, compiled"):
         ratio = statistics.median(rates[name]) / base
-        print(f"target {name} >= 3x loop fp32: {'met' if ratio >= 3 else 'NOT met'} ({ratio:.2f}x)")
+        verdict = "met" if min(ratio, paired[name]) >= 3 else "NOT met"
+        both = f"{ratio:.2f}x of medians, {paired[name]:.2f}x per round"
+        print(f"target {name} >= 3x loop fp32: {verdict} ({both})")
 
 
 if __name__ == "__main__":

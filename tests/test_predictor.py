@@ -268,5 +268,6 @@ def test_bench_rows_time_every_step(model, tmp_path):
     (row,) = rows
     assert row["forecasts"] == 7 and row["members"] == 1 and row["samples"] == 2
     assert 0.0 < row["p50_ms"] <= row["p99_ms"] <= row["max_ms"] and row["peak_rss_mib"] > 0.0
+    assert 0.0 < row["cpu_p50_ms"] <= row["cpu_p99_ms"]
     assert row["params_per_member"] == sum(p.numel() for p in model.parameters()) // 2
     assert "torch" in format_rows(rows)

@@ -5,9 +5,10 @@ peak resident memory (``ru_maxrss``, which includes the Python and library runti
 settings are its own. A configuration feeds a synthetic 25 fps stream (a rest pose plus a slow
 random walk, mm) until the window is full, runs ``warmup`` steps, then times ``steps`` calls of
 ``step``, each including the forward pass and the level-``p`` joint ellipsoids. Latencies are
-wall-clock milliseconds per step (p50, p99, max) and the median process CPU time per step (which
-leaves out time spent waiting for a core on a loaded machine). The model weights are random unless
-a run folder is given: the cost does not depend on their values.
+wall-clock milliseconds per step (p50, p99, max) and the process CPU time per step (p50, p99), which
+leaves out time spent waiting for a core: a wall p99 well above the CPU p99 is time the step spent
+off the CPU (on this project's virtual machine: hypervisor steal, up to tens of ms at a time). The
+model weights are random unless a run folder is given: the cost does not depend on their values.
 
 On a virtual machine the hypervisor may run other guests on "our" cores: the share of the machine's
 CPU time stolen that way while a case ran (``steal``, from ``/proc/stat``) is reported with it, as
@@ -112,6 +113,7 @@ def run_case(case: BenchCase) -> dict:
         "p99_ms": float(np.percentile(wall, 99)),
         "max_ms": float(wall.max()),
         "cpu_p50_ms": float(np.percentile(cpu, 50)),
+        "cpu_p99_ms": float(np.percentile(cpu, 99)),
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
 
@@ -192,16 +194,15 @@ def format_rows(rows: list[dict]) -> str:
     """The result table, one row per configuration."""
     head = (
         f"{'model':<10} {'params/M':>9} {'backend':<11} {'M':>2} {'S':>3} {'p50 ms':>8} {'p99 ms':>8} "
-        f"{'max ms':>8} {'cpu p50':>8} {'peak MiB':>9} {'steal':>6} {'other':>6}"
+        f"{'max ms':>8} {'cpu p50':>8} {'cpu p99':>8} {'peak MiB':>9} {'steal':>6} {'other':>6}"
     )
     lines = [head]
     for r in rows:
         lines.append(
             f"{Path(r['model']).name:<10} {r['params_per_member'] / 1e6:>8.2f}M {r['backend']:<11} "
             f"{r['members']:>2} {r['samples']:>3} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} "
-            f"{r['max_ms']:>8.2f} "
-            f"{r['cpu_p50_ms']:>8.2f} {r['peak_rss_mib']:>9.0f} {_share(r.get('steal')):>6} "
-            f"{_share(r.get('busy_other')):>6}"
+            f"{r['max_ms']:>8.2f} {r['cpu_p50_ms']:>8.2f} {r['cpu_p99_ms']:>8.2f} "
+            f"{r['peak_rss_mib']:>9.0f} {_share(r.get('steal')):>6} {_share(r.get('busy_other')):>6}"
         )
     return "\n".join(lines)
 
