@@ -12,7 +12,7 @@ from detgn.cli import main
 from detgn.export import OnnxSampler, export_onnx
 from detgn.model.io import save_ensemble
 from detgn.model.layers import hash_bits
-from detgn.model.sampling import SamplingGraph
+from detgn.model.sampling import RowDropout, SamplingGraph
 from detgn.predictor import Predictor, PredictorConfig
 
 S = 64
@@ -94,6 +94,23 @@ def test_hashed_masks_drop_at_the_rate_and_sample_like_rand(exported):
         z2 = (hashed[m].mean(0) - rand[m].mean(0)) ** 2 / ((sh**2 + sr**2) / n + 1e-12)
         # z^2 averages correlated entries: rand against rand itself ranged 0.5-1.5 over seeds
         assert z2.mean() < 3.0 and 0.85 < np.median(sh / sr) < 1.15
+
+
+@pytest.mark.parametrize("hashed", [False, True])
+def test_row_dropout_scales_bf16_rows_without_bias(hashed):
+    """Row 0 is untouched; kept bf16 values of a row at rate 0.1 are scaled by 1 / 0.9 up to
+    unbiased rounding (a bf16 scale would make them 0.16 % low); whole channels drop when spatial."""
+    torch.manual_seed(0)
+    drop = RowDropout(torch.tensor([0.0, 0.1]), spatial=True, hashed=hashed)
+    x = (1.0 + torch.rand(3, 1, 35, 4096)).to(torch.bfloat16)  # (M, 1 row broadcast, L, W)
+    out = drop(x)
+    assert out.dtype == torch.bfloat16 and out.shape == (3, 2, 35, 4096)
+    assert torch.equal(out[:, 0], x[:, 0])
+    kept = out[:, 1, 0] != 0  # (M, W): a channel is kept or dropped for all 35 steps
+    assert torch.equal(out[:, 1] != 0, kept[:, None].expand(-1, 35, -1))
+    assert abs(1.0 - kept.float().mean().item() - 0.1) < 0.01
+    ratio = (out[:, 1].float() / x[:, 0].float())[kept[:, None].expand(-1, 35, -1)]
+    assert abs(ratio.mean().item() * 0.9 - 1.0) < 3e-4
 
 
 def test_predictor_onnx_backend_matches_torch_backend(exported):
