@@ -100,15 +100,15 @@ def main() -> None:
             f"during the run: {100 * load['steal']:.0f}% of the machine's CPU time stolen by the "
             f"hypervisor, {100 * load['busy_other']:.0f}% used by other processes"
         )
-    loop = rates["3 members, Python loop, fp32"]
-    base = statistics.median(loop)
+    loop_rates = rates["3 members, Python loop, fp32"]
+    base = statistics.median(loop_rates)
     # the ratio within each round as well: a slow phase of the machine then hits both sides of it
     head = f"{'configuration':<36} {'samples/s':>10} {'min':>8} {'max':>8} {'vs loop fp32':>13}"
     print(f"{head} {'per round':>10}")
     paired = {}
     for name, r in rates.items():
         med = statistics.median(r)
-        paired[name] = statistics.median(x / y for x, y in zip(r, loop, strict=True))
+        paired[name] = statistics.median(x / y for x, y in zip(r, loop_rates, strict=True))
         print(f"{name:<36} {med:10.1f} {min(r):8.1f} {max(r):8.1f} {med / base:12.2f}x {paired[name]:9.2f}x")
     for name in ("3 members, batched, bf16", "3 members, batched, bf16, compiled"):
         ratio = statistics.median(rates[name]) / base

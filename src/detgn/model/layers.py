@@ -47,6 +47,30 @@ def realized(t: torch.Tensor) -> torch.Tensor:
     return t.as_strided(t.shape, t.stride())
 
 
+def keep_mask(
+    shape: tuple[int, ...],
+    rate: float | torch.Tensor,
+    threshold: int | torch.Tensor,
+    *,
+    hashed: bool,
+    spatial: bool,
+    dtype: torch.dtype,
+    device: torch.device,
+) -> torch.Tensor:
+    """A dropout keep mask of ``shape``, 1 where kept and 0 where dropped, in ``dtype``.
+
+    An element is kept where its uniform draw is ``>= rate``. ``rate`` may broadcast against
+    ``shape`` (a tensor of per-row rates). ``hashed``: the draw is :func:`hash_bits` compared with
+    ``threshold``, which is ``rate * 2^32`` rounded; the caller precomputes it, keeping that work
+    off the hot path. ``spatial``: the mask is one per channel and broadcast over the time steps, so
+    it is :func:`realized` when hashed.
+    """
+    if hashed:
+        keep = (hash_bits(shape, device) >= threshold).to(dtype)
+        return realized(keep) if spatial else keep
+    return (torch.rand(shape, dtype=torch.float32, device=device) >= rate).to(dtype)
+
+
 def _uniform(shape: tuple[int, ...], fan_in: int) -> nn.Parameter:
     bound = 1.0 / math.sqrt(fan_in)  # PyTorch's default Linear / Conv1d initialisation
     return nn.Parameter(torch.empty(shape).uniform_(-bound, bound))
@@ -72,11 +96,10 @@ class MemberDropout(nn.Module):
         if self.p == 0.0 or not (self.training or self.mc):
             return x
         shape = (*x.shape[:2], 1, x.shape[-1]) if self.spatial else x.shape
-        if self.hashed:
-            keep = (hash_bits(shape, x.device) >= round(self.p * 2**32)).to(x.dtype)
-            keep = realized(keep) if self.spatial else keep
-        else:
-            keep = (torch.rand(shape, device=x.device) >= self.p).to(x.dtype)
+        threshold = round(self.p * 2**32)
+        keep = keep_mask(
+            shape, self.p, threshold, hashed=self.hashed, spatial=self.spatial, dtype=x.dtype, device=x.device
+        )
         # a Python-float scale, not folded into a bf16 mask: bf16(1 / 0.9) is 0.16 % low
         return x * keep * (1.0 / (1.0 - self.p))
 

@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from detgn.model.ensemble import MM_PER_M
-from detgn.model.layers import MemberDropout, hash_bits, realized
+from detgn.model.layers import MemberDropout, keep_mask
 from detgn.model.tgn import TGN
 
 
@@ -47,11 +47,15 @@ class RowDropout(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         rows = self.rate.shape[1]
         shape = (x.shape[0], rows, 1, x.shape[-1]) if self.spatial else (x.shape[0], rows, *x.shape[2:])
-        if self.hashed:
-            keep = (hash_bits(shape, x.device) >= self.threshold).to(x.dtype)
-            keep = realized(keep) if self.spatial else keep
-        else:
-            keep = (torch.rand(shape, dtype=torch.float32, device=x.device) >= self.rate).to(x.dtype)
+        keep = keep_mask(
+            shape,
+            self.rate,
+            self.threshold,
+            hashed=self.hashed,
+            spatial=self.spatial,
+            dtype=x.dtype,
+            device=x.device,
+        )
         # the fp32 scale promotes the product: bf16(1 / 0.9) would be 0.16 % low
         return (x * keep * self.scale).to(x.dtype)
 
