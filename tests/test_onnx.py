@@ -53,6 +53,9 @@ def test_deterministic_mean_matches_torch(exported):
 def test_samples_are_random_and_match_torch_in_distribution(exported):
     model, path = exported
     x = observation()
+    import onnxruntime  # optional dependency of the package, installed with [dev]
+
+    onnxruntime.set_seed(0)  # seeded like torch below: the z^2 bound is then checked for one draw, every run
     sampler = OnnxSampler(path)
     draws = 8
     onnx = np.concatenate([sampler.run(x)[1].reshape(2, S, T, -1) for _ in range(draws)], axis=1)
