@@ -130,9 +130,17 @@ class MemberConv1d(nn.Module):
     """Causal dilated 1D convolution per member (Eq. 3), channels last.
 
     ``(M, B, L, C_in) -> (M, B, L, C_out)``: output step ``t`` is ``b + sum_i x[t - d i] K_i`` over the
-    ``k`` taps, with zeros before the first step, so it sees steps ``<= t`` only. The taps are
-    stacked along the channels and applied as one batched matrix product over the members (this
-    measured faster here than grouped ``conv1d`` or per-tap products, in fp32 and bf16).
+    ``k`` taps, with zeros before the first step, so it sees steps ``<= t`` only. One batched matrix
+    product over the members does the work, in one of two equivalent forms:
+
+    - eager: the taps' shifted inputs are stacked along the channels, ``(B L, k C_in) @ (k C_in, C_out)``
+      (this measured faster here than grouped ``conv1d`` or per-tap products, in fp32 and bf16);
+    - compiled for training (``torch.compile`` with gradients on): every tap's output is computed
+      from the unshifted input, ``(B L, C_in) @ (C_in, k C_out)``, and the shifted sum fuses into the
+      kernel that reads the result (the next LayerNorm), so the stacked input is never written nor
+      saved for the backward pass. The compiled training step is 1.1x faster this way; eager, the
+      separate shifted additions cost more (0.8x), and the compiled inference graph of the streaming
+      predictor 0.95x.
     """
 
     def __init__(self, members: int, c_in: int, c_out: int, kernel: int = 1, dilation: int = 1) -> None:
@@ -142,15 +150,22 @@ class MemberConv1d(nn.Module):
         self.bias = _uniform((members, 1, c_out), c_in * kernel)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        m, b, length, _ = x.shape
-        if self.kernel > 1:
-            pad = (self.kernel - 1) * self.dilation
+        m, b, length, c_in = x.shape
+        k, d = self.kernel, self.dilation
+        if k > 1 and torch.compiler.is_compiling() and torch.is_grad_enabled():
+            c_out = self.bias.shape[-1]
+            w = self.weight.view(m, k, c_in, c_out).transpose(1, 2).reshape(m, c_in, k * c_out)
+            z = torch.bmm(x.reshape(m, b * length, c_in), w).view(m, b, length, k, c_out)
+            y = z[:, :, :, 0] + self.bias.unsqueeze(1)
+            for i in range(1, k):  # tap i's output at step t - d i lands on step t
+                if i * d < length:  # else it only ever sees the zeros before t = 0
+                    y = y + nn.functional.pad(z[:, :, : length - i * d, i], (0, 0, i * d, 0))
+            return y
+        if k > 1:
+            pad = (k - 1) * d
             xp = nn.functional.pad(x, (0, 0, pad, 0))  # (M, B, pad + L, C): zeros before t = 0
-            taps = [
-                xp[:, :, pad - i * self.dilation : pad - i * self.dilation + length]
-                for i in range(self.kernel)
-            ]
-            x = torch.cat(taps, dim=-1)  # (M, B, L, k C): tap i looks i d steps back
+            taps = [xp[:, :, pad - i * d : pad - i * d + length] for i in range(k)]  # tap i: i d steps back
+            x = torch.cat(taps, dim=-1)  # (M, B, L, k C)
         y = torch.baddbmm(self.bias, x.reshape(m, b * length, -1), self.weight)  # (M, B L, C_out)
         return y.reshape(m, b, length, -1)
 
