@@ -65,7 +65,9 @@ def export_onnx(
     graph = SamplingGraph(model, samples)
     cfg = model.cfg
     example = torch.zeros(cfg.input_frames, cfg.nodes)
-    with warnings.catch_warnings():
+    # no_grad: the inference form of the graph (MemberConv1d picks its compiled-training form when
+    # traced by the dynamo exporter with gradients on)
+    with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")  # tracer and exporter chatter about constant shapes
         torch.onnx.export(
             graph,
