@@ -61,9 +61,10 @@ def keep_mask(
 
     An element is kept where its uniform draw is ``>= rate``. ``rate`` may broadcast against
     ``shape`` (a tensor of per-row rates). ``hashed``: the draw is :func:`hash_bits` compared with
-    ``threshold``, which is ``rate * 2^32`` rounded; the caller precomputes it, keeping that work
-    off the hot path. ``spatial``: the mask is one per channel and broadcast over the time steps, so
-    it is :func:`realized` when hashed.
+    ``threshold``, which is ``rate * 2^32`` rounded, from the caller: a Python int for a float
+    rate, a buffer the caller holds for a tensor of rates (so no tensor op per call). ``spatial``:
+    the mask is one per channel and broadcast over the time steps, so it is :func:`realized` when
+    hashed.
     """
     if hashed:
         keep = (hash_bits(shape, device) >= threshold).to(dtype)
