@@ -17,6 +17,7 @@ from detgn.uncertainty.calibration import (
     isotropic_energy_score,
     isotropic_scores,
 )
+from detgn.uncertainty.boundaries import Predictive
 from detgn.uncertainty.ellipsoid import chi2_threshold
 
 
@@ -33,7 +34,7 @@ def _gaussian_problem(rng, w=400, t=3, j=2, k=200, true_scale=1.0, sigma=10.0):
 def test_coverage_of_a_calibrated_gaussian_forecast_is_p():
     rng = np.random.default_rng(0)
     samples, truth = _gaussian_problem(rng)
-    d2, _ = gaussian_scores(samples, truth)
+    d2, _ = gaussian_scores(Predictive.from_samples(samples.mean(axis=0), samples), truth)
     n = d2.shape[0] * d2.shape[2]
     for p, cov in coverage(d2).items():
         # sampling error of n units, plus the small bias of estimating Sigma from 200 samples
@@ -43,7 +44,7 @@ def test_coverage_of_a_calibrated_gaussian_forecast_is_p():
 def test_conformal_recalibration_restores_coverage_on_held_out_units():
     rng = np.random.default_rng(1)
     samples, truth = _gaussian_problem(rng, true_scale=2.0)  # overconfident forecast
-    d2, _ = gaussian_scores(samples, truth)
+    d2, _ = gaussian_scores(Predictive.from_samples(samples.mean(axis=0), samples), truth)
     raw = coverage(d2[200:])
     scale = conformal_scale(d2[:200])  # fit on the first half of the windows
     fixed = coverage(d2[200:], scale=scale)

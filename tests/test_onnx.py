@@ -41,12 +41,12 @@ def test_deterministic_mean_matches_torch(exported):
     model, path = exported
     x = observation()
     with torch.inference_mode():
-        mean_torch, _ = SamplingGraph(model, S)(torch.from_numpy(x))
-    mean_onnx, _ = OnnxSampler(path).run(x)
+        mean_torch = SamplingGraph(model, S)(torch.from_numpy(x))[0]
+    mean_onnx = OnnxSampler(path).run(x)[0]
     scale = np.abs(mean_torch.numpy()).max()
     assert scale > 100.0  # mm-scale values
     np.testing.assert_allclose(mean_onnx, mean_torch.numpy(), atol=1e-4 * scale, rtol=0)
-    again, _ = OnnxSampler(path).run(x)
+    again = OnnxSampler(path).run(x)[0]
     np.testing.assert_array_equal(again, mean_onnx)  # dropout off in the mean row
 
 
@@ -58,14 +58,14 @@ def test_samples_are_random_and_match_torch_in_distribution(exported):
     onnxruntime.set_seed(0)  # seeded like torch below: the z^2 bound is then checked for one draw, every run
     sampler = OnnxSampler(path)
     draws = 8
-    onnx = np.concatenate([sampler.run(x)[1].reshape(2, S, T, -1) for _ in range(draws)], axis=1)
-    a, b = sampler.run(x)[1], sampler.run(x)[1]
+    onnx = np.concatenate([sampler.run(x)[3].reshape(2, S, T, -1) for _ in range(draws)], axis=1)
+    a, b = sampler.run(x)[3], sampler.run(x)[3]
     assert np.abs(a - b).max() > 1.0  # a new draw every run
     assert np.abs(a[0] - a[1]).max() > 1.0  # and every sample its own masks
     graph = SamplingGraph(model, S * draws)
     torch.manual_seed(0)
     with torch.inference_mode():
-        ref = graph(torch.from_numpy(x))[1].numpy().reshape(2, S * draws, T, -1)  # (M, K, T, C_x)
+        ref = graph(torch.from_numpy(x))[3].numpy().reshape(2, S * draws, T, -1)  # (M, K, T, C_x)
     n = S * draws
     for m in range(2):  # per member: mean within sampling error, spread within 15 %
         mo, mt = onnx[m].mean(0), ref[m].mean(0)
@@ -90,8 +90,8 @@ def test_hashed_masks_drop_at_the_rate_and_sample_like_rand(exported):
     x = torch.from_numpy(observation())
     n = 256
     with torch.inference_mode():
-        hashed = SamplingGraph(model, n, hashed_masks=True)(x)[1].numpy().reshape(2, n, T, -1)
-        rand = SamplingGraph(model, n)(x)[1].numpy().reshape(2, n, T, -1)
+        hashed = SamplingGraph(model, n, hashed_masks=True)(x)[3].numpy().reshape(2, n, T, -1)
+        rand = SamplingGraph(model, n)(x)[3].numpy().reshape(2, n, T, -1)
     for m in range(2):
         sh, sr = hashed[m].std(0), rand[m].std(0)
         z2 = (hashed[m].mean(0) - rand[m].mean(0)) ** 2 / ((sh**2 + sr**2) / n + 1e-12)
@@ -137,5 +137,5 @@ def test_cli_export(tmp_path):
     out = tmp_path / "x.onnx"
     main(["export", "--model", str(tmp_path / "run"), "--onnx", str(out), "--samples", "3"])
     sampler = OnnxSampler(out)
-    mean, samples = sampler.run(observation())
+    mean, _, _, samples = sampler.run(observation())
     assert mean.shape == (T, len(NAMES), 3) and samples.shape == (3, T, len(NAMES), 3)

@@ -82,9 +82,9 @@ def test_window_fills_then_forecasts_like_the_offline_model(model, oracle):
     assert f.covariances.shape == (T, J, 3, 3) and f.ellipsoids.shape == (T, J)
     np.testing.assert_allclose(f.mean, offline_mean(oracle, f.timestamp), atol=1e-3)
     assert not f.recalibrated and f.held_joints == ()
-    # the ellipsoids are those of the returned samples
+    # the ellipsoids are those of the returned samples (the graph computes their covariance in fp32)
     ref = joint_ellipsoids(f.samples, 0.95)
-    np.testing.assert_allclose(f.covariances, ref.covariance, rtol=1e-9)
+    np.testing.assert_allclose(f.covariances, ref.covariance, rtol=1e-4, atol=1e-4 * ref.covariance.max())
     assert np.ptp(f.samples, axis=0).max() > 1.0  # MC dropout is live
 
 

@@ -14,6 +14,7 @@ from detgn.data.cmu import load_cmu_file
 from detgn.demo import demo_clip_path, run_demo, shipped_model_path
 from detgn.model.shipped import ChecksumError, sha256, verify
 from detgn.skeleton import CMU_EVAL
+from detgn.uncertainty.boundaries import Predictive
 from detgn.viz import figures
 from detgn.viz.render import VizOptions, motion_windows, render, thin_windows
 from detgn.viz.scene import ForecastScene, boundaries, forecast_scene, z_up_rotation
@@ -45,6 +46,12 @@ class NoisyZeroVelocity:
 
     def sample(self, observed: np.ndarray, t: int, samples: int) -> np.ndarray:
         return self._noisy(observed, t, self.members * samples)
+
+    def predictive(self, observed: np.ndarray, t: int, samples: int) -> Predictive:
+        return Predictive.from_samples(self.forecast(observed, t), self.sample(observed, t, samples))
+
+    def mc_samples(self, requested: int | None) -> int:
+        return 6 if requested is None else requested
 
 
 @pytest.fixture(scope="module")

@@ -42,9 +42,13 @@ class EvalConfig:
     actions: tuple[str, ...] = ()
     """Evaluate only these actions (default: all of the dataset's)."""
     samples: int = 0
-    """MC-dropout samples per member for APD (trained ensembles; paper: 32)."""
+    """MC-dropout samples per member (paper: 32; covariance-heads models need none)."""
+    draws: int = 16
+    """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) from its Gaussian,
+    for the energy score, APD and tubes (the ellipsoids come from the covariance itself)."""
     uncertainty: bool = False
-    """Also report coverage, recalibrated coverage, volume, NLL and energy score (needs --samples)."""
+    """Also report coverage, recalibrated coverage, sharpness, NLL and energy score (paper-mode models
+    need --samples)."""
     json: Path | None = None
     """Also write the results as JSON to this file."""
     target: str = ""
@@ -85,8 +89,11 @@ class CalibrateConfig:
     """Validation subjects to fit on (never the test subject)."""
     protocol: Literal["srnn8", "mao256", "all"] = "mao256"
     """Windows to fit on."""
-    samples: int = 32
-    """MC-dropout samples per member."""
+    samples: int | None = None
+    """MC-dropout samples per member (default: 0 with covariance heads, the paper's 32 without)."""
+    draws: int = 16
+    """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) from its Gaussian,
+    for the energy score, APD and tubes (the ellipsoids come from the covariance itself)."""
     actions: tuple[str, ...] = ()
     """Fit on these actions only (default: all of the dataset's)."""
 
@@ -98,8 +105,8 @@ class DemoConfig:
 
     out: Path | None = None
     """Output folder (default: a new temporary folder, printed)."""
-    samples: int = 32
-    """MC-dropout samples per member."""
+    samples: int | None = None
+    """MC-dropout samples per member (default: 0 with covariance heads, the paper's 32 without)."""
     window: int = 60
     """Which of the clip's windows the grid and the animation show."""
     gif: bool = True
@@ -131,8 +138,8 @@ class VizConfig:
     """A recording in the --dataset format instead (every window at stride 1); overrides --root."""
     out: Path = Path("viz")
     """Output folder."""
-    samples: int = 32
-    """MC-dropout samples per member."""
+    samples: int | None = None
+    """MC-dropout samples per member (default: 0 with covariance heads, the paper's 32 without)."""
     p: float = 0.95
     """Level of the drawn ellipsoids and tubes."""
     horizons_ms: tuple[float, ...] = (80.0, 400.0, 720.0, 1000.0)
@@ -160,7 +167,7 @@ def _write_json(path: Path, payload: dict) -> None:
 
 def run_eval(cfg: EvalConfig) -> dict:
     """Run ``detgn eval``: print the tables, write JSON, return the result dict."""
-    forecaster = make_forecaster(cfg.model)
+    forecaster = make_forecaster(cfg.model, cfg.draws)
     tw = test_windows(
         cfg.dataset,
         cfg.root,
@@ -189,7 +196,7 @@ def run_eval(cfg: EvalConfig) -> dict:
     if "apd_mm" in result:
         members = " ".join(f"{m['average']:.2f}" for m in result["apd_members_mm"])
         ens = result["apd_mm"]["average"]
-        print(f"APD (mm, {cfg.samples} samples per member): ensemble {ens:.2f}, members {members}")
+        print(f"APD (mm, {result.get('predictive')}): ensemble {ens:.2f}, members {members}")
     if "coverage" in result:
         print(format_uncertainty(result))
     if tw.missing_files:
@@ -220,18 +227,16 @@ def format_uncertainty(result: dict) -> str:
         for p in u["levels"]:
             for key in ("coverage", "coverage_recalibrated"):
                 row = " ".join(f"{v:7.3f}" for v in block[key][str(p)])
-                lines.append(f"{name:<9} {key:<22} p={p:<5} {row}")
+                lines.append(f"{name:<9} {key:<32} p={p:<5} {row}")
+        for key in ("volume_mm3", "volume_mm3_recalibrated", "volume_mm3_geomean_recalibrated"):
+            row = " ".join(f"{v:7.3g}" for v in block[key]["0.95"])
+            lines.append(f"{name:<9} {key + ' p=0.95':<40} {row}")
+        for key in ("radius_mm", "radius_mm_recalibrated"):
+            row = " ".join(f"{v:7.2f}" for v in block[key]["0.95"])
+            lines.append(f"{name:<9} {key + ' p=0.95':<40} {row}")
+        lines.append(f"{name:<9} {'nll (nats)':<40} " + " ".join(f"{v:7.2f}" for v in block["nll"]))
         lines.append(
-            f"{name:<9} {'volume_mm3 p=0.95':<30} "
-            + " ".join(f"{v:7.0f}" for v in block["volume_mm3"]["0.95"])
-        )
-        lines.append(
-            f"{name:<9} {'volume_mm3 p=0.95 recal.':<30} "
-            + " ".join(f"{v:7.0f}" for v in block["volume_mm3_recalibrated"]["0.95"])
-        )
-        lines.append(f"{name:<9} {'nll (nats)':<30} " + " ".join(f"{v:7.2f}" for v in block["nll"]))
-        lines.append(
-            f"{name:<9} {'energy_score_mm':<30} " + " ".join(f"{v:7.2f}" for v in block["energy_score_mm"])
+            f"{name:<9} {'energy_score_mm':<40} " + " ".join(f"{v:7.2f}" for v in block["energy_score_mm"])
         )
     return "\n".join(lines)
 
@@ -286,12 +291,13 @@ def run_calibrate(cfg: CalibrateConfig) -> Path:
     from detgn.model.ensemble import EnsembleForecaster
     from detgn.uncertainty.report import collect_uncertainty
 
-    forecaster = EnsembleForecaster.from_path(cfg.model)
+    forecaster = EnsembleForecaster.from_path(cfg.model, draws=cfg.draws)
     mc = forecaster.model.cfg
     n, t, actions = mc.input_frames, mc.output_frames, cfg.actions or None
     task = task_for_model(forecaster.info)
     tw = test_windows(cfg.dataset, cfg.root, cfg.subjects, cfg.protocol, n, t, actions, task)
-    fitted = collect_uncertainty(forecaster, tw, cfg.samples, energy=False).fit()  # fit() ignores the folds
+    samples = forecaster.mc_samples(cfg.samples)
+    fitted = collect_uncertainty(forecaster, tw, samples, energy=False).fit()  # fit() ignores the folds
     fitted.update(
         fitted_on={
             "dataset": cfg.dataset,
@@ -299,7 +305,8 @@ def run_calibrate(cfg: CalibrateConfig) -> Path:
             "protocol": cfg.protocol,
             "actions": list(tw.starts),
         },
-        samples_per_member=cfg.samples,
+        samples_per_member=samples,
+        predictive="heads" if forecaster.heads else "mc-dropout",
         output_frames=mc.output_frames,
     )
     path = Path(cfg.model) / CALIBRATION_FILE
@@ -324,16 +331,19 @@ def run_assemble(cfg: AssembleConfig) -> Path:
 
 @dataclass(frozen=True)
 class ExportConfig:
-    """Export a trained ensemble with live MC dropout as one ONNX graph (onnxruntime draws new samples
-    on every run). Input ``observed_mm`` (N, C) mm; outputs ``mean_mm`` (T, J, 3), ``samples_mm``
-    (M * S, T, J, 3) mm."""
+    """Export a trained ensemble's sampling graph as one ONNX graph (onnxruntime draws new samples on
+    every run). Input ``observed_mm`` (N, C) mm; outputs ``mean_mm`` (T, J, 3), ``center_mm`` (T, J, 3),
+    ``covariance_mm2`` (T, J, 3, 3) and ``samples_mm`` (K, T, J, 3) (detgn.export)."""
 
     model: Path
     """Trained run folder (its best.safetensors) or a .safetensors ensemble."""
     onnx: Path = Path("model.onnx")
     """The .onnx file to write."""
-    samples: int = 32
-    """S, MC-dropout samples per member, fixed in the graph."""
+    samples: int | None = None
+    """S, MC-dropout samples per member, fixed in the graph (default: 0 with covariance heads, else 32)."""
+    draws: int = 16
+    """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) from its Gaussian,
+    for the energy score, APD and tubes (the ellipsoids come from the covariance itself)."""
     opset: int = 18
     """ONNX opset (>= 17)."""
     exporter: Literal["dynamo", "legacy"] = "legacy"
@@ -365,16 +375,19 @@ class BenchConfig:
 def run_export(cfg: ExportConfig) -> Path:
     """Write the ONNX sampling graph of a trained ensemble."""
     from detgn.export import export_onnx
+    from detgn.model.ensemble import PAPER_SAMPLES
     from detgn.model.io import load_ensemble
 
     file = cfg.model / "best.safetensors" if cfg.model.is_dir() else cfg.model
     model, info = load_ensemble(file)
-    export_onnx(model, cfg.onnx, cfg.samples, info, fps=float(info.get("fps", 25.0)), opset=cfg.opset,
-                exporter=cfg.exporter)  # fmt: skip
     mc = model.cfg
+    samples = cfg.samples if cfg.samples is not None else 0 if mc.covariance_heads else PAPER_SAMPLES
+    export_onnx(model, cfg.onnx, samples, info, fps=float(info.get("fps", 25.0)), opset=cfg.opset,
+                exporter=cfg.exporter, draws=cfg.draws)  # fmt: skip
     print(
-        f"wrote {cfg.onnx}: {mc.members} members x {cfg.samples} samples, {mc.input_frames} -> "
-        f"{mc.output_frames} frames"
+        f"wrote {cfg.onnx}: {mc.members} members x {samples} MC samples"
+        + (f" x {cfg.draws} draws" if mc.covariance_heads else "")
+        + f", {mc.input_frames} -> {mc.output_frames} frames"
     )
     return cfg.onnx
 

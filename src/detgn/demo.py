@@ -76,7 +76,7 @@ def summary(res: object) -> str:
 
 def run_demo(
     out: Path | None = None,
-    samples: int = 32,
+    samples: int | None = None,
     window: int = 60,
     gif: bool = True,
     seed: int = 0,
@@ -90,7 +90,8 @@ def run_demo(
 
     Args:
         out: output folder (default: a new temporary folder).
-        samples: MC-dropout samples per member.
+        samples: MC-dropout samples per member (None: the model's default,
+            :meth:`detgn.model.ensemble.EnsembleForecaster.mc_samples`).
         window: which of the clip's windows the grid and GIF show.
         gif: also write the animation.
         seed: torch seed of the MC-dropout masks.

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from detgn.data.cmu import CMU_ACTIONS, load_cmu
 from detgn.data.h36m import H36M_ACTIONS, load_h36m, subject_name
@@ -249,13 +250,14 @@ def evaluate(
     :class:`detgn.skeleton.EvalJoints`).
 
     Forecasters with ``forecast_members`` (ensembles) are also scored member by member (key
-    ``members``: one ``mpjpe_mm``-shaped dict per member). With ``samples > 0`` and a ``sample``
-    method, ``apd_mm`` holds the APD (:func:`detgn.metrics.apd`, predicted joints, mm) of the
-    ``M x samples`` MC-dropout samples per action, and ``apd_members_mm`` that of each member's own
-    ``samples``. With ``uncertainty=True`` (needs ``samples >= 2``), the keys of
+    ``members``: one ``mpjpe_mm``-shaped dict per member). Forecasters with a ``predictive`` method
+    (:class:`detgn.model.ensemble.EnsembleForecaster`) with covariance heads, or with ``samples > 0``
+    MC-dropout passes per member, also get ``apd_mm``: the APD (:func:`detgn.metrics.apd`, predicted
+    joints, mm) of the predictive distribution's trajectory samples per action, and ``apd_members_mm``
+    that of each member's own. With ``uncertainty=True``, the keys of
     :meth:`detgn.uncertainty.report.UncertaintyCollector.report` are added (``coverage``,
-    ``coverage_recalibrated``, ``volume_mm3``, ``nll``, ``energy_score_mm``, the same under
-    ``isotropic``), using the stored ``calibration`` when given.
+    ``coverage_recalibrated``, ``volume_mm3``, ``radius_mm``, ``nll``, ``energy_score_mm``, ..., the
+    same under ``isotropic``), using the stored ``calibration`` when given. Shows a progress bar.
 
     Returns:
         JSON-ready dict with keys ``dataset``, ``model``, ``protocol``, ``subjects``,
@@ -272,13 +274,19 @@ def evaluate(
     n_members = getattr(forecaster, "members", 0) if has_members else 0
     tables = [{} for _ in range(1 + n_members)]  # [ensemble or model, member 0, ...]
     apd_all, apd_members = {}, [{} for _ in range(n_members)]
+    # the predictive distribution: MC-dropout passes (samples > 0), or the heads' Gaussians alone
+    stochastic = hasattr(forecaster, "predictive") and (samples > 0 or getattr(forecaster, "heads", False))
     collector = None
     if uncertainty:
-        if samples < 2 or not hasattr(forecaster, "sample"):
-            raise ValueError("uncertainty metrics need a sampling forecaster and samples >= 2")
+        if not stochastic:
+            raise ValueError(
+                "uncertainty metrics need a model with a predictive distribution: covariance heads, "
+                "or MC-dropout samples (--samples >= 1; paper-mode models need M x S >= 2)"
+            )
         from detgn.uncertainty.report import UncertaintyCollector
 
         collector = UncertaintyCollector()
+    bar = tqdm(total=sum(tw.counts().values()), unit="window", desc=f"eval {forecaster.name}", leave=False)
     for action in tw.starts:
         win = tw.windows(action)  # (W, N + T, J_full, 3)
         folds = tw.folds(action)
@@ -297,20 +305,26 @@ def evaluate(
                     raise ValueError(f"{forecaster.name} returned shape {pred.shape}")
                 part = _table_sums(pred, future, ej)
                 sums[i] = part if sums[i] is None else {k: sums[i][k] + v for k, v in part.items()}
-            if samples > 0 and hasattr(forecaster, "sample"):
-                s = np.asarray(forecaster.sample(observed, tw.output_frames, samples))  # (M * S, B, T, J, 3)
-                apd_sum += float(apd(s).sum())
+            if stochastic:
+                dist = forecaster.predictive(observed, tw.output_frames, samples)
+                s = dist.samples  # (K, B, T, J, 3) trajectories, component (member) major
+                per_member = len(s) // max(n_members, 1)
+                if len(s) >= 2:
+                    apd_sum += float(apd(s).sum())
                 if collector is not None:
-                    collector.add(s, preds[0], future[:, :, pred_idx], folds[b : b + batch_size])
+                    collector.add(dist, future[:, :, pred_idx], folds[b : b + batch_size])
                 for m in range(n_members):
-                    apd_member_sum[m] += float(apd(s[m * samples : (m + 1) * samples]).sum())
+                    if per_member >= 2:
+                        apd_member_sum[m] += float(apd(s[m * per_member : (m + 1) * per_member]).sum())
+            bar.update(len(chunk))
         for table, total in zip(tables, sums, strict=True):
             for key, value in total.items():
                 table.setdefault(key, {})[action] = [float(v) for v in (value / len(win))[frames]]
-        if samples > 0 and hasattr(forecaster, "sample"):
+        if stochastic:
             apd_all[action] = apd_sum / len(win)
             for m in range(n_members):
                 apd_members[m][action] = float(apd_member_sum[m] / len(win))
+    bar.close()
     for table in tables:
         for rows in table.values():
             rows["average"] = [float(v) for v in np.mean(list(rows.values()), axis=0)]
@@ -323,6 +337,11 @@ def evaluate(
         extra["members"] = tables[1:]
     if apd_all:
         extra.update(apd_mm=apd_all, apd_members_mm=apd_members, samples_per_member=samples)
+        if getattr(forecaster, "heads", False):
+            extra.update(predictive="mixture of the members' Gaussians (covariance heads)",
+                         draws_per_component=forecaster.draws)  # fmt: skip
+        else:
+            extra.update(predictive="MC-dropout samples (paper)")
     if collector is not None:
         extra.update(collector.report(frames, calibration))
     return {

@@ -1,15 +1,18 @@
-"""ONNX export of the whole ensemble with live MC dropout (one graph), and loading it in onnxruntime.
+"""ONNX export of the whole ensemble's predictive distribution (one graph), and loading it in onnxruntime.
 
-The exported graph is :class:`detgn.model.sampling.SamplingGraph` for a fixed ``S``:
+The exported graph is :class:`detgn.model.sampling.SamplingGraph` for a fixed ``S`` (MC-dropout passes
+per member) and ``draws`` (trajectories per component, covariance-heads models):
 
 - input ``observed_mm``: ``(N, C)`` float32, the observed window at the model's rate, oldest
   first, mm (``C = C_x + C_y``: human joints flattened ``x, y, z`` per joint, then context nodes);
-- outputs ``mean_mm`` ``(T, J, 3)`` (ensemble, dropout off) and ``samples_mm`` ``(M * S, T, J, 3)``
-  (member-major), mm.
+- outputs ``mean_mm`` ``(T, J, 3)`` (ensemble, dropout off), ``center_mm`` ``(T, J, 3)`` and
+  ``covariance_mm2`` ``(T, J, 3, 3)`` (the predictive distribution's moments) and ``samples_mm``
+  ``(K, T, J, 3)`` (trajectories, component major), mm.
 
-Dropout masks are ``RandomUniformLike`` nodes, so every ``run`` draws new samples. The file's
-metadata (``metadata_props``) holds ``format``, ``config`` (the :class:`TGNConfig` as JSON),
-``samples``, ``info`` (the run's info: joints, dataset, ...) and ``fps``.
+Dropout masks are ``RandomUniformLike`` nodes and the heads' draws ``RandomNormal`` nodes, so every
+``run`` draws new samples. The file's metadata (``metadata_props``) holds ``format``, ``config`` (the
+:class:`TGNConfig` as JSON), ``samples``, ``draws``, ``info`` (the run's info: joints, dataset, ...) and
+``fps``.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from detgn.model.tgn import TGN, TGNConfig
 
 FORMAT = "detgn-onnx-sampling"
 INPUT_NAME = "observed_mm"
-OUTPUT_NAMES = ("mean_mm", "samples_mm")
+OUTPUT_NAMES = ("mean_mm", "center_mm", "covariance_mm2", "samples_mm")
 
 Exporter = Literal["dynamo", "legacy"]
 
@@ -40,8 +43,10 @@ def export_onnx(
     fps: float = 25.0,
     opset: int = 18,
     exporter: Exporter = "legacy",
+    draws: int = 0,
 ) -> Path:
-    """Write ``model`` with ``samples`` (``S``) MC-dropout samples per member as one ONNX graph.
+    """Write ``model``'s sampling graph with ``samples`` (``S``) MC-dropout passes per member as one ONNX
+    graph.
 
     Args:
         model: the ensemble (its ``M`` members all go into the graph).
@@ -53,6 +58,7 @@ def export_onnx(
         exporter: ``"legacy"`` (TorchScript tracing, the default: about 4x faster to export, and
             onnxruntime runs both graphs equally fast after its optimisations) or ``"dynamo"``
             (``torch.export``; fewer nodes before optimisation).
+        draws: trajectories per component of a covariance-heads model (ignored without heads).
     Returns:
         ``path``.
     """
@@ -62,7 +68,7 @@ def export_onnx(
         raise ValueError(f"opset must be >= 17 (LayerNormalization), got {opset}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    graph = SamplingGraph(model, samples)
+    graph = SamplingGraph(model, samples, draws)
     cfg = model.cfg
     example = torch.zeros(cfg.input_frames, cfg.nodes)
     # no_grad: the inference form of the graph (MemberConv1d picks its compiled-training form when
@@ -85,6 +91,7 @@ def export_onnx(
         "format": FORMAT,
         "config": json.dumps(cfg.to_dict()),
         "samples": str(samples),
+        "draws": str(graph.draws),
         "info": json.dumps(info or {}),
         "fps": repr(float(fps)),
     }
@@ -96,10 +103,10 @@ def export_onnx(
 
 
 class OnnxSampler:
-    """An exported graph in onnxruntime: ``run(observed_mm (N, C)) -> (mean (T, J, 3), samples)``, mm.
+    """An exported graph in onnxruntime: ``run(observed_mm (N, C))`` gives the graph's four outputs, mm.
 
     Attributes:
-        cfg: the stored :class:`TGNConfig`; samples: ``S``; info: the stored info dict; fps.
+        cfg: the stored :class:`TGNConfig`; samples: ``S``; draws; info: the stored info dict; fps.
     """
 
     def __init__(self, path: Path, threads: int | None = None) -> None:
@@ -117,11 +124,12 @@ class OnnxSampler:
             raise ValueError(f"{path}: not a detgn sampling graph (format {meta.get('format')!r})")
         self.cfg = TGNConfig(**json.loads(meta["config"]))
         self.samples = int(meta["samples"])
+        self.draws = int(meta.get("draws", 0))
         self.info = json.loads(meta.get("info", "{}"))
         self.fps = float(meta.get("fps", 25.0))
 
-    def run(self, observed_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(N, C)`` mm -> ``(T, J, 3)`` mean and ``(M * S, T, J, 3)`` samples, float32 mm."""
+    def run(self, observed_mm: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(N, C)`` mm -> mean ``(T, J, 3)``, center ``(T, J, 3)``, covariance ``(T, J, 3, 3)`` (mm^2)
+        and samples ``(K, T, J, 3)``, float32 mm (:class:`detgn.model.sampling.SamplingGraph`)."""
         x = np.ascontiguousarray(observed_mm, dtype=np.float32)
-        mean, samples = self.session.run(list(OUTPUT_NAMES), {INPUT_NAME: x})
-        return mean, samples
+        return tuple(self.session.run(list(OUTPUT_NAMES), {INPUT_NAME: x}))

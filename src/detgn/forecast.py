@@ -57,18 +57,18 @@ class ConstantVelocity:
 BASELINES: dict[str, type] = {ZeroVelocity.name: ZeroVelocity, ConstantVelocity.name: ConstantVelocity}
 
 
-def make_forecaster(name: str) -> Forecaster:
+def make_forecaster(name: str, draws: int | None = None) -> Forecaster:
     """A forecaster by name: ``zero-velocity``, ``constant-velocity``, a shipped model
     (:func:`detgn.model.shipped.shipped_names`), or the path of a trained run folder / ``.safetensors``
-    ensemble."""
+    ensemble (``draws``: its trajectories per member with covariance heads; None: the default)."""
     from detgn.model.shipped import shipped_names
 
     if name in BASELINES:
         return BASELINES[name]()
     if Path(name).exists() or name in shipped_names():
-        from detgn.model.ensemble import EnsembleForecaster  # torch is only needed for trained models
+        from detgn.model.ensemble import DEFAULT_DRAWS, EnsembleForecaster  # torch: trained models only
 
-        return EnsembleForecaster.from_path(name)
+        return EnsembleForecaster.from_path(name, draws=DEFAULT_DRAWS if draws is None else draws)
     raise ValueError(
         f"unknown model {name!r}: not a baseline ({', '.join(BASELINES)}), a shipped model "
         f"({', '.join(shipped_names())}) nor an existing run path"

@@ -2,7 +2,8 @@
 
 Next to a robot the poses come one at a time from a tracker, at its own rate, with dropped frames,
 joints it lost, and timestamps that repeat or go backwards. :class:`Predictor` keeps the
-observation window, resamples it to the model's rate and runs the ensemble with MC dropout; each
+observation window, resamples it to the model's rate and runs the ensemble's sampling graph
+(:class:`detgn.model.sampling.SamplingGraph`, the one the evaluation scores); each
 step returns a :class:`StepResult` whose :class:`Status` says what happened, and a
 :class:`Forecast` only when the input was good enough to forecast from.
 
@@ -48,12 +49,13 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 import torch
 
+from detgn.model.ensemble import PAPER_SAMPLES
 from detgn.model.io import load_ensemble
 from detgn.model.sampling import SamplingGraph
 from detgn.model.shipped import resolve_model
 from detgn.model.tgn import TGN, TGNConfig
-from detgn.uncertainty.calibration import recalibrated_ellipsoids
-from detgn.uncertainty.ellipsoid import Ellipsoids, joint_ellipsoids
+from detgn.uncertainty.boundaries import Predictive, joint_boundaries, recalibration_factor
+from detgn.uncertainty.ellipsoid import Ellipsoids
 
 if TYPE_CHECKING:
     from detgn.uncertainty.proximity import Proximity
@@ -91,8 +93,13 @@ class PredictorConfig:
     ``torch-compile-bf16``: the torch backends with the graph compiled by ``torch.compile``
     (inductor fuses the attention's element-wise work; needs a C++ compiler, and compiles for
     15-60 s when the predictor is made)."""
-    samples: int = 32
-    """S, MC-dropout samples per member (``M x S`` in all; paper: 32). 0: mean only, no ellipsoids."""
+    samples: int | None = None
+    """S, MC-dropout samples per member (paper: 32). None: 0 for a covariance-heads model (its
+    Gaussians carry the uncertainty), 32 for a paper-mode one. 0 on a paper-mode model: mean only,
+    no ellipsoids."""
+    draws: int = 8
+    """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) for
+    :attr:`Forecast.samples` and the proximity tubes (0: none; the ellipsoids need none)."""
     p: float = 0.95
     """Level of the joint ellipsoids (probability mass inside); with a stored recalibration it must
     be one of its levels (0.5, 0.9, 0.95, 0.99)."""
@@ -120,8 +127,10 @@ class PredictorConfig:
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
-        if self.samples < 0:
+        if self.samples is not None and self.samples < 0:
             raise ValueError(f"samples must be >= 0, got {self.samples}")
+        if self.draws < 0:
+            raise ValueError(f"draws must be >= 0, got {self.draws}")
         if not 0.0 < self.p < 1.0:
             raise ValueError(f"p must be in (0, 1), got {self.p}")
         if self.max_hold_frames < 0:
@@ -162,6 +171,7 @@ class Forecast:
     p: float
     recalibrated: bool
     held_joints: tuple[str, ...]
+    predictive: Predictive | None = None
 
 
 @dataclass(frozen=True)
@@ -180,31 +190,34 @@ class StepResult:
 class _TorchBackend:
     """The sampling graph in torch, fp32 or under bf16 autocast, eager or compiled; numpy in and out."""
 
-    def __init__(self, model: TGN, samples: int, bf16: bool, compile: bool = False) -> None:
-        self.graph = SamplingGraph(model, samples, hashed_masks=compile)  # inductor's rand is slow
+    def __init__(self, model: TGN, samples: int, draws: int, bf16: bool, compile: bool = False) -> None:
+        self.graph = SamplingGraph(model, samples, draws, hashed_masks=compile)  # inductor's rand is slow
         self.bf16 = bf16
         if compile:  # shapes never change; compiled on the first run (Predictor's warm-up)
             self.graph = torch.compile(self.graph, dynamic=False)
 
-    def run(self, observed_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def run(self, observed_mm: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(N, C)`` mm -> mean, center, covariance, samples (:class:`SamplingGraph`), numpy."""
         x = torch.from_numpy(observed_mm)
         with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
-            mean, samples = self.graph(x)
-        return mean.numpy(), samples.numpy()
+            out = self.graph(x)
+        return tuple(o.numpy() for o in out)
 
 
-def _onnx_backend(model: TGN, info: dict, cfg: PredictorConfig, fps: float):
+def _onnx_backend(model: TGN, info: dict, cfg: PredictorConfig, samples: int, fps: float):
     from detgn.export import OnnxSampler, export_onnx  # optional dependency: imported on use
 
     path = cfg.onnx_path
+    draws = cfg.draws if model.cfg.covariance_heads else 0
     if path is None:
         path = Path(tempfile.mkdtemp(prefix="detgn-onnx-")) / "model.onnx"
-        export_onnx(model, path, cfg.samples, info, fps=fps)
+        export_onnx(model, path, samples, info, fps=fps, draws=draws)
     sampler = OnnxSampler(path, threads=cfg.threads)
-    if sampler.samples != cfg.samples or sampler.cfg != model.cfg:
+    if sampler.samples != samples or sampler.draws != draws or sampler.cfg != model.cfg:
         raise ValueError(
-            f"{path}: exported with S={sampler.samples} and another config; the predictor has "
-            f"S={cfg.samples} (export it again with --samples {cfg.samples})"
+            f"{path}: exported with S={sampler.samples}, draws={sampler.draws} or another config; the "
+            f"predictor has S={samples}, draws={draws} (export it again with --samples {samples} "
+            f"--draws {draws})"
         )
     return sampler
 
@@ -245,6 +258,7 @@ class Predictor:
         if mc.human_nodes % 3 or mc.context_nodes % 3:
             raise ValueError(f"human_nodes={mc.human_nodes}, context_nodes={mc.context_nodes}: not 3 a joint")
         self.joints, self.context_joints = mc.human_nodes // 3, mc.context_nodes // 3
+        self._heads = mc.covariance_heads
         self.input_frames, self.output_frames = mc.input_frames, mc.output_frames
         self.fps = float(cfg.fps or info.get("fps", 25.0))
         names = tuple(info.get("joints", ())) or tuple(f"joint{j}" for j in range(self.joints))
@@ -253,17 +267,22 @@ class Predictor:
         self.joint_names = names
         context = [f"context{j}" for j in range(self.context_joints)]
         self._node_names = np.repeat([*names, *context], 3)  # (C,) the joint of every node
-        self.calibration = calibration if cfg.recalibrate and cfg.samples > 0 else None
+        self.samples = cfg.samples if cfg.samples is not None else 0 if mc.covariance_heads else PAPER_SAMPLES
+        # a predictive distribution: the heads' Gaussians, or the spread of M x S >= 2 MC samples
+        self.uncertain = mc.covariance_heads or mc.members * self.samples >= 2
+        self.calibration = calibration if cfg.recalibrate and self.uncertain else None
+        self._factor = recalibration_factor(self.calibration, cfg.p, mc.output_frames)
         self.horizons_s = np.arange(1, mc.output_frames + 1) / self.fps
         self.window_s = (mc.input_frames - 1) / self.fps
         self._offsets = (np.arange(mc.input_frames) - (mc.input_frames - 1)) / self.fps  # (N,) s
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         if cfg.backend == "onnx":
-            self.backend = _onnx_backend(model, info, cfg, self.fps)
+            self.backend = _onnx_backend(model, info, cfg, self.samples, self.fps)
         else:
             b = cfg.backend
-            self.backend = _TorchBackend(model, cfg.samples, bf16=b.endswith("bf16"), compile="compile" in b)
+            self.backend = _TorchBackend(model, self.samples, cfg.draws, bf16=b.endswith("bf16"),
+                                         compile="compile" in b)  # fmt: skip
         self._warm_up(mc)
         if cfg.freeze_gc:
             gc.collect()
@@ -273,15 +292,15 @@ class Predictor:
     def _warm_up(self, mc: TGNConfig) -> None:
         """One pass of the network and the ellipsoids on synthetic input, so the first real forecast
         does not pay for their first calls (the numba ellipsoid kernels' took about 0.5 s here)."""
-        self.backend.run(np.zeros((mc.input_frames, mc.nodes), np.float32))
-        if self.config.samples > 0:
-            shape = (mc.members * self.config.samples, mc.output_frames, self.joints, 3)
-            self._ellipsoids(np.random.default_rng(0).standard_normal(shape).astype(np.float32))
+        self._predict(np.zeros((mc.input_frames, mc.nodes), np.float32))
 
-    def _ellipsoids(self, samples: np.ndarray) -> Ellipsoids:
-        if self.calibration is not None:
-            return recalibrated_ellipsoids(samples, self.calibration, self.config.p)
-        return joint_ellipsoids(samples, self.config.p)
+    def _predict(self, observed: np.ndarray) -> tuple[Predictive, Ellipsoids | None]:
+        """The predictive distribution of one ``(N, C)`` mm window and its level-``p`` ellipsoids."""
+        mean, center, cov, samples = self.backend.run(observed)
+        pred = Predictive(mean, center, cov, samples, "heads" if self._heads else "mc-dropout")
+        if not self.uncertain:
+            return pred, None
+        return pred, joint_boundaries(pred, self.config.p, self._factor)
 
     @classmethod
     def from_run(cls, path: Path | str, **config) -> Predictor:
@@ -296,7 +315,7 @@ class Predictor:
         weights, calib_file = resolve_model(path)
         model, info = load_ensemble(weights)
         calibration = None
-        if cfg.recalibrate and cfg.samples > 0 and calib_file.is_file():
+        if cfg.recalibrate and calib_file.is_file():
             calibration = load_calibration(calib_file, cfg.p, model.cfg.output_frames)
         return cls(model, info, cfg, calibration)
 
@@ -421,10 +440,12 @@ class Predictor:
     ) -> Proximity:
         """Minimum distance of each partner/robot link to the forecast's level-``p`` segment tubes over
         the horizon, with the step and the points where it occurs
-        (:func:`detgn.uncertainty.proximity.forecast_proximity`; tubes from the raw MC samples).
+        (:func:`detgn.uncertainty.proximity.forecast_proximity`; tubes from the trajectory samples,
+        recalibrated by the same factors as the ellipsoids).
 
         Args:
-            forecast: a forecast with samples (``PredictorConfig.samples > 0``).
+            forecast: a forecast with samples (heads models: ``PredictorConfig.draws > 0``; paper
+                mode: ``samples > 0``).
             partner: ``(T, J_p, 3)`` partner points over the horizon (e.g. the robot's plan) or
                 ``(J_p, 3)`` held at their current place, mm.
             links: the partner's links as index pairs into its points.
@@ -432,26 +453,31 @@ class Predictor:
         """
         from detgn.uncertainty.proximity import forecast_proximity
 
-        if forecast.samples is None:
-            raise ValueError("proximity needs MC samples: make the Predictor with samples > 0")
+        if forecast.samples is None or len(forecast.samples) < 2:
+            raise ValueError(
+                "proximity needs trajectory samples: make the Predictor with draws > 0 (covariance "
+                "heads) or samples > 0 (paper mode)"
+            )
         bones = segments if segments is not None else self.info.get("segments")
         if not bones:
             raise ValueError("no human segments: pass segments=, or use a run whose info lists them")
-        return forecast_proximity(forecast.samples, [tuple(b) for b in bones], partner, links, forecast.p)
+        factor = self._factor if forecast.recalibrated else None
+        return forecast_proximity(forecast.samples, [tuple(b) for b in bones], partner, links, forecast.p,
+                                  factor)  # fmt: skip
 
     def _forecast(self, t: float) -> Forecast:
         observed, held = self._window(t)
-        mean, samples = self.backend.run(observed)
-        ell = self._ellipsoids(samples) if self.config.samples > 0 else None
+        pred, ell = self._predict(observed)
         return Forecast(
             timestamp=t,
             horizons_s=self.horizons_s,
             joint_names=self.joint_names,
-            mean=mean,
-            samples=samples if self.config.samples > 0 else None,
+            mean=pred.mean,
+            samples=pred.samples if len(pred.samples) else None,
             covariances=None if ell is None else ell.covariance,
             ellipsoids=ell,
             p=self.config.p,
             recalibrated=self.calibration is not None,
             held_joints=tuple(self._names(held)),
+            predictive=pred if self.uncertain else None,
         )

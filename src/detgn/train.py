@@ -3,7 +3,11 @@ validation MPJPE, atomic checkpoints every epoch and bit-for-bit resume.
 
 Choices the paper leaves open (documented in ``config.json`` of every run):
 - loss: MPJPE (mean non-squared L2 per joint over the T future frames), in metres, summed over
-  members so each member follows its own gradient;
+  members so each member follows its own gradient; with covariance heads (``uncertainty="heads"``,
+  the default) plus ``nll_weight`` times the Gaussian NLL of the errors under each member's predicted
+  covariance and the NLL of their temporal correlation (:mod:`detgn.model.predictive`), a proper
+  scoring rule; by default the NLL does not move the mean (``nll_mean_gradient``), so the mean is
+  trained as in the paper's mode;
 - Adam (paper) with learning rate ``lr``, multiplied by ``lr_decay`` after every epoch (LTD's schedule);
 - member ``k`` is initialised from seed ``(seed, k)`` and sees the training windows in its own order
   drawn from ``(seed, k, epoch)``, so ``--member k`` alone trains the same member as the batched run
@@ -38,6 +42,7 @@ from detgn.data.windows import training_starts
 from detgn.evaluate import test_windows
 from detgn.model.ensemble import MM_PER_M
 from detgn.model.io import atomic_save, read_safetensors, save_ensemble
+from detgn.model.predictive import copula_nll, gaussian_nll
 from detgn.model.tgn import TGN, TGNConfig, preset
 from detgn.skeleton import CMU_EVAL, H36M_EVAL
 
@@ -69,6 +74,15 @@ class TrainConfig:
     """M, ensemble members trained together."""
     member: int | None = None
     """Train only member k (an independent job); assemble members with `detgn assemble`."""
+    uncertainty: Literal["heads", "paper"] = "heads"
+    """heads: every member also predicts its error covariance (per frame and joint, correlated over
+    time), trained with the Gaussian NLL; the predictive distribution is the mixture of the members'.
+    paper: DE-TGN as published, MPJPE only; uncertainty from the members' and MC-dropout spread."""
+    nll_weight: float = 1.0
+    """heads: weight of the NLL (nats per joint and frame) against the MPJPE (metres)."""
+    nll_mean_gradient: bool = False
+    """heads: let the NLL's gradient reach the mean forecast too (False: the mean is trained by the
+    MPJPE alone and the heads fit its errors)."""
     dropout: float | None = None
     """Override the preset's GAT and TCN dropout rates."""
     batch_size: int = 32
@@ -124,6 +138,8 @@ class TrainConfig:
 
 _NOT_COMPARED_ON_RESUME = ("resume", "epochs", "max_steps", "threads", "out")
 """Settings a resumed run may change (a run folder may be moved); all others must match the checkpoint's."""
+_BEFORE_THE_SETTING = {"uncertainty": "paper"}
+"""Settings whose default changed after they were added: what a checkpoint that lacks them ran with."""
 
 
 def member_ids(cfg: TrainConfig) -> list[int]:
@@ -135,7 +151,7 @@ def model_config(
 ) -> TGNConfig:
     over: dict = {"input_frames": cfg.input_frames, "output_frames": cfg.output_frames}
     over.update(human_nodes=joints * 3, members=len(member_ids(cfg)), input_scale=input_scale)
-    over.update(context_nodes=context_joints * 3)
+    over.update(context_nodes=context_joints * 3, covariance_heads=cfg.uncertainty == "heads")
     if cfg.dropout is not None:
         over.update(dropout=cfg.dropout, spatial_dropout=cfg.dropout)
     return preset(cfg.preset, **over)
@@ -239,6 +255,26 @@ def mpjpe_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return err.mean(dim=(0, 2, 3))
 
 
+def nll_loss(
+    pred: torch.Tensor, tril: torch.Tensor, target: torch.Tensor, mean_gradient: bool = False
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(M,)`` mean Gaussian NLL per joint and frame (nats, densities in m^-3) of each member's errors
+    under its predicted covariance, and the whitened errors ``(B, M, T, J, 3)``.
+
+    Args:
+        pred: ``(B, M, T, J * 3)`` means; tril: ``(B, M, T, J, 3, 3)`` Cholesky factors; target: as pred.
+        mean_gradient: let the gradient reach ``pred`` (False: only the covariance is fitted).
+    """
+    b, m, t, c = pred.shape
+    mean = pred.float() if mean_gradient else pred.float().detach()
+    nll, w = gaussian_nll((target - mean).reshape(b, m, t, c // 3, 3), tril)
+    return nll.mean(dim=(0, 2, 3)), w
+
+
+MM3_PER_M3_NATS = 3.0 * math.log(MM_PER_M)
+"""Add to an NLL with densities in m^-3 to get it with densities in mm^-3 (the evaluation's unit)."""
+
+
 class Validation:
     """The validation protocol's windows (predicted joints, metres) and per-member MPJPE on them."""
 
@@ -268,32 +304,49 @@ class Validation:
         self.zero_velocity_mm = float(mpjpe_loss(last, self.future[:, None])[0]) * MM_PER_M
 
     @torch.no_grad()
-    def mpjpe_mm(self, model: TGN, bf16: bool, chunk: int = 128) -> tuple[np.ndarray, float]:
-        """Per-member and ensemble-mean MPJPE (mm) averaged over all future frames and windows."""
+    def scores(self, model: TGN, bf16: bool, chunk: int = 128) -> tuple[np.ndarray, float, np.ndarray]:
+        """Per-member and ensemble-mean MPJPE (mm) averaged over all future frames and windows, and with
+        covariance heads the per-member NLL (:func:`nll_loss`, densities in mm^-3; else NaN)."""
         model.eval()
-        sums, ens = torch.zeros(model.cfg.members), 0.0
+        sums, ens, nll = torch.zeros(model.cfg.members), 0.0, torch.zeros(model.cfg.members)
         for i in range(0, len(self.observed), chunk):
             obs, fut = self.observed[i : i + chunk], self.future[i : i + chunk]
             with _autocast(bf16):
-                y = model(obs).float()  # (B, M, T, C)
+                y, tril = model.predict(obs)
+            y = y.float()  # (B, M, T, C)
             sums += mpjpe_loss(y, fut[:, None]) * len(obs)
             ens += float(mpjpe_loss(y.mean(dim=1, keepdim=True), fut[:, None])[0]) * len(obs)
+            if tril is not None:
+                nll += nll_loss(y, tril, fut[:, None])[0] * len(obs)
         n = len(self.observed)
-        return (sums / n).numpy() * MM_PER_M, ens / n * MM_PER_M
+        nll_mm = (
+            (nll / n).numpy() + MM3_PER_M3_NATS if model.cfg.covariance_heads else np.full(len(sums), np.nan)
+        )
+        return (sums / n).numpy() * MM_PER_M, ens / n * MM_PER_M, nll_mm
 
 
 class TrainStep:
-    """One optimiser step of every member: forward (bf16 autocast optional), per-member MPJPE loss,
-    backward, Adam (fused: one kernel over all parameters).
+    """One optimiser step of every member: forward (bf16 autocast optional), per-member loss (MPJPE, plus
+    the NLL with covariance heads), backward, Adam (fused: one kernel over all parameters).
 
     ``step(obs, fut)`` takes ``(B, M, N, C)`` observations and ``(B, M, T, C_x)`` futures (metres) and
-    returns the ``(M,)`` losses (metres, detached). ``compile``: run the forward pass and loss through
-    ``torch.compile``, with hashed dropout masks (inductor's own ``rand`` costs about 39 ns an element
-    here, more than the rest of a dropout layer).
+    returns the ``(M,)`` MPJPE (metres) and, with covariance heads, the ``(M,)`` NLL (nats, densities in
+    m^-3; else None), detached. ``nll_weight`` and ``nll_mean_gradient``: see :class:`TrainConfig`.
+    ``compile``: run the forward pass and loss through ``torch.compile``, with hashed dropout masks
+    (inductor's own ``rand`` costs about 39 ns an element here, more than the rest of a dropout layer).
     """
 
-    def __init__(self, model: TGN, lr: float, bf16: bool, compile: bool = False) -> None:
+    def __init__(
+        self,
+        model: TGN,
+        lr: float,
+        bf16: bool,
+        compile: bool = False,
+        nll_weight: float = 1.0,
+        nll_mean_gradient: bool = False,
+    ) -> None:
         self.model, self.bf16 = model, bf16
+        self.nll_weight, self.nll_mean_gradient = nll_weight, nll_mean_gradient
         self.opt = torch.optim.Adam(model.parameters(), lr=lr, fused=True)
         self._loss = self._eager_loss
         if compile:
@@ -301,17 +354,22 @@ class TrainStep:
                 drop.hashed = True
             self._loss = torch.compile(self._eager_loss)
 
-    def _eager_loss(self, obs: torch.Tensor, fut: torch.Tensor) -> torch.Tensor:
+    def _eager_loss(self, obs: torch.Tensor, fut: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         with _autocast(self.bf16):
-            pred = self.model(obs)
-        return mpjpe_loss(pred, fut)
+            pred, tril = self.model.predict(obs)
+        mpjpe = mpjpe_loss(pred, fut)
+        if tril is None:
+            return mpjpe, None
+        nll, w = nll_loss(pred, tril, fut, self.nll_mean_gradient)
+        return mpjpe, nll + copula_nll(w.detach(), self.model.time_factor())
 
-    def __call__(self, obs: torch.Tensor, fut: torch.Tensor) -> torch.Tensor:
-        losses = self._loss(obs, fut)
+    def __call__(self, obs: torch.Tensor, fut: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        mpjpe, nll = self._loss(obs, fut)
+        objective = mpjpe if nll is None else mpjpe + self.nll_weight * nll
         self.opt.zero_grad(set_to_none=True)
-        losses.sum().backward()
+        objective.sum().backward()
         self.opt.step()
-        return losses.detach()
+        return mpjpe.detach(), None if nll is None else nll.detach()
 
 
 def _autocast(bf16: bool):
@@ -347,7 +405,7 @@ def train(cfg: TrainConfig) -> Path:
     mcfg = model_config(cfg, data.joints, round(data.motion_scale(cfg.input_frames), 3), data.context_joints)
     ids = member_ids(cfg)
     model = init_members(mcfg, cfg.seed, ids)
-    train_step = TrainStep(model, cfg.lr, cfg.bf16, cfg.compile)
+    train_step = TrainStep(model, cfg.lr, cfg.bf16, cfg.compile, cfg.nll_weight, cfg.nll_mean_gradient)
     opt = train_step.opt
     state = {"epoch": 0, "steps": 0, "best": [math.inf] * len(ids), "best_epoch": [-1] * len(ids), "stale": 0}
     history: list[dict] = []
@@ -368,7 +426,7 @@ def train(cfg: TrainConfig) -> Path:
         saved = json.loads(meta["state"])
         compared = {k: v for k, v in saved["train_config"].items() if k not in _NOT_COMPARED_ON_RESUME}
         # settings added after a checkpoint was written are compared at their defaults
-        defaults = _jsonable(TrainConfig(), exclude=_NOT_COMPARED_ON_RESUME)
+        defaults = {**_jsonable(TrainConfig(), exclude=_NOT_COMPARED_ON_RESUME), **_BEFORE_THE_SETTING}
         compared = {**{k: v for k, v in defaults.items() if k not in compared}, **compared}
         if compared != _jsonable(cfg, exclude=_NOT_COMPARED_ON_RESUME):
             raise SystemExit(f"{last_path}: saved with a different training config; refusing to resume")
@@ -401,20 +459,22 @@ def train(cfg: TrainConfig) -> Path:
         if cfg.max_steps:
             order = order[: max(cfg.max_steps - state["steps"], 0)]
         model.train()
-        t0, loss_sum = time.perf_counter(), torch.zeros(len(ids))
+        t0, loss_sum, nll_sum = time.perf_counter(), torch.zeros(len(ids)), torch.zeros(len(ids))
         bar = tqdm(total=len(order) * cfg.batch_size * len(ids), unit="sample", unit_scale=True, leave=False,
                    desc=f"epoch {epoch + 1}/{cfg.epochs}", mininterval=1.0)  # fmt: skip
         for step_idx in order:
             win = data.batch(data.starts[step_idx])  # (B, M, L, C)
             obs, fut = win[:, :, : cfg.input_frames], win[:, :, cfg.input_frames :, : mcfg.human_nodes]
-            losses = train_step(obs, fut)
+            losses, nll = train_step(obs, fut)
             loss_sum += losses
+            if nll is not None:
+                nll_sum += nll
             state["steps"] += 1
             bar.update(cfg.batch_size * len(ids))
             bar.set_postfix(mpjpe_mm=f"{float(losses.mean()) * MM_PER_M:.1f}", refresh=False)
         bar.close()
         seconds = time.perf_counter() - t0
-        members_mm, ensemble_mm = val.mpjpe_mm(model, cfg.bf16)
+        members_mm, ensemble_mm, members_nll = val.scores(model, cfg.bf16)
         improved = False
         for i in range(len(ids)):
             if members_mm[i] < state["best"][i]:
@@ -429,6 +489,14 @@ def train(cfg: TrainConfig) -> Path:
             "lr": cfg.lr * cfg.lr_decay**epoch,
             "train_mpjpe_mm": [float(v) for v in loss_sum / max(len(order), 1) * MM_PER_M],
             "val_mpjpe_mm": [float(v) for v in members_mm],
+            **(
+                {
+                    "train_nll": [float(v) for v in nll_sum / max(len(order), 1) + MM3_PER_M3_NATS],
+                    "val_nll": [float(v) for v in members_nll],
+                }
+                if mcfg.covariance_heads
+                else {}
+            ),
             "val_ensemble_mpjpe_mm": float(ensemble_mm),
             "val_zero_velocity_mm": val.zero_velocity_mm,
             "seconds": seconds,
@@ -437,9 +505,10 @@ def train(cfg: TrainConfig) -> Path:
         history.append(row)
         _save_checkpoint(out, cfg, model, best, opt, state, history, info)
         _write_metrics(out / "metrics.csv", history, ids)
+        nll_text = f", val NLL {' '.join(f'{v:.2f}' for v in members_nll)}" if mcfg.covariance_heads else ""
         print(
             f"epoch {epoch + 1}: train {np.mean(row['train_mpjpe_mm']):.1f} mm, val members "
-            f"{' '.join(f'{v:.1f}' for v in members_mm)} mm, ensemble {ensemble_mm:.1f} mm, "
+            f"{' '.join(f'{v:.1f}' for v in members_mm)} mm, ensemble {ensemble_mm:.1f} mm{nll_text}, "
             f"{row['samples_per_s']:.0f} samples/s, {seconds:.0f} s"
         )
         if cfg.max_steps and state["steps"] >= cfg.max_steps:
@@ -475,9 +544,12 @@ def _save_checkpoint(out, cfg, model, best, opt, state, history, info) -> None:
 
 
 def _write_metrics(path: Path, history: list[dict], ids: list[int]) -> None:
+    heads = bool(history) and "val_nll" in history[0]
     head = ["epoch", "steps", "lr"]
     head += [f"train_mpjpe_mm_m{k}" for k in ids] + [f"val_mpjpe_mm_m{k}" for k in ids]
     head += ["val_ensemble_mpjpe_mm", "val_zero_velocity_mm", "seconds", "samples_per_s"]
+    if heads:  # NLL per joint and frame, nats, densities in mm^-3
+        head += [f"train_nll_m{k}" for k in ids] + [f"val_nll_m{k}" for k in ids]
     tmp = path.with_name(path.name + ".tmp")
     with tmp.open("w", newline="") as f:
         w = csv.writer(f)
@@ -486,5 +558,6 @@ def _write_metrics(path: Path, history: list[dict], ids: list[int]) -> None:
             w.writerow([r["epoch"], r["steps"], f"{r['lr']:.6g}", *(f"{v:.3f}" for v in r["train_mpjpe_mm"]),
                         *(f"{v:.3f}" for v in r["val_mpjpe_mm"]), f"{r['val_ensemble_mpjpe_mm']:.3f}",
                         f"{r.get('val_zero_velocity_mm', float('nan')):.3f}",
-                        f"{r['seconds']:.1f}", f"{r['samples_per_s']:.1f}"])  # fmt: skip
+                        f"{r['seconds']:.1f}", f"{r['samples_per_s']:.1f}",
+                        *(f"{v:.3f}" for v in (r["train_nll"] + r["val_nll"] if heads else []))])  # fmt: skip
     tmp.replace(path)

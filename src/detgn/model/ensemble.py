@@ -1,4 +1,5 @@
-"""The trained deep ensemble as a :class:`detgn.forecast.Forecaster`: point forecasts, members, MC samples."""
+"""The trained deep ensemble as a :class:`detgn.forecast.Forecaster`: point forecasts, members, and the
+predictive distribution (:class:`detgn.uncertainty.boundaries.Predictive`)."""
 
 from __future__ import annotations
 
@@ -8,10 +9,18 @@ import numpy as np
 import torch
 
 from detgn.model.io import load_ensemble
+from detgn.model.predictive import MM_PER_M
+from detgn.model.sampling import SamplingGraph
 from detgn.model.shipped import resolve_model
 from detgn.model.tgn import TGN
+from detgn.uncertainty.boundaries import Predictive
 
-MM_PER_M = 1000.0  # the network works in metres; the evaluation in millimetres
+__all__ = ["MM_PER_M", "EnsembleForecaster"]
+
+PAPER_SAMPLES = 32
+"""MC-dropout samples per member of the paper's DE-TGN."""
+DEFAULT_DRAWS = 16
+"""Trajectories drawn per member (and MC-dropout pass) from a covariance-heads model's Gaussians."""
 
 
 class EnsembleForecaster:
@@ -23,27 +32,50 @@ class EnsembleForecaster:
 
     - :meth:`forecast`: the ensemble mean with dropout off (the point forecast).
     - :meth:`forecast_members`: each member alone, dropout off.
-    - :meth:`sample`: ``S`` MC-dropout samples per member, all in one batched pass.
+    - :meth:`predictive`: the predictive distribution (moments and trajectory samples) from
+      :class:`detgn.model.sampling.SamplingGraph`, the graph the Predictor and the ONNX export run.
+    - :meth:`sample`: its samples only.
+
+    ``draws``: trajectories drawn per member (and MC-dropout pass) of a covariance-heads model.
     """
 
     def __init__(
-        self, model: TGN, name: str = "de-tgn", info: dict | None = None, device: str = "cpu"
+        self,
+        model: TGN,
+        name: str = "de-tgn",
+        info: dict | None = None,
+        device: str = "cpu",
+        draws: int = DEFAULT_DRAWS,
     ) -> None:
         self.model = model.eval().to(device)
         self.name = name
         self.info = info or {}
         self.device = device
+        self.draws = draws
         self.max_batch = 256  # windows per forward pass (the dense attention is (M, B, heads, C, C))
+        self._graphs: dict[int, SamplingGraph] = {}
 
     @classmethod
-    def from_path(cls, path: Path, device: str = "cpu") -> EnsembleForecaster:
+    def from_path(cls, path: Path, device: str = "cpu", draws: int = DEFAULT_DRAWS) -> EnsembleForecaster:
         """Load a run folder (its ``best.safetensors``), a weights file or a shipped model name."""
         model, info = load_ensemble(resolve_model(path)[0])
-        return cls(model, name=str(path), info=info, device=device)
+        return cls(model, name=str(path), info=info, device=device, draws=draws)
 
     @property
     def members(self) -> int:
         return self.model.cfg.members
+
+    @property
+    def heads(self) -> bool:
+        """Whether the members predict their own covariance (else: the paper's MC-dropout spread only)."""
+        return self.model.cfg.covariance_heads
+
+    def mc_samples(self, requested: int | None) -> int:
+        """MC-dropout passes per member: ``requested``, or by default 0 with covariance heads (their
+        Gaussians carry the uncertainty) and the paper's 32 without."""
+        if requested is not None:
+            return requested
+        return 0 if self.heads else PAPER_SAMPLES
 
     @property
     def context_joints(self) -> int:
@@ -77,18 +109,28 @@ class EnsembleForecaster:
         """``(B, T, J, 3)`` ensemble mean, mm."""
         return self.forecast_members(observed, output_frames).mean(axis=0)
 
-    @torch.no_grad()
-    def sample(self, observed: np.ndarray, output_frames: int, samples: int) -> np.ndarray:
-        """``(M * S, B, T, J, 3)`` MC-dropout samples, mm, member-major (``[m * S + s]``).
+    def sampling_graph(self, samples: int) -> SamplingGraph:
+        """The inference graph with ``samples`` MC-dropout passes per member (made once per ``S``)."""
+        if samples not in self._graphs:
+            self._graphs[samples] = SamplingGraph(self.model, samples, self.draws)
+        return self._graphs[samples]
 
-        The batch is repeated ``S`` times so each copy draws its own dropout masks; one forward pass per
-        chunk of at most :attr:`max_batch` copies.
+    @torch.no_grad()
+    def predictive(self, observed: np.ndarray, output_frames: int, samples: int) -> Predictive:
+        """The predictive distribution of ``B`` windows (batch ``(B, T, J)``), mm.
+
+        ``samples`` (``S``) MC-dropout passes per member (0: dropout off, heads models only); the
+        trajectory samples are ``M x S`` MC samples (paper mode) or ``M x max(S, 1) x draws`` draws
+        (heads), component major. One pass of the graph per chunk of at most :attr:`max_batch` rows.
         """
-        x = self._check(observed, output_frames)
-        parts = []
-        with self.model.mc_dropout():
-            for c in x.split(max(1, self.max_batch // samples)):
-                y = self.model(c.repeat(samples, 1, 1))  # (S * b, M, T, C_x), sample-major
-                parts.append(y.reshape(samples, len(c), self.members, *y.shape[2:]))
-        y = torch.cat(parts, dim=1).permute(2, 0, 1, 3, 4)  # (M, S, B, T, C_x)
-        return self._to_mm(y.reshape(self.members * samples, x.shape[0], *y.shape[3:]))
+        x = self._check(observed, output_frames) * MM_PER_M  # (B, N, C) mm, the graph's input
+        graph = self.sampling_graph(samples)
+        outs = [graph(c) for c in x.split(max(1, self.max_batch // (samples + 1)))]
+        mean, center, cov = (torch.cat([o[i] for o in outs]).numpy() for i in range(3))
+        draws = torch.cat([o[3] for o in outs], dim=1).numpy()  # (K, B, T, J, 3)
+        return Predictive(mean, center, cov, draws, "heads" if self.heads else "mc-dropout")
+
+    def sample(self, observed: np.ndarray, output_frames: int, samples: int) -> np.ndarray:
+        """``(K, B, T, J, 3)`` trajectory samples of :meth:`predictive`, mm, component major (paper mode:
+        ``K = M S`` MC-dropout samples, ``[m * S + s]``)."""
+        return self.predictive(observed, output_frames, samples).samples

@@ -1,8 +1,9 @@
-"""One observation in, the point forecast and ``M x S`` MC-dropout samples out, in one forward pass.
+"""One observation in, the point forecast and the predictive distribution (moments and trajectory
+samples) out, in one forward pass.
 
-:class:`SamplingGraph` is the inference graph shared by every backend of the streaming predictor
-(torch fp32, torch bf16 autocast, and the ONNX export run by onnxruntime), so the backends differ
-only in arithmetic and random numbers, never in what they compute.
+:class:`SamplingGraph` is the inference graph shared by the evaluation and every backend of the
+streaming predictor (torch fp32, torch bf16 autocast, and the ONNX export run by onnxruntime), so they
+differ only in arithmetic and random numbers, never in what they compute.
 
 The observation passes through all ``M`` members at once as ``1 + S`` batch rows: row 0 has
 dropout off (the deterministic ensemble forecast, the point forecast of the evaluation contract)
@@ -20,8 +21,8 @@ import copy
 import torch
 from torch import nn
 
-from detgn.model.ensemble import MM_PER_M
 from detgn.model.layers import MemberDropout, keep_mask
+from detgn.model.predictive import MM_PER_M, draw, mixture_moments, shrunk_sample_covariance
 from detgn.model.tgn import TGN
 
 
@@ -29,7 +30,8 @@ class RowDropout(nn.Module):
     """:class:`MemberDropout` with a drop rate per batch row, always on (also in ``eval()``).
 
     Input ``(M, B, ..., W)`` with ``B`` the number of rates or 1 (one row, broadcast to all ``B``:
-    the output always has ``B`` rows); row ``b`` is dropped at rate ``rates[b]`` (0 keeps it
+    the output always has ``B`` rows), or ``k`` times the number of rates (``k`` windows, sample major:
+    row ``r k + i`` has rate ``rates[r]``); row ``b`` is dropped at rate ``rates[b]`` (0 keeps it
     unchanged: ``rand >= 0`` always holds) and rescaled by ``1 / (1 - rate)``. ``spatial`` drops
     whole channels (last axis) for all steps, as :class:`MemberDropout`. ``hashed``: draw the masks
     with :func:`hash_bits` instead of ``torch.rand`` (for compiled graphs; not exportable to ONNX).
@@ -45,19 +47,24 @@ class RowDropout(nn.Module):
         self.register_buffer("threshold", threshold, persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        rows = self.rate.shape[1]
+        rate, threshold, scale = self.rate, self.threshold, self.scale
+        rows = rate.shape[1]
+        if x.shape[1] > rows:  # a batch of windows, rows sample major: row r * B + b has rate[r]
+            windows = x.shape[1] // rows
+            rate, threshold, scale = (v.repeat_interleave(windows, dim=1) for v in (rate, threshold, scale))
+            rows = x.shape[1]
         shape = (x.shape[0], rows, 1, x.shape[-1]) if self.spatial else (x.shape[0], rows, *x.shape[2:])
         keep = keep_mask(
             shape,
-            self.rate,
-            self.threshold,
+            rate,
+            threshold,
             hashed=self.hashed,
             spatial=self.spatial,
             dtype=x.dtype,
             device=x.device,
         )
         # the fp32 scale promotes the product: bf16(1 / 0.9) would be 0.16 % low
-        return (x * keep * self.scale).to(x.dtype)
+        return (x * keep * scale).to(x.dtype)
 
 
 def _swap_dropout(module: nn.Module, samples: int, hashed: bool) -> None:
@@ -72,32 +79,75 @@ def _swap_dropout(module: nn.Module, samples: int, hashed: bool) -> None:
 
 
 class SamplingGraph(nn.Module):
-    """The deterministic ensemble forecast and ``S`` MC-dropout samples per member, mm in and out.
+    """The ensemble's point forecast and predictive distribution, mm in and out: the one inference graph
+    of evaluation (:meth:`detgn.model.ensemble.EnsembleForecaster.predictive`), the streaming predictor
+    and the ONNX export.
 
-    ``forward(observed_mm)``: ``(N, C)`` the observed window, oldest first, ``C = C_x + C_y`` node
-    values in mm (human joints flattened ``x, y, z`` per joint, then the context nodes). Returns
-    ``mean_mm`` ``(T, J, 3)`` (all members, dropout off, averaged) and ``samples_mm``
-    ``(M * S, T, J, 3)`` member-major (``[m * S + s]``, as :meth:`EnsembleForecaster.sample`), mm.
-    The model is copied; the original is left untouched. ``hashed_masks``: draw the dropout masks
-    with :func:`hash_bits` (faster under ``torch.compile``; the ONNX export needs ``False``).
+    ``forward(observed_mm)``: ``(N, C)`` one observed window, oldest first, ``C = C_x + C_y`` node values
+    in mm (human joints flattened ``x, y, z`` per joint, then the context nodes), or ``(B, N, C)``
+    windows. Returns, with a leading ``B`` axis for batched input (after ``K`` for the samples):
+
+    - ``mean_mm`` ``(T, J, 3)``: all members, dropout off, averaged (the evaluation's point forecast);
+    - ``center_mm`` ``(T, J, 3)`` and ``covariance_mm2`` ``(T, J, 3, 3)``: the predictive distribution's
+      mean and covariance (:mod:`detgn.model.predictive`): with covariance heads the moments of the
+      mixture of the members' Gaussians (one component per member, or per member and MC-dropout pass
+      when ``samples > 0``); without, the shrunk sample covariance of the ``M x S`` MC-dropout samples
+      (zero when there are fewer than 2);
+    - ``samples_mm`` ``(K, T, J, 3)``: whole trajectories, component major: with heads ``draws`` from
+      each component's Gaussian, correlated over time (``K = M max(S, 1) draws``); without, the MC-dropout
+      samples themselves (``K = M S``, ``[m * S + s]``, as before).
+
+    ``samples`` (``S``): MC-dropout passes per member. ``draws``: trajectories per component (heads only).
+    The model is copied; the original is left untouched. ``hashed_masks``: draw the dropout masks with
+    :func:`hash_bits` (faster under ``torch.compile``; the ONNX export needs ``False``).
     """
 
-    def __init__(self, model: TGN, samples: int, hashed_masks: bool = False) -> None:
+    def __init__(self, model: TGN, samples: int, draws: int = 0, hashed_masks: bool = False) -> None:
         super().__init__()
-        if samples < 0:
-            raise ValueError(f"samples must be >= 0, got {samples}")
+        if samples < 0 or draws < 0:
+            raise ValueError(f"samples and draws must be >= 0, got {samples} and {draws}")
         self.cfg = model.cfg
-        self.samples = samples
+        self.samples, self.draws = samples, draws if model.cfg.covariance_heads else 0
         self.model = copy.deepcopy(model).eval()
         _swap_dropout(self.model, samples, hashed_masks)
 
-    def forward(self, observed_mm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    @property
+    def sample_count(self) -> int:
+        """``K``, the trajectories per window in ``samples_mm``."""
+        m, s = self.cfg.members, self.samples
+        return m * max(s, 1) * self.draws if self.cfg.covariance_heads else m * s
+
+    def forward(self, observed_mm: torch.Tensor) -> tuple[torch.Tensor, ...]:
         cfg, s = self.cfg, self.samples
-        x = (observed_mm / MM_PER_M).unsqueeze(0)  # (1, N, C) metres: one row, see the module doc
-        y = self.model(x).float() * MM_PER_M  # (1 + S, M, T, C_x) mm
-        if y.shape[0] != 1 + s:  # no dropout layer (all rates 0 configured away): nothing broadcast
-            y = y.expand(1 + s, -1, -1, -1)
-        y = y.reshape(1 + s, cfg.members, cfg.output_frames, cfg.human_nodes // 3, 3)
-        mean = y[0].mean(dim=0)  # (T, J, 3)
-        samples = y[1:].transpose(0, 1).reshape(cfg.members * s, *y.shape[2:])  # (M S, T, J, 3)
-        return mean, samples
+        rows, single = 1 + s, observed_mm.dim() == 2
+        x = observed_mm.unsqueeze(0) if single else observed_mm  # (B, N, C)
+        b = x.shape[0]
+        if b > 1 and s > 0:  # one copy per row, sample major (row r * B + b); one window broadcasts
+            x = x.repeat(rows, 1, 1)
+        y, tril = self.model.predict(x / MM_PER_M)  # (R B, M, T, C_x) metres; one row if no dropout
+        shape = (rows, b, cfg.members, cfg.output_frames, cfg.human_nodes // 3, 3)
+        with torch.autocast(observed_mm.device.type, enabled=False):  # moments in fp32
+            y = (y.float() * MM_PER_M).expand(rows * b, *y.shape[1:]).reshape(shape)
+            mean = y[0].mean(dim=1)  # (B, T, J, 3)
+            if cfg.covariance_heads:
+                tril = (tril.float() * MM_PER_M).expand(rows * b, *tril.shape[1:]).reshape(*shape, 3)
+                parts = slice(1, None) if s > 0 else slice(0, 1)  # the mixture's components
+                means, trils = _components(y[parts]), _components(tril[parts])  # (M R', B, T, J, 3[, 3])
+                center, cov = mixture_moments(means, trils)
+                factor = self.model.time_factor().float().repeat_interleave(max(s, 1), dim=0)
+                samples = draw(means, trils, factor, self.draws)
+            else:
+                samples = _components(y[1:])  # (M S, B, T, J, 3)
+                if len(samples) >= 2:
+                    center, cov = shrunk_sample_covariance(samples)
+                else:
+                    center, cov = mean, torch.zeros(*mean.shape, 3, dtype=mean.dtype, device=mean.device)
+        if single:
+            return mean[0], center[0], cov[0], samples[:, 0]
+        return mean, center, cov, samples
+
+
+def _components(x: torch.Tensor) -> torch.Tensor:
+    """``(R, B, M, ...)`` rows of every member -> ``(M R, B, ...)``, member major (``[m * R + r]``)."""
+    x = x.transpose(0, 2)  # (M, B, R, ...)
+    return x.transpose(1, 2).reshape(x.shape[0] * x.shape[2], x.shape[1], *x.shape[3:])

@@ -6,6 +6,7 @@ run in one pass (weights carry a leading member axis, see :mod:`detgn.model.laye
 
 from __future__ import annotations
 
+import math
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 
@@ -57,6 +58,12 @@ class TGNConfig:
     sees the motion rather than metres of absolute pose that LayerNorm would let dominate; the global
     residual adds the last frame back. False: absolute positions, the paper's literal reading (it
     learned nothing beyond zero velocity in 1500 steps here)."""
+    covariance_heads: bool = False
+    """Each member also predicts the covariance of its error (aleatoric uncertainty, beyond the paper):
+    per frame and joint a 3x3 Cholesky factor, and one temporal correlation of the whitened errors
+    (shared by joints and axes), so samples are whole, smooth trajectories. The ensemble's predictive
+    distribution is then the mixture of the members' Gaussians (docs/UNCERTAINTY.md). False: the
+    paper's DE-TGN, whose uncertainty is only the spread of the members and of MC dropout."""
 
     @property
     def nodes(self) -> int:
@@ -84,6 +91,13 @@ PRESETS = {
 """``paper``: 3.2 M parameters per member for 22 joints, 10 -> 25 (in the paper's 2.99-3.68 M);
 ``cpu``: 0.24 M, sized to train on a 2-core CPU; ``realtime``: 0.07 M, one GAT-Res block with one
 head and a 32-wide TCN, sized for the streaming predictor's latency target (README)."""
+
+
+SIGMA_AT_INIT = 0.3
+"""Standard deviation per axis that an untrained covariance head predicts, in units of the network's
+output (``1 / input_scale`` metres: about 17 mm for Human3.6M)."""
+_SOFTPLUS_OFFSET = math.log(math.expm1(SIGMA_AT_INIT))  # softplus(0 + offset) = SIGMA_AT_INIT
+_SIGMA_MIN_M = 1e-4  # 0.1 mm: keeps the Cholesky diagonal positive whatever the head outputs
 
 
 def preset(name: str, **overrides) -> TGNConfig:
@@ -159,8 +173,24 @@ class TGN(nn.Module):
         # observed pose (zero velocity) instead of metres of noise, and training starts from there.
         self.fc_w = nn.Parameter(torch.zeros(m, length, cfg.output_frames))
         self.fc_b = nn.Parameter(torch.zeros(m, 1, cfg.output_frames))
+        if cfg.covariance_heads:
+            t = cfg.output_frames
+            self.tcn_cov = MemberConv1d(m, cfg.tcn_width, 2 * cfg.human_nodes)  # 6 Cholesky entries a joint
+            # zero-initialised like fc_w: an untrained head predicts SIGMA_AT_INIT on every axis
+            self.fc_cov_w = nn.Parameter(torch.zeros(m, length, t))
+            self.fc_cov_b = nn.Parameter(torch.zeros(m, 1, t))
+            # lower-triangular factor of the temporal correlation (rows normalised in time_factor);
+            # all ones below the diagonal start it at a random walk's, corr(t, t') = sqrt(t / t')
+            self.time_tril = nn.Parameter(torch.ones(m, t, t).tril())
 
     def forward(self, observed: torch.Tensor) -> torch.Tensor:
+        """``(B, M, T, C_x)`` the members' mean forecasts (see the class docstring)."""
+        return self.predict(observed)[0]
+
+    def predict(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Mean forecasts ``(B, M, T, C_x)`` and, with covariance heads, the Cholesky factors
+        ``(B, M, T, J, 3, 3)`` (lower triangular, metres, fp32) of each member's error per frame and
+        joint (``None`` without heads)."""
         cfg = self.cfg
         if observed.dim() == 3:  # (B, N, C): every member sees the same observation
             observed = observed.unsqueeze(1).expand(-1, cfg.members, -1, -1)
@@ -177,12 +207,30 @@ class TGN(nn.Module):
         with torch.autocast("cpu", enabled=False):  # small GAT products: fp32 was faster here
             h = self.gat(h.float())
         x = self.idct @ h.transpose(-1, -2)  # (M, B, L, C) back to time, nodes as channels
-        x = self.decoder(self.encoder(self.tcn_in(x)))  # (M, B, L, W)
-        x = self.tcn_out(x)  # (M, B, L, C_x)
+        feats = self.decoder(self.encoder(self.tcn_in(x)))  # (M, B, L, W)
+        x = self.tcn_out(feats)  # (M, B, L, C_x)
         y = x.transpose(-1, -2) @ self.fc_w.unsqueeze(1) + self.fc_b.unsqueeze(1)  # (M, B, C_x, T)
         y = y.transpose(-1, -2) / cfg.input_scale  # (M, B, T, C_x) displacement, input units
         y = y + last[..., : cfg.human_nodes]  # global residual: + last observed pose
-        return y.transpose(0, 1)  # (B, M, T, C_x)
+        if not cfg.covariance_heads:
+            return y.transpose(0, 1), None  # (B, M, T, C_x)
+        r = self.tcn_cov(feats).transpose(-1, -2)  # (M, B, 2 C_x, L)
+        r = (r @ self.fc_cov_w.unsqueeze(1) + self.fc_cov_b.unsqueeze(1)).transpose(-1, -2).float()
+        r = r.reshape(*r.shape[:3], cfg.human_nodes // 3, 6)  # (M, B, T, J, 6)
+        diag = nn.functional.softplus(r[..., :3] + _SOFTPLUS_OFFSET) / cfg.input_scale + _SIGMA_MIN_M
+        off = r[..., 3:] / cfg.input_scale
+        zero = torch.zeros_like(off[..., 0])
+        tril = torch.stack([diag[..., 0], zero, zero, off[..., 0], diag[..., 1], zero,
+                            off[..., 1], off[..., 2], diag[..., 2]], dim=-1)  # fmt: skip
+        tril = tril.view(*r.shape[:4], 3, 3)  # (M, B, T, J, 3, 3) metres
+        return y.transpose(0, 1), tril.transpose(0, 1)
+
+    def time_factor(self) -> torch.Tensor:
+        """``(M, T, T)`` lower-triangular ``C`` with unit rows: ``C C^T`` is each member's correlation
+        of its whitened errors over the horizon (unit diagonal, so the per-frame covariances are the
+        heads' own). A sample is ``mean + L_t (C eps)_t`` with ``eps`` standard normal ``(T, J, 3)``."""
+        c = self.time_tril.tril()
+        return c / c.norm(dim=-1, keepdim=True).clamp_min(1e-6)
 
     @contextmanager
     def mc_dropout(self, enabled: bool = True):

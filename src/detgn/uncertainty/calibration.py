@@ -1,11 +1,12 @@
 """How trustworthy the uncertainty is: coverage, sharpness, NLL, energy score, and recalibration.
 
 Every function works per horizon on an evaluation set of ``W`` windows, ``T`` future frames and ``J``
-joints, in millimetres. The predictive distribution of a joint at a horizon is the Gaussian whose
-mean and (repaired) covariance come from the forecast samples (:func:`joint_ellipsoids`), the same
-one whose level-``p`` ellipsoid is drawn. Units of observation for coverage are (window, joint)
+joints, in millimetres. The predictive distribution of a joint at a horizon is the Gaussian of
+:class:`detgn.uncertainty.boundaries.Predictive` (floored covariance), the same one whose level-``p``
+ellipsoid is drawn. Units of observation for coverage are (window, joint)
 pairs: ``coverage[p][t]`` is the fraction of them whose true position lies inside the level-``p``
-ellipsoid at horizon ``t``; a calibrated forecaster has ``coverage[p] = p``.
+ellipsoid at horizon ``t``; a calibrated forecaster has ``coverage[p] = p``. Applying the factors at
+inference (ellipsoids and tubes) is :mod:`detgn.uncertainty.boundaries`'s one rule.
 
 Recalibration is split-conformal: on calibration windows, the scores ``d2 / chi2_3(p)`` (squared
 Mahalanobis distance of the truth over the ellipsoid's radius) give, per horizon and level, the
@@ -25,13 +26,8 @@ import math
 import numpy as np
 from scipy.special import erf
 
-from detgn.uncertainty.ellipsoid import (
-    Ellipsoids,
-    chi2_threshold,
-    ellipsoid_mahalanobis_sq,
-    ellipsoids_from_covariance,
-    joint_ellipsoids,
-)
+from detgn.uncertainty.boundaries import Predictive, joint_boundaries
+from detgn.uncertainty.ellipsoid import chi2_threshold, ellipsoid_mahalanobis_sq
 
 LEVELS = (0.5, 0.9, 0.95, 0.99)
 """Ellipsoid levels reported in the evaluation."""
@@ -40,16 +36,17 @@ CALIBRATION_FILE = "calibration.json"
 """Name of the stored recalibration in a run folder (written by ``detgn calibrate``)."""
 
 
-def gaussian_scores(samples: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Squared Mahalanobis distance of the truth and log-determinant of the predictive covariance.
+def gaussian_scores(pred: Predictive, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Squared Mahalanobis distance of the truth and log-determinant of the predictive covariance (the
+    one the ellipsoids are drawn from, :func:`detgn.uncertainty.boundaries.joint_boundaries`).
 
     Args:
-        samples: ``(K, W, T, J, 3)`` forecast samples, mm.
+        pred: the predictive distribution, batch ``(W, T, J)``, mm.
         target: ``(W, T, J, 3)`` ground truth, mm.
     Returns:
         ``(d2, logdet)``, each ``(W, T, J)`` (``logdet`` of the covariance in mm^2 units).
     """
-    ell = joint_ellipsoids(samples, p=0.5)  # the level does not change covariance or distance
+    ell = joint_boundaries(pred, 0.5)  # the level changes neither the covariance nor the distance
     return ellipsoid_mahalanobis_sq(ell, target), np.log(ell.eigenvalues).sum(axis=-1)
 
 
@@ -84,13 +81,33 @@ def coverage(d2: np.ndarray, levels=LEVELS, scale: dict | None = None) -> dict[f
     return out
 
 
-def mean_volume_mm3(logdet: np.ndarray, levels=LEVELS, scale: dict | None = None) -> dict[float, np.ndarray]:
-    """``{p: (T,)}`` mean ellipsoid volume ``4/3 pi chi2_3(p)^(3/2) sqrt(det Sigma)`` (sharpness), mm^3."""
+def mean_volume_mm3(
+    logdet: np.ndarray, levels=LEVELS, scale: dict | None = None, geometric: bool = False
+) -> dict[float, np.ndarray]:
+    """``{p: (T,)}`` mean ellipsoid volume ``4/3 pi chi2_3(p)^(3/2) sqrt(det Sigma)`` (sharpness), mm^3.
+
+    Args:
+        logdet: ``(W, T, J)`` log-determinants of the covariances (mm^2 units).
+        scale: optional ``{p: (T,)}`` recalibration factors of the covariance.
+        geometric: the geometric mean over (window, joint) units instead (a few large ellipsoids
+            dominate the arithmetic mean, which grows with the cube of their size).
+    """
     out = {}
     for p in levels:
         c = 1.0 if scale is None else np.asarray(scale[p])[None, :, None]
-        vol = 4.0 / 3.0 * math.pi * (c * chi2_threshold(p, 3)) ** 1.5 * np.exp(0.5 * logdet)
-        out[p] = vol.mean(axis=(0, 2))
+        log_vol = math.log(4.0 / 3.0 * math.pi) + 1.5 * np.log(c * chi2_threshold(p, 3)) + 0.5 * logdet
+        out[p] = np.exp(log_vol.mean(axis=(0, 2))) if geometric else np.exp(log_vol).mean(axis=(0, 2))
+    return out
+
+
+def mean_radius_mm(logdet: np.ndarray, levels=LEVELS, scale: dict | None = None) -> dict[float, np.ndarray]:
+    """``{p: (T,)}`` mean equivalent radius ``(3 V / 4 pi)^(1/3) = sqrt(c chi2_3(p)) det(Sigma)^(1/6)`` of
+    the level-``p`` ellipsoids, mm: the radius of the ball of the same volume (the 3D analogue of an
+    interval's width). Arguments as :func:`mean_volume_mm3`."""
+    out = {}
+    for p in levels:
+        c = 1.0 if scale is None else np.asarray(scale[p])[None, :, None]
+        out[p] = (np.sqrt(c * chi2_threshold(p, 3)) * np.exp(logdet / 6.0)).mean(axis=(0, 2))
     return out
 
 
@@ -152,13 +169,3 @@ def conformal_scale(d2: np.ndarray, levels=LEVELS) -> dict[float, np.ndarray]:
         rank = math.ceil((n + 1) * p)
         out[p] = np.full(t, np.inf) if rank > n else scores[:, rank - 1] / chi2_threshold(p, 3)
     return out
-
-
-def recalibrated_ellipsoids(samples: np.ndarray, calibration: dict, p: float) -> Ellipsoids:
-    """Inference-time recalibration: level-``p`` ellipsoids of ``(K, T, J, 3)`` samples (mm) with the
-    covariance of horizon ``t`` multiplied by the stored factor ``calibration["scale"][str(p)][t]``
-    (from ``detgn calibrate``; ``p`` must be one of its levels)."""
-    ell = joint_ellipsoids(samples, p)
-    factor = np.asarray(calibration["scale"][str(p)], np.float64)  # (T,)
-    cov = ell.covariance * factor.reshape(-1, *([1] * (ell.covariance.ndim - 1)))
-    return ellipsoids_from_covariance(ell.center, cov, p, floor_mm2=0.0)

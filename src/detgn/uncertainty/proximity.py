@@ -1,12 +1,13 @@
 """Proximity of a partner or robot to the human's forecast uncertainty boundary (the paper's safety use).
 
-Given the human's level-``p`` segment tubes over the forecast horizon (:func:`~detgn.uncertainty.segment.
-skeleton_tubes` of the ``(K, T, J, 3)`` samples, batch ``(T, S)``) and the partner's links (line
-segments) at every horizon step, :func:`link_proximity` returns, for each partner link, the minimum over
-the horizon and over the human's segments of the link-to-tube distance
-(:func:`~detgn.uncertainty.segment.segment_to_tube_distance`), with the time step and the human segment
-where it occurs and the closest points on the link and on the tube. A distance of 0 means the link enters
-the tube: at that step the human may, at level ``p``, be where the link is.
+Given the human's level-``p`` segment tubes over the forecast horizon
+(:func:`~detgn.uncertainty.boundaries.tube_boundaries` of the ``(K, T, J, 3)`` samples, batch ``(T, S)``,
+recalibrated like the ellipsoids) and the partner's links (line segments) at every horizon step,
+:func:`link_proximity` returns, for each partner link, the minimum over the horizon and over the human's
+segments of the link-to-tube distance (:func:`~detgn.uncertainty.segment.segment_to_tube_distance`), with
+the time step and the human segment where it occurs and the closest points on the link and on the tube. A
+distance of 0 means the link enters the tube: at that step the human may, at level ``p``, be where the link
+is.
 
 The partner's links may move over the horizon (a robot's planned trajectory, ``(T, L, 3)`` end points) or
 be held where they are now (``(L, 3)``, the same for every step). Units: whatever the samples are in
@@ -20,7 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from detgn.uncertainty.segment import Tubes, segment_to_tube_distance, skeleton_tubes
+from detgn.uncertainty.boundaries import tube_boundaries
+from detgn.uncertainty.segment import Tubes, segment_to_tube_distance
 
 __all__ = ["Proximity", "forecast_proximity", "link_endpoints", "link_proximity"]
 
@@ -106,17 +108,20 @@ def forecast_proximity(
     partner: np.ndarray,
     links: Sequence[tuple[int, int]],
     p: float = 0.95,
+    factor: np.ndarray | None = None,
     **search,
 ) -> Proximity:
     """:func:`link_proximity` from forecast samples and a partner point group.
 
     Args:
-        samples: ``(K, T, J, 3)`` the human's forecast samples (e.g. ``Forecast.samples``, mm).
+        samples: ``(K, T, J, 3)`` the human's trajectory samples (e.g. ``Forecast.samples``, mm).
         segments: the human's ``S`` bones as joint index pairs.
         partner: ``(T, J_p, 3)`` partner/robot points over the horizon, or ``(J_p, 3)`` held (mm).
         links: the partner's ``L`` links as index pairs into its points.
         p: level of the tubes.
+        factor: ``(T,)`` recalibration factors of level ``p``
+            (:func:`detgn.uncertainty.boundaries.recalibration_factor`), or None for the raw tubes.
     """
-    tubes = skeleton_tubes(samples, segments, p)
+    tubes = tube_boundaries(samples, segments, p, factor)
     p0, p1 = link_endpoints(partner, links)
     return link_proximity(tubes, p0, p1, **search)

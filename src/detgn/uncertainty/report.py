@@ -1,8 +1,10 @@
 """Uncertainty metrics of an evaluation run, for ``detgn eval --uncertainty`` and ``detgn calibrate``.
 
-Collects, window by window, the model's predictive Gaussians (from its MC-dropout samples) and the
-point forecast, then reports coverage, volume, NLL and energy score per horizon for the model and
-for the isotropic baseline (one ``sigma_t`` per horizon), raw and recalibrated.
+Collects, window by window, the model's predictive distribution (:class:`~detgn.uncertainty.boundaries.
+Predictive`: the Gaussian whose ellipsoids :func:`~detgn.uncertainty.boundaries.joint_boundaries` draws,
+and the trajectory samples) and the point forecast, then reports coverage, sharpness (mean and
+geometric-mean volume, mean equivalent radius), NLL and energy score per horizon for the model and for
+the isotropic baseline (one ``sigma_t`` per horizon), raw and recalibrated.
 
 Whatever is fitted (the conformal factors, the baseline's ``sigma_t``) is never scored on the data it
 was fitted on: either it comes stored with the model, fitted on other subjects (``calibration.json``
@@ -14,7 +16,9 @@ there is only one).
 from __future__ import annotations
 
 import numpy as np
+from tqdm import tqdm
 
+from detgn.uncertainty.boundaries import Predictive
 from detgn.uncertainty.calibration import (
     LEVELS,
     conformal_scale,
@@ -25,20 +29,22 @@ from detgn.uncertainty.calibration import (
     gaussian_scores,
     isotropic_energy_score,
     isotropic_scores,
+    mean_radius_mm,
     mean_volume_mm3,
 )
 
 
 def collect_uncertainty(
-    forecaster, tw, samples: int, batch_size: int = 128, energy: bool = True
+    forecaster, tw, samples: int, batch_size: int = 256, energy: bool = True
 ) -> UncertaintyCollector:
-    """Sample the forecaster on every window of ``tw`` (a :class:`detgn.evaluate.EvalWindows`) and
-    collect its uncertainty quantities (predicted joints, mm), for :meth:`UncertaintyCollector.fit` or
-    :meth:`UncertaintyCollector.report`.
+    """Run the forecaster's predictive distribution on every window of ``tw`` (a
+    :class:`detgn.evaluate.EvalWindows`) and collect its uncertainty quantities (predicted joints, mm),
+    for :meth:`UncertaintyCollector.fit` or :meth:`UncertaintyCollector.report`. Shows a progress bar.
 
     Args:
-        forecaster: has ``forecast(observed, T)`` and ``sample(observed, T, samples)`` (mm).
-        samples: MC-dropout samples per member (``M x samples`` in all).
+        forecaster: has ``predictive(observed, T, samples)`` (mm; :class:`detgn.model.ensemble.
+            EnsembleForecaster`).
+        samples: MC-dropout passes per member (0: dropout off, covariance-heads models only).
         batch_size: windows per forward pass.
         energy: also accumulate the energy score (needed by ``report``, not by ``fit``).
     """
@@ -46,14 +52,16 @@ def collect_uncertainty(
     t = tw.output_frames
     context = getattr(forecaster, "context_joints", 0)  # partner/robot joints the model also observes
     collector = UncertaintyCollector()
+    bar = tqdm(total=sum(tw.counts().values()), unit="window", desc="uncertainty", leave=False)
     for action in tw.starts:
         win, folds = tw.windows(action), tw.folds(action)
         for b in range(0, len(win), batch_size):
             chunk = win[b : b + batch_size]  # (B, N + T, J_full [+ context], 3)
             obs, fut = tw.split(chunk, context)
-            fut = fut[:, :, pred]
-            s = np.asarray(forecaster.sample(obs, t, samples))  # (M * S, B, T, J, 3)
-            collector.add(s, forecaster.forecast(obs, t), fut, folds[b : b + batch_size], energy)
+            collector.add(forecaster.predictive(obs, t, samples), fut[:, :, pred], folds[b : b + batch_size],
+                          energy)  # fmt: skip
+            bar.update(len(chunk))
+    bar.close()
     return collector
 
 
@@ -64,21 +72,21 @@ class UncertaintyCollector:
         self.d2, self.logdet, self.mean, self.target, self.fold = [], [], [], [], []
         self.energy_sum, self.count = 0.0, 0
 
-    def add(
-        self, samples: np.ndarray, mean: np.ndarray, target: np.ndarray, fold: np.ndarray, energy: bool = True
-    ) -> None:
-        """samples ``(K, B, T, J, 3)``, mean and target ``(B, T, J, 3)`` mm, fold ``(B,)`` 0/1.
+    def add(self, pred: Predictive, target: np.ndarray, fold: np.ndarray, energy: bool = True) -> None:
+        """pred of batch ``(B, T, J)``, target ``(B, T, J, 3)`` mm, fold ``(B,)`` 0/1.
 
-        ``energy=False`` skips the energy score (``O(K^2)`` per unit; :meth:`fit` does not need it,
-        :meth:`report` then cannot be called)."""
-        d2, logdet = gaussian_scores(samples, target)
+        ``energy=False`` skips the energy score (``O(K^2)`` per unit over the ``K`` samples; :meth:`fit`
+        does not need it, :meth:`report` then cannot be called)."""
+        d2, logdet = gaussian_scores(pred, target)
         self.d2.append(d2)
         self.logdet.append(logdet)
-        self.mean.append(np.asarray(mean, np.float64))
+        self.mean.append(np.asarray(pred.mean, np.float64))
         self.target.append(np.asarray(target, np.float64))
         self.fold.append(np.asarray(fold))
         if energy:
-            self.energy_sum = self.energy_sum + energy_score(samples, target) * len(target)
+            if len(pred.samples) < 2:
+                raise ValueError("the energy score needs at least 2 trajectory samples (draws or MC samples)")
+            self.energy_sum = self.energy_sum + energy_score(pred.samples, target) * len(target)
             self.count += len(target)
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -102,7 +110,9 @@ class UncertaintyCollector:
 
     def report(self, frames: list[int], stored: dict | None = None) -> dict:
         """The JSON block: ``coverage``, ``coverage_recalibrated``, ``volume_mm3``, ``nll``,
-        ``energy_score_mm`` (model) and the same under ``isotropic``; values at ``frames``."""
+        ``energy_score_mm`` (model) and the same under ``isotropic``; values at ``frames``. Sharpness:
+        ``volume_mm3`` (mean over units), ``volume_mm3_geomean`` and ``radius_mm`` (mean equivalent
+        radius ``(3 V / 4 pi)^(1/3)``), each raw and ``_recalibrated``."""
         a = self.arrays()
         d2, logdet, mean, target, fold = a["d2"], a["logdet"], a["mean"], a["target"], a["fold"]
 
@@ -120,7 +130,8 @@ class UncertaintyCollector:
         )
         iso_energy = np.zeros(d2.shape[1])
         # sharpness after recalibration: the volumes the recalibrated coverages come with
-        vol, iso_vol = ({p: np.zeros(d2.shape[1]) for p in LEVELS} for _ in range(2))
+        sharp = {k: {p: np.zeros(d2.shape[1]) for p in LEVELS} for k in ("vol", "geo", "rad")}
+        iso_sharp = {k: {p: np.zeros(d2.shape[1]) for p in LEVELS} for k in ("vol", "geo", "rad")}
         for f in (0, 1):
             test, fit = fold == f, fold != f
             if stored is not None:
@@ -134,13 +145,14 @@ class UncertaintyCollector:
                 iso_scale = conformal_scale(iso_fit_d2)
             iso_d2[test], iso_logdet[test] = isotropic_scores(mean[test], target[test], var)
             share = test.sum() / len(fold)
-            model_vol = mean_volume_mm3(logdet[test], scale=scale)
-            iso_model_vol = mean_volume_mm3(iso_logdet[test], scale=iso_scale)
+            for out, ld, sc in ((sharp, logdet[test], scale), (iso_sharp, iso_logdet[test], iso_scale)):
+                parts = _sharpness(ld, sc)
+                for key in out:
+                    for p in LEVELS:
+                        out[key][p] += parts[key][p] * share
             for p in LEVELS:
                 recal[p] += coverage(d2[test], (p,), scale)[p] * share
                 iso_recal[p] += coverage(iso_d2[test], (p,), iso_scale)[p] * share
-                vol[p] += model_vol[p] * share
-                iso_vol[p] += iso_model_vol[p] * share
             iso_energy += isotropic_energy_score(mean[test], target[test], var) * share
         return {
             "levels": list(LEVELS),
@@ -148,16 +160,30 @@ class UncertaintyCollector:
             "recalibration": "stored with the model" if stored is not None else "cross-fitted over 2 folds",
             "coverage": by_level(coverage(d2)),
             "coverage_recalibrated": by_level(recal),
-            "volume_mm3": by_level(mean_volume_mm3(logdet)),
-            "volume_mm3_recalibrated": by_level(vol),
+            **_sharpness_block(_sharpness(logdet), sharp, by_level),
             "nll": at(gaussian_nll(d2, logdet)),
             "energy_score_mm": at(self.energy_sum / self.count),
             "isotropic": {
                 "coverage": by_level(coverage(iso_d2)),
                 "coverage_recalibrated": by_level(iso_recal),
-                "volume_mm3": by_level(mean_volume_mm3(iso_logdet)),
-                "volume_mm3_recalibrated": by_level(iso_vol),
+                **_sharpness_block(_sharpness(iso_logdet), iso_sharp, by_level),
                 "nll": at(gaussian_nll(iso_d2, iso_logdet)),
                 "energy_score_mm": at(iso_energy),
             },
         }
+
+
+def _sharpness(logdet: np.ndarray, scale: dict | None = None) -> dict[str, dict[float, np.ndarray]]:
+    """Mean volume, geometric-mean volume and mean equivalent radius per level and horizon."""
+    vol = mean_volume_mm3(logdet, scale=scale)
+    geo = mean_volume_mm3(logdet, scale=scale, geometric=True)
+    return {"vol": vol, "geo": geo, "rad": mean_radius_mm(logdet, scale=scale)}
+
+
+def _sharpness_block(raw: dict, recalibrated: dict, by_level) -> dict:
+    names = {"vol": "volume_mm3", "geo": "volume_mm3_geomean", "rad": "radius_mm"}
+    out = {}
+    for key, name in names.items():
+        out[name] = by_level(raw[key])
+        out[f"{name}_recalibrated"] = by_level(recalibrated[key])
+    return out

@@ -35,7 +35,7 @@ class VizOptions:
     Attributes:
         p: level of the drawn ellipsoids and tubes.
         horizons_ms: columns of the grid (ms after the last observed frame; rounded to frames).
-        samples: MC-dropout samples per member.
+        samples: MC-dropout samples per member (None: 0 with covariance heads, the paper's 32 without).
         max_windows: at most this many windows (evenly spaced) for the error and reliability plots.
         gif, rerun, ros: also write ``forecast.gif``, ``forecast.rrd``, ``forecast_bag/``.
         draw_recalibrated: with a calibration, draw the recalibrated boundaries (else the model's
@@ -45,7 +45,7 @@ class VizOptions:
 
     p: float = 0.95
     horizons_ms: tuple[float, ...] = (80.0, 400.0, 720.0, 1000.0)
-    samples: int = 32
+    samples: int | None = None
     max_windows: int = 512
     gif: bool = True
     rerun: bool = False
@@ -155,13 +155,14 @@ def render(
     if not 0 <= window < len(wins):
         raise ValueError(f"window {window}: {action} has {len(wins)} windows (0 to {len(wins) - 1})")
     n, t = tw.input_frames, tw.output_frames
+    samples = forecaster.mc_samples(options.samples)
     title = title or f"{tw.dataset} {'/'.join(tw.subjects)} {action}, window {window}"
     frames = sorted({min(max(round(ms * tw.fps / 1000.0) - 1, 0), t - 1) for ms in options.horizons_ms})
     j = tw.eval_joints.skeleton.num_joints  # windows may carry context joints (partner, robot) after these
     model_input, _ = tw.split(wins[window : window + 1], getattr(forecaster, "context_joints", 0))
     partner = wins[window][:, j:] if wins.shape[2] > j else None
     scene = forecast_scene(
-        forecaster, wins[window][:, :j], tw.eval_joints, n, options.samples, title, fps=tw.fps,
+        forecaster, wins[window][:, :j], tw.eval_joints, n, samples, title, fps=tw.fps,
         partner=partner, model_input=model_input[0],
     )  # fmt: skip
     bounds = boundaries(scene, options.p, calibration if options.draw_recalibrated else None)
@@ -189,8 +190,8 @@ def render(
         res.baselines[name] = evaluate(cls(), stats)
     hz = horizons(t, tw.fps)
     hz_frames = [k for _, k in hz]
-    collector = collect_uncertainty(forecaster, stats, options.samples)
-    res.model.update(collector.report(hz_frames, calibration), samples_per_member=options.samples)
+    collector = collect_uncertainty(forecaster, stats, samples)
+    res.model.update(collector.report(hz_frames, calibration), samples_per_member=samples)
     d2 = collector.arrays()["d2"]  # (W, T, J_pred)
     curves = coverage(d2, tuple(float(p) for p in RELIABILITY_LEVELS))
     count = sum(res.model["windows"].values())

@@ -15,9 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from detgn.skeleton import EvalJoints, Skeleton
-from detgn.uncertainty.calibration import recalibrated_ellipsoids
-from detgn.uncertainty.ellipsoid import Ellipsoids, joint_ellipsoids
-from detgn.uncertainty.segment import Tubes, skeleton_tubes, tube_surface
+from detgn.uncertainty import boundaries as builder
+from detgn.uncertainty.boundaries import Boundaries, Predictive
+from detgn.uncertainty.segment import Tubes, tube_surface
+
+__all__ = ["Boundaries", "ForecastScene", "boundaries", "forecast_scene", "tube_mesh"]
 
 SIDE_COLOURS = {"left": "#1f5fbf", "right": "#d62728", "centre": "#4d4d4d"}
 """Limb colours by the person's side (blue left, red right, dark grey spine and head)."""
@@ -85,13 +87,16 @@ class ForecastScene:
         truth: ``(T, J, 3)`` ground-truth future frames.
         mean: ``(T, J, 3)`` the point forecast (ensemble mean, dropout off).
         members: ``(M, T, J, 3)`` each member's forecast, or ``None``.
-        samples: ``(K, T, J, 3)`` MC-dropout samples (``K = M x S``).
+        samples: ``(K, T, J, 3)`` trajectory samples of the predictive distribution (paper mode: the
+            ``M x S`` MC-dropout samples).
         predicted: indices of the joints the forecaster predicts (the others carry no uncertainty).
         fps: frames per second; future frame ``k`` lies ``(k + 1) / fps`` s after the last observed one.
         title: what the window is (dataset, file, window), shown on every picture.
         partner: ``(N + T, P, 3)`` robot or partner nodes over the whole window (drawn as given), or ``None``.
         partner_segments: ``(a, b)`` index pairs into the partner nodes, drawn as links.
         up: the data's vertical axis (``"y"`` for the Human3.6M and CMU releases).
+        predictive: the forecaster's predictive distribution of the predicted joints (batch
+            ``(T, len(predicted))``), or ``None``: the samples' own mean and covariance are used.
     """
 
     skeleton: Skeleton
@@ -106,6 +111,7 @@ class ForecastScene:
     partner: np.ndarray | None = None
     partner_segments: tuple[tuple[int, int], ...] = ()
     up: str = "y"
+    predictive: Predictive | None = None
 
     def __post_init__(self) -> None:
         j = self.skeleton.num_joints
@@ -184,12 +190,12 @@ def forecast_scene(
     """Run the forecaster on one window and lay the result out on the full skeleton.
 
     Args:
-        forecaster: has ``forecast`` and ``sample`` (mm), optionally ``forecast_members``
+        forecaster: has ``forecast`` and ``predictive`` (mm), optionally ``forecast_members``
             (:class:`detgn.model.ensemble.EnsembleForecaster`).
         window: ``(N + T, J_full, 3)`` the window, mm.
         eval_joints: which joints are predicted and how the full skeleton is assembled.
         input_frames: ``N``.
-        samples: MC-dropout samples per member.
+        samples: MC-dropout samples per member (covariance-heads models may use 0).
         partner: ``(N + T, P, 3)`` robot / partner nodes to draw (mm), or ``None``.
         model_input: ``(N, J_in, 3)`` what the forecaster observes, when it is more than the predicted
             joints of ``window`` (context joints after them, :meth:`detgn.evaluate.EvalWindows.split`).
@@ -206,7 +212,7 @@ def forecast_scene(
         mean = members.mean(axis=0)
     else:
         members, mean = None, np.asarray(forecaster.forecast(x, t))[0]
-    draws = np.asarray(forecaster.sample(x, t, samples))[:, 0]  # (K, T, J_pred, 3)
+    dist = forecaster.predictive(x, t, samples).window(0)  # batch (T, J_pred)
 
     def full(p: np.ndarray) -> np.ndarray:
         return eval_joints.full_from_predicted(p, np.broadcast_to(truth, (*p.shape[:-3], *truth.shape)))
@@ -217,59 +223,27 @@ def forecast_scene(
         truth=truth,
         mean=full(mean),
         members=None if members is None else full(members),
-        samples=full(draws),
+        samples=full(dist.samples),
         predicted=tuple(eval_joints.predicted),
         fps=fps,
         title=title,
         partner=partner,
         partner_segments=partner_segments,
         up=up,
+        predictive=dist,
     )
-
-
-@dataclass(frozen=True, eq=False)
-class Boundaries:
-    """The level-``p`` uncertainty boundaries of a scene.
-
-    Attributes:
-        ellipsoids: batch ``(T, len(scene.predicted))``: one ellipsoid per predicted joint and frame, mm.
-        tubes: batch ``(T, len(scene.uncertain_segments))``: one tube per bone and frame, mm.
-        p: the level.
-        recalibrated: whether the stored conformal factors were applied.
-    """
-
-    ellipsoids: Ellipsoids
-    tubes: Tubes
-    p: float
-    recalibrated: bool
 
 
 def boundaries(
     scene: ForecastScene, p: float = 0.95, calibration: dict | None = None, n_stations: int = 8
 ) -> Boundaries:
-    """Joint ellipsoids and segment tubes of the scene's samples at level ``p``.
-
-    With a ``calibration`` (``calibration.json`` of ``detgn calibrate``) holding level ``p``, the joint
-    ellipsoids are recalibrated (:func:`detgn.uncertainty.calibration.recalibrated_ellipsoids`); the
-    tubes get the same per-horizon factor ``c_t`` by scaling the samples' deviations from their mean by
-    ``sqrt(c_t)`` (which multiplies every sample covariance, and so each section covariance, by ``c_t``).
-    """
+    """Joint ellipsoids and segment tubes of the scene at level ``p``
+    (:func:`detgn.uncertainty.boundaries.boundaries`: the ellipsoids from the predictive covariance,
+    the tubes from the samples on the full skeleton, both recalibrated by the same rule when a
+    ``calibration`` holding level ``p`` is given)."""
     pred = list(scene.predicted)
-    x = scene.samples.astype(np.float64)  # (K, T, J, 3)
-    factor = None
-    if calibration is not None and str(p) in calibration.get("scale", {}):
-        factor = np.asarray(calibration["scale"][str(p)], np.float64)  # (T,)
-        if factor.shape != (scene.output_frames,):
-            raise ValueError(
-                f"calibration has {factor.shape[0]} horizons, the scene {scene.output_frames} frames"
-            )
-        ell = recalibrated_ellipsoids(x[:, :, pred], calibration, p)
-        centre = x.mean(axis=0, keepdims=True)
-        x = centre + (x - centre) * np.sqrt(factor)[None, :, None, None]
-    else:
-        ell = joint_ellipsoids(x[:, :, pred], p)
-    tubes = skeleton_tubes(x, scene.uncertain_segments, p, n_stations)
-    return Boundaries(ellipsoids=ell, tubes=tubes, p=p, recalibrated=factor is not None)
+    dist = scene.predictive or Predictive.from_samples(scene.mean[:, pred], scene.samples[:, :, pred])
+    return builder.boundaries(dist, p, calibration, scene.uncertain_segments, n_stations, scene.samples)
 
 
 def tube_mesh(

@@ -1,0 +1,36 @@
+#!/bin/bash
+# Issue 16's comparison at one equal training budget: the paper's DE-TGN (uncertainty = spread of
+# members and MC dropout) against covariance heads, on Human3.6M (S11 validation) and on the handover
+# set (giver forecast, receiver as context). Two chains run side by side, one thread each.
+# Run from the repository root; JSON goes to runs/results/ (docs/results/heads/ holds the copies).
+# DETGN names the detgn executable (default: the repository's .venv).
+set -euo pipefail
+detgn=${DETGN:-.venv/bin/detgn}
+mkdir -p runs/results
+h36m=(--dataset h36m --root ../shared/data/h36m)
+handover=(--dataset handover --root ../shared/data/handover --target giver --context receiver)
+
+# the short-run budget: 10 epochs of 4800 windows per member (1500 steps of 32), cpu preset, bf16
+h36m_run() {  # NAME TRAIN-ARGS...
+  local name=$1
+  shift
+  "$detgn" train "${h36m[@]}" "$@" --preset cpu --members 3 --epochs 10 --samples-per-epoch 4800 --bf16 \
+    --threads 1 --out "runs/$name"
+}
+# the handover experiments' budget (scripts/hrc_experiments.sh): 8 epochs of 1920 windows per member
+handover_run() {  # NAME TRAIN-ARGS...
+  local name=$1
+  shift
+  "$detgn" train "${handover[@]}" "$@" --input-frames 10 --output-frames 25 --preset cpu --members 3 \
+    --bf16 --threads 1 --samples-per-epoch 1920 --epochs 8 --val-stride 10 --out "runs/$name"
+}
+
+chain=${1:-all}
+if [[ $chain == paper || $chain == all ]]; then
+  h36m_run h36m-cpu-paper --uncertainty paper
+  handover_run handover-giver-receiver-paper --uncertainty paper
+fi
+if [[ $chain == heads || $chain == all ]]; then
+  h36m_run h36m-cpu-heads --uncertainty heads
+  handover_run handover-giver-receiver-heads --uncertainty heads
+fi

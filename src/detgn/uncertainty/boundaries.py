@@ -1,0 +1,155 @@
+"""The one builder of uncertainty boundaries: a forecast's predictive distribution in, joint ellipsoids and
+segment tubes out, recalibrated by one rule.
+
+Evaluation (:mod:`detgn.uncertainty.report`), pictures (:mod:`detgn.viz.scene`), the streaming
+:class:`detgn.predictor.Predictor` and its proximity queries all go through here, so what is scored is
+what is drawn and what a robot plans around.
+
+- **Ellipsoids** come from the predictive covariance (:class:`Predictive`; with covariance heads the
+  mixture's total covariance), its eigenvalues floored at ``floor_mm2`` (see
+  :mod:`detgn.uncertainty.ellipsoid`).
+- **Tubes** come from the trajectory samples (the segment between two sampled joints is a sampled
+  segment; :func:`detgn.uncertainty.segment.skeleton_tubes`).
+- **Recalibration** (``calibration.json`` of ``detgn calibrate``, split-conformal per horizon and level):
+  the covariance of horizon ``t`` is multiplied by the stored factor ``c_t``; the samples' deviations from
+  their mean by ``sqrt(c_t)``, which multiplies the tubes' section covariances by the same ``c_t``.
+
+Units: mm, mm^2, mm^3.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import numpy as np
+
+from detgn.uncertainty.ellipsoid import Ellipsoids, ellipsoids_from_covariance, joint_ellipsoids
+from detgn.uncertainty.segment import Tubes, skeleton_tubes
+
+Source = Literal["heads", "mc-dropout"]
+
+
+@dataclass(frozen=True, eq=False)
+class Predictive:
+    """A forecast's predictive distribution, mm, batch shape ``(*W, T, J)`` (``W``: windows, may be empty).
+
+    Attributes:
+        mean: ``(*W, T, J, 3)`` the point forecast (all members, dropout off, averaged).
+        center: ``(*W, T, J, 3)`` the distribution's mean (the ellipsoids' centres).
+        covariance: ``(*W, T, J, 3, 3)`` its covariance per frame and joint, mm^2 (before the floor).
+        samples: ``(K, *W, T, J, 3)`` whole trajectories drawn from it (``K`` may be 0).
+        source: ``"heads"`` (mixture of the members' predicted Gaussians) or ``"mc-dropout"`` (the
+            paper's: the sample covariance of the MC-dropout samples).
+    """
+
+    mean: np.ndarray
+    center: np.ndarray
+    covariance: np.ndarray
+    samples: np.ndarray
+    source: Source
+
+    @classmethod
+    def from_samples(cls, mean: np.ndarray, samples: np.ndarray) -> Predictive:
+        """The paper's distribution of ``(K, *W, T, J, 3)`` samples: their mean and shrunk covariance
+        (:func:`detgn.uncertainty.ellipsoid.joint_ellipsoids`'s repair without the absolute floor)."""
+        ell = joint_ellipsoids(samples, 0.5, floor_mm2=0.0)
+        return cls(np.asarray(mean), ell.center, ell.covariance, np.asarray(samples), "mc-dropout")
+
+    def window(self, i: int) -> Predictive:
+        """Window ``i`` of a batch."""
+        return replace(
+            self, mean=self.mean[i], center=self.center[i], covariance=self.covariance[i],
+            samples=self.samples[:, i],
+        )  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class Boundaries:
+    """The level-``p`` uncertainty boundaries of one forecast.
+
+    Attributes:
+        ellipsoids: batch ``(T, J)``: one ellipsoid per predicted joint and frame, mm.
+        tubes: batch ``(T, S)``: one tube per bone and frame, mm; None when no segments were asked.
+        p: the level.
+        recalibrated: whether the stored conformal factors were applied.
+    """
+
+    ellipsoids: Ellipsoids
+    tubes: Tubes | None
+    p: float
+    recalibrated: bool
+
+
+def recalibration_factor(calibration: dict | None, p: float, output_frames: int) -> np.ndarray | None:
+    """``(T,)`` the stored conformal factors of level ``p``, or None without a calibration for ``p``."""
+    if calibration is None or str(p) not in calibration.get("scale", {}):
+        return None
+    factor = np.asarray(calibration["scale"][str(p)], np.float64)
+    if factor.shape != (output_frames,):
+        raise ValueError(f"calibration has {factor.shape[0]} horizons, the forecast {output_frames} frames")
+    return factor
+
+
+def joint_boundaries(
+    pred: Predictive, p: float, factor: np.ndarray | None = None, floor_mm2: float = 1.0
+) -> Ellipsoids:
+    """Level-``p`` ellipsoids of ``pred``'s covariance (floored), times ``factor[t]`` ``(T,)`` if given."""
+    ell = ellipsoids_from_covariance(pred.center, pred.covariance, p, floor_mm2=floor_mm2)
+    if factor is None:
+        return ell
+    c = np.asarray(factor, np.float64)[:, None]  # (T, 1) against the (..., T, J) batch
+    return replace(
+        ell, half_axes=ell.half_axes * np.sqrt(c)[..., None], eigenvalues=ell.eigenvalues * c[..., None],
+        covariance=ell.covariance * c[..., None, None],
+    )  # fmt: skip
+
+
+def calibrated_samples(samples: np.ndarray, factor: np.ndarray | None) -> np.ndarray:
+    """``(K, ..., T, J, 3)`` samples with their deviations from their mean scaled by ``sqrt(factor[t])``."""
+    x = np.asarray(samples, np.float64)
+    if factor is None:
+        return x
+    centre = x.mean(axis=0, keepdims=True)
+    return centre + (x - centre) * np.sqrt(np.asarray(factor, np.float64))[:, None, None]
+
+
+def tube_boundaries(
+    samples: np.ndarray,
+    segments: Sequence[tuple[int, int]],
+    p: float,
+    factor: np.ndarray | None = None,
+    n_stations: int = 8,
+) -> Tubes:
+    """Level-``p`` tubes, batch ``(T, S)``, of the bones ``segments`` from ``(K, T, J, 3)`` trajectory
+    samples, recalibrated by ``factor`` ``(T,)`` if given (:func:`calibrated_samples`)."""
+    if len(samples) < 2:
+        raise ValueError("segment tubes need at least 2 trajectory samples (draws or MC samples)")
+    return skeleton_tubes(calibrated_samples(samples, factor), segments, p, n_stations)
+
+
+def boundaries(
+    pred: Predictive,
+    p: float = 0.95,
+    calibration: dict | None = None,
+    segments: Sequence[tuple[int, int]] = (),
+    n_stations: int = 8,
+    tube_samples: np.ndarray | None = None,
+) -> Boundaries:
+    """Joint ellipsoids and segment tubes of one forecast (``pred`` of batch ``(T, J)``) at level ``p``.
+
+    Args:
+        calibration: a stored recalibration; applied where it holds level ``p``.
+        segments: the bones ``(a, b)`` to tube, joint indices into the samples (none: no tubes).
+        tube_samples: ``(K, T, J', 3)`` the samples the segments index, when they are not
+            ``pred.samples`` (e.g. laid out on a full skeleton); the same distribution's draws.
+    """
+    t = pred.mean.shape[-3]
+    factor = recalibration_factor(calibration, p, t)
+    ell = joint_boundaries(pred, p, factor)
+    tubes = None
+    if segments:
+        x = pred.samples if tube_samples is None else tube_samples
+        tubes = tube_boundaries(x, segments, p, factor, n_stations)
+    return Boundaries(ellipsoids=ell, tubes=tubes, p=p, recalibrated=factor is not None)
