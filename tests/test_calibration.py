@@ -7,6 +7,7 @@ import pytest
 from conftest import shared
 
 from detgn.cli import main
+from detgn.uncertainty.boundaries import Predictive
 from detgn.uncertainty.calibration import (
     LEVELS,
     conformal_scale,
@@ -17,7 +18,6 @@ from detgn.uncertainty.calibration import (
     isotropic_energy_score,
     isotropic_scores,
 )
-from detgn.uncertainty.boundaries import Predictive
 from detgn.uncertainty.ellipsoid import chi2_threshold
 
 

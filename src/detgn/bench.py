@@ -1,5 +1,8 @@
 """Latency of :meth:`detgn.predictor.Predictor.step` per backend and ensemble size (``detgn bench``).
 
+``D`` in the table: trajectories drawn per member and pass of a covariance-heads model ("-": the
+paper's mode, no heads).
+
 Each configuration (preset or run, backend, ``M``, ``S``) runs in its own spawned process, so its
 peak resident memory (``ru_maxrss``, which includes the Python and library runtime) and its thread
 settings are its own. A configuration feeds a synthetic 25 fps stream (a rest pose plus a slow
@@ -44,6 +47,10 @@ class BenchCase:
     """M (a run folder's ensemble must have at least M members; the first M are used)."""
     samples: int
     """S, MC-dropout samples per member."""
+    heads: bool = False
+    """Presets: with covariance heads (the ellipsoids then come from the predicted covariances)."""
+    draws: int = 8
+    """Covariance heads: trajectories drawn per member and pass (PredictorConfig.draws)."""
     steps: int = 500
     """Timed steps."""
     warmup: int = 50
@@ -64,9 +71,11 @@ def _model(case: BenchCase):
 
     if case.model in PRESETS:
         torch.manual_seed(case.seed)
-        model = TGN(preset(case.model, members=case.members))
+        model = TGN(preset(case.model, members=case.members, covariance_heads=case.heads))
         with torch.no_grad():  # an untrained head forecasts zero velocity; give the samples a spread
             model.fc_w.normal_(0.0, 0.02)
+            if case.heads:
+                model.fc_cov_w.normal_(0.0, 0.02)
         return model.eval(), {}
     path = Path(case.model)
     model, info = load_ensemble(path / "best.safetensors" if path.is_dir() else path)
@@ -82,7 +91,8 @@ def run_case(case: BenchCase) -> dict:
     from detgn.predictor import Predictor, PredictorConfig
 
     model, info = _model(case)
-    cfg = PredictorConfig(backend=case.backend, samples=case.samples, p=case.p, threads=case.threads or None)
+    cfg = PredictorConfig(backend=case.backend, samples=case.samples, draws=case.draws, p=case.p,
+                          threads=case.threads or None)  # fmt: skip
     predictor = Predictor(model, info, cfg)
     rng = np.random.default_rng(case.seed)
     joints, ctx = predictor.joints, predictor.context_joints
@@ -104,6 +114,7 @@ def run_case(case: BenchCase) -> dict:
     params = sum(p.numel() for p in model.parameters()) // model.cfg.members
     return {
         **asdict(case),
+        "heads": model.cfg.covariance_heads,
         "params_per_member": params,
         "joints": joints,
         "output_frames": model.cfg.output_frames,
@@ -193,14 +204,15 @@ def _share(v: float | None) -> str:
 def format_rows(rows: list[dict]) -> str:
     """The result table, one row per configuration."""
     head = (
-        f"{'model':<10} {'params/M':>9} {'backend':<11} {'M':>2} {'S':>3} {'p50 ms':>8} {'p99 ms':>8} "
-        f"{'max ms':>8} {'cpu p50':>8} {'cpu p99':>8} {'peak MiB':>9} {'steal':>6} {'other':>6}"
+        f"{'model':<10} {'params/M':>9} {'backend':<11} {'M':>2} {'S':>3} {'D':>3} {'p50 ms':>8} "
+        f"{'p99 ms':>8} {'max ms':>8} {'cpu p50':>8} {'cpu p99':>8} {'peak MiB':>9} {'steal':>6} {'other':>6}"
     )
     lines = [head]
     for r in rows:
         lines.append(
             f"{Path(r['model']).name:<10} {r['params_per_member'] / 1e6:>8.2f}M {r['backend']:<11} "
-            f"{r['members']:>2} {r['samples']:>3} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} "
+            f"{r['members']:>2} {r['samples']:>3} {r['draws'] if r['heads'] else '-':>3} "
+            f"{r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} "
             f"{r['max_ms']:>8.2f} {r['cpu_p50_ms']:>8.2f} {r['cpu_p99_ms']:>8.2f} "
             f"{r['peak_rss_mib']:>9.0f} {_share(r.get('steal')):>6} {_share(r.get('busy_other')):>6}"
         )

@@ -362,6 +362,10 @@ class BenchConfig:
     """Predictor backends."""
     ensembles: tuple[str, ...] = ("1x1", "3x1", "3x32")
     """(M members) x (S samples per member) cases."""
+    heads: bool = False
+    """Time the presets with covariance heads (their ellipsoids need no MC samples: try S = 0)."""
+    draws: int = 8
+    """Covariance heads: trajectories drawn per member and pass for the Forecast's samples."""
     steps: int = 500
     """Timed steps per case (after the window is full and the warm-up)."""
     warmup: int = 50
@@ -404,7 +408,7 @@ def run_bench(cfg: BenchConfig) -> list[dict]:
         ensembles.append((int(m), int(s)))
     models = (*cfg.presets, *(str(r) for r in cfg.runs))
     rows = benchmark(models, cfg.backends, tuple(ensembles), steps=cfg.steps, warmup=cfg.warmup,
-                     threads=cfg.threads)  # fmt: skip
+                     threads=cfg.threads, heads=cfg.heads, draws=cfg.draws)  # fmt: skip
     if cfg.json is not None:
         _write_json(cfg.json, {"machine": machine(), "rows": rows})
         print(f"wrote {cfg.json}")

@@ -6,8 +6,8 @@ Choices the paper leaves open (documented in ``config.json`` of every run):
   members so each member follows its own gradient; with covariance heads (``uncertainty="heads"``,
   the default) plus ``nll_weight`` times the Gaussian NLL of the errors under each member's predicted
   covariance and the NLL of their temporal correlation (:mod:`detgn.model.predictive`), a proper
-  scoring rule; by default the NLL does not move the mean (``nll_mean_gradient``), so the mean is
-  trained as in the paper's mode;
+  scoring rule; by default the NLL moves neither the mean nor the network the heads share with it
+  (``nll_mean_gradient``), so the mean is trained as in the paper's mode;
 - Adam (paper) with learning rate ``lr``, multiplied by ``lr_decay`` after every epoch (LTD's schedule);
 - member ``k`` is initialised from seed ``(seed, k)`` and sees the training windows in its own order
   drawn from ``(seed, k, epoch)``, so ``--member k`` alone trains the same member as the batched run
@@ -81,8 +81,9 @@ class TrainConfig:
     nll_weight: float = 1.0
     """heads: weight of the NLL (nats per joint and frame) against the MPJPE (metres)."""
     nll_mean_gradient: bool = False
-    """heads: let the NLL's gradient reach the mean forecast too (False: the mean is trained by the
-    MPJPE alone and the heads fit its errors)."""
+    """heads: let the NLL's gradient reach the mean forecast and the network the heads share with it
+    (False: the mean and the shared network train by the MPJPE alone, as in the paper's mode, and the
+    heads learn its errors from the network's features)."""
     dropout: float | None = None
     """Override the preset's GAT and TCN dropout rates."""
     batch_size: int = 32
@@ -356,7 +357,7 @@ class TrainStep:
 
     def _eager_loss(self, obs: torch.Tensor, fut: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         with _autocast(self.bf16):
-            pred, tril = self.model.predict(obs)
+            pred, tril = self.model.predict(obs, detach_heads=not self.nll_mean_gradient)
         mpjpe = mpjpe_loss(pred, fut)
         if tril is None:
             return mpjpe, None

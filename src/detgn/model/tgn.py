@@ -187,10 +187,14 @@ class TGN(nn.Module):
         """``(B, M, T, C_x)`` the members' mean forecasts (see the class docstring)."""
         return self.predict(observed)[0]
 
-    def predict(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def predict(
+        self, observed: torch.Tensor, detach_heads: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Mean forecasts ``(B, M, T, C_x)`` and, with covariance heads, the Cholesky factors
         ``(B, M, T, J, 3, 3)`` (lower triangular, metres, fp32) of each member's error per frame and
-        joint (``None`` without heads)."""
+        joint (``None`` without heads). ``detach_heads``: the covariance heads read the network's
+        features without passing gradients back into it (training: the mean then trains as without
+        heads)."""
         cfg = self.cfg
         if observed.dim() == 3:  # (B, N, C): every member sees the same observation
             observed = observed.unsqueeze(1).expand(-1, cfg.members, -1, -1)
@@ -214,7 +218,7 @@ class TGN(nn.Module):
         y = y + last[..., : cfg.human_nodes]  # global residual: + last observed pose
         if not cfg.covariance_heads:
             return y.transpose(0, 1), None  # (B, M, T, C_x)
-        r = self.tcn_cov(feats).transpose(-1, -2)  # (M, B, 2 C_x, L)
+        r = self.tcn_cov(feats.detach() if detach_heads else feats).transpose(-1, -2)  # (M, B, 2 C_x, L)
         r = (r @ self.fc_cov_w.unsqueeze(1) + self.fc_cov_b.unsqueeze(1)).transpose(-1, -2).float()
         r = r.reshape(*r.shape[:3], cfg.human_nodes // 3, 6)  # (M, B, T, J, 6)
         diag = nn.functional.softplus(r[..., :3] + _SOFTPLUS_OFFSET) / cfg.input_scale + _SIGMA_MIN_M
