@@ -216,3 +216,26 @@ def test_equivalent_radius_and_geometric_mean_volume():
     np.testing.assert_allclose(radius, np.cbrt(3.0 * vol / (4.0 * math.pi)).mean(axis=(0, 2)), rtol=1e-9)
     ball = mean_radius_mm(np.full((1, 1, 1), 3 * math.log(4.0)), (0.5,))[0.5]  # sigma = 2 mm per axis
     assert ball[0] == pytest.approx(2.0 * math.sqrt(chi2_threshold(0.5, 3)))
+
+
+def test_heads_fitted_onto_a_trained_paper_ensemble_leave_its_means_alone(tmp_path):
+    from conftest import shared
+
+    from detgn.train import TrainConfig, train
+
+    root = shared("h36m")
+    base = dict(root=root, train_subjects=("S1",), val_subjects=("S11",), actions=("walking",),
+                val_protocol="srnn8", output_frames=10, members=2, batch_size=8, samples_per_epoch=32,
+                epochs=1)  # fmt: skip
+    paper = train(TrainConfig(**base, uncertainty="paper", out=tmp_path / "paper"))
+    fitted = train(TrainConfig(**base, heads_from=str(paper.parent), member=1, out=tmp_path / "heads"))
+    source, _ = load_ensemble(paper)
+    model, info = load_ensemble(fitted)
+    assert model.cfg.covariance_heads and model.cfg.members == 1 and info["heads_from"] == str(paper.parent)
+    heads = model.state_dict()
+    for name, value in source.state_dict().items():  # every non-head weight is member 1's, unchanged
+        torch.testing.assert_close(heads[name], value[1:], rtol=0, atol=0, msg=name)
+    fresh = TGN(model.cfg).state_dict()
+    assert not torch.equal(heads["fc_cov_w"], fresh["fc_cov_w"])  # the heads trained
+    with pytest.raises(SystemExit, match="already has covariance heads"):
+        train(TrainConfig(**base, heads_from=str(fitted.parent), out=tmp_path / "again"))

@@ -80,6 +80,11 @@ class TrainConfig:
     paper: DE-TGN as published, MPJPE only; uncertainty from the members' and MC-dropout spread."""
     nll_weight: float = 1.0
     """heads: weight of the NLL (nats per joint and frame) against the MPJPE (metres)."""
+    heads_from: str = ""
+    """Fit covariance heads onto this trained paper-mode ensemble (run folder, weights file or shipped
+    model name): its members' means and network stay as they are, only the heads train (each member
+    keeps its epoch of best validation NLL). The architecture, input scale and members come from it
+    (--preset and --members are ignored; --member k fits member k alone)."""
     nll_mean_gradient: bool = False
     """heads: let the NLL's gradient reach the mean forecast and the network the heads share with it
     (False: the mean and the shared network train by the MPJPE alone, as in the paper's mode, and the
@@ -156,6 +161,35 @@ def model_config(
     if cfg.dropout is not None:
         over.update(dropout=cfg.dropout, spatial_dropout=cfg.dropout)
     return preset(cfg.preset, **over)
+
+
+def heads_onto(cfg: TrainConfig, joints: int, context_joints: int) -> tuple[TGN, list[int]]:
+    """``cfg.heads_from``'s members (all, or ``cfg.member``) with covariance heads initialised from
+    ``(seed, member)``, every other parameter frozen; and the member ids."""
+    from detgn.model.io import load_ensemble, member_state
+    from detgn.model.shipped import resolve_model
+
+    trained, _ = load_ensemble(resolve_model(cfg.heads_from)[0])
+    if trained.cfg.covariance_heads:
+        raise SystemExit(f"--heads-from {cfg.heads_from}: already has covariance heads")
+    if (trained.cfg.human_nodes, trained.cfg.context_nodes) != (joints * 3, context_joints * 3):
+        raise SystemExit(f"--heads-from {cfg.heads_from}: its joints do not match the training data's")
+    if (trained.cfg.input_frames, trained.cfg.output_frames) != (cfg.input_frames, cfg.output_frames):
+        frames = f"{trained.cfg.input_frames} -> {trained.cfg.output_frames}"
+        raise SystemExit(f"--heads-from {cfg.heads_from}: forecasts {frames} frames, not "
+                         f"{cfg.input_frames} -> {cfg.output_frames}")  # fmt: skip
+    ids = [cfg.member] if cfg.member is not None else list(range(trained.cfg.members))
+    if max(ids) >= trained.cfg.members:
+        raise SystemExit(f"--member {cfg.member}: {cfg.heads_from} has {trained.cfg.members} members")
+    mcfg = replace(trained.cfg, covariance_heads=True, members=len(ids))
+    if cfg.dropout is not None:
+        mcfg = replace(mcfg, dropout=cfg.dropout, spatial_dropout=cfg.dropout)
+    model = init_members(mcfg, cfg.seed, ids)
+    model.load_state_dict(member_state(trained, ids), strict=False)  # all but the heads
+    heads = {"tcn_cov.weight", "tcn_cov.bias", "fc_cov_w", "fc_cov_b", "time_tril"}
+    for name, p in model.named_parameters():
+        p.requires_grad_(name in heads)
+    return model, ids
 
 
 def init_members(mcfg: TGNConfig, seed: int, members: list[int]) -> TGN:
@@ -348,7 +382,8 @@ class TrainStep:
     ) -> None:
         self.model, self.bf16 = model, bf16
         self.nll_weight, self.nll_mean_gradient = nll_weight, nll_mean_gradient
-        self.opt = torch.optim.Adam(model.parameters(), lr=lr, fused=True)
+        trainable = [p for p in model.parameters() if p.requires_grad]  # all, or the fitted heads
+        self.opt = torch.optim.Adam(trainable, lr=lr, fused=True)
         self._loss = self._eager_loss
         if compile:
             for drop in model.dropouts():
@@ -403,9 +438,14 @@ def train(cfg: TrainConfig) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     data = TrainingWindows(cfg)
     val = Validation(cfg, data.context_joints)
-    mcfg = model_config(cfg, data.joints, round(data.motion_scale(cfg.input_frames), 3), data.context_joints)
-    ids = member_ids(cfg)
-    model = init_members(mcfg, cfg.seed, ids)
+    if cfg.heads_from:
+        model, ids = heads_onto(cfg, data.joints, data.context_joints)
+        mcfg = model.cfg
+    else:
+        scale = round(data.motion_scale(cfg.input_frames), 3)
+        mcfg = model_config(cfg, data.joints, scale, data.context_joints)
+        ids = member_ids(cfg)
+        model = init_members(mcfg, cfg.seed, ids)
     train_step = TrainStep(model, cfg.lr, cfg.bf16, cfg.compile, cfg.nll_weight, cfg.nll_mean_gradient)
     opt = train_step.opt
     state = {"epoch": 0, "steps": 0, "best": [math.inf] * len(ids), "best_epoch": [-1] * len(ids), "stale": 0}
@@ -420,6 +460,7 @@ def train(cfg: TrainConfig) -> Path:
         "units_inside": "m",
         "validation": val.protocol,
         **({"groups": cfg.task.to_dict()} if cfg.grouped else {}),
+        **({"heads_from": cfg.heads_from} if cfg.heads_from else {}),
     }
     last_path, best_path = out / "last.safetensors", out / "best.safetensors"
     if cfg.resume and last_path.exists():
@@ -477,9 +518,10 @@ def train(cfg: TrainConfig) -> Path:
         seconds = time.perf_counter() - t0
         members_mm, ensemble_mm, members_nll = val.scores(model, cfg.bf16)
         improved = False
+        score = members_nll if cfg.heads_from else members_mm  # fitted heads: the mean is fixed
         for i in range(len(ids)):
-            if members_mm[i] < state["best"][i]:
-                state["best"][i], state["best_epoch"][i], improved = float(members_mm[i]), epoch, True
+            if score[i] < state["best"][i]:
+                state["best"][i], state["best_epoch"][i], improved = float(score[i]), epoch, True
                 for name, v in model.state_dict().items():
                     best[name][i] = v[i]
         state["stale"] = 0 if improved else state["stale"] + 1
@@ -540,7 +582,8 @@ def _save_checkpoint(out, cfg, model, best, opt, state, history, info) -> None:
     atomic_save(tensors, out / "last.safetensors", meta)
     # the best weights go out under the model's config; building a new TGN here would draw from
     # the RNG and break bit-for-bit resume
-    best_info = {**info, "best_epoch": state["best_epoch"], "val_mpjpe_mm": state["best"]}
+    selected_on = "val_nll" if cfg.heads_from else "val_mpjpe_mm"
+    best_info = {**info, "best_epoch": state["best_epoch"], selected_on: state["best"]}
     save_ensemble(model, out / "best.safetensors", best_info, state=best)
 
 
