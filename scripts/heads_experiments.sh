@@ -25,6 +25,26 @@ handover_run() {  # NAME TRAIN-ARGS...
     --bf16 --threads 1 --samples-per-epoch 1920 --epochs 8 --val-stride 10 --out "runs/$name"
 }
 
+# uncertainty evaluations: S11 cross-fitted over its two sub-sequences; handover: recalibration fitted
+# on the val part (stored), scored on the test part
+h36m_eval() {  # NAME SAMPLES [EXTRA-ARGS...]
+  local name=$1 samples=$2
+  shift 2
+  "$detgn" eval --model "runs/$name" "${h36m[@]}" --subjects S11 --protocol mao256 --samples "$samples" \
+    --uncertainty "$@" --json "runs/results/$name-S11-S$samples.json"
+}
+handover_eval() {  # NAME SAMPLES
+  local name=$1 samples=$2
+  "$detgn" calibrate --model "runs/$name" --dataset handover --root ../shared/data/handover --subjects val \
+    --protocol all --samples "$samples"
+  local part
+  for part in val test; do
+    "$detgn" eval --model "runs/$name" "${handover[@]}" --subjects "$part" --protocol all --stride 10 \
+      --input-frames 10 --output-frames 25 --samples "$samples" --uncertainty \
+      --json "runs/results/$name-$part-S$samples.json"
+  done
+}
+
 chain=${1:-all}
 if [[ $chain == paper || $chain == all ]]; then
   h36m_run h36m-cpu-paper --uncertainty paper
@@ -33,4 +53,13 @@ fi
 if [[ $chain == heads || $chain == all ]]; then
   h36m_run h36m-cpu-heads --uncertainty heads
   handover_run handover-giver-receiver-heads --uncertainty heads
+fi
+if [[ $chain == eval-paper || $chain == all ]]; then
+  h36m_eval h36m-cpu-paper 32
+  handover_eval handover-giver-receiver-paper 8
+fi
+if [[ $chain == eval-heads || $chain == all ]]; then
+  h36m_eval h36m-cpu-heads 0
+  h36m_eval h36m-cpu-heads 8 --draws 2  # MC dropout on top of the heads: 3 x 8 x 2 = 48 samples
+  handover_eval handover-giver-receiver-heads 0
 fi
