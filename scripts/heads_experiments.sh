@@ -45,6 +45,21 @@ handover_eval() {  # NAME SAMPLES
   done
 }
 
+# the shipped models with heads: fitted onto the shipped paper-mode ensembles (means unchanged)
+ship_h36m() {
+  "$detgn" train "${h36m[@]}" --heads-from h36m-10-25 --input-frames 10 --output-frames 25 --bf16 \
+    --threads "${THREADS:-1}" --epochs 4 --samples-per-epoch 4800 --out runs/h36m-10-25-heads
+  "$detgn" calibrate --model runs/h36m-10-25-heads "${h36m[@]}" --subjects S11 --protocol mao256
+}
+ship_cmu() {
+  [[ -d runs/cmu-split ]] || .venv/bin/python scripts/cmu_split.py ../shared/data/cmu runs/cmu-split
+  "$detgn" train --dataset cmu --root runs/cmu-split --train-subjects train --val-subjects val \
+    --val-protocol all --heads-from cmu-demo-10-25 --input-frames 10 --output-frames 25 --bf16 \
+    --threads "${THREADS:-1}" --epochs 6 --samples-per-epoch 4800 --out runs/cmu-demo-10-25-heads
+  "$detgn" calibrate --model runs/cmu-demo-10-25-heads --dataset cmu --root runs/cmu-split --subjects val \
+    --protocol srnn8 --actions basketball basketball_signal directing_traffic jumping running soccer
+}
+
 chain=${1:-all}
 if [[ $chain == paper || $chain == all ]]; then
   h36m_run h36m-cpu-paper --uncertainty paper
@@ -53,6 +68,12 @@ fi
 if [[ $chain == heads || $chain == all ]]; then
   h36m_run h36m-cpu-heads --uncertainty heads
   handover_run handover-giver-receiver-heads --uncertainty heads
+fi
+if [[ $chain == ship-cmu || $chain == all ]]; then
+  ship_cmu
+fi
+if [[ $chain == ship-h36m || $chain == all ]]; then
+  ship_h36m
 fi
 if [[ $chain == eval-paper || $chain == all ]]; then
   h36m_eval h36m-cpu-paper 32

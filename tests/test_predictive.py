@@ -239,3 +239,27 @@ def test_heads_fitted_onto_a_trained_paper_ensemble_leave_its_means_alone(tmp_pa
     assert not torch.equal(heads["fc_cov_w"], fresh["fc_cov_w"])  # the heads trained
     with pytest.raises(SystemExit, match="already has covariance heads"):
         train(TrainConfig(**base, heads_from=str(fitted.parent), out=tmp_path / "again"))
+
+
+def test_report_compares_the_smoothness_of_samples_with_the_truths():
+    """``lag1_correlation`` in the uncertainty report: random-walk samples of random-walk truths agree
+    (about sqrt(t / (t + 1))); independent noise per frame is near 0."""
+    from detgn.uncertainty.report import UncertaintyCollector
+
+    rng = np.random.default_rng(3)
+    w, t, j = 200, 12, 3
+    center = rng.normal(scale=100.0, size=(w, t, j, 3))
+    walk = center + 5.0 * rng.normal(size=(16, w, t, j, 3)).cumsum(axis=2)
+    truth = center + 5.0 * rng.normal(size=(w, t, j, 3)).cumsum(axis=1)
+    noise = center + 5.0 * rng.normal(size=(16, w, t, j, 3))
+    cov = np.broadcast_to(25.0 * np.arange(1, t + 1)[:, None, None, None] * np.eye(3), (w, t, j, 3, 3))
+    fold = np.arange(w) % 2
+    reports = []
+    for samples in (walk, noise):
+        collector = UncertaintyCollector()
+        collector.add(Predictive(center, center, cov, samples, "heads"), truth, fold)
+        reports.append(collector.report(list(range(t)))["lag1_correlation"])
+    expect = np.sqrt(np.arange(1, t) / np.arange(2, t + 1))
+    np.testing.assert_allclose(reports[0]["samples"], expect, atol=0.03)
+    np.testing.assert_allclose(reports[0]["truth"], expect, atol=0.08)
+    assert np.abs(reports[1]["samples"]).max() < 0.05

@@ -196,7 +196,7 @@ def run_eval(cfg: EvalConfig) -> dict:
     if "apd_mm" in result:
         members = " ".join(f"{m['average']:.2f}" for m in result["apd_members_mm"])
         ens = result["apd_mm"]["average"]
-        print(f"APD (mm, {result.get('predictive')}): ensemble {ens:.2f}, members {members}")
+        print(f"APD (mm, predictive {result.get('predictive')}): ensemble {ens:.2f}, members {members}")
     if "coverage" in result:
         print(format_uncertainty(result))
     if tw.missing_files:
@@ -221,7 +221,8 @@ def _stored_calibration(model: Path | str, subjects: tuple[str, ...], output_fra
 def format_uncertainty(result: dict) -> str:
     """Coverage (raw and recalibrated), volume, NLL and energy score per horizon, model vs isotropic."""
     u, hz = result, result["horizons_ms"]
-    head = f"uncertainty ({u['uncertainty_windows']} windows, recalibration {u['recalibration']})"
+    head = (f"uncertainty ({u['uncertainty_windows']} windows, predictive {u['predictive']}, "
+            f"recalibration {u['recalibration']})")  # fmt: skip
     lines = [f"{head}; horizons (ms) " + " ".join(f"{h:>7}" for h in hz)]
     for name, block in (("model", u), ("isotropic", u["isotropic"])):
         for p in u["levels"]:

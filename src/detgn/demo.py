@@ -61,10 +61,15 @@ def summary(res: object) -> str:
     zv = np.array(res.baselines["zero-velocity"]["mpjpe_mm"][joints]["average"])
     gain = 100.0 * (1.0 - np.array(m["mpjpe_mm"][joints]["average"]) / zv)
     lines.append(_row("  change vs zero-velocity (%)", list(-gain), "+7.0f"))
+    members = len(m.get("members", [])) or 1
+    source = (
+        f"predictive covariance of the {members} members' Gaussians (covariance heads)"
+        if m["predictive"] == "heads"
+        else f"{m['samples_per_member']} x {members} MC-dropout samples"
+    )
     lines += [
         "",
-        f"Coverage: fraction of true joint positions inside the level-p ellipsoid of the "
-        f"{m['samples_per_member']} x {len(m.get('members', [])) or 1} MC-dropout samples "
+        f"Coverage: fraction of true joint positions inside the level-p ellipsoid of the {source} "
         f"(calibrated: = p; recalibration {m['recalibration']})",
         _row("horizon (ms)", hz, "7.0f"),
     ]

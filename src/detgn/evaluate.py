@@ -337,11 +337,10 @@ def evaluate(
         extra["members"] = tables[1:]
     if apd_all:
         extra.update(apd_mm=apd_all, apd_members_mm=apd_members, samples_per_member=samples)
-        if getattr(forecaster, "heads", False):
-            extra.update(predictive="mixture of the members' Gaussians (covariance heads)",
-                         draws_per_component=forecaster.draws)  # fmt: skip
+        if getattr(forecaster, "heads", False):  # docs/UNCERTAINTY.md: the two predictive distributions
+            extra.update(predictive="heads", draws_per_component=forecaster.draws)
         else:
-            extra.update(predictive="MC-dropout samples (paper)")
+            extra.update(predictive="mc-dropout")
     if collector is not None:
         extra.update(collector.report(frames, calibration))
     return {

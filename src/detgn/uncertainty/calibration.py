@@ -139,6 +139,23 @@ def energy_score(samples: np.ndarray, target: np.ndarray) -> np.ndarray:
     return (first - 0.5 * second).mean(axis=(0, 2))
 
 
+def lag1_moments(dev: np.ndarray) -> np.ndarray:
+    """``(3, T - 1)`` sums ``(sum d_t d_t+1, sum d_t^2, sum d_t+1^2)`` over all leading axes and the
+    joint and coordinate axes of deviations ``dev`` ``(..., T, J, 3)`` (mm) from the predictive mean:
+    the pooled lag-1 correlation of the trajectories is ``s[0] / sqrt(s[1] s[2])``
+    (:func:`lag1_correlation`); sums, so that batches add up."""
+    d = np.asarray(dev, np.float64)
+    a, b = d[..., :-1, :, :], d[..., 1:, :, :]
+    axes = (*range(d.ndim - 3), d.ndim - 2, d.ndim - 1)  # all but the time axis
+    return np.stack([(a * b).sum(axis=axes), (a * a).sum(axis=axes), (b * b).sum(axis=axes)])
+
+
+def lag1_correlation(moments: np.ndarray) -> np.ndarray:
+    """``(T - 1,)`` pooled lag-1 correlation between horizons ``t`` and ``t + 1`` from
+    :func:`lag1_moments`: near 1 for smooth trajectories, 0 for independent noise per frame."""
+    return moments[0] / np.sqrt(moments[1] * moments[2])
+
+
 def isotropic_energy_score(mean: np.ndarray, target: np.ndarray, variance_mm2: np.ndarray) -> np.ndarray:
     """``(T,)`` exact energy score of ``N(mean, sigma_t^2 I)`` in 3D, mm.
 

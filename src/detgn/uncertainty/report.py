@@ -29,6 +29,8 @@ from detgn.uncertainty.calibration import (
     gaussian_scores,
     isotropic_energy_score,
     isotropic_scores,
+    lag1_correlation,
+    lag1_moments,
     mean_radius_mm,
     mean_volume_mm3,
 )
@@ -71,6 +73,8 @@ class UncertaintyCollector:
     def __init__(self) -> None:
         self.d2, self.logdet, self.mean, self.target, self.fold = [], [], [], [], []
         self.energy_sum, self.count = 0.0, 0
+        self.source = ""  # the predictive distribution's kind (Predictive.source)
+        self.lag1_samples = self.lag1_truth = 0.0  # lag-1 moments of deviations from the centre
 
     def add(self, pred: Predictive, target: np.ndarray, fold: np.ndarray, energy: bool = True) -> None:
         """pred of batch ``(B, T, J)``, target ``(B, T, J, 3)`` mm, fold ``(B,)`` 0/1.
@@ -78,11 +82,15 @@ class UncertaintyCollector:
         ``energy=False`` skips the energy score (``O(K^2)`` per unit over the ``K`` samples; :meth:`fit`
         does not need it, :meth:`report` then cannot be called)."""
         d2, logdet = gaussian_scores(pred, target)
+        self.source = pred.source
         self.d2.append(d2)
         self.logdet.append(logdet)
         self.mean.append(np.asarray(pred.mean, np.float64))
         self.target.append(np.asarray(target, np.float64))
         self.fold.append(np.asarray(fold))
+        if len(pred.samples):
+            self.lag1_samples = self.lag1_samples + lag1_moments(pred.samples - pred.center)
+            self.lag1_truth = self.lag1_truth + lag1_moments(np.asarray(target) - pred.center)
         if energy:
             if len(pred.samples) < 2:
                 raise ValueError("the energy score needs at least 2 trajectory samples (draws or MC samples)")
@@ -110,7 +118,8 @@ class UncertaintyCollector:
 
     def report(self, frames: list[int], stored: dict | None = None) -> dict:
         """The JSON block: ``coverage``, ``coverage_recalibrated``, ``volume_mm3``, ``nll``,
-        ``energy_score_mm`` (model) and the same under ``isotropic``; values at ``frames``. Sharpness:
+        ``energy_score_mm`` (model) and the same under ``isotropic``; values at ``frames``;
+        ``lag1_correlation`` (``samples`` and ``truth``, every horizon pair). Sharpness:
         ``volume_mm3`` (mean over units), ``volume_mm3_geomean`` and ``radius_mm`` (mean equivalent
         radius ``(3 V / 4 pi)^(1/3)``), each raw and ``_recalibrated``."""
         a = self.arrays()
@@ -156,6 +165,7 @@ class UncertaintyCollector:
             iso_energy += isotropic_energy_score(mean[test], target[test], var) * share
         return {
             "levels": list(LEVELS),
+            "predictive": self.source,
             "uncertainty_windows": len(d2),
             "recalibration": "stored with the model" if stored is not None else "cross-fitted over 2 folds",
             "coverage": by_level(coverage(d2)),
@@ -163,6 +173,12 @@ class UncertaintyCollector:
             **_sharpness_block(_sharpness(logdet), sharp, by_level),
             "nll": at(gaussian_nll(d2, logdet)),
             "energy_score_mm": at(self.energy_sum / self.count),
+            # smoothness of the trajectory samples against the truth's: correlation of the deviations
+            # from the predictive mean between consecutive horizons (t, t + 1), t = 0..T-2
+            "lag1_correlation": {
+                "samples": [float(v) for v in lag1_correlation(self.lag1_samples)],
+                "truth": [float(v) for v in lag1_correlation(self.lag1_truth)],
+            },
             "isotropic": {
                 "coverage": by_level(coverage(iso_d2)),
                 "coverage_recalibrated": by_level(iso_recal),

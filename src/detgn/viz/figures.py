@@ -193,6 +193,13 @@ def _joint_errors(scene: ForecastScene, pose: np.ndarray, frame: int) -> float:
     return float(mpjpe_at_frame(pose[None, None, pred], scene.truth[None, frame : frame + 1, pred])[0])
 
 
+def _source(scene: ForecastScene) -> str:
+    """What the scene's samples are drawn from, for a picture's label."""
+    if scene.predictive is not None and scene.predictive.source == "heads":
+        return "members' Gaussians"
+    return "MC dropout, all members"
+
+
 def forecast_grid(
     scene: ForecastScene,
     bounds: Boundaries,
@@ -224,7 +231,7 @@ def forecast_grid(
     row_names = [
         "ground truth",
         "mean forecast\n(ensemble, dropout off)",
-        f"{k} MC-dropout samples\n(all members)",
+        f"{k} trajectory samples\n({_source(scene)})",
         f"p = {bounds.p:g} boundary\n(joint ellipsoids, bone tubes)",
     ]
     pred = list(scene.predicted)
