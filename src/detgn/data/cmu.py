@@ -10,6 +10,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from tqdm import tqdm
+
 from detgn.data.cache import cached_arrays
 from detgn.data.expmap import load_expmap_positions
 from detgn.data.h36m import MotionSet
@@ -81,11 +83,16 @@ def load_cmu(
     actions: tuple[str, ...] = CMU_ACTIONS,
     use_cache: bool = True,
 ) -> MotionSet:
-    """Load every file of the requested splits and actions; gaps and absent actions go to ``missing``."""
+    """Load every file of the requested splits and actions; gaps and absent actions go to ``missing``.
+    Shows a progress bar (a cold cache parses and converts every file)."""
     out = MotionSet()
+    present = []
     for split in splits:
         for action in actions:
-            present, gaps = cmu_files(root, split, action)
+            files, gaps = cmu_files(root, split, action)
+            present += files
             out.missing.extend(gaps)
-            out.motions.extend(load_cmu_file(p, use_cache) for p in present)
+    out.motions.extend(
+        load_cmu_file(p, use_cache) for p in tqdm(present, desc="load cmu", unit="file", leave=False)
+    )
     return out

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from tqdm import tqdm
 
 from detgn.data.cache import cached_arrays
 from detgn.data.expmap import load_expmap_positions
@@ -93,14 +96,14 @@ def load_h36m(
     subsequences: tuple[int, ...] = (1, 2),
     use_cache: bool = True,
 ) -> MotionSet:
-    """Load every requested (subject, action, sub-sequence); absent files are listed in ``missing``."""
+    """Load every requested (subject, action, sub-sequence); absent files are listed in ``missing``.
+    Shows a progress bar (a cold cache parses and converts every file)."""
     out = MotionSet()
-    for subject in subjects:
-        for action in actions:
-            for sub in subsequences:
-                path = h36m_file(root, subject, action, sub)
-                if path is None:
-                    out.missing.append(Path(root) / subject_name(subject) / f"{action}_{sub}.txt.gz")
-                    continue
-                out.motions.append(load_h36m_file(path, use_cache))
+    keys = list(itertools.product(subjects, actions, subsequences))
+    for subject, action, sub in tqdm(keys, desc="load h36m", unit="file", leave=False):
+        path = h36m_file(root, subject, action, sub)
+        if path is None:
+            out.missing.append(Path(root) / subject_name(subject) / f"{action}_{sub}.txt.gz")
+            continue
+        out.motions.append(load_h36m_file(path, use_cache))
     return out

@@ -20,6 +20,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import MaxNLocator
 from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+from tqdm import tqdm
 
 from detgn.uncertainty.ellipsoid import surface_mesh
 from detgn.viz import scene as sc
@@ -324,7 +325,7 @@ def forecast_gif(
         ax.set_title(names[k], fontsize=10)
     static = [len(ax.collections) for ax in axes]  # the ground stays; the rest is redrawn per frame
     with writer.saving(fig, str(path), dpi):
-        for i in range(n + t):
+        for i in tqdm(range(n + t), desc=f"animation {path.name}", unit="frame", leave=False):
             f = i - n  # future frame index, negative while observing
             for k, ax in enumerate(axes):
                 for artist in ax.collections[static[k] :]:
