@@ -365,10 +365,11 @@ class TrainStep:
     the NLL with covariance heads), backward, Adam (fused: one kernel over all parameters).
 
     ``step(obs, fut)`` takes ``(B, M, N, C)`` observations and ``(B, M, T, C_x)`` futures (metres) and
-    returns the ``(M,)`` MPJPE (metres) and, with covariance heads, the ``(M,)`` NLL (nats, densities in
-    m^-3; else None), detached. ``nll_weight`` and ``nll_mean_gradient``: see :class:`TrainConfig`.
-    ``compile``: run the forward pass and loss through ``torch.compile``, with hashed dropout masks
-    (inductor's own ``rand`` costs about 39 ns an element here, more than the rest of a dropout layer).
+    returns the ``(M,)`` MPJPE (metres) and, with covariance heads, the ``(M,)`` per-frame NLL (nats,
+    densities in m^-3, without the temporal correlation's term; else None), detached. ``nll_weight``
+    and ``nll_mean_gradient``: see :class:`TrainConfig`. ``compile``: run the forward pass and loss
+    through ``torch.compile``, with hashed dropout masks (inductor's own ``rand`` costs about 39 ns an
+    element here, more than the rest of a dropout layer).
     """
 
     def __init__(
@@ -397,15 +398,15 @@ class TrainStep:
         if tril is None:
             return mpjpe, None
         nll, w = nll_loss(pred, tril, fut, self.nll_mean_gradient)
-        return mpjpe, nll + copula_nll(w.detach(), self.model.time_factor())
+        return mpjpe, torch.stack([nll, copula_nll(w.detach(), self.model.time_factor())])
 
     def __call__(self, obs: torch.Tensor, fut: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        mpjpe, nll = self._loss(obs, fut)
-        objective = mpjpe if nll is None else mpjpe + self.nll_weight * nll
+        mpjpe, nll = self._loss(obs, fut)  # nll: (2, M) per-frame NLL and the copula's term
+        objective = mpjpe if nll is None else mpjpe + self.nll_weight * nll.sum(dim=0)
         self.opt.zero_grad(set_to_none=True)
         objective.sum().backward()
         self.opt.step()
-        return mpjpe.detach(), None if nll is None else nll.detach()
+        return mpjpe.detach(), None if nll is None else nll[0].detach()
 
 
 def _autocast(bf16: bool):
