@@ -56,7 +56,7 @@ def apd(samples: np.ndarray) -> np.ndarray:
         raise ValueError("APD needs at least 2 samples")
     flat = np.asarray(samples, np.float64).reshape(k, samples.shape[1], -1).transpose(1, 0, 2)  # (W, K, D)
     flat = flat - flat.mean(axis=1, keepdims=True)  # centring keeps the Gram trick below accurate
-    sq = np.einsum("wkd,wkd->wk", flat, flat)  # (W, K)
-    d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * np.einsum("wid,wjd->wij", flat, flat)  # (W, K, K)
+    sq = (flat * flat).sum(axis=-1)  # (W, K)
+    d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * (flat @ flat.transpose(0, 2, 1))  # (W, K, K), BLAS
     i, j = np.triu_indices(k, 1)
     return np.sqrt(np.maximum(d2[:, i, j], 0.0)).mean(axis=1)
