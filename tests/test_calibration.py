@@ -114,3 +114,9 @@ def test_eval_uncertainty_end_to_end(tmp_path):
     assert stored["fitted_on"]["subjects"] == ["S11"] and len(stored["scale"]["0.9"]) == 10
     main(["eval", *args.split(), "--samples", "4", "--uncertainty", "--json", str(out)])
     assert json.loads(out.read_text())["recalibration"] == "cross-fitted over 2 folds"
+
+
+def test_energy_score_kernel_matches_numpy():
+    rng = np.random.default_rng(7)
+    x, y = rng.normal(size=(9, 4, 3, 2, 3)) * 20.0, rng.normal(size=(4, 3, 2, 3)) * 20.0
+    np.testing.assert_allclose(energy_score(x, y, "numba"), energy_score(x, y, "numpy"), rtol=1e-12)

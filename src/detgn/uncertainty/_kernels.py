@@ -397,3 +397,25 @@ def tube_stations(
                 axes[n, q, 0, i] = ca * e2 + sa * e3
                 axes[n, q, 1, i] = ca * e3 - sa * e2
     return centers, covs, half, axes
+
+
+@_jit_sums
+def energy_terms(xt: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Twin of ``calibration.energy_score`` before its averaging: per unit the energy score
+    ``mean_k ||x_k - y|| - 0.5 mean_{k != l} ||x_k - x_l||`` (``(N,)``) of samples ``xt (N, 3, K)``
+    (samples last, contiguous) and targets ``(N, 3)``; all ``K (K - 1) / 2`` pairs."""
+    n, k = xt.shape[0], xt.shape[2]
+    out = np.empty(n)
+    for i in range(n):
+        x0, x1, x2 = xt[i, 0], xt[i, 1], xt[i, 2]
+        y0, y1, y2 = target[i, 0], target[i, 1], target[i, 2]
+        first = 0.0
+        pair = 0.0
+        for a in range(k):
+            d0, d1, d2 = x0[a] - y0, x1[a] - y1, x2[a] - y2
+            first += math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            for b in range(a + 1, k):
+                e0, e1, e2 = x0[a] - x0[b], x1[a] - x1[b], x2[a] - x2[b]
+                pair += math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        out[i] = first / k - pair / (k * (k - 1))  # 0.5 * 2 pair / (k (k - 1))
+    return out

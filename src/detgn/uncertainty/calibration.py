@@ -27,7 +27,7 @@ import numpy as np
 from scipy.special import erf
 
 from detgn.uncertainty.boundaries import Predictive, joint_boundaries
-from detgn.uncertainty.ellipsoid import chi2_threshold, ellipsoid_mahalanobis_sq
+from detgn.uncertainty.ellipsoid import Backend, chi2_threshold, compiled_kernels, ellipsoid_mahalanobis_sq
 
 LEVELS = (0.5, 0.9, 0.95, 0.99)
 """Ellipsoid levels reported in the evaluation."""
@@ -117,12 +117,13 @@ def gaussian_nll(d2: np.ndarray, logdet: np.ndarray) -> np.ndarray:
     return (0.5 * (d2 + logdet + 3.0 * math.log(2.0 * math.pi))).mean(axis=(0, 2))
 
 
-def energy_score(samples: np.ndarray, target: np.ndarray) -> np.ndarray:
+def energy_score(samples: np.ndarray, target: np.ndarray, backend: Backend = "auto") -> np.ndarray:
     """``(T,)`` energy score of the samples per joint position, mm (lower is better; a proper score).
 
     ``ES = E||X - y|| - 0.5 E||X - X'||`` with ``X, X'`` independent draws, estimated from the ``K``
     samples (the second term over the ``K (K - 1)`` ordered pairs, unbiased), per (window, joint),
-    averaged over windows and joints.
+    averaged over windows and joints. ``backend``: the compiled kernel
+    (:func:`detgn.uncertainty._kernels.energy_terms`) when numba is there (``"auto"``), or numpy.
 
     Args:
         samples: ``(K, W, T, J, 3)`` mm; target: ``(W, T, J, 3)`` mm.
@@ -131,7 +132,13 @@ def energy_score(samples: np.ndarray, target: np.ndarray) -> np.ndarray:
     if k < 2:
         raise ValueError("the energy score needs at least 2 samples")
     x = np.asarray(samples, np.float64)
-    first = np.linalg.norm(x - target[None], axis=-1).mean(axis=0)  # (W, T, J)
+    y = np.asarray(target, np.float64)
+    kernels = compiled_kernels(backend)
+    if kernels is not None:
+        xt = np.ascontiguousarray(np.moveaxis(x, 0, -1)).reshape(-1, 3, k)  # (units, 3, K): samples last
+        per_unit = kernels.energy_terms(xt, y.reshape(-1, 3))
+        return per_unit.reshape(y.shape[:-1]).mean(axis=(0, 2))
+    first = np.linalg.norm(x - y[None], axis=-1).mean(axis=0)  # (W, T, J)
     pair = np.zeros(first.shape)
     for i in range(k):  # O(K^2) distances without a (K, K, ...) array
         pair += np.linalg.norm(x[i + 1 :] - x[i], axis=-1).sum(axis=0)
