@@ -53,18 +53,23 @@ def table(path: Path) -> list[str]:
             for label, key, level, fmt in ROWS
             for who, src in (("model", r), ("isotropic", iso))
         ),
-        "",
     ]
-    checks = {
-        "NLL < isotropic at every horizon": all(a < b for a, b in zip(r["nll"], iso["nll"], strict=True)),
-        "energy score < isotropic at every horizon": all(
-            a < b for a, b in zip(r["energy_score_mm"], iso["energy_score_mm"], strict=True)
-        ),
-        "recalibrated radius <= isotropic at every horizon": all(
-            a <= b
-            for a, b in zip(
-                r["radius_mm_recalibrated"]["0.95"], iso["radius_mm_recalibrated"]["0.95"], strict=True
+    if "lag1_correlation" in r:  # between the horizon's frame and the one before it
+        pairs = [round(ms * r["fps"] / 1000.0) - 2 for ms in hz]
+        for who in ("samples", "truth"):
+            lag = r["lag1_correlation"][who]
+            lines.append(
+                _row(f"lag-1 correlation of the deviations, {who}", [lag[k] for k in pairs], "{:.3f}")
             )
+    lines.append("")
+    radius = "radius_mm_recalibrated"
+    checks = {
+        "NLL < isotropic at every horizon": _all(float.__lt__, r["nll"], iso["nll"]),
+        "energy score < isotropic at every horizon": _all(
+            float.__lt__, r["energy_score_mm"], iso["energy_score_mm"]
+        ),
+        "recalibrated radius <= isotropic at every horizon": _all(
+            float.__le__, r[radius]["0.95"], iso[radius]["0.95"]
         ),
         "raw coverage p = 0.95 in [0.90, 0.98]": all(0.90 <= v <= 0.98 for v in r["coverage"]["0.95"]),
         "raw coverage p = 0.5 in [0.40, 0.60]": all(0.40 <= v <= 0.60 for v in r["coverage"]["0.5"]),
