@@ -271,3 +271,7 @@ def test_bench_rows_time_every_step(model, tmp_path):
     assert 0.0 < row["cpu_p50_ms"] <= row["cpu_p99_ms"]
     assert row["params_per_member"] == sum(p.numel() for p in model.parameters()) // 2
     assert "torch" in format_rows(rows)
+    # a preset with covariance heads and no MC dropout: ellipsoids from the predicted covariance
+    (heads,) = benchmark(("realtime",), ("torch",), ((1, 0),), isolate=False, steps=3, warmup=1, heads=True)
+    assert heads["heads"] and heads["forecasts"] == 3 and heads["samples"] == 0
+    assert format_rows([heads]).splitlines()[1].split()[5] == "8"  # D: the default draws
