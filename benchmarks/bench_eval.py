@@ -26,7 +26,8 @@ TARGET_S = 300.0
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    raw = argparse.RawDescriptionHelpFormatter
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=raw)
     parser.add_argument("--root", type=Path, default=Path("../shared/data/h36m"))
     parser.add_argument("--models", nargs="+", default=["h36m-10-25"])
     parser.add_argument("--samples", nargs="+", type=int, default=[32], help="S per model (one, or one each)")
@@ -39,10 +40,11 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     tw = test_windows("h36m", args.root, ("S11",), "mao256", 10, 25)
     windows = sum(tw.counts().values())
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, "
-          f"{args.threads} threads")  # fmt: skip
+    cpu = platform.processor() or platform.machine()
+    print(f"machine: {cpu}, {os.cpu_count()} CPUs, torch {torch.__version__}, {args.threads} threads")
     print(f"windows: h36m S11 mao256, {windows}, 10 -> 25 frames")
-    print(f"{'model':<28} {'predictive':<11} {'S':>3} {'K':>5} {'seconds':>8} {'steal':>6}  target <= {TARGET_S:.0f} s")
+    head = f"{'model':<28} {'predictive':<11} {'S':>3} {'K':>5} {'seconds':>8} {'steal':>6}"
+    print(f"{head}  target <= {TARGET_S:.0f} s")
     for name, s in zip(args.models, samples, strict=True):
         forecaster = make_forecaster(name, args.draws)
         before, c0 = cpu_times(), time.process_time()
@@ -51,7 +53,7 @@ def main() -> None:
         seconds = time.perf_counter() - t0
         shares = load_shares(before, cpu_times(), time.process_time() - c0)
         heads = forecaster.heads
-        k = forecaster.members * (max(s, 1) * forecaster.draws if heads else s)
+        k = forecaster.sampling_graph(s).sample_count
         steal = "-" if shares["steal"] is None else f"{100 * shares['steal']:.0f}%"
         verdict = "met" if seconds <= TARGET_S else "NOT met"
         kind = "heads" if heads else "mc-dropout"
