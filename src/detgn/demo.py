@@ -2,9 +2,10 @@
 
 Assets (``src/detgn/assets``; how the model was trained: README, "Pictures and the demo"):
 
-- ``models/cmu-demo-10-25.safetensors``: a DE-TGN ensemble (3 members, ``cpu`` preset, 10 -> 25
-  frames, the 25 predicted CMU joints) trained on the CMU training files except the last file of each
-  action; its SHA-256 is in ``cmu-demo-10-25.safetensors.sha256`` and is checked before loading.
+- ``models/cmu-demo-10-25.safetensors``: a DE-TGN ensemble with covariance heads (3 members, ``cpu``
+  preset, 10 -> 25 frames, the 25 predicted CMU joints) trained on the CMU training files except the
+  last file of each action; its SHA-256 is in ``cmu-demo-10-25.safetensors.sha256`` and is checked
+  before loading.
 - ``models/cmu-demo-10-25.calibration.json``: its split-conformal recalibration (``detgn calibrate``)
   fitted on the held-out files of the other six actions (not on the demo clip).
 - ``cmu/val/walking/walking_5.txt.gz``: the demo clip, a CMU walking recording held out from
@@ -89,9 +90,9 @@ def run_demo(
 ) -> object:
     """Forecast the shipped clip with the shipped model, print the tables, write the pictures.
 
-    The pictures draw the model's own uncertainty (MC dropout and ensemble); the shipped recalibration
-    was fitted on other actions and, on this walking clip, inflates the ellipsoids far beyond what is
-    needed (its coverage is printed and plotted next to the raw one).
+    The pictures draw the model's own uncertainty (its predictive distribution); the shipped
+    recalibration was fitted on other actions and, on this walking clip, inflates the ellipsoids beyond
+    what is needed (its coverage is printed and plotted next to the raw one).
 
     Args:
         out: output folder (default: a new temporary folder).
@@ -99,7 +100,7 @@ def run_demo(
             :meth:`detgn.model.ensemble.EnsembleForecaster.mc_samples`).
         window: which of the clip's windows the grid and GIF show.
         gif: also write the animation.
-        seed: torch seed of the MC-dropout masks.
+        seed: torch seed of the MC-dropout masks and the trajectory draws.
         max_windows: at most this many of the clip's 131 windows (evenly spaced) behind the numbers.
     Returns:
         the :class:`detgn.viz.render.VizResult`.
