@@ -8,6 +8,7 @@ set -euo pipefail
 detgn=${DETGN:-.venv/bin/detgn}
 mkdir -p runs/results
 h36m=(--dataset h36m --root ../shared/data/h36m)
+# chains: paper, heads (training); eval-paper, eval-heads; ship-cmu, ship-h36m; all (everything in order)
 handover=(--dataset handover --root ../shared/data/handover --target giver --context receiver)
 
 # the short-run budget: 10 epochs of 4800 windows per member (1500 steps of 32), cpu preset, bf16
@@ -33,7 +34,8 @@ h36m_eval() {  # NAME SAMPLES [EXTRA-ARGS...]
   "$detgn" eval --model "runs/$name" "${h36m[@]}" --subjects S11 --protocol mao256 --samples "$samples" \
     --uncertainty "$@" --json "runs/results/$name-S11-S$samples.json"
 }
-handover_eval() {  # NAME SAMPLES
+handover_eval() {  # NAME SAMPLES (the paper-mode one was stopped for time in the 2026-12-16 session:
+  # its calibration on 6,084 val windows ran at 4 windows/s)
   local name=$1 samples=$2
   "$detgn" calibrate --model "runs/$name" --dataset handover --root ../shared/data/handover --subjects val \
     --protocol all --samples "$samples"
@@ -48,7 +50,7 @@ handover_eval() {  # NAME SAMPLES
 # the shipped models with heads: fitted onto the shipped paper-mode ensembles (means unchanged)
 ship_h36m() {
   "$detgn" train "${h36m[@]}" --heads-from h36m-10-25 --input-frames 10 --output-frames 25 --bf16 \
-    --threads "${THREADS:-1}" --epochs 4 --samples-per-epoch 4800 --out runs/h36m-10-25-heads
+    --threads "${THREADS:-1}" --epochs 3 --samples-per-epoch 4800 --out runs/h36m-10-25-heads
   "$detgn" calibrate --model runs/h36m-10-25-heads "${h36m[@]}" --subjects S11 --protocol mao256
 }
 ship_cmu() {
