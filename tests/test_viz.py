@@ -12,6 +12,7 @@ from PIL import Image
 from detgn.cli import main
 from detgn.data.cmu import load_cmu_file
 from detgn.demo import demo_clip_path, run_demo, shipped_model_path
+from detgn.model.ensemble import DEFAULT_DRAWS
 from detgn.model.shipped import ChecksumError, sha256, verify
 from detgn.skeleton import CMU_EVAL
 from detgn.uncertainty.boundaries import Predictive
@@ -251,7 +252,7 @@ def test_shipped_model_checksum(tmp_path):
 
 
 def test_demo_end_to_end_on_the_shipped_assets(tmp_path, capsys):
-    res = run_demo(tmp_path, samples=4, gif=False, max_windows=24)
+    res = run_demo(tmp_path, gif=False, max_windows=24)  # the shipped model has covariance heads: S = 0
     out = capsys.readouterr().out
     assert "zero-velocity" in out and "DE-TGN (ensemble mean)" in out and "recalibrated" in out
     assert str(tmp_path) in out
@@ -264,7 +265,8 @@ def test_demo_end_to_end_on_the_shipped_assets(tmp_path, capsys):
     for name in ("forecast_grid.png", "error_vs_horizon.png", "reliability.png"):
         with Image.open(tmp_path / name) as img:
             assert img.format == "PNG"
-    assert res.scene.samples.shape[0] == 3 * 4
+    assert res.scene.predictive.source == "heads" and model["predictive"] == "heads"
+    assert res.scene.samples.shape[0] == 3 * DEFAULT_DRAWS  # trajectories drawn from the members' Gaussians
 
 
 def test_viz_cli_on_a_file(tmp_path):
