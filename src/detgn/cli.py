@@ -380,13 +380,13 @@ class BenchConfig:
 def run_export(cfg: ExportConfig) -> Path:
     """Write the ONNX sampling graph of a trained ensemble."""
     from detgn.export import export_onnx
-    from detgn.model.ensemble import PAPER_SAMPLES
     from detgn.model.io import load_ensemble
+    from detgn.model.predictive import mc_samples
 
     file = cfg.model / "best.safetensors" if cfg.model.is_dir() else cfg.model
     model, info = load_ensemble(file)
     mc = model.cfg
-    samples = cfg.samples if cfg.samples is not None else 0 if mc.covariance_heads else PAPER_SAMPLES
+    samples = mc_samples(cfg.samples, mc.covariance_heads)
     export_onnx(model, cfg.onnx, samples, info, fps=float(info.get("fps", 25.0)), opset=cfg.opset,
                 exporter=cfg.exporter, draws=cfg.draws)  # fmt: skip
     print(

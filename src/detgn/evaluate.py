@@ -276,7 +276,7 @@ def evaluate(
     apd_all, apd_members = {}, [{} for _ in range(n_members)]
     # the predictive distribution: MC-dropout passes (samples > 0), or the heads' Gaussians alone
     stochastic = hasattr(forecaster, "predictive") and (samples > 0 or getattr(forecaster, "heads", False))
-    collector = None
+    collector, source = None, ""
     if uncertainty:
         if not stochastic:
             raise ValueError(
@@ -307,7 +307,7 @@ def evaluate(
                 sums[i] = part if sums[i] is None else {k: sums[i][k] + v for k, v in part.items()}
             if stochastic:
                 dist = forecaster.predictive(observed, tw.output_frames, samples)
-                s = dist.samples  # (K, B, T, J, 3) trajectories, component (member) major
+                s, source = dist.samples, dist.source  # (K, B, T, J, 3) trajectories, component major
                 per_member = len(s) // max(n_members, 1)
                 if len(s) >= 2:
                     apd_sum += float(apd(s).sum())
@@ -337,10 +337,9 @@ def evaluate(
         extra["members"] = tables[1:]
     if apd_all:
         extra.update(apd_mm=apd_all, apd_members_mm=apd_members, samples_per_member=samples)
-        if getattr(forecaster, "heads", False):  # docs/UNCERTAINTY.md: the two predictive distributions
-            extra.update(predictive="heads", draws_per_component=forecaster.draws)
-        else:
-            extra.update(predictive="mc-dropout")
+        extra.update(predictive=source)  # docs/UNCERTAINTY.md: the two predictive distributions
+        if source == "heads":
+            extra.update(draws_per_component=forecaster.draws)
     if collector is not None:
         extra.update(collector.report(frames, calibration))
     return {

@@ -49,8 +49,8 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 import torch
 
-from detgn.model.ensemble import PAPER_SAMPLES
 from detgn.model.io import load_ensemble
+from detgn.model.predictive import mc_samples
 from detgn.model.sampling import SamplingGraph
 from detgn.model.shipped import resolve_model
 from detgn.model.tgn import TGN, TGNConfig
@@ -267,7 +267,7 @@ class Predictor:
         self.joint_names = names
         context = [f"context{j}" for j in range(self.context_joints)]
         self._node_names = np.repeat([*names, *context], 3)  # (C,) the joint of every node
-        self.samples = cfg.samples if cfg.samples is not None else 0 if mc.covariance_heads else PAPER_SAMPLES
+        self.samples = mc_samples(cfg.samples, mc.covariance_heads)
         # a predictive distribution: the heads' Gaussians, or the spread of M x S >= 2 MC samples
         self.uncertain = mc.covariance_heads or mc.members * self.samples >= 2
         self.calibration = calibration if cfg.recalibrate and self.uncertain else None

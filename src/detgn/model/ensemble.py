@@ -9,16 +9,14 @@ import numpy as np
 import torch
 
 from detgn.model.io import load_ensemble
-from detgn.model.predictive import MM_PER_M
+from detgn.model.predictive import MM_PER_M, PAPER_SAMPLES, mc_samples
 from detgn.model.sampling import SamplingGraph
 from detgn.model.shipped import resolve_model
 from detgn.model.tgn import TGN
 from detgn.uncertainty.boundaries import Predictive
 
-__all__ = ["MM_PER_M", "EnsembleForecaster"]
+__all__ = ["MM_PER_M", "PAPER_SAMPLES", "EnsembleForecaster"]
 
-PAPER_SAMPLES = 32
-"""MC-dropout samples per member of the paper's DE-TGN."""
 DEFAULT_DRAWS = 16
 """Trajectories drawn per member (and MC-dropout pass) from a covariance-heads model's Gaussians."""
 
@@ -71,11 +69,8 @@ class EnsembleForecaster:
         return self.model.cfg.covariance_heads
 
     def mc_samples(self, requested: int | None) -> int:
-        """MC-dropout passes per member: ``requested``, or by default 0 with covariance heads (their
-        Gaussians carry the uncertainty) and the paper's 32 without."""
-        if requested is not None:
-            return requested
-        return 0 if self.heads else PAPER_SAMPLES
+        """MC-dropout passes per member for this model (:func:`detgn.model.predictive.mc_samples`)."""
+        return mc_samples(requested, self.heads)
 
     @property
     def context_joints(self) -> int:

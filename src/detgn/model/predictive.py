@@ -27,6 +27,18 @@ import torch
 
 MM_PER_M = 1000.0  # the network works in metres; the evaluation and the predictor in millimetres
 
+PAPER_SAMPLES = 32
+"""MC-dropout samples per member of the paper's DE-TGN."""
+
+
+def mc_samples(requested: int | None, heads: bool) -> int:
+    """MC-dropout passes per member: ``requested``, or by default 0 with covariance heads (their
+    Gaussians carry the uncertainty; MC dropout on top changed nothing measurable, docs/RESULTS.md) and
+    the paper's 32 without."""
+    if requested is not None:
+        return requested
+    return 0 if heads else PAPER_SAMPLES
+
 
 def whiten(err: torch.Tensor, tril: torch.Tensor) -> torch.Tensor:
     """``L^-1 err`` by forward substitution: err ``(..., 3)``, tril ``(..., 3, 3)`` lower triangular."""
