@@ -78,7 +78,42 @@ heads_fit_handover() {  # NAME TRAIN-ARGS...
     --output-frames 25 --bf16 --threads 1 --samples-per-epoch 1920 --epochs 8 --val-stride 10 --out "runs/$name"
 }
 
+# Heads fitted on windows the mean did not train on (chain heldout): member k's mean trains on the training
+# subjects but one (S9, S8, S7 for k = 0, 1, 2: bagging by subject), its heads are then fitted on that
+# subject alone, so they learn the size of errors on motion the mean has not seen. Same per-member budget
+# as h36m_run (10 epochs of 4800 windows) and as heads_fit_h36m (3 epochs). A killed step resumes.
+train_step() {  # OUT TRAIN-ARGS... (skipped when OUT/.done exists, resumed when OUT/last.safetensors does)
+  local out=$1
+  shift
+  [[ -f $out/.done ]] && return 0
+  local resume=()
+  [[ -f $out/last.safetensors ]] && resume=(--resume)
+  "$detgn" train "${h36m[@]}" "$@" --bf16 --threads 1 --out "$out" "${resume[@]}"
+  touch "$out/.done"
+}
+heldout() {  # TAILS (gaussian or student)
+  local tails=$1 held=(S9 S8 S7) k subjects means=() heads=()
+  for k in 0 1 2; do
+    subjects=(S1 S6 S7 S8 S9)
+    subjects=("${subjects[@]/${held[$k]}/}")
+    train_step "runs/h36m-heldout-paper-m$k" --horizon-decay 0 --uncertainty paper --preset cpu --members 3 \
+      --member "$k" --train-subjects ${subjects[*]} --epochs 10 --samples-per-epoch 4800
+    means+=("runs/h36m-heldout-paper-m$k")
+  done
+  [[ -f runs/h36m-heldout-paper/best.safetensors ]] || "$detgn" assemble --runs "${means[@]}" --out runs/h36m-heldout-paper
+  for k in 0 1 2; do
+    train_step "runs/h36m-heldout-$tails-m$k" --heads-from runs/h36m-heldout-paper --member "$k" \
+      --tails "$tails" --train-subjects "${held[$k]}" --epochs 3 --samples-per-epoch 4800
+    heads+=("runs/h36m-heldout-$tails-m$k")
+  done
+  [[ -f runs/h36m-heldout-$tails/best.safetensors ]] || "$detgn" assemble --runs "${heads[@]}" --out "runs/h36m-heldout-$tails"
+  h36m_eval "h36m-heldout-$tails" 0
+}
+
 chain=${1:-all}
+if [[ $chain == heldout ]]; then
+  heldout "${TAILS:-student}"
+fi
 if [[ $chain == student ]]; then
   heads_fit_h36m h36m-cpu-student --tails student
   h36m_eval h36m-cpu-student 0
