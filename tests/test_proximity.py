@@ -2,10 +2,11 @@
 
 import numpy as np
 import pytest
-from test_uncertainty_geometry import _brute_distance
+from test_distance import _brute_distance
 
+from detgn.uncertainty.distance import segment_to_tube_distance
 from detgn.uncertainty.proximity import forecast_proximity, link_endpoints, link_proximity
-from detgn.uncertainty.segment import segment_to_tube_distance, skeleton_tubes
+from detgn.uncertainty.segment import skeleton_tubes
 
 SEGMENTS = ((0, 1), (1, 2), (1, 3))
 

@@ -1,5 +1,5 @@
-"""Compiled (numba) twins of the hot loops of :mod:`detgn.uncertainty.ellipsoid` and
-:mod:`detgn.uncertainty.segment`.
+"""Compiled (numba) twins of the hot loops of :mod:`detgn.uncertainty.moments`,
+:mod:`detgn.uncertainty.ellipsoid` and :mod:`detgn.uncertainty.segment`.
 
 Each kernel computes what the numpy function it names computes, with the same formulas and branch
 decisions, in plain loops without temporary arrays; results agree with the numpy path to rounding
@@ -32,7 +32,7 @@ _jit_sums_inline = numba.njit(
 
 @_jit_sums
 def joint_moments(xt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Twin of ``ellipsoid._sample_moments``: means ``(N, 3)`` and covariance entries ``(6, N)``
+    """Twin of ``moments.joint_moments``: means ``(N, 3)`` and covariance entries ``(6, N)``
     (00, 01, 02, 11, 12, 22; divisor ``K - 1``) of samples ``xt (N, 3, K)`` (samples last, contiguous);
     two passes (mean, then centred products), like numpy."""
     n, k = xt.shape[0], xt.shape[2]
@@ -66,7 +66,7 @@ def joint_moments(xt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def bone_cross_moments(xt: np.ndarray, mean: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     """``C_ab = sum_k (a_k - a_bar)(b_k - b_bar)^T / (K - 1)`` ``(B * S, 3, 3)`` for the bones
     ``pairs (S, 2)`` of ``xt (B, J, 3, K)`` with joint means ``mean (B, J, 3)``: the off-diagonal
-    blocks of the full covariance that ``segment._point_moments`` takes from BLAS."""
+    blocks of the full covariance that ``moments.skeleton_moments`` takes from BLAS."""
     nb, k = xt.shape[0], xt.shape[3]
     ns = pairs.shape[0]
     out = np.empty((nb * ns, 3, 3))
@@ -310,10 +310,10 @@ def _quaternion_one(r: np.ndarray, q: np.ndarray) -> None:
 def ellipsoid_arrays(
     cov6: np.ndarray, weight: float, floor_mm2: float, chi2: float, rel_floor: float, abs_floor: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Twin of the numeric part of ``ellipsoid._build`` (solver ``"analytic"``): from raw covariance
-    entries ``cov6 (6, N)`` (00, 01, 02, 11, 12, 22), the shrinkage toward ``tr / 3 I`` with ``weight``,
-    the eigen-decomposition, the eigenvalue floor, and the ellipsoid: half-axes ``(N, 3)``, rotation
-    ``(N, 3, 3)``, quaternion ``(N, 4)``, eigenvalues ``(N, 3)`` and repaired covariance ``(N, 3, 3)``."""
+    """Twin of the numeric part of ``ellipsoid.ellipsoids_from_moments`` (solver ``"analytic"``): from raw
+    covariance entries ``cov6 (6, N)`` (00, 01, 02, 11, 12, 22), the shrinkage toward ``tr / 3 I`` with
+    ``weight``, the eigen-decomposition, the eigenvalue floor, and the ellipsoid: half-axes ``(N, 3)``,
+    rotation ``(N, 3, 3)``, quaternion ``(N, 4)``, eigenvalues ``(N, 3)``, covariance ``(N, 3, 3)``."""
     n_mat = cov6.shape[1]
     half = np.empty((n_mat, 3))
     vecs = np.empty((n_mat, 3, 3))
@@ -348,7 +348,7 @@ def tube_stations(
     stations: np.ndarray, weight: float, floor: float, chi2: float, rel_floor: float, abs_floor: float,
     off_axis: bool,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-    """Twin of ``segment._stations`` (``segment._section`` at each station): centres ``(N, Q, 3)``,
+    """Twin of ``segment._stations`` (``segment.section_covariance`` at each station): centres ``(N, Q, 3)``,
     repaired covariances ``(N, Q, 2, 2)``, half-axes ``(N, Q, 2)`` and axes ``(N, Q, 2, 3)`` of the
     tubes with ``cov_coef (N, 3, 3)`` and ``mean_coef (N, 2, 2)`` (added to the centres if
     ``off_axis``) at ``stations (Q,)``."""

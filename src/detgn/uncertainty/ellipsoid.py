@@ -43,8 +43,8 @@ is robust for repeated eigenvalues and about 2x faster than batched LAPACK for a
 matrices. ``solver="lapack"`` uses batched ``np.linalg.eigh``; both agree to ~1e-12 relative to
 the matrix scale (see the tests).
 
-Backends: the sample moments and the analytic eigen-decomposition have compiled twins
-(:mod:`detgn.uncertainty._kernels`, numba) that run in one pass without temporaries;
+Backends: the sample moments (:mod:`detgn.uncertainty.moments`) and the analytic eigen-decomposition
+have compiled twins (:mod:`detgn.uncertainty._kernels`, numba) that run in one pass without temporaries;
 ``backend="auto"`` (default) uses them when numba is installed, ``"numpy"`` forces the numpy code
 (the reference), ``"numba"`` requires the kernels. Both give the same results to rounding (~1e-15
 relative); only eigenvectors of repeated eigenvalues, which are not unique, may differ.
@@ -61,6 +61,8 @@ import numpy as np
 from scipy.stats import chi2 as _chi2
 from scipy.stats import f as _f
 
+from detgn.uncertainty.moments import covariance_entries, joint_moments
+
 __all__ = [
     "Backend",
     "Ellipsoids",
@@ -68,9 +70,11 @@ __all__ = [
     "compiled_kernels",
     "ellipsoid_mahalanobis_sq",
     "ellipsoids_from_covariance",
+    "ellipsoids_from_moments",
     "inside",
     "joint_ellipsoids",
     "mahalanobis_sq",
+    "points_against",
     "rotation_to_quaternion_xyzw",
     "shrinkage_weight",
     "surface_mesh",
@@ -312,41 +316,7 @@ def rotation_to_quaternion_xyzw(rotation: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 
 
-def _sample_moments(x: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
-    """Mean ``(N, 3)`` and the 6 unbiased covariance entries (00, 01, 02, 11, 12, 22) of ``x (K, N, 3)``."""
-    k = x.shape[0]
-    mean = x.mean(axis=0)
-    flat = (x - mean).reshape(k, -1)  # (K, 3N): x0 y0 z0 x1 y1 z1 ...
-    inv = 1.0 / max(k - 1, 1)
-    sq = np.einsum("kn,kn->n", flat, flat, optimize=False) * inv
-    # products with the next and the next-but-one column: (xy, yz, zx'), (xz, yx', zy'); no copies
-    nxt = np.einsum("kn,kn->n", flat[:, :-1], flat[:, 1:], optimize=False) * inv
-    nxt2 = np.einsum("kn,kn->n", flat[:, :-2], flat[:, 2:], optimize=False) * inv
-    s00, s11, s22 = sq[0::3], sq[1::3], sq[2::3]
-    s01, s12, s02 = nxt[0::3], nxt[1::3], nxt2[0::3]
-    return mean, (s00, s01, s02, s11, s12, s22)
-
-
-def _samples_last(x: np.ndarray) -> np.ndarray:
-    """``(K, *S, 3)`` samples as a contiguous ``(*S, 3, K)`` copy: each coordinate's samples in one
-    contiguous row, the layout that the compiled kernels (and the tubes' plane method) read."""
-    return np.ascontiguousarray(np.moveaxis(x, 0, -1))
-
-
-def _moments(
-    x: np.ndarray, kernels: ModuleType | None, xt: np.ndarray | None = None
-) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
-    """:func:`_sample_moments` of ``x (K, N, 3)``, compiled when ``kernels`` is given (from
-    ``xt = _samples_last(x)`` if already made, of any shape ``(..., 3, K)`` with ``N`` rows)."""
-    if kernels is None:
-        return _sample_moments(x)
-    if xt is None:
-        xt = _samples_last(x)
-    mean, cov = kernels.joint_moments(xt.reshape(-1, 3, x.shape[0]))
-    return mean, tuple(cov)
-
-
-def _build(
+def ellipsoids_from_moments(
     center: np.ndarray,
     entries: tuple[np.ndarray, ...],
     batch: tuple[int, ...],
@@ -357,6 +327,23 @@ def _build(
     n_samples: int,
     kernels: ModuleType | None = None,
 ) -> Ellipsoids:
+    """Level-``p`` ellipsoids from means and raw covariances: the repair and the decomposition.
+
+    The shared step of :func:`joint_ellipsoids`, :func:`ellipsoids_from_covariance` and
+    :func:`detgn.uncertainty.segment.forecast_boundaries`.
+
+    Args:
+        center: ``(N, 3)`` means, mm.
+        entries: the raw covariances as 6 entries ``(00, 01, 02, 11, 12, 22)``, each ``(N,)`` mm^2
+            (:mod:`detgn.uncertainty.moments`).
+        batch: the batch shape ``B`` (``prod(B) = N``) of the result.
+        p: level in (0, 1); weight: shrinkage weight toward ``tr / 3 I`` (:func:`shrinkage_weight`);
+            floor_mm2: eigenvalue floor, mm^2 (module docstring).
+        solver: ``"analytic"`` or ``"lapack"``; n_samples: ``K`` recorded in the result (0: none).
+        kernels: the compiled kernels (:func:`compiled_kernels`), or ``None`` for numpy.
+    Returns:
+        :class:`Ellipsoids` of batch shape ``B``.
+    """
     if floor_mm2 < 0.0:
         raise ValueError(f"floor_mm2 must be >= 0, got {floor_mm2}")
     chi2 = chi2_threshold(p, 3)
@@ -429,9 +416,9 @@ def joint_ellipsoids(
         raise ValueError(f"samples must be (K, ..., 3), got {x.shape}")
     k, batch = x.shape[0], x.shape[1:-1]
     kernels = compiled_kernels(backend)
-    mean, entries = _moments(x.reshape(k, -1, 3), kernels)
+    mean, entries = joint_moments(x.reshape(k, -1, 3), kernels)
     weight = shrinkage_weight(k, 3, shrinkage)
-    return _build(mean, entries, batch, p, weight, floor_mm2, solver, k, kernels)
+    return ellipsoids_from_moments(mean, entries, batch, p, weight, floor_mm2, solver, k, kernels)
 
 
 def ellipsoids_from_covariance(
@@ -450,8 +437,10 @@ def ellipsoids_from_covariance(
     c = 0.5 * (c + np.swapaxes(c, -1, -2))
     batch = mu.shape[:-1]
     c = np.broadcast_to(c, (*batch, 3, 3)).reshape(-1, 3, 3)
-    entries = (c[:, 0, 0], c[:, 0, 1], c[:, 0, 2], c[:, 1, 1], c[:, 1, 2], c[:, 2, 2])
-    return _build(mu.reshape(-1, 3), entries, batch, p, 0.0, floor_mm2, solver, 0, compiled_kernels(backend))
+    kernels = compiled_kernels(backend)
+    return ellipsoids_from_moments(
+        mu.reshape(-1, 3), covariance_entries(c), batch, p, 0.0, floor_mm2, solver, 0, kernels
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -459,8 +448,13 @@ def ellipsoids_from_covariance(
 # ----------------------------------------------------------------------------------------------
 
 
-def _points_against(points: np.ndarray, batch: tuple[int, ...]) -> np.ndarray:
-    """2-D ``(P, 3)`` points are tested against every member of the batch: ``(P, 1, .., 1, 3)``."""
+def points_against(points: np.ndarray, batch: tuple[int, ...]) -> np.ndarray:
+    """Query points as float64 ready to broadcast against a boundary batch ``B`` (ellipsoids or tubes).
+
+    Args:
+        points: ``(..., *B, 3)`` (shape kept), or 2-D ``(P, 3)``: each point against every member of
+            the batch, returned as ``(P, 1, .., 1, 3)``. Any units (the boundaries').
+    """
     x = np.asarray(points, dtype=np.float64)
     if x.shape[-1] != 3:
         raise ValueError(f"points must be (..., 3), got {x.shape}")
@@ -493,7 +487,7 @@ def ellipsoid_mahalanobis_sq(ellipsoids: Ellipsoids, points: np.ndarray) -> np.n
     Returns:
         ``(..., *B)``; ``<= ellipsoids.chi2`` means inside.
     """
-    x = _points_against(points, ellipsoids.shape)
+    x = points_against(points, ellipsoids.shape)
     d = x - ellipsoids.center
     y = np.sum(d[..., :, None] * ellipsoids.rotation, axis=-2)  # R^T (x - mu), Eq. 16-style local frame
     return np.sum(y * y / ellipsoids.eigenvalues, axis=-1)

@@ -4,7 +4,7 @@ Given the human's level-``p`` segment tubes over the forecast horizon
 (:func:`~detgn.uncertainty.boundaries.tube_boundaries` of the ``(K, T, J, 3)`` samples, batch ``(T, S)``,
 recalibrated like the ellipsoids) and the partner's links (line segments) at every horizon step,
 :func:`link_proximity` returns, for each partner link, the minimum over the horizon and over the human's
-segments of the link-to-tube distance (:func:`~detgn.uncertainty.segment.segment_to_tube_distance`), with
+segments of the link-to-tube distance (:func:`~detgn.uncertainty.distance.segment_to_tube_distance`), with
 the time step and the human segment where it occurs and the closest points on the link and on the tube. A
 distance of 0 means the link enters the tube: at that step the human may, at level ``p``, be where the link
 is.
@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from detgn.uncertainty.boundaries import tube_boundaries
-from detgn.uncertainty.segment import Tubes, segment_to_tube_distance
+from detgn.uncertainty.distance import segment_to_tube_distance
+from detgn.uncertainty.segment import Tubes
 
 __all__ = ["Proximity", "forecast_proximity", "link_endpoints", "link_proximity"]
 
@@ -66,7 +67,7 @@ def link_proximity(tubes: Tubes, p0: np.ndarray, p1: np.ndarray, **search) -> Pr
         tubes: the human's tubes, batch shape ``(T, S)`` (horizon steps x segments).
         p0, p1: link end points, ``(T, L, 3)`` (moving links, one pose per horizon step) or ``(L, 3)``
             (the same links at every step), same units as the tubes.
-        search: passed to :func:`~detgn.uncertainty.segment.segment_to_tube_distance` (``n_s``,
+        search: passed to :func:`~detgn.uncertainty.distance.segment_to_tube_distance` (``n_s``,
             ``n_theta``, ...).
     Returns:
         :class:`Proximity` over the ``L`` links.

@@ -57,13 +57,18 @@ the covariance recomputed in closed form at the point's ``s`` (no interpolation 
 stations are only for display and inspection. Its end faces are flat (the joint ellipsoids close
 the ends).
 
+This module builds the tubes and answers the point queries (:func:`inside_tube`,
+:func:`tube_mahalanobis_sq`, :func:`tube_section`, :func:`tube_surface`). The samples' moments that the
+tubes share with the joint ellipsoids are computed in :mod:`detgn.uncertainty.moments`; the shortest
+distance from a robot link to a tube is :mod:`detgn.uncertainty.distance`.
+
 Units are whatever the samples are in (millimetres in detgn). Everything is vectorised over any
 batch shape ``B`` (``(T, S)``: horizons x segments); no Python loops over horizons or segments.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Literal
@@ -76,22 +81,28 @@ from detgn.uncertainty.ellipsoid import (
     Backend,
     Ellipsoids,
     Solver,
-    _build,
-    _moments,
-    _points_against,
-    _samples_last,
     chi2_threshold,
     compiled_kernels,
+    ellipsoids_from_moments,
+    points_against,
     shrinkage_weight,
+)
+from detgn.uncertainty.moments import (
+    covariance_from_entries,
+    cross_moments,
+    joint_moments,
+    samples_last,
+    skeleton_moments,
 )
 
 __all__ = [
-    "TubeDistance",
     "Tubes",
     "forecast_boundaries",
     "inside_tube",
     "local_frames",
-    "segment_to_tube_distance",
+    "section_covariance",
+    "section_mahalanobis_sq",
+    "section_quadform",
     "segment_tubes",
     "skeleton_tubes",
     "tube_mahalanobis_sq",
@@ -152,24 +163,6 @@ class Tubes:
         return self.length.shape
 
 
-@dataclass(frozen=True, eq=False)
-class TubeDistance:
-    """Result of :func:`segment_to_tube_distance`, shape ``R`` (links broadcast against tubes).
-
-    Attributes:
-        distance: ``R`` shortest distance from the link to the tube (0 where they intersect), units.
-        on_link: ``(*R, 3)`` closest point on the link.
-        on_tube: ``(*R, 3)`` closest point of the tube (on its boundary where ``distance > 0``).
-        intersects: bool ``R``: the link enters the tube (one of its samples is inside, or it crosses
-            an end face inside the face ellipse).
-    """
-
-    distance: np.ndarray
-    on_link: np.ndarray
-    on_tube: np.ndarray
-    intersects: np.ndarray
-
-
 # ----------------------------------------------------------------------------------------------
 # Frames and the 2x2 section algebra
 # ----------------------------------------------------------------------------------------------
@@ -197,16 +190,20 @@ def local_frames(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([e1, e2, e3], axis=-1), length
 
 
-def _section(
-    coef: np.ndarray, s: np.ndarray, weight: float, floor: float, axis: bool = False
+def section_covariance(
+    coef: np.ndarray, s: np.ndarray, weight: float, floor_mm2: float, axis: bool = False
 ) -> tuple[np.ndarray, ...]:
-    """Repaired in-plane covariance at ``s`` in closed form.
+    """Repaired in-plane covariance at ``s`` in closed form (Eq. 13, then the repair of the module
+    docstring: shrinkage toward ``tr/2 I`` with ``weight``, eigenvalue floor ``floor_mm2``).
 
     Args:
-        coef: ``(..., 3, 3)`` ``cov_coef`` (broadcasting with ``s``); s: ``(...)``.
+        coef: ``(..., 3, 3)`` ``cov_coef`` of :class:`Tubes` (broadcasting with ``s``), mm^2.
+        s: ``(...)`` axial positions (not clipped here).
+        weight: shrinkage weight in [0, 1]; floor_mm2: eigenvalue floor, mm^2.
+        axis: also return the direction of the major axis.
     Returns:
         ``(c00, c01, c11, lam_major, lam_minor)`` (and ``cos, sin`` of the major axis angle in the
-        ``(e2, e3)`` plane if ``axis``), each ``(...)``: repaired entries and eigenvalues
+        ``(e2, e3)`` plane if ``axis``), each ``(...)``: repaired entries and eigenvalues, mm^2
         (major >= minor > 0).
     """
     r00 = coef[..., 0, 0] + s * (coef[..., 0, 1] + s * coef[..., 0, 2])  # Eq. 13
@@ -217,7 +214,7 @@ def _section(
     off = (1.0 - weight) * r01
     rad = np.sqrt(h * h + off * off)
     lam1, lam2 = mid + rad, mid - rad
-    f = np.maximum(REL_FLOOR * lam1, max(floor, ABS_FLOOR))
+    f = np.maximum(REL_FLOOR * lam1, max(floor_mm2, ABS_FLOOR))
     l1, l2 = np.maximum(lam1, f), np.maximum(lam2, f)
     # f(Sigma) = (l1 + l2)/2 I + (l1 - l2)/(2 rad) (Sigma_w - mid I): the eigenvalue floor in closed form
     # (l1 - l2 <= 2 rad, and = 0 where rad = 0)
@@ -234,10 +231,11 @@ def _section(
     return (*out, cos, sin)
 
 
-def _quadform(
+def section_quadform(
     c00: np.ndarray, c01: np.ndarray, c11: np.ndarray, det: np.ndarray, u: np.ndarray
 ) -> np.ndarray:
-    """``u^T C^-1 u`` for 2x2 ``C = [[c00, c01], [c01, c11]]`` with determinant ``det`` (Eq. 15,
+    """``u^T C^-1 u`` ``(...)`` for 2x2 ``C = [[c00, c01], [c01, c11]]`` with determinant ``det`` (entries
+    ``(...)``, e.g. of :func:`section_covariance`, mm^2) and in-plane offsets ``u`` ``(..., 2)``, mm (Eq. 15,
     Mahalanobis form: the paper's ``V Lambda^-1/2 V^T`` is dimensionally off, as in its Eq. 7)."""
     u0, u1 = u[..., 0], u[..., 1]
     return (c11 * u0 * u0 - 2.0 * c01 * u0 * u1 + c00 * u1 * u1) / det
@@ -323,26 +321,6 @@ def _plane_moments(
     return z_bar, np.matmul(z, z.transpose(0, 2, 1)) * (1.0 / max(k - 1, 1))
 
 
-def _cross_moments(fa: np.ndarray, fb: np.ndarray) -> np.ndarray:
-    """``sum_k a_k b_k^T / (K - 1)`` ``(N, 3, 3)`` of centred samples flattened to ``(K, 3N)``
-    (x0 y0 z0 x1 ...), from column products at offsets 0, +-1, +-2: no copies of the samples."""
-    k = fa.shape[0]
-
-    def dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        return np.einsum("kn,kn->n", x, y, optimize=False)
-
-    d0 = dot(fa, fb)  # (xx, yy, zz)
-    p1 = dot(fa[:, :-1], fb[:, 1:])  # (xy, yz, .)
-    m1 = dot(fa[:, 1:], fb[:, :-1])  # (yx, zy, .)
-    p2 = dot(fa[:, :-2], fb[:, 2:])[0::3]  # xz
-    m2 = dot(fa[:, 2:], fb[:, :-2])[0::3]  # zx
-    out = np.empty((fa.shape[1] // 3, 3, 3))
-    out[:, 0, 0], out[:, 1, 1], out[:, 2, 2] = d0[0::3], d0[1::3], d0[2::3]
-    out[:, 0, 1], out[:, 1, 2], out[:, 0, 2] = p1[0::3], p1[1::3], p2
-    out[:, 1, 0], out[:, 2, 1], out[:, 2, 0] = m1[0::3], m1[1::3], m2
-    return out * (1.0 / max(k - 1, 1))
-
-
 def _point_coefficients(
     caa: np.ndarray, cab: np.ndarray, cbb: np.ndarray, frame: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -365,7 +343,7 @@ def _stations(
     (``mean_coef``) is added to the centres only if ``off_axis`` (it is 0 for ``"point"``)."""
     # (Q, N) arrays, component by component: broadcasting over short trailing axes (3, Q) is slow
     st = stations[:, None]
-    c00, c01, c11, l1, l2, ca, sa = _section(coef, st, weight, floor_mm2, axis=True)
+    c00, c01, c11, l1, l2, ca, sa = section_covariance(coef, st, weight, floor_mm2, axis=True)
     mu = [mean_coef[:, 0, i] + st * mean_coef[:, 1, i] for i in range(2)] if off_axis else None
     centers, major, minor = [], [], []
     for i in range(3):  # x, y, z
@@ -464,7 +442,7 @@ def segment_tubes(
     else:
         fa, fb = (xa - a_bar).reshape(k, -1), (xb - b_bar).reshape(k, -1)
         mean_coef, coef = _point_coefficients(
-            _cross_moments(fa, fa), _cross_moments(fa, fb), _cross_moments(fb, fb), frame
+            cross_moments(fa, fa), cross_moments(fa, fb), cross_moments(fb, fb), frame
         )
     weight = shrinkage_weight(k, 2, shrinkage)
     return _assemble(
@@ -473,33 +451,6 @@ def segment_tubes(
 
 
 _ONE_BONE = np.array([[0, 1]], dtype=np.int64)
-_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # order of the covariance entries
-_FULL = (0, 1, 2, 1, 3, 4, 2, 4, 5)  # the entry of each 3x3 element, row by row
-
-
-def _point_moments(
-    x: np.ndarray, xt: np.ndarray | None, mean: np.ndarray, pairs: np.ndarray, kernels: ModuleType | None,
-    entries: tuple[np.ndarray, ...] | None,
-) -> tuple[tuple[np.ndarray, ...], np.ndarray]:  # fmt: skip
-    """Joint covariance entries (6 of ``(B * J,)``, as ``ellipsoid._sample_moments``; ``entries`` if
-    given) and the bones' cross-covariances ``C_ab`` ``(B * S, 3, 3)`` of ``x (K, B, J, 3)``
-    (``xt = _samples_last(x)``, needed with ``kernels``)."""
-    k, n_joints = x.shape[0], x.shape[2]
-    if kernels is not None:
-        assert xt is not None
-        if entries is None:
-            entries = tuple(kernels.joint_moments(xt.reshape(-1, 3, k))[1])
-        return entries, kernels.bone_cross_moments(xt, mean, pairs)
-    xc = (x - mean).reshape(k, -1, 3 * n_joints)
-    # all joint (cross-)covariances per batch element in one BLAS call: (B, 3J, 3J)
-    full = np.matmul(xc.transpose(1, 2, 0), xc.transpose(1, 0, 2)) * (1.0 / max(k - 1, 1))
-    full = full.reshape(-1, n_joints, 3, n_joints, 3)
-    if entries is None:  # the diagonal blocks are the joints' covariances
-        jj = np.arange(n_joints)
-        blocks = full[:, jj, :, jj].transpose(1, 0, 2, 3).reshape(-1, 3, 3)
-        entries = tuple(blocks[:, i, j] for i, j in _UPPER)
-    cab = full[:, pairs[:, 0], :, pairs[:, 1]].transpose(1, 0, 2, 3).reshape(-1, 3, 3)
-    return entries, cab
 
 
 def _skeleton(
@@ -508,7 +459,7 @@ def _skeleton(
     entries: tuple[np.ndarray, ...] | None = None, xt: np.ndarray | None = None,
 ) -> tuple[Tubes, tuple[np.ndarray, ...] | None]:  # fmt: skip
     """Tubes of batch ``shape`` (``B * S`` elements) for the bones ``pairs (S, 2)`` of joint samples
-    ``x (K, B, J, 3)`` with means ``mean (B, J, 3)`` (``xt = _samples_last(x)`` if already made).
+    ``x (K, B, J, 3)`` with means ``mean (B, J, 3)`` (``xt = samples_last(x)`` if already made).
     ``method="point"`` needs the joints' covariance entries (6 of ``(B * J,)``): pass them if known;
     they are returned (``None`` for ``"plane"``)."""
     k, n_joints = x.shape[0], x.shape[2]
@@ -516,7 +467,7 @@ def _skeleton(
     b_bar = mean[:, pairs[:, 1]].reshape(-1, 3)
     frame, length = local_frames(b_bar - a_bar)
     if xt is None and (method == "plane" or kernels is not None):
-        xt = _samples_last(x)  # (B, J, 3, K)
+        xt = samples_last(x)  # (B, J, 3, K)
     if method == "plane" and kernels is not None:
         mean_coef, coef = _plane_coefficients(
             *kernels.plane_moments(xt, pairs, frame, a_bar, length, _MIN_AXIAL, _TILT)
@@ -530,8 +481,8 @@ def _skeleton(
             np.matmul(frames2[:, e], np.take(xt, pairs[:, e], axis=1).reshape(-1, 3, k), out=proj[:, e])
         mean_coef, coef = _plane_coefficients(*_plane_moments(proj, a_bar, frame, length))
     else:
-        entries, cab = _point_moments(x, xt, mean, pairs, kernels, entries)
-        cov = np.stack([entries[e] for e in _FULL], -1).reshape(-1, n_joints, 3, 3)
+        entries, cab = skeleton_moments(x, mean, pairs, kernels, xt, entries)
+        cov = covariance_from_entries(entries).reshape(-1, n_joints, 3, 3)
         caa = cov[:, pairs[:, 0]].reshape(-1, 3, 3)
         cbb = cov[:, pairs[:, 1]].reshape(-1, 3, 3)
         mean_coef, coef = _point_coefficients(caa, cab, cbb, frame)
@@ -634,8 +585,8 @@ def forecast_boundaries(
     kernels = compiled_kernels(backend)
     entries = xt = None
     if kernels is not None or method == "plane":
-        xt = _samples_last(x)  # (B, J, 3, K), made once for both
-        mean, entries = _moments(x.reshape(k, -1, 3), kernels, xt)
+        xt = samples_last(x)  # (B, J, 3, K), made once for both
+        mean, entries = joint_moments(x.reshape(k, -1, 3), kernels, xt)
         mean = mean.reshape(-1, n_joints, 3)
     else:  # numpy "point": the joint covariances come with the tubes' BLAS call
         mean = x.mean(axis=0)
@@ -655,7 +606,7 @@ def forecast_boundaries(
     )
     assert entries is not None
     weight = shrinkage_weight(k, 3, shrinkage)
-    ellipsoids = _build(
+    ellipsoids = ellipsoids_from_moments(
         mean.reshape(-1, 3), entries, (*batch, n_joints), p, weight, floor_mm2, solver, k, kernels
     )
     return ellipsoids, tubes
@@ -670,25 +621,27 @@ def tube_section(tubes: Tubes, s: np.ndarray | float) -> tuple[np.ndarray, np.nd
     """In-plane mean ``(..., *B, 2)`` and repaired covariance ``(..., *B, 2, 2)`` (``(e2, e3)`` basis)
     at positions ``s`` (``(..., *B)`` broadcasting against the batch, clipped to [0, 1])."""
     s = np.clip(np.asarray(s, dtype=np.float64), 0.0, 1.0)
-    c00, c01, c11, _, _ = _section(tubes.cov_coef, s, tubes.weight, tubes.floor_mm2)
+    c00, c01, c11, _, _ = section_covariance(tubes.cov_coef, s, tubes.weight, tubes.floor_mm2)
     mu = tubes.mean_coef[..., 0, :] + s[..., None] * tubes.mean_coef[..., 1, :]
     return mu, np.stack([np.stack([c00, c01], -1), np.stack([c01, c11], -1)], -2)
 
 
-def _mahalanobis(
+def section_mahalanobis_sq(
     origin: np.ndarray, frame: np.ndarray, length: np.ndarray, mean_coef: np.ndarray, cov_coef: np.ndarray,
-    weight: float, floor: float, x: np.ndarray,
+    weight: float, floor_mm2: float, x: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-    """In-plane squared Mahalanobis distance at the point's own (clipped) ``s``, the unclipped ``s``,
-    and whether the point is axially within the tube."""
+    """The tube query on the tube's arrays (fields of :class:`Tubes`, broadcasting against the points
+    ``x (..., 3)``, mm): the in-plane squared Mahalanobis distance ``(...)`` at the point's own (clipped)
+    ``s`` (Eq. 13, 15), the unclipped ``s`` ``(...)``, and whether the point is axially within the tube
+    (bool ``(...)``). :func:`tube_mahalanobis_sq` and :func:`inside_tube` on a :class:`Tubes`."""
     y = np.sum((x - origin)[..., :, None] * frame, axis=-2)  # E^T (x - a_bar), Eq. 16
     pos = length > 0.0
     s = y[..., 0] / np.where(pos, length, 1.0)
     axial_ok = (s >= 0.0) & (s <= 1.0) & (pos | (y[..., 0] == 0.0))
     sc = np.clip(s, 0.0, 1.0)
-    c00, c01, c11, l1, l2 = _section(cov_coef, sc, weight, floor)
+    c00, c01, c11, l1, l2 = section_covariance(cov_coef, sc, weight, floor_mm2)
     mu = mean_coef[..., 0, :] + sc[..., None] * mean_coef[..., 1, :]
-    return _quadform(c00, c01, c11, l1 * l2, y[..., 1:] - mu), s, axial_ok
+    return section_quadform(c00, c01, c11, l1 * l2, y[..., 1:] - mu), s, axial_ok
 
 
 def tube_mahalanobis_sq(tubes: Tubes, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -701,9 +654,11 @@ def tube_mahalanobis_sq(tubes: Tubes, points: np.ndarray) -> tuple[np.ndarray, n
         ``(d2, s)``: ``d2`` ``(..., *B)`` evaluated with ``s`` clipped to [0, 1], and the unclipped
         axial parameter ``s`` (inside the tube iff ``0 <= s <= 1`` and ``d2 <= chi2``).
     """
-    x = _points_against(points, tubes.shape)
+    x = points_against(points, tubes.shape)
     t = tubes
-    d2, s, _ = _mahalanobis(t.origin, t.frame, t.length, t.mean_coef, t.cov_coef, t.weight, t.floor_mm2, x)
+    d2, s, _ = section_mahalanobis_sq(
+        t.origin, t.frame, t.length, t.mean_coef, t.cov_coef, t.weight, t.floor_mm2, x
+    )
     return d2, s
 
 
@@ -720,9 +675,9 @@ def inside_tube(tubes: Tubes, points: np.ndarray) -> np.ndarray:
     Returns:
         bool ``(..., *B)`` (``(P, *B)`` for 2-D points).
     """
-    x = _points_against(points, tubes.shape)
+    x = points_against(points, tubes.shape)
     t = tubes
-    d2, _, axial_ok = _mahalanobis(
+    d2, _, axial_ok = section_mahalanobis_sq(
         t.origin, t.frame, t.length, t.mean_coef, t.cov_coef, t.weight, t.floor_mm2, x
     )
     return axial_ok & (d2 <= t.chi2)
@@ -735,254 +690,3 @@ def tube_surface(tubes: Tubes, n_theta: int = 24) -> np.ndarray:
     ring = np.cos(t)[:, None] * h[..., 0, :] * tubes.axes[..., None, 0, :]
     ring = ring + np.sin(t)[:, None] * h[..., 1, :] * tubes.axes[..., None, 1, :]
     return tubes.centers[..., None, :] + ring
-
-
-# ----------------------------------------------------------------------------------------------
-# Link-to-tube distance
-# ----------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _Flat:
-    """``M`` tube-link pairs as ``(M, 1)`` columns (x, y, z components split) that broadcast against
-    ``(M, C)`` candidate arrays; component-wise arithmetic avoids slow trailing axes of length 3."""
-
-    origin: tuple[np.ndarray, ...]
-    e1: tuple[np.ndarray, ...]
-    e2: tuple[np.ndarray, ...]
-    e3: tuple[np.ndarray, ...]
-    length: np.ndarray
-    mean: tuple[np.ndarray, ...]  # c_bar_0, c_bar_1, g_bar_0, g_bar_1
-    cov_coef: np.ndarray  # (M, 1, 3, 3)
-    p0: tuple[np.ndarray, ...]
-    d: tuple[np.ndarray, ...]  # link direction p1 - p0
-    dd: np.ndarray  # |d|^2, 1 where 0
-    radius: float  # sqrt(chi2)
-    weight: float
-    floor: float
-
-    def repeat(self, r: int) -> _Flat:
-        def rep(v: object) -> object:
-            if isinstance(v, np.ndarray):
-                return np.repeat(v, r, axis=0)
-            if isinstance(v, tuple):
-                return tuple(np.repeat(x, r, axis=0) for x in v)
-            return v
-
-        return _Flat(**{k: rep(v) for k, v in self.__dict__.items()})
-
-
-def _tube_points(f: _Flat, s: np.ndarray, w0: np.ndarray, w1: np.ndarray) -> list[np.ndarray]:
-    """x, y, z ``(M, C)`` of the solid tube at axial ``s`` and unit-disc coordinates ``(w0, w1)``
-    (all ``(M, C)``): ``|w| = 1`` is the lateral boundary, ``s in {0, 1}`` the end faces. The disc is
-    mapped by the Cholesky factor of the section covariance (smooth in ``s``, unlike eigenvectors)."""
-    c00, c01, _, l1, l2 = _section(f.cov_coef, s, f.weight, f.floor)
-    l11 = np.sqrt(c00)
-    r0 = f.radius * w0
-    r1 = f.radius * w1
-    o0 = f.mean[0] + s * f.mean[2] + l11 * r0
-    o1 = f.mean[1] + s * f.mean[3] + (c01 * r0 + np.sqrt(l1 * l2) * r1) / l11
-    ax = s * f.length
-    return [f.origin[i] + ax * f.e1[i] + o0 * f.e2[i] + o1 * f.e3[i] for i in range(3)]
-
-
-def _unit_disc(
-    c00: np.ndarray, c01: np.ndarray, l1: np.ndarray, l2: np.ndarray, v: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of the Cholesky map of :func:`_tube_points`: ``w = L^-1 v`` for in-plane offsets ``v``
-    ``(M, 2)`` (in units of ``sqrt(chi2)``)."""
-    l11 = np.sqrt(c00)
-    l22 = np.sqrt(l1 * l2) / l11
-    w0 = v[:, 0] / l11
-    return w0, (v[:, 1] - c01 / l11 * w0) / l22
-
-
-def _to_link(f: _Flat, x: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Squared distance ``(M, C)`` from points (x, y, z, each ``(M, C)``) to the link, and the link
-    parameter ``t`` in [0, 1] of the closest link points (exact point-to-segment projection)."""
-    r = [x[i] - f.p0[i] for i in range(3)]
-    t = np.clip((r[0] * f.d[0] + r[1] * f.d[1] + r[2] * f.d[2]) / f.dd, 0.0, 1.0)
-    dist2 = sum((r[i] - t * f.d[i]) ** 2 for i in range(3))
-    return dist2, t
-
-
-_S0, _S1 = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1) if (i, j) != (0, 0)], dtype=np.float64).T
-
-
-def _compass(
-    evaluate: Callable[[np.ndarray, np.ndarray], np.ndarray],
-    project: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
-    x0: np.ndarray,
-    x1: np.ndarray,
-    cur: np.ndarray,
-    h0: np.ndarray,
-    h1: np.ndarray,
-    n_iter: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorised 2D compass search: the 8 neighbours at steps ``(h0, h1)``; move to the best one if
-    it improves, else halve the steps. Parameters, values and steps are ``(M,)``; ``evaluate`` maps
-    candidates ``(M, C)`` x 2 to values ``(M, C)``; ``project`` maps them into the feasible set.
-    Stops after ``n_iter`` iterations or when every step is below 1e-6 of its initial size."""
-    rows = np.arange(len(x0))
-    stop0, stop1 = 1e-6 * h0.max(), 1e-6 * h1.max()
-    for _ in range(n_iter):
-        c0, c1 = project(x0[:, None] + h0[:, None] * _S0, x1[:, None] + h1[:, None] * _S1)
-        val = evaluate(c0, c1)
-        j = np.argmin(val, axis=1)
-        v = val[rows, j]
-        better = v < cur
-        x0 = np.where(better, c0[rows, j], x0)
-        x1 = np.where(better, c1[rows, j], x1)
-        cur = np.where(better, v, cur)
-        h0 = np.where(better, h0, 0.5 * h0)
-        h1 = np.where(better, h1, 0.5 * h1)
-        if np.all(h0 <= stop0) and np.all(h1 <= stop1):
-            break
-    return x0, x1, cur
-
-
-def segment_to_tube_distance(
-    tubes: Tubes,
-    p0: np.ndarray,
-    p1: np.ndarray,
-    *,
-    n_s: int = 17,
-    n_theta: int = 24,
-    n_link: int = 33,
-    n_starts: int = 2,
-    n_iter: int = 40,
-) -> TubeDistance:
-    """Shortest distance from line segments (robot links) to the tubes (0 where they intersect).
-
-    Method: ``min |x - link|`` over the solid tube, the inner minimum over the link being the exact
-    point-to-segment projection. (1) ``n_link`` points along the link are tested with the exact
-    inside test; any inside gives distance 0. (2) Lateral surface, parametrised by ``(s, theta)``
-    (the ellipse at ``s`` mapped from the unit circle by the Cholesky factor of its covariance): a
-    coarse ``n_s x n_theta`` grid seeds a compass (pattern) search from its ``n_starts`` best points
-    (8-point stencil, ``s`` clipped to [0, 1], step halving on failure, at most ``n_iter``
-    iterations). (3) The rims of the two end faces: the same search over ``theta`` alone, seeded by
-    the grid rows at ``s = 0`` and ``s = 1``. (4) The interiors of the flat end faces, in closed
-    form: there the closest point is the perpendicular foot of a link end point, or the link's
-    crossing of the face plane (distance 0), whenever it lies inside the face ellipse. The smallest
-    candidate wins. Vectorised over all tubes and links (no Python loops over them).
-
-    Accuracy: the searches stop at steps of ~1e-6 of the grid spacing, so a found minimum is exact to
-    ~1e-7 of the tube length or better (well below a micrometre for human bones in mm; tested against
-    dense brute force: never above it, and below it only by the brute force's own sampling error).
-    The lateral surface is not convex (a tube can be waisted), so the search can miss the global
-    minimum where another local minimum lies within the coarse grid's error of the seeds, about
-    ``(pi r / n_theta)^2 / (2 d)`` for radius ``r`` and distance ``d`` (0.2 mm at r = d = 50 mm);
-    raise ``n_theta``, ``n_s`` or ``n_starts`` to shrink it. A link that passes through the lateral
-    surface between two of the ``n_link`` samples without ending inside gets distance ~0 from the
-    search (and ``intersects`` False).
-
-    Args:
-        tubes: batch ``B``.
-        p0, p1: ``(..., 3)`` link end points broadcasting against ``B`` (``(3,)``: one link for all
-            tubes; ``(L, 1, 1, 3)``: ``L`` links against ``(T, S)`` tubes). Same units.
-    Returns:
-        :class:`TubeDistance` of shape ``broadcast(p0.shape[:-1], p1.shape[:-1], B)``.
-    """
-    a0 = np.asarray(p0, dtype=np.float64)
-    a1 = np.asarray(p1, dtype=np.float64)
-    shape = np.broadcast_shapes(a0.shape[:-1], a1.shape[:-1], tubes.shape)
-
-    def flat(x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
-        return np.broadcast_to(x, (*shape, *tail)).reshape(-1, *tail)
-
-    def cols(x: np.ndarray) -> tuple[np.ndarray, ...]:
-        return tuple(np.ascontiguousarray(x[:, i, None]) for i in range(x.shape[1]))
-
-    q0, q1 = flat(a0, (3,)), flat(a1, (3,))
-    d = q1 - q0
-    dd = np.sum(d * d, axis=-1)[:, None]
-    origin, frame, length = flat(tubes.origin, (3,)), flat(tubes.frame, (3, 3)), flat(tubes.length, ())
-    mean_coef, cov_coef = flat(tubes.mean_coef, (2, 2)), flat(tubes.cov_coef, (3, 3))
-    f = _Flat(
-        origin=cols(origin), e1=cols(frame[:, :, 0]), e2=cols(frame[:, :, 1]), e3=cols(frame[:, :, 2]),
-        length=length[:, None], mean=cols(mean_coef.reshape(-1, 4)), cov_coef=cov_coef[:, None], p0=cols(q0),
-        d=cols(d), dd=np.where(dd > 0.0, dd, 1.0), radius=float(np.sqrt(tubes.chi2)), weight=tubes.weight,
-        floor=tubes.floor_mm2,
-    )  # fmt: skip
-    m = len(q0)
-    rows = np.arange(m)
-    # (1) link samples inside the tube
-    t_link = np.linspace(0.0, 1.0, n_link)
-    pts = q0[:, None] + t_link[None, :, None] * d[:, None]  # (M, n_link, 3)
-    d2, _, axial_ok = _mahalanobis(
-        origin[:, None], frame[:, None], length[:, None], mean_coef[:, None], cov_coef[:, None],
-        tubes.weight, tubes.floor_mm2, pts,
-    )  # fmt: skip
-    hit = axial_ok & (d2 <= tubes.chi2)  # (M, n_link)
-    any_hit = hit.any(axis=1)
-    hit_point = pts[rows, np.argmax(hit, axis=1)]
-
-    # (2) lateral surface
-    def lateral(ff: _Flat) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-        return lambda s, th: _to_link(ff, _tube_points(ff, s, np.cos(th), np.sin(th)))[0]
-
-    def clip_s(s: np.ndarray, th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return np.clip(s, 0.0, 1.0), th
-
-    ring = 2.0 * np.pi * np.arange(n_theta) / n_theta
-    gs, gth = (g.reshape(1, -1) for g in np.meshgrid(np.linspace(0.0, 1.0, n_s), ring, indexing="ij"))
-    val = lateral(f)(np.broadcast_to(gs, (m, gs.size)), np.broadcast_to(gth, (m, gs.size)))
-    n_starts = max(1, min(n_starts, gs.size - 1))
-    best = np.argpartition(val, n_starts - 1, axis=1)[:, :n_starts].ravel()  # (M * n_starts,)
-    fl = f.repeat(n_starts)
-    r_rows = np.repeat(rows, n_starts)
-    s_l, th_l, v_l = _compass(
-        lateral(fl), clip_s, gs[0, best], gth[0, best], val[r_rows, best],
-        np.full(len(best), 1.0 / (n_s - 1)), np.full(len(best), 2.0 * np.pi / n_theta), n_iter,
-    )  # fmt: skip
-    k = np.argmin(v_l.reshape(m, n_starts), axis=1)
-    pick = rows * n_starts + k
-    cands = [(v_l[pick], s_l[pick], np.cos(th_l[pick]), np.sin(th_l[pick]))]
-
-    # (3) rims of the end faces: 1D searches over theta at s = 0 and s = 1
-    for s_end, row in ((0.0, 0), (1.0, n_s - 1)):
-        j = row * n_theta + np.argmin(val[:, row * n_theta : (row + 1) * n_theta], axis=1)
-        s_r, th_r, v_r = _compass(
-            lateral(f), clip_s, np.full(m, s_end), gth[0, j], val[rows, j], np.zeros(m),
-            np.full(m, 2.0 * np.pi / n_theta), n_iter,
-        )  # fmt: skip
-        cands.append((v_r, s_r, np.cos(th_r), np.sin(th_r)))
-    # (4) interiors of the flat end faces, exactly: the link's closest point to a face interior is an
-    # end point (perpendicular foot inside the face ellipse) or the link's crossing of the face plane
-    e1 = frame[:, :, 0]
-    for s_end in (0.0, 1.0):
-        mu = mean_coef[:, 0] + s_end * mean_coef[:, 1]
-        c00, c01, c11, l1, l2 = _section(cov_coef, np.full(m, s_end), tubes.weight, tubes.floor_mm2)
-        plane = s_end * length
-        h0 = np.sum((q0 - origin) * e1, axis=-1) - plane  # signed heights of the end points
-        h1 = np.sum((q1 - origin) * e1, axis=-1) - plane
-        dh = h1 - h0
-        t_cross = np.clip(np.where(dh != 0.0, -h0 / np.where(dh != 0.0, dh, 1.0), 0.0), 0.0, 1.0)
-        crosses = h0 * h1 <= 0.0
-        zero, one = np.zeros(m), np.ones(m)
-        for t_c, height, ok in ((zero, h0, one > 0), (one, h1, one > 0), (t_cross, zero, crosses)):
-            foot = q0 + t_c[:, None] * d - height[:, None] * e1  # on the face plane
-            y = np.sum((foot - origin)[:, :, None] * frame[:, :, 1:], axis=1)  # in-plane coordinates
-            inside = ok & (_quadform(c00, c01, c11, l1 * l2, y - mu) <= tubes.chi2)
-            # the foot in the (s, w) parametrisation of _tube_points, for the common exit below
-            w = _unit_disc(c00, c01, l1, l2, (y - mu) / np.sqrt(tubes.chi2))
-            cands.append((np.where(inside, height * height, np.inf), np.full(m, s_end), w[0], w[1]))
-    vals = np.stack([c[0] for c in cands], axis=1)
-    pick = np.argmin(vals, axis=1)
-    touch = vals[rows, pick] == 0.0  # the link crosses an end face inside its ellipse
-    s_b, w0_b, w1_b = (np.stack([c[i] for c in cands], axis=1)[rows, pick][:, None] for i in (1, 2, 3))
-    xyz = _tube_points(f, s_b, w0_b, w1_b)
-    dist2, t = _to_link(f, xyz)
-    on_tube = np.concatenate(xyz, axis=1)
-    on_link = q0 + t * d
-    dist = np.where(any_hit | touch, 0.0, np.sqrt(dist2[:, 0]))
-    on_link = np.where(touch[:, None], on_tube, on_link)
-    on_tube = np.where(any_hit[:, None], hit_point, on_tube)
-    on_link = np.where(any_hit[:, None], hit_point, on_link)
-    any_hit = any_hit | touch
-    return TubeDistance(
-        distance=dist.reshape(shape),
-        on_link=on_link.reshape(*shape, 3),
-        on_tube=on_tube.reshape(*shape, 3),
-        intersects=any_hit.reshape(shape),
-    )
