@@ -55,7 +55,8 @@ def test_public_names_resolve_lazily():
     assert set(detgn.__all__) == {*detgn._EXPORTS, "__version__"}
     for name in detgn.__all__:
         assert getattr(detgn, name) is not None
-    assert detgn.PredictorConfig is detgn.predictor.PredictorConfig  # re-exported, not copied
+    assert detgn.PredictorConfig is detgn.realtime.predictor.PredictorConfig  # re-exported, not copied
+    assert detgn.Status is detgn.realtime.predictor.Status
     assert detgn.TrainConfig is detgn.train.TrainConfig
     with pytest.raises(AttributeError, match="no_such_name"):
         detgn.no_such_name  # noqa: B018

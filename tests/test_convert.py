@@ -216,7 +216,7 @@ def test_train_and_eval_on_own_recordings_with_robot_context(tmp_path):
     # the windows: test part = 1 file of 60 frames at 30 fps -> 50 at 25 fps -> 31 windows of 20
     assert result["windows"] == {"npz": 31}
     # the streaming predictor of docs/OWN_DATA.md: robot as context, proximity of the robot's link
-    from detgn.predictor import Predictor
+    from detgn.realtime.predictor import Predictor
 
     pred = Predictor.from_run(run, samples=4)
     assert pred.fps == 25.0 and pred.joint_names == ("RShoulder", "RElbow", "RWrist")

@@ -9,11 +9,12 @@ import torch
 from test_predictor import NAMES, N, T, grid, pose, tiny_model
 
 from detgn.cli import main
+from detgn.config import PredictorConfig
 from detgn.export import OnnxSampler, export_onnx
 from detgn.model.io import load_ensemble, save_ensemble
 from detgn.model.layers import hash_bits
 from detgn.model.sampling import RowDropout, SamplingGraph
-from detgn.predictor import Predictor, PredictorConfig
+from detgn.realtime.predictor import Predictor
 
 S = 64
 

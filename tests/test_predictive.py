@@ -13,12 +13,13 @@ import pytest
 import torch
 from test_predictor import NAMES, N, T, grid, pose, tiny_model
 
+from detgn.config import PredictorConfig
 from detgn.model.ensemble import EnsembleForecaster
 from detgn.model.io import concat_members, load_ensemble, save_ensemble
 from detgn.model.predictive import copula_nll, draw, gaussian_nll, mixture_moments, student_nll
 from detgn.model.sampling import SamplingGraph
 from detgn.model.tgn import SIGMA_AT_INIT, TGN
-from detgn.predictor import Predictor, PredictorConfig
+from detgn.realtime.predictor import Predictor
 from detgn.uncertainty.boundaries import Predictive, boundaries, joint_boundaries
 from detgn.uncertainty.calibration import mean_radius_mm, mean_volume_mm3
 from detgn.uncertainty.ellipsoid import chi2_threshold, student_level_factor, volume

@@ -1,5 +1,6 @@
 """Streaming predictor: window filling, resampling, gaps, bad timestamps, missing joints, context,
-recalibration, backends; against the offline ensemble forecaster as the oracle."""
+recalibration, backends, no process-wide change unless asked; against the offline ensemble forecaster
+as the oracle. The observation window alone, without a model: test_stream.py."""
 
 from __future__ import annotations
 
@@ -9,10 +10,12 @@ import numpy as np
 import pytest
 import torch
 
+from detgn.config import PredictorConfig
 from detgn.model.ensemble import EnsembleForecaster
 from detgn.model.io import save_ensemble
 from detgn.model.tgn import TGN, TGNConfig
-from detgn.predictor import Predictor, PredictorConfig, Status
+from detgn.realtime.predictor import Predictor, freeze_gc, set_torch_threads
+from detgn.realtime.stream import Status
 from detgn.uncertainty.ellipsoid import joint_ellipsoids
 
 N, T, J, FPS = 6, 5, 4, 25.0
@@ -229,6 +232,9 @@ def test_config_errors_name_the_field():
         PredictorConfig(max_gap_s=0.0)
     with pytest.raises(ValueError, match="p must"):
         PredictorConfig(p=1.0)
+    with pytest.raises(ValueError, match="set_torch_threads"):  # torch's threads are process-wide
+        PredictorConfig(threads=2)
+    assert PredictorConfig(backend="onnx", threads=2).threads == 2  # the session's own
 
 
 def test_bf16_backend_is_close_to_fp32(model):
@@ -247,17 +253,27 @@ def test_compiled_backend_matches_eager(model):
     assert fb.samples.shape == fa.samples.shape and np.abs(np.diff(fb.samples, axis=0)).max() > 1e-3
 
 
-def test_predictor_freezes_the_collector_only_when_configured(model):
-    """``freeze_gc`` moves what is alive when the predictor is made out of the collector's reach
-    (a full collection of a compiled graph's objects stalled a step by 0.4 s)."""
+def test_predictor_freezes_the_collector_and_sets_threads_only_when_asked(model):
+    """Making a predictor changes nothing process-wide; a serving process asks for it explicitly:
+    ``freeze_gc`` moves what is alive out of the collector's reach (a full collection of a compiled
+    graph's objects stalls a step), ``set_torch_threads`` sets torch's pool."""
     import gc
 
     gc.unfreeze()
-    make(model, samples=2, freeze_gc=False)
-    assert gc.get_freeze_count() == 0
+    threads = torch.get_num_threads()
     make(model, samples=2)
+    assert gc.get_freeze_count() == 0 and torch.get_num_threads() == threads
+    freeze_gc()
     assert gc.get_freeze_count() > 0
     gc.unfreeze()
+    set_torch_threads(None)  # None or 0: torch's default kept
+    set_torch_threads(0)
+    assert torch.get_num_threads() == threads
+    set_torch_threads(1)
+    try:
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(threads)
 
 
 def test_bench_rows_time_every_step(model, tmp_path):

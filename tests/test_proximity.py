@@ -90,8 +90,9 @@ def test_shape_errors():
 def test_predictor_reports_partner_proximity():
     import torch
 
+    from detgn.config import PredictorConfig
     from detgn.model.tgn import TGN, preset
-    from detgn.predictor import Predictor, PredictorConfig
+    from detgn.realtime.predictor import Predictor
 
     torch.manual_seed(0)
     cfg = preset("cpu", input_frames=6, output_frames=5, human_nodes=12, context_nodes=6, members=2,

@@ -30,11 +30,11 @@ _EXPORTS = {
     "ConstantVelocity": "detgn.forecast",
     "make_forecaster": "detgn.forecast",
     "Predictive": "detgn.uncertainty.boundaries",
-    "Predictor": "detgn.predictor",
+    "Predictor": "detgn.realtime.predictor",
     "PredictorConfig": "detgn.config",
-    "Forecast": "detgn.predictor",
-    "StepResult": "detgn.predictor",
-    "Status": "detgn.predictor",
+    "Forecast": "detgn.realtime.predictor",
+    "StepResult": "detgn.realtime.predictor",
+    "Status": "detgn.realtime.stream",
     "TrainConfig": "detgn.config",
     "TGN": "detgn.model.tgn",
     "TGNConfig": "detgn.model.tgn",
@@ -77,7 +77,8 @@ if TYPE_CHECKING:
     from detgn.model.ensemble import EnsembleForecaster, load_model
     from detgn.model.shipped import shipped_names
     from detgn.model.tgn import TGN, TGNConfig
-    from detgn.predictor import Forecast, Predictor, Status, StepResult
+    from detgn.realtime.predictor import Forecast, Predictor, StepResult
+    from detgn.realtime.stream import Status
     from detgn.skeleton import EvalJoints, Skeleton
     from detgn.uncertainty.boundaries import Predictive
 

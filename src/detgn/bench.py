@@ -1,17 +1,21 @@
-"""Latency of :meth:`detgn.predictor.Predictor.step` per backend and ensemble size (``detgn bench``).
+"""Latency of :meth:`detgn.realtime.predictor.Predictor.step` per backend and ensemble size
+(``detgn bench``).
 
 ``D`` in the table: trajectories drawn per member and pass of a covariance-heads model ("-": the
 paper's mode, no heads).
 
 Each configuration (preset or run, backend, ``M``, ``S``) runs in its own spawned process, so its
 peak resident memory (``ru_maxrss``, which includes the Python and library runtime) and its thread
-settings are its own. A configuration feeds a synthetic 25 fps stream (a rest pose plus a slow
-random walk, mm) until the window is full, runs ``warmup`` steps, then times ``steps`` calls of
-``step``, each including the forward pass and the level-``p`` joint ellipsoids. Latencies are
-wall-clock milliseconds per step (p50, p99, max) and the process CPU time per step (p50, p99), which
-leaves out time spent waiting for a core: a wall p99 well above the CPU p99 is time the step spent
-off the CPU (on this project's virtual machine: hypervisor steal, up to tens of ms at a time). The
-model weights are random unless a run folder is given: the cost does not depend on their values.
+settings are its own; it is set up as a serving process is (torch's threads before the predictor is
+made, the collector frozen after: :func:`~detgn.realtime.predictor.set_torch_threads`,
+:func:`~detgn.realtime.predictor.freeze_gc`). A configuration feeds a synthetic 25 fps stream (a
+rest pose plus a slow random walk, mm) until the window is full, runs ``warmup`` steps, then times
+``steps`` calls of ``step``, each including the forward pass and the level-``p`` joint ellipsoids.
+Latencies are wall-clock milliseconds per step (p50, p99, max) and the process CPU time per step
+(p50, p99), which leaves out time spent waiting for a core: a wall p99 well above the CPU p99 is
+time the step spent off the CPU (on this project's virtual machine: hypervisor steal, up to tens of
+ms at a time). The model weights are random unless a run folder is given: the cost does not depend
+on their values.
 
 On a virtual machine the hypervisor may run other guests on "our" cores: the share of the machine's
 CPU time stolen that way while a case ran (``steal``, from ``/proc/stat``) is reported with it, as
@@ -88,12 +92,17 @@ def _model(case: BenchCase):
 
 def run_case(case: BenchCase) -> dict:
     """Time one configuration in this process; returns the result row (ms, MiB)."""
-    from detgn.predictor import Predictor, PredictorConfig
+    from detgn.realtime.predictor import Predictor, PredictorConfig, freeze_gc, set_torch_threads
 
     model, info = _model(case)
+    session_threads = (case.threads or None) if case.backend == "onnx" else None
     cfg = PredictorConfig(backend=case.backend, samples=case.samples, draws=case.draws, p=case.p,
-                          threads=case.threads or None)  # fmt: skip
+                          threads=session_threads)  # fmt: skip
+    # the two process-wide steps of a serving process, timed with it: torch's threads (every backend,
+    # as a serving process would set them), and the collector frozen once the predictor is made
+    set_torch_threads(case.threads)
     predictor = Predictor(model, info, cfg)
+    freeze_gc()
     rng = np.random.default_rng(case.seed)
     joints, ctx = predictor.joints, predictor.context_joints
     pose = rng.normal(0.0, 300.0, (joints, 3))

@@ -1,6 +1,6 @@
 """Configuration dataclasses that need no torch: what ``detgn train`` and the streaming predictor are
 given. :mod:`detgn.cli` builds its ``--help`` from them without importing torch; :mod:`detgn.train` and
-:mod:`detgn.predictor` re-export them (``from detgn.train import TrainConfig`` keeps working)."""
+:mod:`detgn.realtime.predictor` re-export them (``from detgn.train import TrainConfig`` keeps working)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ if TYPE_CHECKING:
     from detgn.data.hrc import GroupTask
 
 Backend = Literal["torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx"]
-"""A :class:`detgn.predictor.Predictor` backend (see :attr:`PredictorConfig.backend`)."""
+"""A :class:`detgn.realtime.predictor.Predictor` backend (see :attr:`PredictorConfig.backend`)."""
 BACKENDS: tuple[str, ...] = ("torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx")
 
 
@@ -161,7 +161,7 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class PredictorConfig:
-    """How a :class:`detgn.predictor.Predictor` runs and how it treats faulty input."""
+    """How a :class:`detgn.realtime.predictor.Predictor` runs and how it treats faulty input."""
 
     backend: Backend = "torch"
     """``torch`` (fp32), ``torch-bf16`` (bf16 autocast: AMX on CPUs that have it), ``onnx``
@@ -175,31 +175,28 @@ class PredictorConfig:
     no ellipsoids."""
     draws: int = 8
     """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) for
-    :attr:`detgn.predictor.Forecast.samples` and the proximity tubes (0: none; the ellipsoids need none)."""
+    :attr:`detgn.realtime.predictor.Forecast.samples` and the proximity tubes (0: none; the ellipsoids
+    need none)."""
     p: float = 0.95
     """Level of the joint ellipsoids (probability mass inside); with a stored recalibration it must
     be one of its levels (0.5, 0.9, 0.95, 0.99)."""
     recalibrate: bool = True
     """Scale the covariances by the stored split-conformal factors (``RUN/calibration.json`` from
-    ``detgn calibrate``) when there are any; :attr:`detgn.predictor.Forecast.recalibrated` says whether
-    they were."""
+    ``detgn calibrate``) when there are any; :attr:`detgn.realtime.predictor.Forecast.recalibrated`
+    says whether they were."""
     max_hold_frames: int = 2
     """k: a missing joint's last good value is held for up to this many consecutive input frames."""
     max_gap_s: float = 0.12
     """Longest time between two frames bridged by interpolation (s); a longer gap resets the window."""
     threads: int | None = None
-    """CPU threads for the network (torch: process-wide ``torch.set_num_threads``; onnx: the
-    session's intra-op threads). None: the library default."""
+    """``onnx`` backend: the session's intra-op CPU threads (None: onnxruntime's default). The torch
+    backends run on torch's process-wide thread pool, set only by the explicit
+    :func:`detgn.realtime.predictor.set_torch_threads`."""
     onnx_path: Path | None = None
     """``onnx`` backend: an exported graph to load (its S must equal ``samples``); None: export the
     model into a temporary file when the predictor is made."""
     fps: float | None = None
     """The model's frame rate; None: the run's ``info["fps"]``, else 25."""
-    freeze_gc: bool = True
-    """When the predictor is made: ``gc.collect()``, then ``gc.freeze()``, so the objects alive then
-    (a compiled graph holds about a million) are left out of every later collection. Without it,
-    a full collection stalls one step in a few hundred by about 0.4 s here (the torch-compile
-    backends; measured with ``gc.callbacks``). Process-wide, as Python's collector is."""
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -216,3 +213,8 @@ class PredictorConfig:
             raise ValueError(f"max_gap_s must be > 0, got {self.max_gap_s}")
         if self.fps is not None and not self.fps > 0.0:
             raise ValueError(f"fps must be > 0, got {self.fps}")
+        if self.threads and self.backend != "onnx":
+            raise ValueError(
+                f"threads={self.threads} sets the onnx session's threads; the {self.backend} backend runs "
+                "on torch's process-wide pool: call detgn.realtime.predictor.set_torch_threads first"
+            )

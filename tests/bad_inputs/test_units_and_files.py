@@ -22,6 +22,7 @@ import torch
 from conftest import shared
 
 from detgn.cli import main
+from detgn.config import PredictorConfig
 from detgn.convert import csv_to_recording
 from detgn.data.fileformat import read_csv, read_npz, write_recording
 from detgn.data.groups import GroupedMotion, link_skeleton
@@ -33,7 +34,8 @@ from detgn.data.windows import cmu_protocol_starts, h36m_protocol_starts
 from detgn.model.io import save_ensemble
 from detgn.model.shipped import shipped_calibration, shipped_names
 from detgn.model.tgn import TGN, TGNConfig
-from detgn.predictor import Predictor, PredictorConfig, Status
+from detgn.realtime.predictor import Predictor
+from detgn.realtime.stream import Status
 from detgn.skeleton import skeleton
 from detgn.uncertainty.calibration import read_calibration
 

@@ -2,8 +2,8 @@
 segment tubes out, recalibrated by one rule.
 
 Evaluation (:mod:`detgn.uncertainty.report`), pictures (:mod:`detgn.viz.scene`), the streaming
-:class:`detgn.predictor.Predictor` and its proximity queries all go through here, so what is scored is
-what is drawn and what a robot plans around.
+:class:`detgn.realtime.predictor.Predictor` and its proximity queries all go through here, so what is
+scored is what is drawn and what a robot plans around.
 
 - **Ellipsoids** come from the predictive covariance (:class:`Predictive`; with covariance heads the
   mixture's total covariance), its eigenvalues floored at ``floor_mm2`` (see
