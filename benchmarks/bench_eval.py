@@ -19,7 +19,8 @@ from pathlib import Path
 import torch
 
 from detgn.bench import cpu_times, load_shares
-from detgn.evaluate import evaluate, test_windows
+from detgn.data.windows import test_windows
+from detgn.evaluate import evaluate
 from detgn.forecast import make_forecaster
 
 TARGET_S = 300.0

@@ -30,11 +30,12 @@ def main() -> None:
             t0 = time.perf_counter()
             got = load_h36m(args.root, tuple(args.subjects))
             rows.append((label, time.perf_counter() - t0, got))
-    frames = sum(m.num_frames for m in rows[0][2].motions)
+    motions, absent = rows[0][2]
+    frames = sum(m.num_frames for m in motions)
     cpu = platform.processor() or platform.machine()
     print(f"machine: {cpu}, {os.cpu_count()} CPUs, Python {platform.python_version()}")
-    print(f"subjects {' '.join(args.subjects)}: {len(rows[0][2].motions)} files, {frames} frames at 25 fps, "
-          f"{len(rows[0][2].missing)} requested files absent")  # fmt: skip
+    print(f"subjects {' '.join(args.subjects)}: {len(motions)} files, {frames} frames at 25 fps, "
+          f"{len(absent)} requested files absent")  # fmt: skip
     print(f"{'load':<20} {'seconds':>8}")
     for label, seconds, _ in rows:
         print(f"{label:<20} {seconds:8.2f}")

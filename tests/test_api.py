@@ -16,7 +16,8 @@ import tyro
 
 import detgn
 from detgn.cli import CalibrateConfig, EvalConfig, VizConfig, _data
-from detgn.data.defaults import DATASET_DEFAULTS, resolve_data
+from detgn.data.datasets import dataset_names
+from detgn.data.defaults import resolve_data
 from detgn.train import TrainConfig, _jsonable, check_config, resume_changes
 
 
@@ -129,7 +130,7 @@ def test_defaults_follow_the_dataset():
     given = resolve_data("cmu", Path("x"), ("val",), "all")  # explicit values are kept
     assert (given.root, given.subjects, given.protocol) == (Path("x"), ("val",), "all")
     assert resolve_data("h36m", subjects="S5").subjects == ("S5",)
-    assert set(DATASET_DEFAULTS) == {"h36m", "cmu", "handover", "icl", "npz"}
+    assert set(dataset_names()) == {"h36m", "cmu", "handover", "icl", "npz"}
 
 
 @pytest.mark.parametrize("config", [EvalConfig, CalibrateConfig])

@@ -9,7 +9,8 @@ from conftest import shared
 
 from detgn.cli import DemoConfig, main, run_demo
 from detgn.data.motion import Motion
-from detgn.evaluate import EvalWindows, evaluate, horizons
+from detgn.data.windows import EvalWindows
+from detgn.evaluate import evaluate, horizons
 from detgn.forecast import ConstantVelocity, ZeroVelocity
 from detgn.skeleton import H36M_EVAL
 

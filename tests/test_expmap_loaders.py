@@ -70,19 +70,20 @@ def test_cmu_real_file_bones_constant():
 
 def test_missing_files_are_listed_not_invented():
     root = shared("h36m")
-    got = load_h36m(root, ("S7",), ("discussion", "walking", "phoning"))
-    names = sorted(p.name for p in got.missing)
+    motions, missing = load_h36m(root, ("S7",), ("discussion", "walking", "phoning"))
+    names = sorted(p.name for p in missing)
     assert names == ["discussion_1.txt.gz", "discussion_2.txt.gz", "phoning_1.txt.gz"]
-    assert sorted((m.meta["action"], m.meta["subsequence"]) for m in got.motions) == [
+    assert missing.absent == missing and not missing.invalid  # (records, SkippedFiles), as every loader
+    assert sorted((m.meta["action"], m.meta["subsequence"]) for m in motions) == [
         ("phoning", 2), ("walking", 1), ("walking", 2),
     ]  # fmt: skip
-    cmu = load_cmu(shared("cmu"), ("train",), ("directing_traffic", "washwindow"))
-    assert sorted(p.name for p in cmu.missing) == [
+    motions, missing = load_cmu(shared("cmu"), ("train",), ("directing_traffic", "washwindow"))
+    assert sorted(p.name for p in missing) == [
         "directing_traffic_2.txt.gz",
         "directing_traffic_3.txt.gz",
         "washwindow",
     ]
-    assert [m.meta["subsequence"] for m in cmu.motions] == [1, 4]
+    assert [m.meta["subsequence"] for m in motions] == [1, 4]
 
 
 # ---- malformed files written by the tests ------------------------------------------------------

@@ -5,10 +5,11 @@ import pytest
 import torch
 from conftest import shared
 
+from detgn.data.datasets import get_dataset
 from detgn.data.groups import GroupedMotion, link_skeleton, resample_positions, stack_skeletons
-from detgn.data.hrc import GroupTask, load_part, split_counts, split_keys, task_for_model
+from detgn.data.hrc import GroupTask, split_counts, split_keys, task_for_model
 from detgn.data.motion import DataError, Motion
-from detgn.evaluate import EvalWindows
+from detgn.data.windows import EvalWindows
 from detgn.model.tgn import TGN, preset
 from detgn.skeleton import EvalJoints, skeleton
 
@@ -118,7 +119,7 @@ def test_eval_windows_split_feeds_context_after_the_predicted_joints():
 
 def test_real_handover_and_icl_splits():
     handover = shared("handover")
-    parts = {p: load_part("handover", handover, p, GroupTask(fps=0))[0] for p in ("val", "test")}
+    parts = {p: get_dataset("handover").load(handover, p, GroupTask(fps=0))[0] for p in ("val", "test")}
     assert [len(v) for v in parts.values()] == [90, 90]
     ids = [{r.meta["motion_index"] for r in v} for v in parts.values()]
     assert not ids[0] & ids[1]
@@ -131,7 +132,7 @@ def test_real_handover_and_icl_splits():
     assert r25.num_frames == int((rec.num_frames - 1) * 25 / 30 + 1e-9) + 1
     icl = shared("icl_assembly")
     with pytest.warns(UserWarning, match="Task3/Human2/trial2"):
-        got = {p: load_part("icl", icl, p, GroupTask()) for p in ("train", "val", "test")}
+        got = {p: get_dataset("icl").load(icl, p, GroupTask()) for p in ("train", "val", "test")}
     assert [len(got[p][0]) + len(got[p][1]) for p in got] == [15, 3, 2]
     trials = [{(m.meta["task"], m.meta["human"], m.meta["trial"]) for m in got[p][0]} for p in got]
     assert not (trials[0] & trials[1]) and not (trials[0] & trials[2]) and not (trials[1] & trials[2])

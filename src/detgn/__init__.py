@@ -40,7 +40,7 @@ _EXPORTS = {
     "TGNConfig": "detgn.model.tgn",
     "Skeleton": "detgn.skeleton",
     "EvalJoints": "detgn.skeleton",
-    "test_windows": "detgn.evaluate",
+    "test_windows": "detgn.data.windows",
     "resolve_data": "detgn.data.defaults",
 }
 """Public name -> the module that defines it (loaded on first access, PEP 562)."""
@@ -72,7 +72,7 @@ __all__ = [
 if TYPE_CHECKING:
     from detgn.config import PredictorConfig, TrainConfig
     from detgn.data.defaults import resolve_data
-    from detgn.evaluate import test_windows
+    from detgn.data.windows import test_windows
     from detgn.forecast import ConstantVelocity, Forecaster, ZeroVelocity, make_forecaster
     from detgn.model.ensemble import EnsembleForecaster, load_model
     from detgn.model.shipped import shipped_names

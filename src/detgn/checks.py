@@ -5,12 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from detgn.data.h36m import H36M_TEST_SUBJECTS, H36M_TRAIN_SUBJECTS, H36M_VALIDATION_SUBJECTS
-
-H36M_SUBJECTS = tuple(
-    sorted((*H36M_TRAIN_SUBJECTS, *H36M_VALIDATION_SUBJECTS, *H36M_TEST_SUBJECTS), key=lambda s: int(s[1:]))
-)
-"""The Human3.6M subjects with released motion (S2, S3, S4 have none)."""
+from detgn.data.datasets import get_dataset
 
 
 def at_least(flag: str, value: int | float | None, low: int | float) -> None:
@@ -26,16 +21,9 @@ def dataset_root(flag: str, root: Path) -> None:
 
 
 def subjects(flag: str, dataset: str, names: tuple[str, ...], root: Path) -> None:
-    """Human3.6M subjects must be ones with released motion; CMU's split folders must exist under
-    ``root`` (node-group datasets name split parts, checked by their loaders)."""
+    """At least one subject (split folder, split part), each one ``dataset`` can have
+    (:meth:`detgn.data.datasets.Dataset.check_parts`: e.g. Human3.6M subjects with released motion,
+    CMU split folders that exist under ``root``)."""
     if not names:
         raise ValueError(f"{flag}: give at least one")
-    if dataset == "h36m":
-        unknown = [s for s in names if s not in H36M_SUBJECTS]
-        if unknown:
-            known = ", ".join(H36M_SUBJECTS)
-            raise ValueError(f"{flag} {' '.join(unknown)}: not a Human3.6M subject ({known})")
-    elif dataset == "cmu":
-        absent = [s for s in names if not (Path(root) / s).is_dir()]
-        if absent:
-            raise ValueError(f"{flag} {' '.join(absent)}: no such split folder under {root}")
+    get_dataset(dataset).check_parts(flag, tuple(names), Path(root))

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Annotated, Literal
 
 import tyro
 
-from detgn.config import Backend, TrainConfig
+from detgn.config import Backend, DatasetName, TrainConfig
 
 if TYPE_CHECKING:
     from detgn.data.defaults import DataSelection
@@ -28,7 +28,7 @@ class EvalConfig:
     model: str = "zero-velocity"
     """Forecaster: a baseline (zero-velocity, constant-velocity), a trained run folder / .safetensors or a
     shipped model name (e.g. cmu-demo-10-25)."""
-    dataset: Literal["h36m", "cmu", "handover", "icl", "npz"] = "h36m"
+    dataset: DatasetName = "h36m"
     """Dataset format of --root (handover, icl, npz: node-group datasets; --subjects then names split
     parts: train, val, test)."""
     root: Path | None = None
@@ -87,7 +87,7 @@ class CalibrateConfig:
     model: Path
     """Trained run folder (or its .safetensors: calibration.json is written beside it); not a shipped
     model."""
-    dataset: Literal["h36m", "cmu", "handover", "icl", "npz"] = "h36m"
+    dataset: DatasetName = "h36m"
     """Dataset format of --root (node-group datasets: --subjects names split parts, e.g. val; the groups,
     fps and split seed are the run's)."""
     root: Path | None = None
@@ -198,7 +198,8 @@ def run_eval(cfg: EvalConfig) -> dict:
     """Run ``detgn eval``: print the tables, write JSON, return the result dict."""
     from detgn import checks
     from detgn.data.hrc import task_for_model
-    from detgn.evaluate import evaluate, format_table, test_windows
+    from detgn.data.windows import test_windows
+    from detgn.evaluate import evaluate, format_table
     from detgn.fileio import write_json
     from detgn.forecast import make_forecaster
     from detgn.model.shipped import resolve_model
@@ -313,7 +314,8 @@ def run_viz(cfg: VizConfig) -> Path:
     import torch
 
     from detgn import checks
-    from detgn.evaluate import test_windows
+    from detgn.data.datasets import get_dataset
+    from detgn.data.windows import test_windows
     from detgn.model.ensemble import EnsembleForecaster
     from detgn.model.shipped import resolve_model
     from detgn.uncertainty.calibration import stored_calibration
@@ -330,12 +332,10 @@ def run_viz(cfg: VizConfig) -> Path:
     forecaster = EnsembleForecaster.from_path(cfg.model)
     mc = forecaster.model.cfg
     if cfg.file is not None:
-        from detgn.data.cmu import load_cmu_file
-        from detgn.data.h36m import load_h36m_file
-        from detgn.skeleton import CMU_EVAL, H36M_EVAL
-
-        load, ej = (load_cmu_file, CMU_EVAL) if cfg.dataset == "cmu" else (load_h36m_file, H36M_EVAL)
-        tw = motion_windows(load(cfg.file), ej, mc.input_frames, mc.output_frames, cfg.action)
+        dataset = get_dataset(cfg.dataset)
+        motion = dataset.load_file(cfg.file).in_units("mm").group(dataset.task().target)
+        ej = dataset.eval_joints(motion.skeleton)
+        tw = motion_windows(motion, ej, mc.input_frames, mc.output_frames, cfg.action)
         where = f"{cfg.file.name}"
     else:
         n, t = mc.input_frames, mc.output_frames
@@ -362,7 +362,7 @@ def run_calibrate(cfg: CalibrateConfig) -> Path:
     are the package's)."""
     from detgn import checks
     from detgn.data.hrc import task_for_model
-    from detgn.evaluate import test_windows
+    from detgn.data.windows import test_windows
     from detgn.fileio import write_json
     from detgn.model.ensemble import EnsembleForecaster
     from detgn.model.shipped import is_shipped, resolve_model

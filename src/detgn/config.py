@@ -8,8 +8,13 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
+from detgn.data.datasets import BUILTIN, get_dataset
+
 if TYPE_CHECKING:
     from detgn.data.hrc import GroupTask
+
+DatasetName = Literal[tuple(BUILTIN)]  # the registry's built-in names, tyro's --dataset choices
+"""A ``--dataset`` value: a dataset of :data:`detgn.data.datasets.BUILTIN`."""
 
 Backend = Literal["torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx"]
 """A :class:`detgn.realtime.predictor.Predictor` backend (see :attr:`PredictorConfig.backend`)."""
@@ -20,7 +25,7 @@ BACKENDS: tuple[str, ...] = ("torch", "torch-bf16", "torch-compile", "torch-comp
 class TrainConfig:
     """Train a DE-TGN ensemble."""
 
-    dataset: Literal["h36m", "cmu", "handover", "icl", "npz"] = "h36m"
+    dataset: DatasetName = "h36m"
     """Dataset format of --root (handover, icl, npz: node-group datasets, see detgn.data.hrc)."""
     root: Path | None = None
     """Dataset folder (default: the dataset's, detgn.data.defaults: ../shared/data/h36m, ../shared/data/cmu,
@@ -130,17 +135,16 @@ class TrainConfig:
 
     @property
     def grouped(self) -> bool:
-        """Whether ``dataset`` is a node-group dataset (:data:`detgn.data.hrc.GROUPED_DATASETS`)."""
-        from detgn.data.hrc import GROUPED_DATASETS
-
-        return self.dataset in GROUPED_DATASETS
+        """Whether ``dataset`` is a node-group dataset (:attr:`detgn.data.datasets.Dataset.grouped`)."""
+        return get_dataset(self.dataset).grouped
 
     @property
     def task(self) -> GroupTask:
-        """Node-group datasets: target, context, fps and split seed, with the dataset's default target."""
+        """Target, context, fps and split seed, with the dataset's default target
+        (:meth:`detgn.data.datasets.Dataset.task`; one-group datasets: their fixed task)."""
         from detgn.data.hrc import GroupTask
 
-        return GroupTask(self.target, self.context, self.fps, self.split_seed).resolved(self.dataset)
+        return get_dataset(self.dataset).task(GroupTask(self.target, self.context, self.fps, self.split_seed))
 
     def resolved(self) -> TrainConfig:
         """This config with the dataset's defaults (:func:`detgn.data.defaults.resolve_data`) for the data

@@ -1,4 +1,5 @@
-"""The evaluation contract of DESIGN.md section 2: test windows, per-horizon MPJPE tables and JSON.
+"""The evaluation contract of DESIGN.md section 2: per-horizon MPJPE tables and JSON of the test windows
+(:func:`detgn.data.windows.test_windows`).
 
 Every number this module produces states its protocol: dataset, subjects (or CMU split), protocol
 name, observed frames ``N``, forecast frames ``T``, fps, horizons, joint set. ``average`` is the
@@ -7,25 +8,16 @@ unweighted mean over the evaluated actions, as the literature's tables average t
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from pathlib import Path
-
 import numpy as np
 from tqdm import tqdm
 
-from detgn.data.cmu import CMU_ACTIONS, load_cmu
-from detgn.data.h36m import H36M_ACTIONS, load_h36m, subject_name
-from detgn.data.hrc import GROUPED_DATASETS, GroupTask, action_of, eval_joints, load_part
-from detgn.data.motion import Motion
-from detgn.data.windows import cmu_protocol_starts, gather_windows, h36m_protocol_starts, training_starts
+from detgn.data.windows import EvalWindows
 from detgn.forecast import Forecaster
 from detgn.metrics import apd, mpjpe_at_frame
-from detgn.skeleton import CMU_EVAL, H36M_EVAL, EvalJoints
+from detgn.skeleton import EvalJoints
 
 STANDARD_HORIZONS_MS = (80, 160, 320, 400, 560, 720, 880, 1000, 2000)
 """Horizons the literature reports; those that fall on a forecast frame are reported."""
-
-DATASETS = ("h36m", "cmu", "handover", "icl", "npz")
 
 
 def horizons(output_frames: int, fps: float) -> list[tuple[int, int]]:
@@ -40,202 +32,6 @@ def horizons(output_frames: int, fps: float) -> list[tuple[int, int]]:
         if abs(frames - round(frames)) < 1e-9 and 1 <= round(frames) <= output_frames:
             out.append((ms, round(frames) - 1))
     return out
-
-
-@dataclass
-class EvalWindows:
-    """The windows of one protocol, grouped by action, drawn on demand from the loaded motions.
-
-    Attributes:
-        starts: ``{action: [(motion, (W,) start frames), ...]}``; each window is
-            ``[start, start + input_frames + output_frames)`` of the motion.
-        missing: actions that could not be evaluated as the protocol requires (``S7/discussion``
-            style when several subjects are requested).
-        missing_files: every requested file that was absent (node-group datasets: or invalid, or too
-            short for one window).
-        skipped: node-group datasets: one line saying which files were left out and why.
-        context_joints: node-group datasets: the windows carry this many context joints (partner, robot)
-            after the full skeleton's joints; fed to forecasters that take context (see :meth:`split`).
-        input_groups: node-group datasets: the target group, then the context groups.
-    """
-
-    dataset: str
-    protocol: str
-    subjects: tuple[str, ...]
-    input_frames: int
-    output_frames: int
-    fps: float
-    eval_joints: EvalJoints
-    starts: dict[str, list[tuple[Motion, np.ndarray]]] = field(default_factory=dict)
-    missing: list[str] = field(default_factory=list)
-    missing_files: list[str] = field(default_factory=list)
-    skipped: str = ""
-    context_joints: int = 0
-    input_groups: tuple[str, ...] = ()
-
-    def windows(self, action: str) -> np.ndarray:
-        """``(W, N + T, J_full + context_joints, 3)`` float32 windows of ``action``, mm, protocol order."""
-        length = self.input_frames + self.output_frames
-        parts = [gather_windows(m.positions, s, length) for m, s in self.starts.get(action, [])]
-        if not parts:
-            joints = self.eval_joints.skeleton.num_joints + self.context_joints
-            return np.zeros((0, length, joints, 3), np.float32)
-        return np.concatenate(parts)
-
-    def split(self, chunk: np.ndarray, context_joints: int = 0) -> tuple[np.ndarray, np.ndarray]:
-        """What a forecaster sees and what it is scored against.
-
-        Args:
-            chunk: ``(B, N + T, J_full + self.context_joints, 3)`` windows (from :meth:`windows`).
-            context_joints: the forecaster's context joints: 0 (it sees the predicted joints only) or
-                ``self.context_joints`` (the context joints follow the predicted ones).
-        Returns:
-            ``observed`` ``(B, N, J_pred [+ context_joints], 3)`` and ``future`` ``(B, T, J_full, 3)``, mm.
-        """
-        if context_joints not in (0, self.context_joints):
-            raise ValueError(
-                f"the forecaster takes {context_joints} context joints; these windows carry "
-                f"{self.context_joints} (groups {'+'.join(self.input_groups) or 'none'}): evaluate with "
-                "the groups it was trained on"
-            )
-        n, j = self.input_frames, self.eval_joints.skeleton.num_joints
-        observed = chunk[:, :n, list(self.eval_joints.predicted)]
-        if context_joints:
-            observed = np.concatenate([observed, chunk[:, :n, j:]], axis=2)
-        return observed, chunk[:, n:, :j]
-
-    def folds(self, action: str) -> np.ndarray:
-        """``(W,)`` 0/1 fold of each window of ``action``: parity of its recording's sub-sequence."""
-        parts = [
-            np.full(len(s), int(m.meta.get("fold", m.meta.get("subsequence", 0))) % 2)
-            for m, s in self.starts.get(action, [])
-        ]
-        return np.concatenate(parts) if parts else np.zeros(0, int)
-
-    def counts(self) -> dict[str, int]:
-        return {a: int(sum(len(s) for _, s in v)) for a, v in self.starts.items()}
-
-
-def test_windows(
-    dataset: str,
-    root: Path,
-    subjects: tuple[str, ...],
-    protocol: str,
-    input_frames: int,
-    output_frames: int,
-    actions: tuple[str, ...] | None = None,
-    task: GroupTask | None = None,
-    stride: int = 1,
-) -> EvalWindows:
-    """Load the data of ``subjects`` and lay out the windows of ``protocol``.
-
-    Args:
-        dataset: ``h36m`` (subjects ``S5``, ``S11``, ...), ``cmu`` (subjects are split folders,
-            e.g. ``test``), or a node-group dataset ``handover``, ``icl``, ``npz`` (subjects are split
-            parts ``train``, ``val``, ``test``; see :mod:`detgn.data.hrc`).
-        root: the dataset folder.
-        subjects: subjects (H3.6M), splits (CMU) or split parts (node-group datasets).
-        protocol: ``srnn8``, ``mao256`` or ``all`` (see :mod:`detgn.data.windows`); node-group
-            datasets: ``all`` only.
-        input_frames: ``N``; output_frames: ``T`` (25 fps frames; node-group datasets: ``task.fps``).
-        actions: restrict to these actions (default: all of the dataset's).
-        task: node-group datasets: target and context groups, fps, split seed (default
-            :class:`GroupTask()`: the dataset's default target, no context, 25 fps, seed 0).
-        stride: node-group datasets: step between windows (1: every window, protocol ``all``; ``k > 1``
-            is reported as protocol ``stride{k}``).
-    """
-    root = Path(root)
-    if dataset in GROUPED_DATASETS:
-        n, t = input_frames, output_frames
-        return _grouped_windows(dataset, root, subjects, protocol, n, t, actions, task, stride)
-    if dataset == "h36m":
-        subjects = tuple(subject_name(s) for s in subjects)
-        actions = actions or H36M_ACTIONS
-        loaded = load_h36m(root, subjects, actions)
-        tw = EvalWindows(dataset, protocol, subjects, input_frames, output_frames, 25.0, H36M_EVAL)
-        by_key = {(m.meta["subject"], m.meta["action"], m.meta["subsequence"]): m for m in loaded.motions}
-        for action in actions:
-            for subject in subjects:
-                subs = {k: by_key[(subject, action, k)] for k in (1, 2) if (subject, action, k) in by_key}
-                frames = {k: m.num_frames for k, m in subs.items()}
-                sources = {k: m.meta["source"] for k, m in subs.items()}
-                n, t = input_frames, output_frames
-                starts = h36m_protocol_starts(protocol, frames, n, t, sources) if subs else None
-                if starts is None:
-                    tw.missing.append(action if len(subjects) == 1 else f"{subject}/{action}")
-                    continue
-                tw.starts.setdefault(action, []).extend((subs[k], s) for k, s in starts.items())
-    elif dataset == "cmu":
-        actions, n, t = actions or CMU_ACTIONS, input_frames, output_frames
-        loaded = load_cmu(root, tuple(subjects), actions)
-        tw = EvalWindows(dataset, protocol, tuple(subjects), input_frames, output_frames, 25.0, CMU_EVAL)
-        for action in actions:
-            motions = [m for m in loaded.motions if m.meta["action"] == action]
-            if not motions:
-                tw.missing.append(action)
-                continue
-            tw.starts[action] = [
-                (
-                    m,
-                    cmu_protocol_starts(
-                        protocol, m.num_frames, input_frames, output_frames, m.meta["source"]
-                    ),
-                )
-                for m in motions
-            ]
-    else:
-        raise ValueError(f"unknown dataset {dataset!r}; choose from {DATASETS}")
-    tw.missing_files = [str(p) for p in loaded.missing]
-    return tw
-
-
-def _grouped_windows(
-    dataset: str,
-    root: Path,
-    parts: tuple[str, ...],
-    protocol: str,
-    input_frames: int,
-    output_frames: int,
-    actions: tuple[str, ...] | None,
-    task: GroupTask | None,
-    stride: int,
-) -> EvalWindows:
-    """Every ``stride``-th window of the recordings of the split ``parts`` (target group, then context)."""
-    if protocol != "all":
-        raise ValueError(f"protocol {protocol!r} is not defined for {dataset}; use 'all' (every window)")
-    protocol = "all" if stride == 1 else f"stride{stride}"
-    task = (task or GroupTask()).resolved(dataset)
-    length = input_frames + output_frames
-    tw: EvalWindows | None = None
-    missing_files: list[str] = []
-    summaries: list[str] = []  # absent, invalid and too short files, with the reasons
-    ordinal = 0
-    for part in parts:
-        recordings, skipped = load_part(dataset, root, part, task, min_frames=length)
-        missing_files += [str(p) for p in skipped]
-        summaries += [skipped.summary()] if skipped else []
-        for rec in recordings:
-            target = rec.group(task.target)
-            if tw is None:
-                ej = eval_joints(dataset, target)
-                context = sum(rec.group(c).skeleton.num_joints for c in task.context)
-                fps = rec.fps
-                groups = (task.target, *task.context)
-                tw = EvalWindows(dataset, protocol, tuple(parts), input_frames, output_frames, fps, ej,
-                                 context_joints=context, input_groups=groups)  # fmt: skip
-            action = action_of(dataset, rec)
-            if actions and action not in actions:
-                continue
-            motion = rec.in_units("mm").stacked(task.target, task.context)
-            motion.meta["fold"] = ordinal
-            ordinal += 1
-            starts = training_starts(motion.num_frames, length, stride)
-            tw.starts.setdefault(action, []).append((motion, starts))
-    if tw is None:
-        raise FileNotFoundError(f"{root}: no {dataset} recordings in part(s) {', '.join(parts)}")
-    tw.missing = sorted(set(actions or ()) - set(tw.starts))
-    tw.missing_files, tw.skipped = missing_files, "; ".join(summaries)
-    return tw
 
 
 def _table_sums(pred: np.ndarray, future: np.ndarray, ej: EvalJoints) -> dict[str, np.ndarray]:

@@ -15,7 +15,7 @@ Choices the paper leaves open (documented in ``config.json`` of every run):
 - model selection: each member keeps the weights of its best epoch on the validation protocol
   (S11, ``mao256``); training stops when no member improved for ``patience`` epochs.
 
-Node-group datasets (``handover``, ``icl``, ``npz``; :mod:`detgn.data.hrc`) train on the ``train`` part
+Node-group datasets (:class:`detgn.data.hrc.NodeGroupDataset`) train on the ``train`` part
 of their seeded split and validate on ``val`` (every window, protocol ``all``); ``target`` is forecast
 and the ``context`` groups are extra input nodes (``TGNConfig.context_nodes``), after the target's.
 """
@@ -36,17 +36,13 @@ from tqdm import tqdm
 
 from detgn import checks
 from detgn.config import TrainConfig  # re-exported: it lives where no torch is needed
-from detgn.data.cmu import CMU_ACTIONS, load_cmu
-from detgn.data.h36m import H36M_ACTIONS, load_h36m
-from detgn.data.hrc import eval_joints, load_part
-from detgn.data.windows import training_starts
-from detgn.evaluate import test_windows
+from detgn.data.datasets import get_dataset, load_parts
+from detgn.data.windows import test_windows, training_starts
 from detgn.fileio import atomic_path, write_json
 from detgn.model.ensemble import MM_PER_M
 from detgn.model.io import atomic_save, read_safetensors, save_ensemble
 from detgn.model.predictive import copula_nll, gaussian_nll, student_nll
 from detgn.model.tgn import HEAD_PARAMETERS, TGN, TGNConfig, preset
-from detgn.skeleton import CMU_EVAL, H36M_EVAL
 
 _NOT_COMPARED_ON_RESUME = ("resume", "overwrite", "epochs", "max_steps", "threads", "out")
 """Settings a resumed run may change (a run folder may be moved); all others must match the checkpoint's."""
@@ -171,54 +167,31 @@ class TrainingWindows:
 
     def __init__(self, cfg: TrainConfig) -> None:
         cfg = cfg.resolved()
+        dataset, task = get_dataset(cfg.dataset), cfg.task
         self.length = cfg.input_frames + cfg.output_frames
-        self.context_joints = 0
-        self.fps = 25.0  # Human3.6M and CMU are read at 25 fps
-        if cfg.grouped:
-            self._grouped(cfg)
-            return
-        ej = H36M_EVAL if cfg.dataset == "h36m" else CMU_EVAL
-        self.skeleton = ej.predicted_skeleton
-        self.joint_names = self.skeleton.joint_names
-        self.segments = self.skeleton.segments
-        if cfg.dataset == "h36m":
-            loaded = load_h36m(cfg.root, cfg.train_subjects, cfg.actions or H36M_ACTIONS)
-        else:
-            loaded = load_cmu(cfg.root, cfg.train_subjects, cfg.actions or CMU_ACTIONS)
-        if not loaded.motions:
-            raise SystemExit(f"no training data under {cfg.root} for {cfg.train_subjects}")
-        parts, starts, offset = [], [], 0
-        for m in loaded.motions:
-            parts.append(m.positions[:, list(ej.predicted)] / MM_PER_M)  # (frames, J, 3) metres
-            starts.append(training_starts(m.num_frames, self.length, cfg.stride) + offset)
-            offset += m.num_frames
-        self.frames = np.concatenate(parts).astype(np.float32)  # (all frames, J, 3)
-        self.starts = np.concatenate(starts)
-        self.missing = loaded.missing
-        self.skipped = f"{len(loaded.missing)} absent" if loaded.missing else ""
-        self.joints = len(ej.predicted)
-
-    def _grouped(self, cfg: TrainConfig) -> None:
-        task = cfg.task
-        recordings, self.missing = load_part(cfg.dataset, cfg.root, "train", task, min_frames=self.length)
-        self.skipped = self.missing.summary()
+        parts = ("train",) if cfg.grouped else cfg.train_subjects
+        actions = cfg.actions or None
+        recordings, self.missing = load_parts(dataset, cfg.root, parts, task, actions, self.length)
+        # node-group datasets say why each file was left out; Human3.6M and CMU count their gaps
+        count = f"{len(self.missing)} absent" if self.missing else ""
+        self.skipped = self.missing.summary() if cfg.grouped else count
         if not recordings:
-            raise SystemExit(f"no {cfg.dataset} training recordings under {cfg.root}")
-        ej = eval_joints(cfg.dataset, recordings[0].group(task.target))
+            raise SystemExit(f"no {cfg.dataset} training data under {cfg.root} for {', '.join(parts)}")
+        ej = dataset.eval_joints(recordings[0].group(task.target).skeleton)
         self.joints = len(ej.predicted)
         self.skeleton = ej.predicted_skeleton
         self.joint_names = self.skeleton.joint_names
         self.segments = self.skeleton.segments
         self.fps = recordings[0].fps
-        parts, starts, offset = [], [], 0
+        frames, starts, offset = [], [], 0
         for rec in recordings:
             stacked = rec.in_units("m").stacked(task.target, task.context)  # (frames, J_tgt + J_ctx, 3)
             keep = [*ej.predicted, *range(ej.skeleton.num_joints, stacked.skeleton.num_joints)]
-            parts.append(stacked.positions[:, keep])
+            frames.append(stacked.positions[:, keep])
             starts.append(training_starts(stacked.num_frames, self.length, cfg.stride) + offset)
             offset += stacked.num_frames
-        self.context_joints = parts[0].shape[1] - self.joints
-        self.frames = np.concatenate(parts).astype(np.float32)  # (all frames, J + J_context, 3) metres
+        self.context_joints = frames[0].shape[1] - self.joints
+        self.frames = np.concatenate(frames).astype(np.float32)  # (all frames, J + J_context, 3) metres
         self.starts = np.concatenate(starts)
 
     def motion_scale(self, input_frames: int, sample: int = 50) -> float:
@@ -249,10 +222,6 @@ def epoch_order(cfg: TrainConfig, n_windows: int, epoch: int) -> np.ndarray:
     return np.stack(cols, axis=-1)
 
 
-VERTICAL_AXIS = {"h36m": 1, "cmu": 1, "handover": 2, "icl": 1}
-"""The axis of each dataset's positions that is vertical (Human3.6M, CMU: y; handover: z; icl: y, down)."""
-
-
 class Augmentation:
     """``TrainConfig.augment``'s transforms of training windows, drawn per window and member from
     ``(seed, member, epoch)`` like the data order (so ``--member k`` and resume see the same ones)."""
@@ -260,7 +229,8 @@ class Augmentation:
     def __init__(self, cfg: TrainConfig, data: TrainingWindows) -> None:
         self.cfg, self.kinds = cfg, set(cfg.augment)
         spatial = sorted(self.kinds & {"mirror", "rotate"})
-        if spatial and cfg.dataset not in VERTICAL_AXIS:
+        up = get_dataset(cfg.dataset).vertical_axis
+        if spatial and up is None:
             raise SystemExit(f"--augment {spatial[0]}: {cfg.dataset} recordings name no vertical axis")
         self.perm = None
         if "mirror" in self.kinds:
@@ -270,8 +240,8 @@ class Augmentation:
                 self.perm = torch.from_numpy(data.skeleton.mirror_permutation())
             except ValueError as e:
                 raise SystemExit(f"--augment mirror: {e}") from None
-        up = VERTICAL_AXIS.get(cfg.dataset, 1)
-        self.plane = [a for a in range(3) if a != up]  # the horizontal axes; mirror flips the first
+        # the horizontal axes; mirror flips the first
+        self.plane = [a for a in range(3) if a != (1 if up is None else up)]
 
     def draws(self, steps: int, epoch: int) -> dict[str, np.ndarray]:
         """``(steps, B, M)`` arrays: ``mirror`` and ``reverse`` flags, ``angle`` (radians)."""

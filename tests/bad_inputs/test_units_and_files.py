@@ -24,10 +24,11 @@ from conftest import shared
 from detgn.cli import main
 from detgn.config import PredictorConfig
 from detgn.convert import csv_to_recording
+from detgn.data.datasets import get_dataset
 from detgn.data.fileformat import read_csv, read_npz, write_recording
 from detgn.data.groups import GroupedMotion, link_skeleton
 from detgn.data.handover import load_handover, load_handover_file
-from detgn.data.hrc import GroupTask, load_part
+from detgn.data.hrc import GroupTask
 from detgn.data.icl import load_icl_file
 from detgn.data.motion import DataError, Motion, SkippedFiles, units_problem
 from detgn.data.windows import cmu_protocol_starts, h36m_protocol_starts
@@ -266,7 +267,7 @@ def test_too_short_recording_names_its_file(tmp_path: Path) -> None:
         rec = GroupedMotion({"human": Motion(positions, 25.0, "m", human)}, "world")
         write_recording(root / "test" / name, rec)
     with pytest.warns(UserWarning, match=r"short\.npz: 10 frames at 25 fps, shorter than a window of 35"):
-        recordings, skipped = load_part("npz", root, "test", GroupTask(), min_frames=35)
+        recordings, skipped = get_dataset("npz").load(root, "test", GroupTask(), min_frames=35)
     assert [Path(str(r.meta["source"])).name for r in recordings] == ["long.npz"]
     assert skipped == [root / "test" / "short.npz"] and list(skipped.too_short) == skipped
     assert "too short" in skipped.summary() and "short.npz" in skipped.summary()
@@ -346,6 +347,6 @@ def test_invalid_handover_files_are_reported_as_invalid_not_absent(tmp_path: Pat
     parts = {}
     with pytest.warns(UserWarning):
         for part in ("train", "val", "test"):
-            parts[part] = load_part("handover", tmp_path, part, GroupTask(fps=0))[1]
+            parts[part] = get_dataset("handover").load(tmp_path, part, GroupTask(fps=0))[1]
     assert [p for s in parts.values() for p in s.invalid] == [in_mm]
     assert [p for s in parts.values() for p in s.absent] == [tmp_path / "motion_normal_2.npz"]

@@ -3,6 +3,8 @@
 38-joint forward kinematics with the same conventions as Human3.6M: every 2nd frame kept, global
 translation and rotation zeroed, positions in the release's mm scale (LTD's offsets x 70). The field
 reports these as 25 fps after subsampling; the capture rate of the release files is not documented.
+
+The dataset ``cmu`` is :class:`CMUMocap`.
 """
 
 from __future__ import annotations
@@ -13,10 +15,12 @@ from pathlib import Path
 from tqdm import tqdm
 
 from detgn.data.cache import cached_arrays
-from detgn.data.expmap import load_expmap_positions
-from detgn.data.h36m import MotionSet
-from detgn.data.motion import Motion
-from detgn.skeleton import skeleton
+from detgn.data.datasets import DatasetDefaults
+from detgn.data.expmap import ExpmapRelease, load_expmap_positions
+from detgn.data.hrc import GroupTask
+from detgn.data.motion import Motion, SkippedFiles
+from detgn.data.windows import EvalWindows, cmu_protocol_starts
+from detgn.skeleton import CMU_EVAL, skeleton
 
 CMU_ACTIONS = (
     "basketball", "basketball_signal", "directing_traffic", "jumping", "running", "soccer", "walking",
@@ -71,7 +75,7 @@ def cmu_files(root: Path, split: str, action: str) -> tuple[list[Path], list[Pat
         match = name.fullmatch(path.name)
         if match:
             index = int(match.group(1))
-            if index not in found or path.suffix == ".gz":
+            if index not in found or path.suffix == ".gz":  # .txt.gz over .txt (detgn.data.textio)
                 found[index] = path
     present = [found[i] for i in sorted(found)]
     gaps = [folder / f"{action}_{i}.txt.gz" for i in range(1, max(found, default=0)) if i not in found]
@@ -83,17 +87,74 @@ def load_cmu(
     splits: tuple[str, ...] = ("train",),
     actions: tuple[str, ...] = CMU_ACTIONS,
     use_cache: bool = True,
-) -> MotionSet:
-    """Load every file of the requested splits and actions; gaps and absent actions go to ``missing``.
-    Shows a progress bar (a cold cache parses and converts every file)."""
-    out = MotionSet()
-    present = []
+) -> tuple[list[Motion], SkippedFiles]:
+    """Load every file of the requested splits and actions, in that order. Shows a progress bar (a cold
+    cache parses and converts every file).
+
+    Returns:
+        ``(motions, skipped)``: ``skipped.absent`` lists the gaps in the numbering and absent actions.
+    """
+    present, absent = [], []
     for split in splits:
         for action in actions:
             files, gaps = cmu_files(root, split, action)
             present += files
-            out.missing.extend(gaps)
-    out.motions.extend(
-        load_cmu_file(p, use_cache) for p in tqdm(present, desc="load cmu", unit="file", leave=False)
-    )
-    return out
+            absent += gaps
+    motions = [load_cmu_file(p, use_cache) for p in tqdm(present, desc="load cmu", unit="file", leave=False)]
+    return motions, SkippedFiles(absent)
+
+
+class CMUMocap(ExpmapRelease):
+    """CMU (``cmu``): a part is a split folder; train on ``train``, validate and evaluate on ``test`` (the
+    release has no validation split; ``scripts/cmu_split.py`` makes one: ``--val-subjects val``), protocol
+    ``srnn8`` (LTD's CMU protocol; ``mao256`` is not defined for CMU); 25 predicted joints
+    (:data:`~detgn.skeleton.CMU_EVAL`)."""
+
+    name = "cmu"
+    defaults = DatasetDefaults(Path("../shared/data/cmu"), ("train",), ("test",), ("test",), "srnn8")
+    actions = CMU_ACTIONS
+    joints = CMU_EVAL
+    fps = FPS
+
+    def load_motions(
+        self, root: Path, part: str, actions: tuple[str, ...]
+    ) -> tuple[list[Motion], SkippedFiles]:
+        return load_cmu(root, (part,), actions)
+
+    def load_motion(self, path: Path) -> Motion:
+        return load_cmu_file(path)
+
+    def check_parts(self, flag: str, parts: tuple[str, ...], root: Path) -> None:
+        """The split folders must exist under ``root``."""
+        absent = [s for s in parts if not (Path(root) / s).is_dir()]
+        if absent:
+            raise ValueError(f"{flag} {' '.join(absent)}: no such split folder under {root}")
+
+    def test_windows(
+        self,
+        root: Path,
+        parts: tuple[str, ...],
+        protocol: str,
+        input_frames: int,
+        output_frames: int,
+        actions: tuple[str, ...] | None = None,
+        task: GroupTask | None = None,
+        stride: int = 1,
+    ) -> EvalWindows:
+        """Per action, the windows of ``protocol`` in each of its files
+        (:func:`~detgn.data.windows.cmu_protocol_starts`); an action without files is ``missing``.
+        ``task`` and ``stride`` do not apply."""
+        actions = actions or self.actions
+        motions, absent = self.motions(root, parts, actions)
+        tw = EvalWindows(self.name, protocol, parts, input_frames, output_frames, self.fps, self.joints)
+        tw.missing_files = [str(p) for p in absent]
+        for action in actions:
+            files = [m for m in motions if m.meta["action"] == action]
+            if not files:
+                tw.missing.append(action)
+                continue
+            n, t = input_frames, output_frames
+            tw.starts[action] = [
+                (m, cmu_protocol_starts(protocol, m.num_frames, n, t, m.meta["source"])) for m in files
+            ]
+        return tw

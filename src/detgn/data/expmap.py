@@ -1,4 +1,5 @@
-"""Exponential maps and the forward kinematics of the Human3.6M and CMU exp-map releases."""
+"""Exponential maps and the forward kinematics of the Human3.6M and CMU exp-map releases, and what the
+two share as datasets (:class:`ExpmapRelease`)."""
 
 from __future__ import annotations
 
@@ -6,9 +7,15 @@ from pathlib import Path
 
 import numpy as np
 
-from detgn.data.motion import DataError
+from detgn.data.datasets import load_parts
+from detgn.data.groups import GroupedMotion
+from detgn.data.hrc import GroupTask
+from detgn.data.motion import DataError, Motion, SkippedFiles
 from detgn.data.textio import line_numbers, read_float_table
-from detgn.skeleton import Skeleton
+from detgn.skeleton import EvalJoints, Skeleton
+
+SINGLE_GROUP = "human"
+"""The one node group of an exp-map release's recordings."""
 
 
 def expmap_to_rotmat(r: np.ndarray) -> np.ndarray:
@@ -83,3 +90,56 @@ def load_expmap_positions(path: Path, skeleton: Skeleton, subsample: int) -> np.
     values[:, :6] = 0.0  # remove global translation and rotation
     expmaps = values[:, 3:].reshape(len(values), skeleton.num_joints, 3)
     return forward_kinematics(expmaps, skeleton).astype(np.float32)
+
+
+class ExpmapRelease:
+    """What the Human3.6M and CMU exp-map releases share as :class:`detgn.data.datasets.Dataset`: one
+    person per recording (group :data:`SINGLE_GROUP`), positions in mm at 25 fps with global motion
+    removed, y vertical, and a fixed task (``--target``, ``--context``, ``--fps`` and ``--split-seed`` do
+    not apply).
+
+    Subclasses set ``name``, ``defaults``, ``actions``, :attr:`joints` and :attr:`fps`, and implement
+    ``load_motions`` (one part's motions, the files absent), ``load_motion`` (one file), ``check_parts``
+    and ``test_windows``.
+    """
+
+    grouped = False
+    vertical_axis: int | None = 1
+    joints: EvalJoints
+    """The predicted and scored joints (:data:`detgn.skeleton.H36M_EVAL`, ...)."""
+    fps: float
+    """The rate of the loaded motions."""
+    frame = "the body's: global translation and rotation removed, y vertical"
+    """The coordinate frame of the recordings (:attr:`detgn.data.groups.GroupedMotion.frame`)."""
+
+    def task(self, requested: GroupTask | None = None) -> GroupTask:
+        """Always the one group, no context, the release's own rate (``requested`` does not apply)."""
+        return GroupTask(SINGLE_GROUP, (), 0.0, 0)
+
+    def load(
+        self,
+        root: Path,
+        part: str,
+        task: GroupTask,
+        actions: tuple[str, ...] | None = None,
+        min_frames: int = 0,
+    ) -> tuple[list[GroupedMotion], SkippedFiles]:
+        motions, skipped = self.load_motions(Path(root), part, actions or self.actions)
+        return [self.recording(m) for m in motions], skipped
+
+    def load_file(self, path: Path) -> GroupedMotion:
+        return self.recording(self.load_motion(Path(path)))
+
+    def recording(self, motion: Motion) -> GroupedMotion:
+        """``motion`` as a one-group recording."""
+        return GroupedMotion({SINGLE_GROUP: motion}, self.frame, dict(motion.meta))
+
+    def eval_joints(self, target: Skeleton) -> EvalJoints:
+        return self.joints
+
+    def motions(
+        self, root: Path, parts: tuple[str, ...], actions: tuple[str, ...]
+    ) -> tuple[list[Motion], SkippedFiles]:
+        """The motions of ``parts`` (:func:`detgn.data.datasets.load_parts`), in part order."""
+        recordings, skipped = load_parts(self, root, parts, self.task(), actions)
+        return [r.group(SINGLE_GROUP) for r in recordings], skipped

@@ -41,6 +41,8 @@ length is outside :data:`~detgn.data.motion.PLAUSIBLE_SEGMENT_MM` (metres stated
 reverse) is an error naming the unit the values look like. Readers raise
 :class:`~detgn.data.motion.DataError` naming the file and the field (and line or frame) for anything
 else that is wrong: missing fields or groups, mismatched frame counts, unknown units, bad shapes.
+
+A folder of such recordings is the dataset ``npz`` (:class:`OwnRecordings`).
 """
 
 from __future__ import annotations
@@ -51,7 +53,8 @@ from pathlib import Path
 import numpy as np
 
 from detgn.data.groups import UNIT_SCALE, GroupedMotion, link_skeleton
-from detgn.data.motion import DataError, Motion, open_npz, require_plausible_units
+from detgn.data.hrc import PARTS, NodeGroupDataset, split_defaults, split_keys
+from detgn.data.motion import DataError, Motion, SkippedFiles, open_npz, require_plausible_units
 from detgn.data.textio import read_text
 from detgn.fileio import atomic_path, atomic_write_text
 
@@ -308,3 +311,30 @@ def write_recording(path: Path, rec: GroupedMotion) -> Path:
 def list_recordings(folder: Path) -> list[Path]:
     """The ``.npz`` and ``.csv`` files directly in ``folder``, sorted by name."""
     return sorted(p for p in Path(folder).iterdir() if p.is_file() and p.suffix in SUFFIXES)
+
+
+class OwnRecordings(NodeGroupDataset):
+    """A folder of one's own recordings in this format (``npz``; ``.npz`` and ``.csv`` files may be
+    mixed), no default folder. Parts: the subfolders ``train/``, ``val/``, ``test/`` when present,
+    otherwise an 80/10/10 split of the files (sorted by name). Target ``human`` by default; an invalid
+    file is an error (nothing is skipped); no vertical axis is known."""
+
+    name = "npz"
+    defaults = split_defaults(None)
+    default_target = "human"
+    split_fractions = (0.8, 0.1, 0.1)
+    vertical_axis = None
+
+    def recordings(self, root: Path, part: str, seed: int) -> tuple[list[GroupedMotion], SkippedFiles]:
+        if not root.is_dir():
+            raise FileNotFoundError(f"{root}: no such folder of recordings")
+        if (root / part).is_dir():
+            files = list_recordings(root / part)
+        elif any((root / p).is_dir() for p in PARTS):
+            raise FileNotFoundError(f"{root}: has split subfolders but no {part}/")
+        else:
+            files = split_keys(list_recordings(root), self.split_fractions, seed)[part]
+        return [self.load_file(f) for f in files], SkippedFiles()
+
+    def load_file(self, path: Path) -> GroupedMotion:
+        return read_recording(path)

@@ -154,8 +154,11 @@ class GroupedMotion:
             raise ValueError(f"unknown units {units!r}; known: {', '.join(UNIT_SCALE)}")
         if units == self.units:
             return self
-        factor = UNIT_SCALE[units] / UNIT_SCALE[self.units]
-        return self._map(lambda p: (p * factor).astype(np.float32), units=units)
+        to, of = UNIT_SCALE[units], UNIT_SCALE[self.units]
+        # by the whole ratio: one correctly rounded operation (mm -> m is x / 1000, not x * 0.001)
+        if to >= of:
+            return self._map(lambda p: (p * (to / of)).astype(np.float32), units=units)
+        return self._map(lambda p: (p / (of / to)).astype(np.float32), units=units)
 
     def stacked(self, target: str, context: Sequence[str] = ()) -> Motion:
         """The target group's joints, then each context group's, as one :class:`Motion`.

@@ -1,17 +1,21 @@
-"""Human3.6M exp-map release (``S{n}/{action}_{1,2}.txt[.gz]``, 50 fps) to 25 fps positions in mm."""
+"""Human3.6M exp-map release (``S{n}/{action}_{1,2}.txt[.gz]``, 50 fps) to 25 fps positions in mm, and
+the dataset ``h36m`` (:class:`Human36M`)."""
 
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
 
 from detgn.data.cache import cached_arrays
-from detgn.data.expmap import load_expmap_positions
-from detgn.data.motion import Motion
-from detgn.skeleton import skeleton
+from detgn.data.datasets import DatasetDefaults
+from detgn.data.expmap import ExpmapRelease, load_expmap_positions
+from detgn.data.hrc import GroupTask
+from detgn.data.motion import Motion, SkippedFiles
+from detgn.data.textio import text_file
+from detgn.data.windows import EvalWindows, h36m_protocol_starts
+from detgn.skeleton import H36M_EVAL, skeleton
 
 H36M_ACTIONS = (
     "walking", "eating", "smoking", "discussion", "directions", "greeting", "phoning", "posing",
@@ -22,21 +26,12 @@ H36M_ACTIONS = (
 H36M_TRAIN_SUBJECTS = ("S1", "S6", "S7", "S8", "S9")
 H36M_VALIDATION_SUBJECTS = ("S11",)
 H36M_TEST_SUBJECTS = ("S5",)
+H36M_SUBJECTS = tuple(
+    sorted((*H36M_TRAIN_SUBJECTS, *H36M_VALIDATION_SUBJECTS, *H36M_TEST_SUBJECTS), key=lambda s: int(s[1:]))
+)
+"""The Human3.6M subjects with released motion (S2, S3, S4 have none)."""
 SOURCE_FPS = 50.0
 SUBSAMPLE = 2  # keep every 2nd frame: 50 fps -> 25 fps
-
-
-@dataclass
-class MotionSet:
-    """Motions loaded from a dataset root, and the requested files that were not there.
-
-    Attributes:
-        motions: loaded motions, in request order.
-        missing: requested files that do not exist (skipped, never invented).
-    """
-
-    motions: list[Motion] = field(default_factory=list)
-    missing: list[Path] = field(default_factory=list)
 
 
 def subject_name(subject: str | int) -> str:
@@ -46,13 +41,8 @@ def subject_name(subject: str | int) -> str:
 
 
 def h36m_file(root: Path, subject: str | int, action: str, subsequence: int) -> Path | None:
-    """The file for one recording (``.txt.gz`` preferred over ``.txt``), or ``None`` if absent."""
-    base = Path(root) / subject_name(subject) / f"{action}_{subsequence}"
-    for suffix in (".txt.gz", ".txt"):
-        path = base.with_name(base.name + suffix)
-        if path.is_file():
-            return path
-    return None
+    """The file for one recording (:func:`~detgn.data.textio.text_file`), or ``None`` if absent."""
+    return text_file(Path(root) / subject_name(subject) / f"{action}_{subsequence}")
 
 
 def load_h36m_file(path: Path, use_cache: bool = True) -> Motion:
@@ -96,15 +86,86 @@ def load_h36m(
     actions: tuple[str, ...] = H36M_ACTIONS,
     subsequences: tuple[int, ...] = (1, 2),
     use_cache: bool = True,
-) -> MotionSet:
-    """Load every requested (subject, action, sub-sequence); absent files are listed in ``missing``.
-    Shows a progress bar (a cold cache parses and converts every file)."""
-    out = MotionSet()
+) -> tuple[list[Motion], SkippedFiles]:
+    """Load every requested (subject, action, sub-sequence), in that order. Shows a progress bar (a cold
+    cache parses and converts every file).
+
+    Returns:
+        ``(motions, skipped)``: ``skipped.absent`` lists the requested files that do not exist (skipped,
+        never invented).
+    """
+    motions, absent = [], []
     keys = list(itertools.product(subjects, actions, subsequences))
     for subject, action, sub in tqdm(keys, desc="load h36m", unit="file", leave=False):
         path = h36m_file(root, subject, action, sub)
         if path is None:
-            out.missing.append(Path(root) / subject_name(subject) / f"{action}_{sub}.txt.gz")
+            absent.append(Path(root) / subject_name(subject) / f"{action}_{sub}.txt.gz")
             continue
-        out.motions.append(load_h36m_file(path, use_cache))
-    return out
+        motions.append(load_h36m_file(path, use_cache))
+    return motions, SkippedFiles(absent)
+
+
+class Human36M(ExpmapRelease):
+    """Human3.6M (``h36m``): a part is a subject; train S1 S6 S7 S8 S9, validate and evaluate on S11 (S5,
+    the test subject, is not in the shared copy), protocol ``mao256``; 22 predicted joints
+    (:data:`~detgn.skeleton.H36M_EVAL`)."""
+
+    name = "h36m"
+    defaults = DatasetDefaults(
+        Path("../shared/data/h36m"),
+        H36M_TRAIN_SUBJECTS,
+        H36M_VALIDATION_SUBJECTS,
+        H36M_VALIDATION_SUBJECTS,
+        "mao256",
+    )
+    actions = H36M_ACTIONS
+    joints = H36M_EVAL
+    fps = SOURCE_FPS / SUBSAMPLE
+
+    def load_motions(
+        self, root: Path, part: str, actions: tuple[str, ...]
+    ) -> tuple[list[Motion], SkippedFiles]:
+        return load_h36m(root, (part,), actions)
+
+    def load_motion(self, path: Path) -> Motion:
+        return load_h36m_file(path)
+
+    def check_parts(self, flag: str, parts: tuple[str, ...], root: Path) -> None:
+        """Subjects must be ones with released motion (:data:`H36M_SUBJECTS`)."""
+        unknown = [s for s in parts if s not in H36M_SUBJECTS]
+        if unknown:
+            known = ", ".join(H36M_SUBJECTS)
+            raise ValueError(f"{flag} {' '.join(unknown)}: not a Human3.6M subject ({known})")
+
+    def test_windows(
+        self,
+        root: Path,
+        parts: tuple[str, ...],
+        protocol: str,
+        input_frames: int,
+        output_frames: int,
+        actions: tuple[str, ...] | None = None,
+        task: GroupTask | None = None,
+        stride: int = 1,
+    ) -> EvalWindows:
+        """Per action and subject, the windows of ``protocol`` over both sub-sequences
+        (:func:`~detgn.data.windows.h36m_protocol_starts`); an action lacking one is ``missing``
+        (``S7/discussion`` when several subjects are asked for). ``task`` and ``stride`` do not apply."""
+        subjects = tuple(subject_name(s) for s in parts)
+        actions = actions or self.actions
+        motions, absent = self.motions(root, subjects, actions)
+        tw = EvalWindows(self.name, protocol, subjects, input_frames, output_frames, self.fps, self.joints)
+        tw.missing_files = [str(p) for p in absent]
+        by_key = {(m.meta["subject"], m.meta["action"], m.meta["subsequence"]): m for m in motions}
+        for action in actions:
+            for subject in subjects:
+                subs = {k: by_key[(subject, action, k)] for k in (1, 2) if (subject, action, k) in by_key}
+                frames = {k: m.num_frames for k, m in subs.items()}
+                sources = {k: m.meta["source"] for k, m in subs.items()}
+                n, t = input_frames, output_frames
+                starts = h36m_protocol_starts(protocol, frames, n, t, sources) if subs else None
+                if starts is None:
+                    tw.missing.append(action if len(subjects) == 1 else f"{subject}/{action}")
+                    continue
+                tw.starts.setdefault(action, []).extend((subs[k], s) for k, s in starts.items())
+        return tw

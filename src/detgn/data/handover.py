@@ -13,6 +13,8 @@ Nothing is repaired: NaN/inf, keypoints at exactly ``(0, 0, 0)`` (a tracking-los
 measurement), bodies not in metres (a frame whose median segment length is outside
 :data:`~detgn.data.motion.PLAUSIBLE_SEGMENT_MM`: a file in millimetres), non-unit quaternions, wrong
 shapes and unreadable files are :class:`DataError`.
+
+The dataset ``handover`` is :class:`Handover`.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from detgn.data.groups import GroupedMotion, link_skeleton
+from detgn.data.hrc import NodeGroupDataset, split_defaults, split_keys
 from detgn.data.motion import (
     DataError,
     Motion,
@@ -42,6 +46,8 @@ QUATERNION_ORDER = "wxyz"
 FIELDS = ("pose_giver", "pose_receiver", "pose_object", "quat_object", "fps")
 _NAME = re.compile(r"^motion_([a-z]+)_(\d+)\.npz$")
 _QUAT_NORM_TOLERANCE = 1e-2
+HANDOVER_BODY = "zed21"
+"""Skeleton of the handover bodies as node groups (a subset of the files' ``zed34``)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -249,3 +255,40 @@ def load_handover(
         except DataError as err:
             skip_invalid_file(err, path, skip_invalid, invalid, "handover")
     return recordings, SkippedFiles(missing, invalid)
+
+
+def node_groups(rec: HandoverRecording) -> GroupedMotion:
+    """``rec`` as groups ``receiver`` and ``giver`` (:data:`HANDOVER_BODY` joints) and ``object`` (its
+    position), metres, world frame; the object's orientation is not a group."""
+    obj = link_skeleton("object", ("Object",))
+    body = skeleton(HANDOVER_BODY)
+    keep = list(body.source_indices)
+
+    def person(m: Motion) -> Motion:
+        return Motion(np.ascontiguousarray(m.positions[:, keep]), m.fps, m.units, body, dict(m.meta))
+
+    position = Motion(rec.object_position[:, None], rec.fps, "m", obj, {**rec.meta, "role": "object"})
+    groups = {"receiver": person(rec.receiver), "giver": person(rec.giver), "object": position}
+    return GroupedMotion(groups, "world (ZED / OptiTrack), z up", dict(rec.meta))
+
+
+class Handover(NodeGroupDataset):
+    """The handover dataset (``handover``) as node groups (:func:`node_groups`): ``receiver`` (forecast
+    by default), ``giver``, ``object``; metres, world frame, z up, 30 fps. The partner plays the role of
+    the paper's robot. Split: 80/10/10 of the motion indices ``0 .. max index present`` (900 in the
+    release: 720/90/90); absent and invalid files are skipped and listed."""
+
+    name = "handover"
+    defaults = split_defaults(Path("../shared/data/handover"))
+    default_target = "receiver"
+    split_fractions = (0.8, 0.1, 0.1)
+    vertical_axis = 2
+
+    def recordings(self, root: Path, part: str, seed: int) -> tuple[list[GroupedMotion], SkippedFiles]:
+        found = handover_indices(root)
+        keys = split_keys(range(found[-1] + 1) if found else [], self.split_fractions, seed)[part]
+        recs, skipped = load_handover(root, indices=keys, skip_invalid=True)
+        return [node_groups(r) for r in recs], skipped
+
+    def load_file(self, path: Path) -> GroupedMotion:
+        return node_groups(load_handover_file(path))

@@ -1,19 +1,12 @@
 """Node-group datasets for human-robot collaboration experiments, with their seeded splits.
 
-Three datasets give :class:`~detgn.data.groups.GroupedMotion` recordings:
-
-- ``handover`` (:mod:`detgn.data.handover`): groups ``receiver`` and ``giver`` (the 21 body joints of
-  ZED BODY_34, skeleton ``zed21``, see :func:`detgn.skeleton.skeleton`) and ``object`` (1 point, the
-  OptiTrack object position; its orientation is not a group), metres, world frame (z up), 30 fps.
-  The partner plays the role of the paper's robot. Split: 80/10/10 of the motion indices
-  ``0 .. max index present`` (900 in the release: 720/90/90).
-- ``icl`` (:mod:`detgn.data.icl`): group ``human`` (``arm6``), metres, RealSense camera frame (x right,
-  y down, z away from the camera); 30 fps assumed (not stated upstream). Split: 75/12.5/12.5 of the
-  trials (task, human, trial) present (20 in the release: 15/3/2). The shoulders are fixed in the
-  release, so only wrists and elbows are forecast (:data:`detgn.skeleton.ARM6_EVAL`).
-- ``npz``: a folder of recordings in detgn's own format (:mod:`detgn.data.fileformat`, ``.npz`` or
-  ``.csv``). Parts: the subfolders ``train/``, ``val/``, ``test/`` when present, otherwise an 80/10/10
-  split of the files (sorted by name).
+:class:`NodeGroupDataset` is what they share as a :class:`~detgn.data.datasets.Dataset`: recordings are
+:class:`~detgn.data.groups.GroupedMotion` (a human, a partner or robot, an object, ...), a part is
+``train``, ``val`` or ``test`` of a split, and the test windows are every window of every recording. The
+shipped ones are subclasses in their own modules (:data:`~detgn.data.datasets.BUILTIN`): ``handover``
+(:class:`detgn.data.handover.Handover`), ``icl`` (:class:`detgn.data.icl.ICLAssembly`) and ``npz``, one's
+own recordings (:class:`detgn.data.fileformat.OwnRecordings`); each class says its groups, units,
+frame and split.
 
 Splits (:func:`split_keys`): the sorted keys are permuted by ``numpy.random.default_rng(seed)`` and cut
 in the stated fractions (counts by largest remainder, ties to the earlier part); the split depends only
@@ -30,19 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from detgn.data.groups import GroupedMotion, link_skeleton
-from detgn.data.motion import DataError, Motion, SkippedFiles, skip_invalid_file
-from detgn.skeleton import ARM6_EVAL, EvalJoints, skeleton
+from detgn.data.datasets import DatasetDefaults
+from detgn.data.groups import GroupedMotion
+from detgn.data.motion import DataError, SkippedFiles
+from detgn.data.windows import EvalWindows, training_starts
+from detgn.skeleton import EvalJoints, Skeleton
 
-GROUPED_DATASETS = ("handover", "icl", "npz")
 PARTS = ("train", "val", "test")
-SPLIT_FRACTIONS = {"handover": (0.8, 0.1, 0.1), "icl": (0.75, 0.125, 0.125), "npz": (0.8, 0.1, 0.1)}
-DEFAULT_TARGET = {"handover": "receiver", "icl": "human", "npz": "human"}
-DEFAULT_ROOTS = {"handover": Path("../shared/data/handover"), "icl": Path("../shared/data/icl_assembly")}
-"""The released sets' folders when ``--root`` is not given (``npz``, one's own recordings: none, required);
-see :mod:`detgn.data.defaults`."""
-HANDOVER_BODY = "zed21"
-"""Skeleton of the handover bodies (a subset of the files' ``zed34``)."""
 
 
 @dataclass(frozen=True)
@@ -50,7 +37,8 @@ class GroupTask:
     """Which groups a model forecasts and observes, and how the recordings are prepared.
 
     Attributes:
-        target: the forecast group (``""``: the dataset's default, :data:`DEFAULT_TARGET`).
+        target: the forecast group (``""``: the dataset's default,
+            :attr:`NodeGroupDataset.default_target`).
         context: groups observed as extra input nodes, not forecast.
         fps: resample every recording to this rate (linear interpolation on time); 0 keeps its own.
         split_seed: seed of the train/val/test split.
@@ -60,12 +48,6 @@ class GroupTask:
     context: tuple[str, ...] = ()
     fps: float = 25.0
     split_seed: int = 0
-
-    def resolved(self, dataset: str) -> GroupTask:
-        if dataset not in GROUPED_DATASETS:
-            raise ValueError(f"{dataset!r} has no node groups; those are {', '.join(GROUPED_DATASETS)}")
-        target = self.target or DEFAULT_TARGET[dataset]
-        return GroupTask(target, tuple(self.context), self.fps, self.split_seed)
 
     def to_dict(self) -> dict:
         return {"target": self.target, "context": list(self.context), "fps": self.fps,
@@ -113,115 +95,145 @@ def split_keys(keys: Sequence[Hashable], fractions: Sequence[float], seed: int) 
     return out
 
 
-def eval_joints(dataset: str, target: Motion) -> EvalJoints:
-    """The forecast joints of ``target``: ICL's wrists and elbows (fixed shoulders from the ground
-    truth), every joint otherwise."""
-    if dataset == "icl":
-        return ARM6_EVAL
-    n = target.skeleton.num_joints
-    return EvalJoints(target.skeleton, tuple(range(n)), (), ())
+def split_defaults(root: Path | None) -> DatasetDefaults:
+    """A node-group dataset's defaults: folder ``root``; train on ``train``, validate on ``val``, evaluate
+    on ``test``; every window (``all``)."""
+    return DatasetDefaults(root, ("train",), ("val",), ("test",), "all")
 
 
-def _handover(root: Path, part: str, seed: int) -> tuple[list[GroupedMotion], SkippedFiles]:
-    from detgn.data.handover import handover_indices, load_handover
+class NodeGroupDataset:
+    """A :class:`~detgn.data.datasets.Dataset` of node-group recordings whose parts are ``train``,
+    ``val`` and ``test`` of a seeded split; evaluated on every window (protocol ``all``).
 
-    found = handover_indices(root)
-    keys = split_keys(range(found[-1] + 1) if found else [], SPLIT_FRACTIONS["handover"], seed)[part]
-    recs, skipped = load_handover(root, indices=keys, skip_invalid=True)
-    obj = link_skeleton("object", ("Object",))
-    body = skeleton(HANDOVER_BODY)
-    keep = list(body.source_indices)
-
-    def person(m: Motion) -> Motion:
-        return Motion(np.ascontiguousarray(m.positions[:, keep]), m.fps, m.units, body, dict(m.meta))
-
-    out = []
-    for r in recs:
-        position = Motion(r.object_position[:, None], r.fps, "m", obj, {**r.meta, "role": "object"})
-        groups = {"receiver": person(r.receiver), "giver": person(r.giver), "object": position}
-        out.append(GroupedMotion(groups, "world (ZED / OptiTrack), z up", dict(r.meta)))
-    return out, skipped
-
-
-def _icl(root: Path, part: str, seed: int) -> tuple[list[GroupedMotion], SkippedFiles]:
-    from detgn.data.icl import icl_file, icl_trials, load_icl_file
-
-    out: list[GroupedMotion] = []
-    invalid: dict[Path, str] = {}
-    for task, human, trial in split_keys(icl_trials(root), SPLIT_FRACTIONS["icl"], seed)[part]:
-        path = icl_file(root, task, human, trial)
-        try:
-            m = load_icl_file(path)
-        except DataError as err:
-            skip_invalid_file(err, path, True, invalid, "ICL assembly")
-            continue
-        out.append(GroupedMotion({"human": m}, "RealSense camera (x right, y down, z forward)", dict(m.meta)))
-    return out, SkippedFiles((), invalid)
-
-
-def _own(root: Path, part: str, seed: int) -> tuple[list[GroupedMotion], SkippedFiles]:
-    from detgn.data.fileformat import list_recordings, read_recording
-
-    root = Path(root)
-    if not root.is_dir():
-        raise FileNotFoundError(f"{root}: no such folder of recordings")
-    if (root / part).is_dir():
-        files = list_recordings(root / part)
-    elif any((root / p).is_dir() for p in PARTS):
-        raise FileNotFoundError(f"{root}: has split subfolders but no {part}/")
-    else:
-        files = split_keys(list_recordings(root), SPLIT_FRACTIONS["npz"], seed)[part]
-    return [read_recording(f) for f in files], SkippedFiles()
-
-
-def load_part(
-    dataset: str, root: Path, part: str, task: GroupTask, min_frames: int = 0
-) -> tuple[list[GroupedMotion], SkippedFiles]:
-    """The recordings of one split part, resampled to ``task.fps``.
-
-    Args:
-        dataset: ``handover``, ``icl`` or ``npz``.
-        root: the dataset folder.
-        part: ``train``, ``val`` or ``test``.
-        task: groups, fps and split seed (target and context are checked here: a recording lacking one
-            is a :class:`DataError` naming the file and the group).
-        min_frames: recordings with fewer frames after resampling (shorter than one window of
-            ``input_frames + output_frames``) are left out with a warning naming the file.
-    Returns:
-        ``(recordings, skipped)``: ``skipped`` (:class:`SkippedFiles`) lists the part's absent files
-        (``skipped.absent``), invalid ones (``skipped.invalid``) and, with ``min_frames``, too short ones
-        (``skipped.too_short``), each with the reason.
+    A subclass sets ``name``, ``defaults`` (:func:`split_defaults`), :attr:`default_target`,
+    :attr:`split_fractions` and :attr:`vertical_axis`, and implements :meth:`recordings` (one part as
+    stored) and ``load_file``; it may override :meth:`eval_joints` and :meth:`action_of`.
     """
-    if part not in PARTS:
-        raise ValueError(f"unknown split part {part!r}; choose from {', '.join(PARTS)}")
-    task = task.resolved(dataset)
-    loader = {"handover": _handover, "icl": _icl, "npz": _own}[dataset]
-    recs, skipped = loader(Path(root), part, task.split_seed)
-    out, too_short = [], {}
-    for r in recs:
-        for name in (task.target, *task.context):
-            r.group(name)
-        r = r.resampled(task.fps) if task.fps else r
-        if r.num_frames < min_frames:
-            source = Path(str(r.meta.get("source", root)))
-            too_short[source] = (
-                f"{source}: {r.num_frames} frames at {r.fps:g} fps, shorter than a window of {min_frames} "
-                "(input + output frames)"
+
+    name: str
+    defaults: DatasetDefaults
+    actions: tuple[str, ...] = ()
+    grouped = True
+    vertical_axis: int | None = None
+    default_target: str = "human"
+    """The group forecast when none is asked for."""
+    split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
+    """Shares of ``train``, ``val`` and ``test`` (:func:`split_keys`)."""
+
+    def recordings(self, root: Path, part: str, seed: int) -> tuple[list[GroupedMotion], SkippedFiles]:
+        """The recordings of split part ``part`` (split seed ``seed``) as stored, and the files left out."""
+        raise NotImplementedError
+
+    def task(self, requested: GroupTask | None = None) -> GroupTask:
+        t = requested or GroupTask()
+        return GroupTask(t.target or self.default_target, tuple(t.context), t.fps, t.split_seed)
+
+    def check_parts(self, flag: str, parts: tuple[str, ...], root: Path) -> None:
+        """Nothing to check before reading: :meth:`load` refuses an unknown part."""
+
+    def eval_joints(self, target: Skeleton) -> EvalJoints:
+        """Every joint of the target group is forecast and scored."""
+        return EvalJoints(target, tuple(range(target.num_joints)), (), ())
+
+    def action_of(self, rec: GroupedMotion) -> str:
+        """The per-action table row of a recording: its ``meta["action"]``, else the dataset's name."""
+        return str(rec.meta.get("action", self.name))
+
+    def load(
+        self,
+        root: Path,
+        part: str,
+        task: GroupTask,
+        actions: tuple[str, ...] | None = None,
+        min_frames: int = 0,
+    ) -> tuple[list[GroupedMotion], SkippedFiles]:
+        """The recordings of one split part, resampled to ``task.fps``.
+
+        Args:
+            root: the dataset folder.
+            part: ``train``, ``val`` or ``test``.
+            task: groups, fps and split seed (target and context are checked here: a recording lacking
+                one is a :class:`DataError` naming the file and the group).
+            actions: not used: every recording of the part is read (its action is known once read).
+            min_frames: recordings with fewer frames after resampling (shorter than one window of
+                ``input_frames + output_frames``) are left out with a warning naming the file.
+        Returns:
+            ``(recordings, skipped)``: ``skipped`` (:class:`SkippedFiles`) lists the part's absent files
+            (``skipped.absent``), invalid ones (``skipped.invalid``) and, with ``min_frames``, too short
+            ones (``skipped.too_short``), each with the reason.
+        """
+        if part not in PARTS:
+            raise ValueError(f"unknown split part {part!r}; choose from {', '.join(PARTS)}")
+        task = self.task(task)
+        recs, skipped = self.recordings(Path(root), part, task.split_seed)
+        out, too_short = [], {}
+        for r in recs:
+            for name in (task.target, *task.context):
+                r.group(name)
+            r = r.resampled(task.fps) if task.fps else r
+            if r.num_frames < min_frames:
+                source = Path(str(r.meta.get("source", root)))
+                too_short[source] = (
+                    f"{source}: {r.num_frames} frames at {r.fps:g} fps, shorter than a window of "
+                    f"{min_frames} (input + output frames)"
+                )
+                warnings.warn(f"skipping a recording without windows: {too_short[source]}", stacklevel=2)
+                continue
+            out.append(r)
+        rates = {r.fps for r in out}
+        if len(rates) > 1:
+            raise DataError(
+                f"{root}: recordings at different rates {sorted(rates)} fps; "
+                "resample them (fps > 0) to use them together"
             )
-            warnings.warn(f"skipping a recording without windows: {too_short[source]}", stacklevel=2)
-            continue
-        out.append(r)
-    rates = {r.fps for r in out}
-    if len(rates) > 1:
-        raise DataError(
-            f"{root}: recordings at different rates {sorted(rates)} fps; "
-            "resample them (fps > 0) to use them together"
-        )
-    return out, SkippedFiles(skipped.absent, skipped.invalid, too_short)
+        return out, SkippedFiles(skipped.absent, skipped.invalid, too_short)
 
-
-def action_of(dataset: str, rec: GroupedMotion) -> str:
-    """The per-action table row of a recording: ICL task (``task1`` ...), else the dataset name."""
-    if dataset == "icl":
-        return f"task{rec.meta.get('task')}"
-    return str(rec.meta.get("action", dataset))
+    def test_windows(
+        self,
+        root: Path,
+        parts: tuple[str, ...],
+        protocol: str,
+        input_frames: int,
+        output_frames: int,
+        actions: tuple[str, ...] | None = None,
+        task: GroupTask | None = None,
+        stride: int = 1,
+    ) -> EvalWindows:
+        """Every ``stride``-th window of the recordings of the split ``parts`` (target group, then
+        context, in mm); protocol ``all`` only, reported as ``stride{k}`` for ``stride > 1``."""
+        if protocol != "all":
+            raise ValueError(
+                f"protocol {protocol!r} is not defined for {self.name}; use 'all' (every window)"
+            )
+        protocol = "all" if stride == 1 else f"stride{stride}"
+        task = self.task(task)
+        length = input_frames + output_frames
+        tw: EvalWindows | None = None
+        missing_files: list[str] = []
+        summaries: list[str] = []  # absent, invalid and too short files, with the reasons, per part
+        ordinal = 0
+        for part in parts:
+            recordings, skipped = self.load(root, part, task, min_frames=length)
+            missing_files += [str(p) for p in skipped]
+            summaries += [skipped.summary()] if skipped else []
+            for rec in recordings:
+                target = rec.group(task.target)
+                if tw is None:
+                    ej = self.eval_joints(target.skeleton)
+                    context = sum(rec.group(c).skeleton.num_joints for c in task.context)
+                    groups = (task.target, *task.context)
+                    tw = EvalWindows(self.name, protocol, tuple(parts), input_frames, output_frames, rec.fps,
+                                     ej, context_joints=context, input_groups=groups)  # fmt: skip
+                action = self.action_of(rec)
+                if actions and action not in actions:
+                    continue
+                motion = rec.in_units("mm").stacked(task.target, task.context)
+                motion.meta["fold"] = ordinal  # cross-fitting folds alternate over the recordings
+                ordinal += 1
+                starts = training_starts(motion.num_frames, length, stride)
+                tw.starts.setdefault(action, []).append((motion, starts))
+        if tw is None:
+            raise FileNotFoundError(f"{root}: no {self.name} recordings in part(s) {', '.join(parts)}")
+        tw.missing = sorted(set(actions or ()) - set(tw.starts))
+        tw.missing_files, tw.skipped = missing_files, "; ".join(summaries)
+        return tw

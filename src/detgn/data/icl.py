@@ -22,6 +22,8 @@ rule out other rates. Motions loaded with the assumed rate carry ``meta["fps_ass
 Known invalid file: ``Task3/Human2/trial2.txt`` has NaN right wrist and elbow on lines 212-213 and its
 right shoulder is exactly (0, 0, 0) on every line; it is a :class:`DataError` (or skipped with
 ``skip_invalid=True``), never repaired.
+
+The dataset ``icl`` is :class:`ICLAssembly`.
 """
 
 from __future__ import annotations
@@ -33,9 +35,11 @@ from pathlib import Path
 import numpy as np
 
 from detgn.data.cache import cached_arrays
+from detgn.data.groups import GroupedMotion
+from detgn.data.hrc import NodeGroupDataset, split_defaults, split_keys
 from detgn.data.motion import DataError, Motion, SkippedFiles, skip_invalid_file, units_problem
-from detgn.data.textio import line_numbers, read_float_table
-from detgn.skeleton import Skeleton, skeleton
+from detgn.data.textio import line_numbers, read_float_table, text_file
+from detgn.skeleton import ARM6_EVAL, EvalJoints, Skeleton, skeleton
 
 ASSUMED_FPS = 30.0
 """Frame rate used when none is given (RealSense D415 default; the release does not state one)."""
@@ -125,12 +129,8 @@ def _ids(folder: Path, prefix: str, requested: Iterable[int] | None, suffix: str
 
 
 def icl_file(root: Path, task: int, human: int, trial: int) -> Path | None:
-    """The file of one trial (``.txt`` preferred over ``.txt.gz``), or ``None`` if absent."""
-    base = Path(root) / f"Task{task}" / f"Human{human}" / f"trial{trial}.txt"
-    for path in (base, base.with_name(base.name + ".gz")):
-        if path.is_file():
-            return path
-    return None
+    """The file of one trial (:func:`~detgn.data.textio.text_file`), or ``None`` if absent."""
+    return text_file(Path(root) / f"Task{task}" / f"Human{human}" / f"trial{trial}")
 
 
 def icl_trials(root: Path) -> list[tuple[int, int, int]]:
@@ -202,3 +202,38 @@ def load_icl(
                 except DataError as err:
                     skip_invalid_file(err, path, skip_invalid, invalid, "ICL assembly")
     return motions, SkippedFiles(missing, invalid)
+
+
+class ICLAssembly(NodeGroupDataset):
+    """The ICL assembly dataset (``icl``) as node groups: one group ``human`` (``arm6``), metres,
+    RealSense camera frame (x right, y down, z away from the camera), 30 fps assumed. Split:
+    75/12.5/12.5 of the trials (task, human, trial) present (20 in the release: 15/3/2); invalid files are
+    skipped and listed. The shoulders are fixed in the release, so only wrists and elbows are forecast
+    (:data:`~detgn.skeleton.ARM6_EVAL`); the table rows are the tasks (``task1`` ...)."""
+
+    name = "icl"
+    defaults = split_defaults(Path("../shared/data/icl_assembly"))
+    default_target = "human"
+    split_fractions = (0.75, 0.125, 0.125)
+    vertical_axis = 1
+
+    def recordings(self, root: Path, part: str, seed: int) -> tuple[list[GroupedMotion], SkippedFiles]:
+        out: list[GroupedMotion] = []
+        invalid: dict[Path, str] = {}
+        for task, human, trial in split_keys(icl_trials(root), self.split_fractions, seed)[part]:
+            path = icl_file(root, task, human, trial)
+            try:
+                out.append(self.load_file(path))
+            except DataError as err:
+                skip_invalid_file(err, path, True, invalid, "ICL assembly")
+        return out, SkippedFiles((), invalid)
+
+    def load_file(self, path: Path) -> GroupedMotion:
+        m = load_icl_file(path)
+        return GroupedMotion({"human": m}, "RealSense camera (x right, y down, z forward)", dict(m.meta))
+
+    def eval_joints(self, target: Skeleton) -> EvalJoints:
+        return ARM6_EVAL
+
+    def action_of(self, rec: GroupedMotion) -> str:
+        return f"task{rec.meta.get('task')}"

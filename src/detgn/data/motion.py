@@ -1,4 +1,10 @@
-"""The in-memory motion record every loader returns, and the loaders' error type."""
+"""The in-memory motion record every loader returns, and the loaders' error type.
+
+Every bulk loader (:func:`~detgn.data.h36m.load_h36m`, :func:`~detgn.data.cmu.load_cmu`,
+:func:`~detgn.data.icl.load_icl`, :func:`~detgn.data.handover.load_handover`,
+:meth:`detgn.data.datasets.Dataset.load`) returns ``(records, skipped)``: the records in request order and
+the files it left out, a :class:`SkippedFiles`.
+"""
 
 from __future__ import annotations
 
@@ -180,6 +186,16 @@ class SkippedFiles(list[Path]):
         self.invalid = dict(invalid or {})
         self.too_short = dict(too_short or {})
         super().__init__([*self.absent, *self.invalid, *self.too_short])
+
+    @classmethod
+    def joined(cls, parts: Iterable[SkippedFiles]) -> SkippedFiles:
+        """The files several loads left out, in load order, the kinds still apart."""
+        parts = list(parts)
+        return cls(
+            [p for s in parts for p in s.absent],
+            {p: why for s in parts for p, why in s.invalid.items()},
+            {p: why for s in parts for p, why in s.too_short.items()},
+        )
 
     def summary(self) -> str:
         """One line, e.g. ``"1 absent: a.npz; 1 invalid: b.npz: field pose_giver: ..."``; ``""`` if none."""

@@ -1,4 +1,8 @@
-"""Reading numeric text tables (plain or gzip) with errors that name the file and line."""
+"""Reading numeric text tables (plain or gzip) with errors that name the file and line.
+
+Where a recording exists both as ``name.txt.gz`` and as ``name.txt``, every loader reads the ``.txt.gz``
+(:func:`text_file`, :data:`TEXT_SUFFIXES`).
+"""
 
 from __future__ import annotations
 
@@ -10,6 +14,19 @@ from pathlib import Path
 import numpy as np
 
 from detgn.data.motion import DataError
+
+TEXT_SUFFIXES = (".txt.gz", ".txt")
+"""The suffixes of a text recording, the preferred first."""
+
+
+def text_file(stem: Path) -> Path | None:
+    """``stem.txt.gz`` if that file exists, else ``stem.txt``, else None (``stem`` without suffix)."""
+    stem = Path(stem)
+    for suffix in TEXT_SUFFIXES:
+        path = stem.with_name(stem.name + suffix)
+        if path.is_file():
+            return path
+    return None
 
 
 def read_text(path: Path, encoding: str = "ascii") -> str:

@@ -1,4 +1,7 @@
-"""Training windows and the field's named test protocols.
+"""Training windows, the field's named test protocols, and the test windows of a dataset.
+
+:func:`test_windows` lays out a dataset's test windows as :class:`EvalWindows`, the input of
+:func:`detgn.evaluate.evaluate`, ``detgn calibrate``, ``detgn viz`` and training's validation.
 
 Test protocols (DESIGN.md section 2), all at 25 fps, for any observation length ``N`` and horizon ``T``:
 
@@ -21,10 +24,18 @@ for CMU and is refused.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from detgn.data.motion import DataError
+from detgn.data.datasets import get_dataset
+from detgn.data.motion import DataError, Motion
+from detgn.skeleton import EvalJoints
+
+if TYPE_CHECKING:
+    from detgn.data.hrc import GroupTask
 
 SRNN_SEED = 1234567890
 PROTOCOLS = ("srnn8", "mao256", "all")
@@ -137,3 +148,112 @@ def gather_windows(positions: np.ndarray, starts: np.ndarray, length: int) -> np
     if len(starts) and idx.max() >= len(positions):
         raise DataError(f"window ends at frame {idx.max()} beyond the motion's {len(positions)} frames")
     return positions[idx]
+
+
+@dataclass
+class EvalWindows:
+    """The windows of one protocol, grouped by action, drawn on demand from the loaded motions.
+
+    Attributes:
+        starts: ``{action: [(motion, (W,) start frames), ...]}``; each window is
+            ``[start, start + input_frames + output_frames)`` of the motion (mm).
+        missing: actions that could not be evaluated as the protocol requires (``S7/discussion``
+            style when several subjects are requested).
+        missing_files: every requested file that was absent (node-group datasets: or invalid, or too
+            short for one window).
+        skipped: node-group datasets: one line saying which files were left out and why.
+        context_joints: node-group datasets: the windows carry this many context joints (partner, robot)
+            after the full skeleton's joints; fed to forecasters that take context (see :meth:`split`).
+        input_groups: node-group datasets: the target group, then the context groups.
+    """
+
+    dataset: str
+    protocol: str
+    subjects: tuple[str, ...]
+    input_frames: int
+    output_frames: int
+    fps: float
+    eval_joints: EvalJoints
+    starts: dict[str, list[tuple[Motion, np.ndarray]]] = field(default_factory=dict)
+    missing: list[str] = field(default_factory=list)
+    missing_files: list[str] = field(default_factory=list)
+    skipped: str = ""
+    context_joints: int = 0
+    input_groups: tuple[str, ...] = ()
+
+    def windows(self, action: str) -> np.ndarray:
+        """``(W, N + T, J_full + context_joints, 3)`` float32 windows of ``action``, mm, protocol order."""
+        length = self.input_frames + self.output_frames
+        parts = [gather_windows(m.positions, s, length) for m, s in self.starts.get(action, [])]
+        if not parts:
+            joints = self.eval_joints.skeleton.num_joints + self.context_joints
+            return np.zeros((0, length, joints, 3), np.float32)
+        return np.concatenate(parts)
+
+    def split(self, chunk: np.ndarray, context_joints: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """What a forecaster sees and what it is scored against.
+
+        Args:
+            chunk: ``(B, N + T, J_full + self.context_joints, 3)`` windows (from :meth:`windows`).
+            context_joints: the forecaster's context joints: 0 (it sees the predicted joints only) or
+                ``self.context_joints`` (the context joints follow the predicted ones).
+        Returns:
+            ``observed`` ``(B, N, J_pred [+ context_joints], 3)`` and ``future`` ``(B, T, J_full, 3)``, mm.
+        """
+        if context_joints not in (0, self.context_joints):
+            raise ValueError(
+                f"the forecaster takes {context_joints} context joints; these windows carry "
+                f"{self.context_joints} (groups {'+'.join(self.input_groups) or 'none'}): evaluate with "
+                "the groups it was trained on"
+            )
+        n, j = self.input_frames, self.eval_joints.skeleton.num_joints
+        observed = chunk[:, :n, list(self.eval_joints.predicted)]
+        if context_joints:
+            observed = np.concatenate([observed, chunk[:, :n, j:]], axis=2)
+        return observed, chunk[:, n:, :j]
+
+    def folds(self, action: str) -> np.ndarray:
+        """``(W,)`` 0/1 fold of each window of ``action``: parity of its recording's sub-sequence."""
+        parts = [
+            np.full(len(s), int(m.meta.get("fold", m.meta.get("subsequence", 0))) % 2)
+            for m, s in self.starts.get(action, [])
+        ]
+        return np.concatenate(parts) if parts else np.zeros(0, int)
+
+    def counts(self) -> dict[str, int]:
+        return {a: int(sum(len(s) for _, s in v)) for a, v in self.starts.items()}
+
+
+def test_windows(
+    dataset: str,
+    root: Path,
+    subjects: tuple[str, ...],
+    protocol: str,
+    input_frames: int,
+    output_frames: int,
+    actions: tuple[str, ...] | None = None,
+    task: GroupTask | None = None,
+    stride: int = 1,
+) -> EvalWindows:
+    """Load the data of ``subjects`` and lay out the windows of ``protocol``
+    (:meth:`detgn.data.datasets.Dataset.test_windows` of the registered ``dataset``).
+
+    Args:
+        dataset: a name of :func:`detgn.data.datasets.dataset_names`: ``h36m`` (subjects ``S5``,
+            ``S11``, ...), ``cmu`` (subjects are split folders, e.g. ``test``), or a node-group dataset
+            such as ``handover``, ``icl``, ``npz`` (subjects are split parts ``train``, ``val``, ``test``;
+            see :mod:`detgn.data.hrc`).
+        root: the dataset folder.
+        subjects: subjects (H3.6M), splits (CMU) or split parts (node-group datasets).
+        protocol: ``srnn8``, ``mao256`` or ``all`` (see the module doc); node-group datasets: ``all``
+            only.
+        input_frames: ``N``; output_frames: ``T`` (25 fps frames; node-group datasets: ``task.fps``).
+        actions: restrict to these actions (default: all of the dataset's).
+        task: node-group datasets: target and context groups, fps, split seed (default
+            :class:`GroupTask()`: the dataset's default target, no context, 25 fps, seed 0).
+        stride: node-group datasets: step between windows (1: every window, protocol ``all``; ``k > 1``
+            is reported as protocol ``stride{k}``).
+    """
+    return get_dataset(dataset).test_windows(
+        Path(root), tuple(subjects), protocol, input_frames, output_frames, actions, task, stride
+    )

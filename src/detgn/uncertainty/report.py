@@ -42,7 +42,7 @@ def collect_uncertainty(
     forecaster, tw, samples: int, batch_size: int = 256, energy: bool = True
 ) -> UncertaintyCollector:
     """Run the forecaster's predictive distribution on every window of ``tw`` (a
-    :class:`detgn.evaluate.EvalWindows`) and collect its uncertainty quantities (predicted joints, mm),
+    :class:`detgn.data.windows.EvalWindows`) and collect its uncertainty quantities (predicted joints, mm),
     for :meth:`UncertaintyCollector.fit` or :meth:`UncertaintyCollector.report`. Shows a progress bar.
 
     Args:

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from detgn.data.motion import Motion
-from detgn.data.windows import cmu_protocol_starts
-from detgn.evaluate import EvalWindows, evaluate, horizons
+from detgn.data.windows import EvalWindows, cmu_protocol_starts
+from detgn.evaluate import evaluate, horizons
 from detgn.fileio import write_json
 from detgn.forecast import BASELINES
 from detgn.skeleton import EvalJoints

@@ -198,7 +198,7 @@ def forecast_scene(
         samples: MC-dropout samples per member (covariance-heads models may use 0).
         partner: ``(N + T, P, 3)`` robot / partner nodes to draw (mm), or ``None``.
         model_input: ``(N, J_in, 3)`` what the forecaster observes, when it is more than the predicted
-            joints of ``window`` (context joints after them, :meth:`detgn.evaluate.EvalWindows.split`).
+            joints of ``window`` (context joints after them, :meth:`detgn.data.windows.EvalWindows.split`).
     """
     window = np.asarray(window, np.float32)
     pred = list(eval_joints.predicted)
