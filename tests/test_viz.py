@@ -29,8 +29,12 @@ class NoisyZeroVelocity:
 
     name = "noisy-zero-velocity"
     members = 2
+    context_joints = 0
+    heads = False
+    draws = 1
 
     def __init__(self, spread_mm: float = 30.0, seed: int = 0) -> None:
+        self.info: dict = {}
         self.spread = spread_mm
         self.rng = np.random.default_rng(seed)
 

@@ -26,6 +26,7 @@ _EXPORTS = {
     "EnsembleForecaster": "detgn.model.ensemble",
     "shipped_names": "detgn.model.shipped",
     "Forecaster": "detgn.forecast",
+    "SamplingForecaster": "detgn.forecast",
     "ZeroVelocity": "detgn.forecast",
     "ConstantVelocity": "detgn.forecast",
     "make_forecaster": "detgn.forecast",
@@ -55,6 +56,7 @@ __all__ = [
     "Predictive",
     "Predictor",
     "PredictorConfig",
+    "SamplingForecaster",
     "Skeleton",
     "Status",
     "StepResult",
@@ -73,7 +75,7 @@ if TYPE_CHECKING:
     from detgn.config import PredictorConfig, TrainConfig
     from detgn.data.defaults import resolve_data
     from detgn.data.windows import test_windows
-    from detgn.forecast import ConstantVelocity, Forecaster, ZeroVelocity, make_forecaster
+    from detgn.forecast import ConstantVelocity, Forecaster, SamplingForecaster, ZeroVelocity, make_forecaster
     from detgn.model.ensemble import EnsembleForecaster, load_model
     from detgn.model.shipped import shipped_names
     from detgn.model.tgn import TGN, TGNConfig

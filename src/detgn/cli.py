@@ -201,7 +201,7 @@ def run_eval(cfg: EvalConfig) -> dict:
     from detgn.data.windows import test_windows
     from detgn.evaluate import evaluate, format_table
     from detgn.fileio import write_json
-    from detgn.forecast import make_forecaster
+    from detgn.forecast import SamplingForecaster, make_forecaster
     from detgn.model.shipped import resolve_model
     from detgn.uncertainty.calibration import stored_calibration
 
@@ -212,6 +212,7 @@ def run_eval(cfg: EvalConfig) -> dict:
         checks.at_least(flag, value, low)
     data = _data(cfg.dataset, cfg.root, cfg.subjects, cfg.protocol, "eval")
     forecaster = make_forecaster(cfg.model, cfg.draws)
+    info = forecaster.info if isinstance(forecaster, SamplingForecaster) else None  # baselines: none
     tw = test_windows(
         cfg.dataset,
         data.root,
@@ -220,7 +221,7 @@ def run_eval(cfg: EvalConfig) -> dict:
         cfg.input_frames,
         cfg.output_frames,
         cfg.actions or None,
-        task_for_model(getattr(forecaster, "info", None), cfg.target, cfg.context, cfg.fps, cfg.split_seed),
+        task_for_model(info, cfg.target, cfg.context, cfg.fps, cfg.split_seed),
         cfg.stride,
     )
     if not tw.starts:

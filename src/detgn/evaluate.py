@@ -12,7 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from detgn.data.windows import EvalWindows
-from detgn.forecast import Forecaster
+from detgn.forecast import Forecaster, SamplingForecaster
 from detgn.metrics import apd, mpjpe_at_frame
 from detgn.skeleton import EvalJoints
 
@@ -58,12 +58,12 @@ def evaluate(
     (``"32"`` / ``"38"``: copies of predicted joints plus ground-truth joints, see
     :class:`detgn.skeleton.EvalJoints`).
 
-    Forecasters with ``forecast_members`` (ensembles) are also scored member by member (key
-    ``members``: one ``mpjpe_mm``-shaped dict per member). Forecasters with a ``predictive`` method
-    (:class:`detgn.model.ensemble.EnsembleForecaster`) with covariance heads, or with ``samples > 0``
-    MC-dropout passes per member, also get ``apd_mm``: the APD (:func:`detgn.metrics.apd`, predicted
-    joints, mm) of the predictive distribution's trajectory samples per action, and ``apd_members_mm``
-    that of each member's own. With ``uncertainty=True``, the keys of
+    A :class:`detgn.forecast.SamplingForecaster` (e.g. :class:`detgn.model.ensemble.EnsembleForecaster`)
+    is scored by the mean of its members and member by member (key ``members``: one ``mpjpe_mm``-shaped
+    dict per member), and with covariance heads, or with ``samples > 0`` MC-dropout passes per member,
+    also gets ``apd_mm``: the APD (:func:`detgn.metrics.apd`, predicted joints, mm) of the predictive
+    distribution's trajectory samples per action, and ``apd_members_mm`` that of each member's own.
+    With ``uncertainty=True`` (a sampling forecaster only), the keys of
     :meth:`detgn.uncertainty.report.UncertaintyCollector.report` are added (``coverage``,
     ``coverage_recalibrated``, ``volume_mm3``, ``radius_mm``, ``nll``, ``energy_score_mm``, ..., the
     same under ``isotropic``), using the stored ``calibration`` when given. Shows a progress bar.
@@ -76,15 +76,15 @@ def evaluate(
     """
     ej = tw.eval_joints
     pred_idx = list(ej.predicted)
-    context = getattr(forecaster, "context_joints", 0)
+    sampling = forecaster if isinstance(forecaster, SamplingForecaster) else None
+    context = 0 if sampling is None else sampling.context_joints
     hz = horizons(tw.output_frames, tw.fps)
     frames = [k for _, k in hz]
-    has_members = hasattr(forecaster, "forecast_members")
-    n_members = getattr(forecaster, "members", 0) if has_members else 0
+    n_members = 0 if sampling is None else sampling.members
     tables = [{} for _ in range(1 + n_members)]  # [ensemble or model, member 0, ...]
     apd_all, apd_members = {}, [{} for _ in range(n_members)]
     # the predictive distribution: MC-dropout passes (samples > 0), or the heads' Gaussians alone
-    stochastic = hasattr(forecaster, "predictive") and (samples > 0 or getattr(forecaster, "heads", False))
+    stochastic = sampling is not None and (samples > 0 or sampling.heads)
     collector, source = None, ""
     if uncertainty:
         if not stochastic:
@@ -104,8 +104,8 @@ def evaluate(
         for b in range(0, len(win), batch_size):
             chunk = win[b : b + batch_size]
             observed, future = tw.split(chunk, context)  # (B, N, J_pred [+ context], 3), (B, T, J_full, 3)
-            if has_members:
-                members = np.asarray(forecaster.forecast_members(observed, tw.output_frames))
+            if sampling is not None:
+                members = np.asarray(sampling.forecast_members(observed, tw.output_frames))
                 preds = [members.mean(axis=0), *members]
             else:
                 preds = [np.asarray(forecaster.forecast(observed, tw.output_frames))]
@@ -115,7 +115,7 @@ def evaluate(
                 part = _table_sums(pred, future, ej)
                 sums[i] = part if sums[i] is None else {k: sums[i][k] + v for k, v in part.items()}
             if stochastic:
-                dist = forecaster.predictive(observed, tw.output_frames, samples)
+                dist = sampling.predictive(observed, tw.output_frames, samples)
                 s, source = dist.samples, dist.source  # (K, B, T, J, 3) trajectories, component major
                 per_member = len(s) // max(n_members, 1)
                 if len(s) >= 2:
@@ -142,13 +142,13 @@ def evaluate(
             d["average"] = float(np.mean(list(d.values())))
     table = tables[0]
     extra: dict = {}
-    if has_members:
+    if sampling is not None:
         extra["members"] = tables[1:]
     if apd_all:
         extra.update(apd_mm=apd_all, apd_members_mm=apd_members, samples_per_member=samples)
         extra.update(predictive=source)  # docs/UNCERTAINTY.md: the two predictive distributions
         if source == "heads":
-            extra.update(draws_per_component=forecaster.draws)
+            extra.update(draws_per_component=sampling.draws)
     if collector is not None:
         extra.update(collector.report(frames, calibration))
     return {

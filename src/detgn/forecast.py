@@ -1,11 +1,20 @@
-"""The forecaster interface every model implements, and the two classical baselines."""
+"""The forecaster interfaces, and the two classical baselines.
+
+- :class:`Forecaster`: point forecasts (the baselines).
+- :class:`SamplingForecaster`: a point forecaster with members and a predictive distribution (the
+  ensemble, :class:`detgn.model.ensemble.EnsembleForecaster`). The evaluation, the uncertainty report and
+  the pictures need one; they check ``isinstance(f, SamplingForecaster)`` and read its members directly.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from detgn.uncertainty.boundaries import Predictive
 
 
 @runtime_checkable
@@ -27,6 +36,62 @@ class Forecaster(Protocol):
         Returns:
             ``(B, T, J, 3)`` forecast poses in mm, frame ``0`` being the first future frame.
         """
+        ...
+
+
+@runtime_checkable
+class SamplingForecaster(Forecaster, Protocol):
+    """A forecaster of ``M`` members whose predictive distribution gives trajectory samples.
+
+    Shapes as in :meth:`Forecaster.forecast`, mm: ``observed`` ``(B, N, J + J_context, 3)`` (the
+    :attr:`context_joints` after the ``J`` forecast joints), every output ``(..., B, T, J, 3)``.
+    The evaluation scores the mean of :meth:`forecast_members` as the point forecast, which
+    :meth:`forecast` should return.
+    """
+
+    @property
+    def members(self) -> int:
+        """``M``, the members of :meth:`forecast_members` (each is scored on its own)."""
+        ...
+
+    @property
+    def context_joints(self) -> int:
+        """Joints of the context groups (partner, robot) observed after the forecast joints (0: none)."""
+        ...
+
+    @property
+    def heads(self) -> bool:
+        """Whether :meth:`predictive` has a spread with ``samples = 0`` (covariance heads); False: it needs
+        ``samples >= 1`` MC-dropout passes."""
+        ...
+
+    @property
+    def draws(self) -> int:
+        """Trajectories drawn per member (and MC-dropout pass) from covariance heads (reported with a
+        ``"heads"`` predictive)."""
+        ...
+
+    @property
+    def info(self) -> dict:
+        """What the model was trained on (e.g. ``joints``, ``fps``, ``groups``: the node-group task);
+        ``{}`` when unknown."""
+        ...
+
+    def mc_samples(self, requested: int | None) -> int:
+        """MC-dropout passes per member for ``requested`` (None: this forecaster's default)."""
+        ...
+
+    def forecast_members(self, observed: np.ndarray, output_frames: int) -> np.ndarray:
+        """``(M, B, T, J, 3)`` the point forecast of each member, mm."""
+        ...
+
+    def predictive(self, observed: np.ndarray, output_frames: int, samples: int) -> Predictive:
+        """The predictive distribution (batch ``(B, T, J)``, mm) with ``samples`` MC-dropout passes per
+        member; its ``K`` trajectory samples member major (member ``m``'s: ``[m K / M, (m + 1) K / M)``)."""
+        ...
+
+    def sample(self, observed: np.ndarray, output_frames: int, samples: int) -> np.ndarray:
+        """``(K, B, T, J, 3)`` trajectory samples of :meth:`predictive`, mm."""
         ...
 
 

@@ -1,5 +1,5 @@
-"""The trained deep ensemble as a :class:`detgn.forecast.Forecaster`: point forecasts, members, and the
-predictive distribution (:class:`detgn.uncertainty.boundaries.Predictive`)."""
+"""The trained deep ensemble as a :class:`detgn.forecast.SamplingForecaster`: point forecasts, members, and
+the predictive distribution (:class:`detgn.uncertainty.boundaries.Predictive`)."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ DEFAULT_DRAWS = 16
 
 
 class EnsembleForecaster:
-    """DE-TGN behind the forecaster interface. Inputs and outputs in mm, ``(B, N, J, 3)`` in.
+    """DE-TGN as a :class:`detgn.forecast.SamplingForecaster`. Inputs and outputs in mm, ``(B, N, J, 3)`` in.
 
     Observations: the last ``N`` poses (``cfg.input_frames``, oldest first, at ``info["fps"]``, 25 for
     the shipped models) of the ``J`` forecast joints in the order of ``info["joints"]`` (Human3.6M: the 22
@@ -69,6 +69,7 @@ class EnsembleForecaster:
 
     @property
     def members(self) -> int:
+        """``M``, the ensemble's members (``TGNConfig.members``)."""
         return self.model.cfg.members
 
     @property

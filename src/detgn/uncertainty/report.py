@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 from tqdm import tqdm
 
+from detgn.forecast import SamplingForecaster
 from detgn.uncertainty.boundaries import Predictive
 from detgn.uncertainty.calibration import (
     LEVELS,
@@ -39,22 +40,22 @@ from detgn.uncertainty.ellipsoid import student_level_factor
 
 
 def collect_uncertainty(
-    forecaster, tw, samples: int, batch_size: int = 256, energy: bool = True
+    forecaster: SamplingForecaster, tw, samples: int, batch_size: int = 256, energy: bool = True
 ) -> UncertaintyCollector:
     """Run the forecaster's predictive distribution on every window of ``tw`` (a
     :class:`detgn.data.windows.EvalWindows`) and collect its uncertainty quantities (predicted joints, mm),
     for :meth:`UncertaintyCollector.fit` or :meth:`UncertaintyCollector.report`. Shows a progress bar.
 
     Args:
-        forecaster: has ``predictive(observed, T, samples)`` (mm; :class:`detgn.model.ensemble.
-            EnsembleForecaster`).
+        forecaster: its :meth:`~detgn.forecast.SamplingForecaster.predictive` is scored (e.g.
+            :class:`detgn.model.ensemble.EnsembleForecaster`).
         samples: MC-dropout passes per member (0: dropout off, covariance-heads models only).
         batch_size: windows per forward pass.
         energy: also accumulate the energy score (needed by ``report``, not by ``fit``).
     """
     pred = list(tw.eval_joints.predicted)
     t = tw.output_frames
-    context = getattr(forecaster, "context_joints", 0)  # partner/robot joints the model also observes
+    context = forecaster.context_joints  # partner/robot joints the model also observes
     collector = UncertaintyCollector()
     bar = tqdm(total=sum(tw.counts().values()), unit="window", desc="uncertainty", leave=False)
     for action in tw.starts:

@@ -17,7 +17,7 @@ from detgn.data.motion import Motion
 from detgn.data.windows import EvalWindows, cmu_protocol_starts
 from detgn.evaluate import evaluate, horizons
 from detgn.fileio import write_json
-from detgn.forecast import BASELINES
+from detgn.forecast import BASELINES, SamplingForecaster
 from detgn.skeleton import EvalJoints
 from detgn.uncertainty.calibration import coverage
 from detgn.uncertainty.report import collect_uncertainty
@@ -117,7 +117,7 @@ def thin_windows(tw: EvalWindows, max_windows: int) -> EvalWindows:
 
 
 def render(
-    forecaster: object,
+    forecaster: SamplingForecaster,
     tw: EvalWindows,
     action: str,
     window: int,
@@ -129,7 +129,7 @@ def render(
     """Evaluate on ``tw`` and draw window ``window`` of ``action``; write everything into ``out``.
 
     Args:
-        forecaster: a sampling forecaster (:class:`detgn.model.ensemble.EnsembleForecaster`), mm.
+        forecaster: e.g. :class:`detgn.model.ensemble.EnsembleForecaster`, mm.
         tw: the windows (the error and reliability plots use up to ``options.max_windows`` of them).
         action, window: the drawn window: index into ``tw.windows(action)``.
         out: output folder (created).
@@ -151,7 +151,7 @@ def render(
     title = title or f"{tw.dataset} {'/'.join(tw.subjects)} {action}, window {window}"
     frames = sorted({min(max(round(ms * tw.fps / 1000.0) - 1, 0), t - 1) for ms in options.horizons_ms})
     j = tw.eval_joints.skeleton.num_joints  # windows may carry context joints (partner, robot) after these
-    model_input, _ = tw.split(wins[window : window + 1], getattr(forecaster, "context_joints", 0))
+    model_input, _ = tw.split(wins[window : window + 1], forecaster.context_joints)
     partner = wins[window][:, j:] if wins.shape[2] > j else None
     scene = forecast_scene(
         forecaster, wins[window][:, :j], tw.eval_joints, n, samples, title, fps=tw.fps,

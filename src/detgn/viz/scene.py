@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from detgn.forecast import SamplingForecaster
 from detgn.skeleton import EvalJoints, Skeleton
 from detgn.uncertainty import boundaries as builder
 from detgn.uncertainty.boundaries import Boundaries, Predictive
@@ -174,7 +175,7 @@ class ForecastScene:
 
 
 def forecast_scene(
-    forecaster: object,
+    forecaster: SamplingForecaster,
     window: np.ndarray,
     eval_joints: EvalJoints,
     input_frames: int,
@@ -190,8 +191,8 @@ def forecast_scene(
     """Run the forecaster on one window and lay the result out on the full skeleton.
 
     Args:
-        forecaster: has ``forecast`` and ``predictive`` (mm), optionally ``forecast_members``
-            (:class:`detgn.model.ensemble.EnsembleForecaster`).
+        forecaster: its members and predictive distribution are drawn (e.g.
+            :class:`detgn.model.ensemble.EnsembleForecaster`), mm.
         window: ``(N + T, J_full, 3)`` the window, mm.
         eval_joints: which joints are predicted and how the full skeleton is assembled.
         input_frames: ``N``.
@@ -207,11 +208,8 @@ def forecast_scene(
     x = (
         obs[None, :, pred] if model_input is None else np.asarray(model_input, np.float32)[None]
     )  # (1, N, J_in, 3)
-    if hasattr(forecaster, "forecast_members"):
-        members = np.asarray(forecaster.forecast_members(x, t))[:, 0]  # (M, T, J_pred, 3)
-        mean = members.mean(axis=0)
-    else:
-        members, mean = None, np.asarray(forecaster.forecast(x, t))[0]
+    members = np.asarray(forecaster.forecast_members(x, t))[:, 0]  # (M, T, J_pred, 3)
+    mean = members.mean(axis=0)
     dist = forecaster.predictive(x, t, samples).window(0)  # batch (T, J_pred)
 
     def full(p: np.ndarray) -> np.ndarray:
@@ -222,7 +220,7 @@ def forecast_scene(
         observed=obs,
         truth=truth,
         mean=full(mean),
-        members=None if members is None else full(members),
+        members=full(members),
         samples=full(dist.samples),
         predicted=tuple(eval_joints.predicted),
         fps=fps,
