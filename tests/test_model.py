@@ -144,6 +144,33 @@ def test_concat_members():
         torch.testing.assert_close(both(x)[:, 1:], b.eval()(x))
 
 
+
+def test_members_trained_on_different_data_keep_their_input_scales(tmp_path):
+    # members trained as separate jobs on different subjects have different input scales; the
+    # assembled ensemble forecasts as each member alone, also after a save/load round trip
+    torch.manual_seed(0)
+    a = TGN(tiny(members=2, input_scale=17.0, covariance_heads=True))
+    b = TGN(tiny(members=1, input_scale=19.0, covariance_heads=True))
+    for m in (a, b):
+        with torch.no_grad():
+            m.fc_w.normal_(0.0, 0.05)
+            m.fc_cov_w.normal_(0.0, 0.05)
+    both = concat_members([a, b])
+    assert both.cfg.input_scale == (17.0, 17.0, 19.0)
+    save_ensemble(both, tmp_path / "w.safetensors", {})
+    loaded, _ = load_ensemble(tmp_path / "w.safetensors")
+    assert loaded.cfg == both.cfg
+    x = torch.randn(2, 10, 12) * 0.05
+    with torch.no_grad():
+        mean, tril = loaded.predict(x)
+        for part, members in ((a, slice(0, 2)), (b, slice(2, 3))):
+            m_alone, t_alone = part.eval().predict(x)
+            torch.testing.assert_close(mean[:, members], m_alone)
+            torch.testing.assert_close(tril[:, members], t_alone)
+    assert concat_members([a, a]).cfg.input_scale == 17.0  # one shared scale stays one number
+    with pytest.raises(ValueError, match="input_scale has 2 values per member for 3 members"):
+        TGN(tiny(members=3, input_scale=(1.0, 2.0)))
+
 RECIPE = {"augment": ("mirror", "reverse", "rotate"), "schedule": "cosine", "warmup_steps": 3,
           "velocity_weight": 1.0, "horizon_decay": 0.5}  # fmt: skip
 """Every recipe option of issue 17 that draws or counts steps."""

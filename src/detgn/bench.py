@@ -30,7 +30,7 @@ import os
 import platform
 import resource
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -85,8 +85,9 @@ def _model(case: BenchCase):
     model, info = load_ensemble(resolve_model(case.model)[0])
     if model.cfg.members < case.members:
         raise ValueError(f"{case.model}: {model.cfg.members} members, the case needs {case.members}")
-    small = TGN(replace(model.cfg, members=case.members))
-    small.load_state_dict(member_state(model, list(range(case.members))))
+    first = list(range(case.members))
+    small = TGN(model.cfg.subset(first))
+    small.load_state_dict(member_state(model, first))
     return small.eval(), info
 
 

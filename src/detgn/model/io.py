@@ -152,11 +152,16 @@ def member_state(model: TGN, members: list[int]) -> dict[str, torch.Tensor]:
 
 
 def concat_members(models: list[TGN]) -> TGN:
-    """One ensemble holding the members of all ``models`` (same architecture), in order."""
-    shared = {replace(m.cfg, members=1) for m in models}
+    """One ensemble holding the members of all ``models`` (same architecture), in order. Members
+    trained on different data keep their own input scales (:attr:`TGNConfig.input_scale` per member)."""
+    shared = {replace(m.cfg, members=1, input_scale=1.0) for m in models}
     if len(shared) != 1:
-        raise ValueError("members to assemble must share one architecture (all config fields but members)")
-    out = TGN(replace(models[0].cfg, members=sum(m.cfg.members for m in models)))
+        raise ValueError(
+            "members to assemble must share one architecture (all config fields but members and input_scale)"
+        )
+    scales = [s for m in models for s in m.cfg.member_scales()]
+    scale = scales[0] if len(set(scales)) == 1 else tuple(scales)
+    out = TGN(replace(models[0].cfg, members=len(scales), input_scale=scale))
     states = [m.state_dict() for m in models]
     out.load_state_dict({k: torch.cat([s[k] for s in states]) for k in states[0]})
     return out.eval()

@@ -49,10 +49,12 @@ class TGNConfig:
     """Element-wise dropout after each GAT layer; also the MC-dropout rate there. Not stated."""
     spatial_dropout: float = 0.1
     """Channel (spatial) dropout after each TCN convolution; MC-dropout rate there. Not stated."""
-    input_scale: float = 1.0
+    input_scale: float | tuple[float, ...] = 1.0
     """Factor applied to the (relative) observation on entry and undone on the output displacement, so
     the network sees unit-scale motion (set from the training data: 1 / std of the relative
-    observation). Without it, metres of motion are swamped by the layers' biases."""
+    observation). Without it, metres of motion are swamped by the layers' biases. One factor for all
+    members, or one per member: an ensemble assembled from members trained on different data
+    (:func:`detgn.model.io.concat_members`)."""
     relative_input: bool = True
     """Feed the observation relative to its last frame (each node minus its last value), so the network
     sees the motion rather than metres of absolute pose that LayerNorm would let dominate; the global
@@ -69,6 +71,25 @@ class TGNConfig:
     3D t with the heads' covariance and the member's degrees of freedom ``nu_t`` of that frame (learned,
     > 2, non-decreasing over the horizon), its scale mixings coupled over the whole trajectory (heavy
     tails: a few windows err far more than the rest)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.input_scale, list):  # read back from JSON
+            object.__setattr__(self, "input_scale", tuple(self.input_scale))
+        if isinstance(self.input_scale, tuple) and len(self.input_scale) != self.members:
+            raise ValueError(
+                f"input_scale has {len(self.input_scale)} values per member for {self.members} members"
+            )
+
+    def member_scales(self) -> tuple[float, ...]:
+        """``(M,)`` the input scale of every member."""
+        s = self.input_scale
+        return s if isinstance(s, tuple) else (float(s),) * self.members
+
+    def subset(self, positions: list[int]) -> TGNConfig:
+        """This config for the members at ``positions`` (0-based, in this config's member order)."""
+        s = self.input_scale
+        scale = tuple(s[i] for i in positions) if isinstance(s, tuple) else s
+        return replace(self, members=len(positions), input_scale=scale)
 
     @property
     def nodes(self) -> int:
@@ -175,6 +196,10 @@ class TGN(nn.Module):
         dct, idct = dct_pair(length, features)
         self.register_buffer("dct", dct, persistent=False)  # (F, L)
         self.register_buffer("idct", idct, persistent=False)  # (L, F)
+        # per-member input scales as an (M, 1, 1, 1) factor; one shared scale stays a Python float
+        per_member = isinstance(cfg.input_scale, tuple)
+        scale = torch.tensor(cfg.member_scales()).view(m, 1, 1, 1) if per_member else torch.ones(0)
+        self.register_buffer("member_scale", scale, persistent=False)
         self.gat = nn.Sequential(*[GATResBlock(cfg, features) for _ in range(cfg.gat_blocks)])
         self.tcn_in = MemberConv1d(m, cfg.nodes, cfg.tcn_width)  # 1x1: nodes -> channels
         dilations = [2**i for i in range(cfg.tcn_blocks)]
@@ -222,7 +247,8 @@ class TGN(nn.Module):
         last = observed[:, :, -1:, :]  # (M, B, 1, C)
         if cfg.relative_input:
             observed = observed - last
-        observed = observed * cfg.input_scale
+        scale = self.member_scale if isinstance(cfg.input_scale, tuple) else cfg.input_scale
+        observed = observed * scale
         padded = torch.cat([observed, observed[:, :, -1:].expand(-1, -1, cfg.output_frames, -1)], dim=2)
         h = (self.dct @ padded).transpose(-1, -2)  # (M, B, C, F) trajectory coefficients per node
         with torch.autocast("cpu", enabled=False):  # small GAT products: fp32 was faster here
@@ -231,15 +257,16 @@ class TGN(nn.Module):
         feats = self.decoder(self.encoder(self.tcn_in(x)))  # (M, B, L, W)
         x = self.tcn_out(feats)  # (M, B, L, C_x)
         y = x.transpose(-1, -2) @ self.fc_w.unsqueeze(1) + self.fc_b.unsqueeze(1)  # (M, B, C_x, T)
-        y = y.transpose(-1, -2) / cfg.input_scale  # (M, B, T, C_x) displacement, input units
+        y = y.transpose(-1, -2) / scale  # (M, B, T, C_x) displacement, input units
         y = y + last[..., : cfg.human_nodes]  # global residual: + last observed pose
         if not cfg.covariance_heads:
             return y.transpose(0, 1), None  # (B, M, T, C_x)
         r = self.tcn_cov(feats.detach() if detach_heads else feats).transpose(-1, -2)  # (M, B, 2 C_x, L)
         r = (r @ self.fc_cov_w.unsqueeze(1) + self.fc_cov_b.unsqueeze(1)).transpose(-1, -2).float()
         r = r.reshape(*r.shape[:3], cfg.human_nodes // 3, 6)  # (M, B, T, J, 6)
-        diag = nn.functional.softplus(r[..., :3] + _SOFTPLUS_OFFSET) / cfg.input_scale + _SIGMA_MIN_M
-        off = r[..., 3:] / cfg.input_scale
+        scale = scale.unsqueeze(-1) if isinstance(scale, torch.Tensor) else scale  # (M, 1, 1, 1, 1)
+        diag = nn.functional.softplus(r[..., :3] + _SOFTPLUS_OFFSET) / scale + _SIGMA_MIN_M
+        off = r[..., 3:] / scale
         zero = torch.zeros_like(off[..., 0])
         tril = torch.stack([diag[..., 0], zero, zero, off[..., 0], diag[..., 1], zero,
                             off[..., 1], off[..., 2], diag[..., 2]], dim=-1)  # fmt: skip
