@@ -18,7 +18,8 @@ import detgn
 from detgn.cli import CalibrateConfig, EvalConfig, VizConfig, _data
 from detgn.data.datasets import dataset_names
 from detgn.data.defaults import resolve_data
-from detgn.train import TrainConfig, _jsonable, check_config, resume_changes
+from detgn.train import TrainConfig, check_config, resume_changes
+from detgn.train.checkpoint import jsonable
 
 
 def _python(code: str) -> subprocess.CompletedProcess:
@@ -179,7 +180,7 @@ def test_resume_compares_resolved_settings():
         val_subjects=("S11",),
         val_protocol="mao256",
     )
-    saved = _jsonable(explicit)  # what a checkpoint stores
+    saved = jsonable(explicit)  # what a checkpoint stores
     assert resume_changes(saved, explicit) == []
     assert resume_changes(saved, TrainConfig()) == []  # the same run, its settings left to the defaults
     assert resume_changes(saved, TrainConfig(val_protocol="srnn8")) == [("val_protocol", "mao256", "srnn8")]
@@ -187,6 +188,6 @@ def test_resume_compares_resolved_settings():
     assert resume_changes(old, TrainConfig()) == []
     assert resume_changes(old, TrainConfig(tails="student"))[0][0] == "tails"
     # node-group runs ignore subjects and protocol: older checkpoints stored Human3.6M's there
-    handover = {**_jsonable(TrainConfig(dataset="handover").resolved()), "train_subjects": ["S1"]}
+    handover = {**jsonable(TrainConfig(dataset="handover").resolved()), "train_subjects": ["S1"]}
     assert handover["val_subjects"] == ["val"] and handover["val_protocol"] == "all"
     assert resume_changes(handover, TrainConfig(dataset="handover")) == []

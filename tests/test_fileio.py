@@ -17,7 +17,8 @@ from detgn import fileio
 from detgn.data.cache import cached_arrays
 from detgn.data.fileformat import read_recording, write_recording
 from detgn.model.io import atomic_save
-from detgn.train import _write_metrics, remove_orphans
+from detgn.train import EpochRow, remove_orphans
+from detgn.train.checkpoint import write_metrics
 
 
 def test_atomic_write_replaces_the_file_or_leaves_it(tmp_path):
@@ -37,9 +38,11 @@ def test_atomic_write_replaces_the_file_or_leaves_it(tmp_path):
 
 
 def _metrics(path: Path) -> None:
-    row = dict(epoch=1, steps=4, lr=1e-3, train_mpjpe_mm=[50.0], val_mpjpe_mm=[60.0],
-               val_ensemble_mpjpe_mm=59.0, seconds=1.0, samples_per_s=32.0)  # fmt: skip
-    _write_metrics(path, [row], [0])
+    mm = dict(
+        train_mpjpe_mm=(50.0,), val_mpjpe_mm=(60.0,), val_ensemble_mpjpe_mm=59.0, val_zero_velocity_mm=None
+    )
+    row = EpochRow(epoch=1, steps=4, lr=1e-3, **mm, seconds=1.0, samples_per_s=32.0)
+    write_metrics(path, [row], [0])
 
 
 WRITERS = {

@@ -241,6 +241,9 @@ def test_heads_fitted_onto_a_trained_paper_ensemble_leave_its_means_alone(tmp_pa
     assert not torch.equal(heads["fc_cov_w"], fresh["fc_cov_w"])  # the heads trained
     with pytest.raises(SystemExit, match="already has covariance heads"):
         train(tiny_train_config(root, tmp_path / "again", heads_from=str(fitted.parent), epochs=1))
+    # without --member every member of the ensemble gets heads, whatever --members says
+    every = tiny_train_config(root, tmp_path / "every", heads_from=str(paper.parent), members=3, epochs=1)
+    assert load_ensemble(train(every))[0].cfg.members == 2
 
 
 def test_report_compares_the_smoothness_of_samples_with_the_truths():

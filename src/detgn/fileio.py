@@ -4,7 +4,7 @@
   file detgn writes for later reading (weights and their sums, metrics, result JSON, recordings, cache
   entries) is written to a temporary file ``.NAME.PID.tmp`` in the same folder, then renamed onto
   ``NAME``: a reader sees the old file or the new one, never half of one. What a killed writer leaves
-  in a run folder is deleted by :func:`detgn.train.remove_orphans` (it matches ``.*.tmp``).
+  in a run folder is deleted by :func:`detgn.train.checkpoint.remove_orphans` (it matches ``.*.tmp``).
 - :func:`write_json`: every result JSON (eval tables, calibration, benchmarks, picture summaries) goes
   through it: NaN and +-inf become ``null`` and the file is always valid JSON (``allow_nan=False``).
 - :func:`sha256`, :func:`sum_file`, :func:`read_sum`: a file's SHA-256 and its sidecar

@@ -1,0 +1,241 @@
+"""The training loop: all members in one batched pass, per-member data order, early stopping on
+validation MPJPE, atomic checkpoints every epoch and bit-for-bit resume (:mod:`detgn.train.checkpoint`).
+
+Choices the paper leaves open (documented in ``config.json`` of every run):
+- loss: MPJPE (mean non-squared L2 per joint over the T future frames), in metres, summed over
+  members so each member follows its own gradient; with covariance heads (``uncertainty="heads"``,
+  the default) plus ``nll_weight`` times the Gaussian NLL of the errors under each member's predicted
+  covariance and the NLL of their temporal correlation (:mod:`detgn.model.predictive`), a proper
+  scoring rule; by default the NLL moves neither the mean nor the network the heads share with it
+  (``nll_mean_gradient``), so the mean is trained as in the paper's mode;
+- Adam (paper) with learning rate ``lr``, multiplied by ``lr_decay`` after every epoch (LTD's schedule);
+- member ``k`` is initialised from seed ``(seed, k)`` and sees the training windows in its own order
+  drawn from ``(seed, k, epoch)``, so ``--member k`` alone trains the same member as the batched run
+  (up to floating-point reduction order) and members can be spread over machines;
+- model selection: each member keeps the weights of its best epoch on the validation protocol
+  (S11, ``mao256``); training stops when no member improved for ``patience`` epochs.
+
+Node-group datasets (:class:`detgn.data.hrc.NodeGroupDataset`) train on the ``train`` part
+of their seeded split and validate on ``val`` (every window, protocol ``all``); ``target`` is forecast
+and the ``context`` groups are extra input nodes (``TGNConfig.context_nodes``), after the target's.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from detgn import checks
+from detgn.config import TrainConfig
+from detgn.model.ensemble import MM_PER_M
+from detgn.model.tgn import TGN
+from detgn.train.checkpoint import (
+    Checkpoint,
+    EpochRow,
+    RunFolder,
+    TrainState,
+    check_resumable,
+    check_run_folder,
+    read_checkpoint,
+    remove_orphans,
+    run_info,
+)
+from detgn.train.losses import MM3_PER_M3_NATS
+from detgn.train.members import heads_onto, init_members, member_ids, model_config
+from detgn.train.step import TrainStep, learning_rate
+from detgn.train.validation import Validation
+from detgn.train.windows import Augmentation, TrainingWindows, epoch_order
+
+
+def check_config(cfg: TrainConfig) -> None:
+    """Refuse settings no run can use, before any data is read (``ValueError`` naming the flag); the
+    data settings left at None are checked at the dataset's defaults (:meth:`TrainConfig.resolved`)."""
+    cfg = cfg.resolved()
+    for flag, value, low in (
+        ("--input-frames", cfg.input_frames, 1), ("--output-frames", cfg.output_frames, 1),
+        ("--members", cfg.members, 1), ("--member", cfg.member, 0), ("--batch-size", cfg.batch_size, 1),
+        ("--epochs", cfg.epochs, 1), ("--samples-per-epoch", cfg.samples_per_epoch, 0),
+        ("--stride", cfg.stride, 1), ("--val-stride", cfg.val_stride, 1), ("--threads", cfg.threads, 0),
+        ("--warmup-steps", cfg.warmup_steps, 0), ("--max-steps", cfg.max_steps, 0),
+    ):  # fmt: skip
+        checks.at_least(flag, value, low)
+    if cfg.lr <= 0:
+        raise ValueError(f"--lr {cfg.lr}: must be positive")
+    if cfg.member is not None and not cfg.heads_from and cfg.member >= cfg.members:
+        raise ValueError(f"--member {cfg.member}: the ensemble has --members {cfg.members}")
+    checks.dataset_root("--root", cfg.root)
+    if not cfg.grouped:
+        checks.subjects("--train-subjects", cfg.dataset, cfg.train_subjects, cfg.root)
+        checks.subjects("--val-subjects", cfg.dataset, cfg.val_subjects, cfg.root)
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Train (or resume) the run in ``cfg.out``; returns the path of ``best.safetensors``. The data
+    settings left at None take the dataset's defaults, and the run stores them resolved (config.json,
+    last.safetensors), so a resume with or without the same explicit flags compares equal."""
+    cfg = cfg.resolved()
+    check_config(cfg)
+    check_run_folder(cfg)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for orphan in remove_orphans(out):
+        print(f"removed {orphan} (left by a killed run)")
+    data = TrainingWindows(cfg)
+    val = Validation(cfg, data.context_joints)
+    model, ids = _members(cfg, data)
+    train_step = TrainStep(
+        model,
+        cfg.lr,
+        cfg.bf16,
+        compile=cfg.compile,
+        nll_weight=cfg.nll_weight,
+        nll_mean_gradient=cfg.nll_mean_gradient,
+        horizon_decay=cfg.horizon_decay,
+        velocity_weight=cfg.velocity_weight,
+    )
+    augment = Augmentation(cfg, data, ids) if cfg.augment else None
+    total_steps = (cfg.samples_per_epoch or len(data.starts)) // cfg.batch_size * cfg.epochs
+    info = run_info(cfg, data.joint_names, data.segments, data.fps, ids, val.protocol)
+    run = RunFolder(out, info, "val_nll" if cfg.heads_from else "val_mpjpe_mm")
+    state, best = _start_or_resume(cfg, run, model, train_step.opt)
+    run.write_config(cfg, model)
+    print(f"{len(data.starts)} training windows (files skipped: {data.skipped or 'none'})")
+    print(
+        f"validation: {val.protocol}; zero velocity there: {val.zero_velocity_mm:.2f} mm (mean over T frames)"
+    )
+    size = f"{model.parameters_per_member():,} parameters each"
+    print(f"members {ids}, {size}, preset {cfg.preset}, bf16 {cfg.bf16}, compile {cfg.compile}")
+
+    while state.epoch < cfg.epochs and state.stale < cfg.patience:
+        epoch = state.epoch
+        order = epoch_order(cfg, len(data.starts), epoch, ids)
+        draws = augment.draws(len(order), epoch) if augment else {}
+        if cfg.max_steps:
+            order = order[: max(cfg.max_steps - state.steps, 0)]
+        t0 = time.perf_counter()
+        train_mm, train_nll = _train_epoch(cfg, data, train_step, augment, order, draws, state, total_steps)
+        seconds = time.perf_counter() - t0
+        steps = state.steps + len(order)
+        members_mm, ensemble_mm, members_nll = val.scores(model, cfg.bf16)
+        heads = model.cfg.covariance_heads
+        row = EpochRow(
+            epoch=epoch + 1,
+            steps=steps,
+            lr=learning_rate(cfg, epoch, max(steps - 1, 0), total_steps),
+            train_mpjpe_mm=_floats(train_mm),
+            val_mpjpe_mm=_floats(members_mm),
+            val_ensemble_mpjpe_mm=float(ensemble_mm),
+            val_zero_velocity_mm=val.zero_velocity_mm,
+            seconds=seconds,
+            samples_per_s=len(order) * cfg.batch_size * len(ids) / max(seconds, 1e-9),
+            train_nll=_floats(train_nll) if heads else None,
+            val_nll=_floats(members_nll) if heads else None,
+        )
+        score = members_nll if run.selected_on == "val_nll" else members_mm
+        state = _keep_improved(state, score, epoch, model, best)
+        state = replace(state, epoch=epoch + 1, steps=steps, history=(*state.history, row))
+        run.commit(Checkpoint.capture(state, cfg, model, best, train_step.opt), model)
+        _print_epoch(row)
+        if cfg.max_steps and state.steps >= cfg.max_steps:
+            break
+    return out / "best.safetensors"
+
+
+def _members(cfg: TrainConfig, data: TrainingWindows) -> tuple[TGN, list[int]]:
+    """The ensemble to train, initialised (fresh, or the heads onto ``--heads-from``), and its member ids."""
+    if cfg.heads_from:
+        return heads_onto(cfg, data.joints, data.context_joints)
+    scale = round(data.motion_scale(cfg.input_frames), 3)
+    ids = member_ids(cfg)
+    return init_members(model_config(cfg, data.joints, scale, data.context_joints), cfg.seed, ids), ids
+
+
+def _start_or_resume(
+    cfg: TrainConfig, run: RunFolder, model: TGN, opt: torch.optim.Adam
+) -> tuple[TrainState, dict[str, torch.Tensor]]:
+    """The state to start from and each member's best weights: with ``--resume`` and a
+    ``last.safetensors``, its checkpoint loaded into ``model``, ``opt`` and torch's RNG; else a fresh
+    state, the initial weights, and the dropout stream seeded from ``cfg.seed``."""
+    if not (cfg.resume and run.last.exists()):
+        torch.manual_seed(cfg.seed)  # the dropout stream
+        initial = {k: v.clone() for k, v in model.state_dict().items()}
+        return TrainState.start(len(run.info["members"])), initial
+    ckpt = read_checkpoint(run.last)
+    check_resumable(run.last, ckpt, cfg)
+    ckpt.restore(model, opt)
+    print(f"resumed {run.path} at epoch {ckpt.state.epoch} ({ckpt.state.steps} steps)")
+    # a kill after last.safetensors but before best.safetensors or metrics.csv: complete the epoch
+    run.write_results(ckpt, model)
+    return ckpt.state, ckpt.best
+
+
+def _train_epoch(
+    cfg: TrainConfig,
+    data: TrainingWindows,
+    train_step: TrainStep,
+    augment: Augmentation | None,
+    order: np.ndarray,
+    draws: dict[str, np.ndarray],
+    state: TrainState,
+    total_steps: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Run the ``(steps, B, M)`` window indices ``order`` of epoch ``state.epoch`` (with the step's
+    augmentation ``draws``); returns the ``(M,)`` mean training MPJPE (mm) and, with covariance heads,
+    NLL (nats, densities in mm^-3) of its steps."""
+    model, members = train_step.model, order.shape[-1]
+    model.train()
+    loss_sum, nll_sum = torch.zeros(members), torch.zeros(members)
+    total, desc = len(order) * cfg.batch_size * members, f"epoch {state.epoch + 1}/{cfg.epochs}"
+    bar = tqdm(total=total, unit="sample", unit_scale=True, leave=False, desc=desc, mininterval=1.0)
+    for i, step_idx in enumerate(order):
+        lr = learning_rate(cfg, state.epoch, state.steps + i, total_steps)
+        for group in train_step.opt.param_groups:
+            group["lr"] = lr
+        win = data.batch(data.starts[step_idx])  # (B, M, L, C)
+        if augment:
+            win = augment(win, {k: v[i] for k, v in draws.items()})
+        obs, fut = win[:, :, : cfg.input_frames], win[:, :, cfg.input_frames :, : model.cfg.human_nodes]
+        losses, nll = train_step(obs, fut)
+        loss_sum += losses
+        if nll is not None:
+            nll_sum += nll
+        bar.update(cfg.batch_size * members)
+        bar.set_postfix(mpjpe_mm=f"{float(losses.mean()) * MM_PER_M:.1f}", refresh=False)
+    bar.close()
+    steps = max(len(order), 1)
+    return loss_sum / steps * MM_PER_M, nll_sum / steps + MM3_PER_M3_NATS
+
+
+def _keep_improved(
+    state: TrainState, score: np.ndarray, epoch: int, model: TGN, best: dict[str, torch.Tensor]
+) -> TrainState:
+    """Copy the weights of each member whose ``(M,)`` validation ``score`` beats its best into ``best``,
+    and return the state with the new best scores, their ``epoch`` and the count of stale epochs."""
+    scores, epochs = list(state.best), list(state.best_epoch)
+    improved = [i for i in range(len(scores)) if score[i] < scores[i]]
+    for i in improved:
+        scores[i], epochs[i] = float(score[i]), epoch
+        for name, v in model.state_dict().items():
+            best[name][i] = v[i]
+    stale = 0 if improved else state.stale + 1
+    return replace(state, best=tuple(scores), best_epoch=tuple(epochs), stale=stale)
+
+
+def _floats(values: np.ndarray | torch.Tensor) -> tuple[float, ...]:
+    return tuple(float(v) for v in values)
+
+
+def _print_epoch(row: EpochRow) -> None:
+    val_nll = "" if row.val_nll is None else f", val NLL {' '.join(f'{v:.2f}' for v in row.val_nll)}"
+    print(
+        f"epoch {row.epoch}: train {np.mean(row.train_mpjpe_mm):.1f} mm, val members "
+        f"{' '.join(f'{v:.1f}' for v in row.val_mpjpe_mm)} mm, ensemble {row.val_ensemble_mpjpe_mm:.1f} mm"
+        f"{val_nll}, {row.samples_per_s:.0f} samples/s, {row.seconds:.0f} s"
+    )

@@ -1,0 +1,71 @@
+"""Which members a run trains and their initial weights: fresh from ``(seed, member)``, or covariance
+heads fitted onto a trained paper-mode ensemble (``--heads-from``)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import torch
+
+from detgn.config import TrainConfig
+from detgn.model.tgn import HEAD_PARAMETERS, TGN, TGNConfig, preset
+
+
+def member_ids(cfg: TrainConfig) -> list[int]:
+    """The members ``cfg`` trains: ``[cfg.member]``, or all ``cfg.members`` (with ``--heads-from``,
+    :func:`heads_onto` says which)."""
+    return [cfg.member] if cfg.member is not None else list(range(cfg.members))
+
+
+def model_config(
+    cfg: TrainConfig, joints: int, input_scale: float = 1.0, context_joints: int = 0
+) -> TGNConfig:
+    """The network ``cfg`` trains from scratch for ``joints`` predicted (and ``context_joints`` extra
+    input) joints, positions in metres scaled by ``input_scale``."""
+    over: dict = {"input_frames": cfg.input_frames, "output_frames": cfg.output_frames}
+    over.update(human_nodes=joints * 3, members=len(member_ids(cfg)), input_scale=input_scale)
+    over.update(context_nodes=context_joints * 3, covariance_heads=cfg.uncertainty == "heads")
+    over.update(student_t=cfg.uncertainty == "heads" and cfg.tails == "student")
+    if cfg.dropout is not None:
+        over.update(dropout=cfg.dropout, spatial_dropout=cfg.dropout)
+    return preset(cfg.preset, **over)
+
+
+def heads_onto(cfg: TrainConfig, joints: int, context_joints: int) -> tuple[TGN, list[int]]:
+    """``cfg.heads_from``'s members (all, or ``cfg.member``) with covariance heads initialised from
+    ``(seed, member)``, every other parameter frozen; and the member ids."""
+    from detgn.model.io import load_ensemble, member_state
+    from detgn.model.shipped import resolve_model
+
+    trained, _ = load_ensemble(resolve_model(cfg.heads_from)[0])
+    if trained.cfg.covariance_heads:
+        raise SystemExit(f"--heads-from {cfg.heads_from}: already has covariance heads")
+    if (trained.cfg.human_nodes, trained.cfg.context_nodes) != (joints * 3, context_joints * 3):
+        raise SystemExit(f"--heads-from {cfg.heads_from}: its joints do not match the training data's")
+    if (trained.cfg.input_frames, trained.cfg.output_frames) != (cfg.input_frames, cfg.output_frames):
+        frames = f"{trained.cfg.input_frames} -> {trained.cfg.output_frames}"
+        wanted = f"{cfg.input_frames} -> {cfg.output_frames}"
+        raise SystemExit(f"--heads-from {cfg.heads_from}: forecasts {frames} frames, not {wanted}")
+    ids = [cfg.member] if cfg.member is not None else list(range(trained.cfg.members))
+    if max(ids) >= trained.cfg.members:
+        raise SystemExit(f"--member {cfg.member}: {cfg.heads_from} has {trained.cfg.members} members")
+    mcfg = replace(trained.cfg, covariance_heads=True, student_t=cfg.tails == "student", members=len(ids))
+    if cfg.dropout is not None:
+        mcfg = replace(mcfg, dropout=cfg.dropout, spatial_dropout=cfg.dropout)
+    model = init_members(mcfg, cfg.seed, ids)
+    model.load_state_dict(member_state(trained, ids), strict=False)  # all but the heads
+    for name, p in model.named_parameters():
+        p.requires_grad_(name in HEAD_PARAMETERS)
+    return model, ids
+
+
+def init_members(mcfg: TGNConfig, seed: int, members: list[int]) -> TGN:
+    """An ensemble whose member ``i`` is initialised from ``(seed, members[i])`` alone."""
+    single = replace(mcfg, members=1)
+    states = []
+    for k in members:
+        torch.manual_seed(seed * 100_003 + k)
+        states.append(TGN(single).state_dict())
+    model = TGN(mcfg)
+    model.load_state_dict({name: torch.cat([s[name] for s in states]) for name in states[0]})
+    return model

@@ -1,0 +1,82 @@
+"""One optimiser step of every member (:class:`TrainStep`) and the learning rate of each step."""
+
+from __future__ import annotations
+
+import math
+from contextlib import AbstractContextManager, nullcontext
+
+import torch
+
+from detgn.config import TrainConfig
+from detgn.model.predictive import copula_nll
+from detgn.model.tgn import TGN
+from detgn.train.losses import forecast_loss, horizon_weights, nll_loss
+
+
+def learning_rate(cfg: TrainConfig, epoch: int, step: int, total_steps: int) -> float:
+    """The learning rate of optimiser step ``step`` (counted over the whole run) in ``epoch``."""
+    if cfg.schedule == "cosine":
+        lr = cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(step / max(total_steps, 1), 1.0)))
+    else:
+        lr = cfg.lr * cfg.lr_decay**epoch
+    return lr * min(1.0, (step + 1) / cfg.warmup_steps) if cfg.warmup_steps else lr
+
+
+def autocast(bf16: bool) -> AbstractContextManager:
+    """bf16 autocast on the CPU, or nothing."""
+    return torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else nullcontext()
+
+
+class TrainStep:
+    """One optimiser step of every member: forward (bf16 autocast optional), per-member loss
+    (:func:`forecast_loss` with ``horizon_decay`` and ``velocity_weight``, plus the NLL with covariance
+    heads), backward, Adam (fused: one kernel over all parameters).
+
+    ``step(obs, fut)`` takes ``(B, M, N, C)`` observations and ``(B, M, T, C_x)`` futures (metres) and
+    returns the ``(M,)`` MPJPE (metres) and, with covariance heads, the ``(M,)`` per-frame NLL (nats,
+    densities in m^-3, without the temporal correlation's term; else None), detached. ``nll_weight``
+    and ``nll_mean_gradient``: see :class:`TrainConfig`. ``compile``: run the forward pass and loss
+    through ``torch.compile``, with hashed dropout masks (inductor's own ``rand`` costs more than the
+    rest of a dropout layer).
+    """
+
+    def __init__(
+        self,
+        model: TGN,
+        lr: float,
+        bf16: bool,
+        compile: bool = False,
+        nll_weight: float = 1.0,
+        nll_mean_gradient: bool = False,
+        horizon_decay: float = 0.0,
+        velocity_weight: float = 0.0,
+    ) -> None:
+        self.model, self.bf16 = model, bf16
+        self.nll_weight, self.nll_mean_gradient = nll_weight, nll_mean_gradient
+        self.weights = horizon_weights(model.cfg.output_frames, horizon_decay) if horizon_decay else None
+        self.velocity_weight = velocity_weight
+        trainable = [p for p in model.parameters() if p.requires_grad]  # all, or the fitted heads
+        self.opt = torch.optim.Adam(trainable, lr=lr, fused=True)
+        self._loss = self._eager_loss
+        if compile:
+            for drop in model.dropouts():
+                drop.hashed = True
+            self._loss = torch.compile(self._eager_loss)
+
+    def _eager_loss(self, obs: torch.Tensor, fut: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        with autocast(self.bf16):
+            pred, tril = self.model.predict(obs, detach_heads=not self.nll_mean_gradient)
+        # (2, M): the loss of the mean and its plain MPJPE (the same tensor by default)
+        mean = torch.stack(forecast_loss(pred, fut, self.weights, self.velocity_weight))
+        if tril is None:
+            return mean, None
+        nll, w = nll_loss(pred, tril, fut, self.nll_mean_gradient, self.model.dof())
+        return mean, torch.stack([nll, copula_nll(w.detach(), self.model.time_factor())])
+
+    def __call__(self, obs: torch.Tensor, fut: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        mean, nll = self._loss(obs, fut)  # nll: (2, M) per-frame NLL and the copula's term
+        objective = mean[0] if nll is None else mean[0] + self.nll_weight * nll.sum(dim=0)
+        self.opt.zero_grad(set_to_none=True)
+        objective.sum().backward()
+        self.opt.step()
+        return mean[1].detach(), None if nll is None else nll[0].detach()

@@ -1,0 +1,64 @@
+"""The validation protocol that selects each member's best epoch and stops training."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from detgn.config import TrainConfig
+from detgn.data.windows import test_windows
+from detgn.model.ensemble import MM_PER_M
+from detgn.model.tgn import TGN
+from detgn.train.losses import MM3_PER_M3_NATS, mpjpe_loss, nll_loss
+from detgn.train.step import autocast
+
+
+class Validation:
+    """The validation protocol's windows (predicted joints, metres) and per-member MPJPE on them."""
+
+    def __init__(self, cfg: TrainConfig, context_joints: int = 0) -> None:
+        cfg = cfg.resolved()
+        tw = test_windows(
+            cfg.dataset,
+            cfg.root,
+            ("val",) if cfg.grouped else cfg.val_subjects,
+            "all" if cfg.grouped else cfg.val_protocol,
+            cfg.input_frames,
+            cfg.output_frames,
+            cfg.actions or None,
+            cfg.task if cfg.grouped else None,
+            cfg.val_stride,
+        )
+        pred = list(tw.eval_joints.predicted)
+        splits = [tw.split(tw.windows(a), context_joints) for a in tw.starts]
+
+        def nodes(x: np.ndarray) -> torch.Tensor:  # (W, frames, J, 3) mm -> (W, frames, 3 J) metres
+            return torch.from_numpy((x.reshape(*x.shape[:2], -1) / MM_PER_M).astype(np.float32))
+
+        self.observed = nodes(np.concatenate([o for o, _ in splits]))  # (W, N, C)
+        self.future = nodes(np.concatenate([f[:, :, pred] for _, f in splits]))  # (W, T, C_x)
+        self.protocol = f"{cfg.dataset} {'/'.join(tw.subjects)} {tw.protocol}, {len(self.observed)} windows"
+        # the zero-velocity baseline on the same windows and metric, for the curve in metrics.csv
+        last = self.observed[:, None, -1:, : self.future.shape[-1]].expand(-1, 1, cfg.output_frames, -1)
+        self.zero_velocity_mm = float(mpjpe_loss(last, self.future[:, None])[0]) * MM_PER_M
+
+    @torch.no_grad()
+    def scores(self, model: TGN, bf16: bool, chunk: int = 128) -> tuple[np.ndarray, float, np.ndarray]:
+        """Per-member and ensemble-mean MPJPE (mm) averaged over all future frames and windows, and with
+        covariance heads the per-member NLL (:func:`nll_loss`, densities in mm^-3; else NaN)."""
+        model.eval()
+        sums, ens, nll = torch.zeros(model.cfg.members), 0.0, torch.zeros(model.cfg.members)
+        for i in range(0, len(self.observed), chunk):
+            obs, fut = self.observed[i : i + chunk], self.future[i : i + chunk]
+            with autocast(bf16):
+                y, tril = model.predict(obs)
+            y = y.float()  # (B, M, T, C)
+            sums += mpjpe_loss(y, fut[:, None]) * len(obs)
+            ens += float(mpjpe_loss(y.mean(dim=1, keepdim=True), fut[:, None])[0]) * len(obs)
+            if tril is not None:
+                nll += nll_loss(y, tril, fut[:, None], dof=model.dof())[0] * len(obs)
+        n = len(self.observed)
+        nll_mm = (
+            (nll / n).numpy() + MM3_PER_M3_NATS if model.cfg.covariance_heads else np.full(len(sums), np.nan)
+        )
+        return (sums / n).numpy() * MM_PER_M, ens / n * MM_PER_M, nll_mm

@@ -1,0 +1,139 @@
+"""What the training loop draws from: every training window (:class:`TrainingWindows`), each member's
+order of them per epoch (:func:`epoch_order`) and their random transforms (:class:`Augmentation`).
+
+A member's order and transforms depend on ``(seed, member, epoch)`` alone, so ``--member k`` alone
+and a resumed run see the same windows as the batched run."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from detgn.config import TrainConfig
+from detgn.data.datasets import get_dataset, load_parts
+from detgn.data.windows import training_starts
+from detgn.train.members import member_ids
+
+
+class TrainingWindows:
+    """All training windows of the predicted joints (then any context joints), in metres, as one array
+    plus start indices."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        cfg = cfg.resolved()
+        dataset, task = get_dataset(cfg.dataset), cfg.task
+        self.length = cfg.input_frames + cfg.output_frames
+        parts = ("train",) if cfg.grouped else cfg.train_subjects
+        actions = cfg.actions or None
+        recordings, self.missing = load_parts(dataset, cfg.root, parts, task, actions, self.length)
+        # node-group datasets say why each file was left out; Human3.6M and CMU count their gaps
+        count = f"{len(self.missing)} absent" if self.missing else ""
+        self.skipped = self.missing.summary() if cfg.grouped else count
+        if not recordings:
+            raise SystemExit(f"no {cfg.dataset} training data under {cfg.root} for {', '.join(parts)}")
+        ej = dataset.eval_joints(recordings[0].group(task.target).skeleton)
+        self.joints = len(ej.predicted)
+        self.skeleton = ej.predicted_skeleton
+        self.joint_names = self.skeleton.joint_names
+        self.segments = self.skeleton.segments
+        self.fps = recordings[0].fps
+        frames, starts, offset = [], [], 0
+        for rec in recordings:
+            stacked = rec.in_units("m").stacked(task.target, task.context)  # (frames, J_tgt + J_ctx, 3)
+            keep = [*ej.predicted, *range(ej.skeleton.num_joints, stacked.skeleton.num_joints)]
+            frames.append(stacked.positions[:, keep])
+            starts.append(training_starts(stacked.num_frames, self.length, cfg.stride) + offset)
+            offset += stacked.num_frames
+        self.context_joints = frames[0].shape[1] - self.joints
+        self.frames = np.concatenate(frames).astype(np.float32)  # (all frames, J + J_context, 3) metres
+        self.starts = np.concatenate(starts)
+
+    def motion_scale(self, input_frames: int, sample: int = 50) -> float:
+        """``1 / std`` of the observation relative to its last frame, over every ``sample``-th window:
+        the network's :attr:`TGNConfig.input_scale` (positions in metres)."""
+        idx = self.starts[::sample, None] + np.arange(input_frames)
+        obs = self.frames[idx]  # (W, N, J, 3)
+        return float(1.0 / (obs - obs[:, -1:]).std())
+
+    def batch(self, starts: np.ndarray) -> torch.Tensor:
+        """``(*starts.shape, L, J * 3)`` windows for an index array of window starts."""
+        idx = starts[..., None] + np.arange(self.length)
+        w = self.frames[idx]  # (..., L, J, 3)
+        return torch.from_numpy(w.reshape(*w.shape[:-2], -1))
+
+
+def epoch_order(
+    cfg: TrainConfig, n_windows: int, epoch: int, members: Sequence[int] | None = None
+) -> np.ndarray:
+    """``(steps, B, M)`` window indices of one epoch for ``members`` (default: :func:`member_ids`);
+    member ``k``'s order depends on (seed, k, epoch)."""
+    per_member = cfg.samples_per_epoch or n_windows
+    steps = per_member // cfg.batch_size
+    cols = []
+    for k in member_ids(cfg) if members is None else members:
+        rng = np.random.default_rng([cfg.seed, k, epoch])
+        perm = rng.permutation(n_windows)
+        if per_member > n_windows:
+            perm = np.concatenate([perm, rng.integers(0, n_windows, per_member - n_windows)])
+        cols.append(perm[: steps * cfg.batch_size].reshape(steps, cfg.batch_size))
+    return np.stack(cols, axis=-1)
+
+
+class Augmentation:
+    """``TrainConfig.augment``'s transforms of training windows, drawn per window and member from
+    ``(seed, member, epoch)`` like the data order (so ``--member k`` and resume see the same ones), for
+    ``members`` (default: :func:`member_ids`)."""
+
+    def __init__(self, cfg: TrainConfig, data: TrainingWindows, members: Sequence[int] | None = None) -> None:
+        self.cfg, self.kinds = cfg, set(cfg.augment)
+        self.members = member_ids(cfg) if members is None else list(members)
+        spatial = sorted(self.kinds & {"mirror", "rotate"})
+        up = get_dataset(cfg.dataset).vertical_axis
+        if spatial and up is None:
+            raise SystemExit(f"--augment {spatial[0]}: {cfg.dataset} recordings name no vertical axis")
+        self.perm = None
+        if "mirror" in self.kinds:
+            if data.context_joints:
+                raise SystemExit("--augment mirror: not with context groups (their sides are unknown)")
+            try:
+                self.perm = torch.from_numpy(data.skeleton.mirror_permutation())
+            except ValueError as e:
+                raise SystemExit(f"--augment mirror: {e}") from None
+        # the horizontal axes; mirror flips the first
+        self.plane = [a for a in range(3) if a != (1 if up is None else up)]
+
+    def draws(self, steps: int, epoch: int) -> dict[str, np.ndarray]:
+        """``(steps, B, M)`` arrays: ``mirror`` and ``reverse`` flags, ``angle`` (radians)."""
+        cols = []
+        for k in self.members:
+            rng = np.random.default_rng([self.cfg.seed, k, epoch, 1])
+            size = (steps, self.cfg.batch_size)
+            cols.append((rng.random(size) < 0.5, rng.random(size) < 0.5, rng.uniform(0, 2 * math.pi, size)))
+        mirror, reverse, angle = (np.stack(c, axis=-1) for c in zip(*cols, strict=True))
+        return {
+            "mirror": mirror & ("mirror" in self.kinds),
+            "reverse": reverse & ("reverse" in self.kinds),
+            "angle": angle * ("rotate" in self.kinds),
+        }
+
+    def __call__(self, win: torch.Tensor, draw: dict[str, np.ndarray]) -> torch.Tensor:
+        """``(B, M, L, C)`` windows (metres) transformed by one step's ``(B, M)`` draws."""
+        b, m, length, c = win.shape
+        x = win.reshape(b, m, length, c // 3, 3)
+        if "reverse" in self.kinds:
+            x = torch.where(torch.from_numpy(draw["reverse"])[..., None, None, None], x.flip(2), x)
+        if self.kinds & {"mirror", "rotate"}:
+            flip = torch.from_numpy(draw["mirror"])
+            if self.perm is not None:
+                x = torch.where(flip[..., None, None, None], x[..., self.perm, :], x)
+            angle = torch.from_numpy(draw["angle"]).float()
+            cos, sin, sign = angle.cos(), angle.sin(), 1.0 - 2.0 * flip.float()
+            rot = torch.eye(3).repeat(b, m, 1, 1)  # (B, M, 3, 3): rotation about the vertical after the flip
+            (a0, a1) = self.plane
+            rot[..., a0, a0], rot[..., a0, a1] = cos * sign, -sin
+            rot[..., a1, a0], rot[..., a1, a1] = sin * sign, cos
+            x = torch.einsum("bmljc,bmdc->bmljd", x, rot)
+        return x.reshape(b, m, length, c)
