@@ -1,7 +1,7 @@
-"""The public API and the CLI's seams: ``import detgn`` and ``detgn --help`` load no torch, names resolve
-lazily, ``load_model`` takes a shipped name, run folder or weights file, one window ``(N, J, 3)`` is
-forecast as the batch's window 0, and data settings left unset take the dataset's defaults (one
-resolver for eval, train, calibrate and viz; resumed runs compare resolved values)."""
+"""The public API and the CLI's seams: ``import detgn`` and ``detgn --help`` (and every verb's) load no
+torch, names resolve lazily, ``load_model`` takes a shipped name, run folder or weights file, one window
+``(N, J, 3)`` is forecast as the batch's window 0, and data settings left unset take the dataset's
+defaults (one resolver for eval, train, calibrate and viz; resumed runs compare resolved values)."""
 
 from __future__ import annotations
 
@@ -15,11 +15,13 @@ import torch
 import tyro
 
 import detgn
-from detgn.cli import CalibrateConfig, EvalConfig, VizConfig, _data
+from detgn.cli import VERBS, CalibrateConfig, EvalConfig, VizConfig
+from detgn.config import DataConfig
 from detgn.data.datasets import dataset_names
-from detgn.data.defaults import resolve_data
+from detgn.data.defaults import resolve_data, select_data
 from detgn.train import TrainConfig, check_config, resume_changes
 from detgn.train.checkpoint import jsonable
+from detgn.viz.options import VizOptions
 
 
 def _python(code: str) -> subprocess.CompletedProcess:
@@ -35,7 +37,7 @@ def test_cli_and_package_import_without_torch():
     assert done.returncode == 0, done.stderr
 
 
-@pytest.mark.parametrize("args", [["--help"], ["eval", "--help"], ["train", "--help"], ["viz", "--help"]])
+@pytest.mark.parametrize("args", [["--help"], *([verb, "--help"] for verb in VERBS)])
 def test_help_loads_no_torch(args):
     code = f"""
 import sys
@@ -137,12 +139,25 @@ def test_defaults_follow_the_dataset():
 @pytest.mark.parametrize("config", [EvalConfig, CalibrateConfig])
 def test_cli_leaves_data_settings_to_the_dataset(config):
     extra = ["--model", "run"] if config is CalibrateConfig else []
-    cfg = tyro.cli(config, args=["--dataset", "cmu", *extra])
-    assert (cfg.root, cfg.subjects, cfg.protocol) == (None, None, None)
-    cfg = tyro.cli(config, args=["--root", "r", "--subjects", "S5", "S11", "--protocol", "srnn8", *extra])
-    assert (cfg.root, cfg.subjects, cfg.protocol) == (Path("r"), ("S5", "S11"), "srnn8")
+    data = tyro.cli(config, args=["--dataset", "cmu", *extra]).data
+    assert (data.dataset, data.root, data.subjects, data.protocol) == ("cmu", None, None, None)
+    args = ["--root", "r", "--subjects", "S5", "S11", "--protocol", "srnn8", "--actions", "walking"]
+    data = tyro.cli(config, args=[*args, *extra]).data
+    assert data == DataConfig("h36m", Path("r"), ("S5", "S11"), "srnn8", ("walking",))
     viz = tyro.cli(VizConfig, args=["--model", "run", "--dataset", "cmu"])
     assert (viz.root, viz.subject) == (None, None)
+
+
+def test_viz_flags_fill_its_viz_options():
+    args = ["--model", "run", "--p", "0.9", "--no-gif", "--samples", "4", "--elev", "30"]
+    viz = tyro.cli(VizConfig, args=args)
+    assert viz.draw == VizOptions(p=0.9, gif=False, samples=4, elev=30.0)
+
+
+def test_train_out_follows_the_dataset_and_frames():
+    assert TrainConfig().resolved().out == Path("runs/h36m-10-25")
+    assert TrainConfig(dataset="cmu", output_frames=50).resolved().out == Path("runs/cmu-10-50")
+    assert TrainConfig(dataset="cmu", out=Path("x")).resolved().out == Path("x")
 
 
 @pytest.fixture
@@ -156,9 +171,9 @@ def workspace(tmp_path, monkeypatch) -> Path:
 
 
 def test_cmu_defaults_reach_eval_calibrate_and_train(workspace):
-    data = _data("cmu", None, None, None, "eval")
+    data = select_data("cmu", role="eval")
     assert (data.root, data.subjects, data.protocol) == (Path("../shared/data/cmu"), ("test",), "srnn8")
-    assert _data("cmu", None, None, None, "val").subjects == ("test",)
+    assert tyro.cli(CalibrateConfig, args=["--model", "m", "--dataset", "cmu"]).data.select("val") == data
     cfg = TrainConfig(dataset="cmu").resolved()
     assert (cfg.root, cfg.train_subjects, cfg.val_subjects) == (
         Path("../shared/data/cmu"),
@@ -168,7 +183,7 @@ def test_cmu_defaults_reach_eval_calibrate_and_train(workspace):
     assert cfg.val_protocol == "srnn8" and cfg.resolved() == cfg
     check_config(TrainConfig(dataset="cmu"))  # no Human3.6M subjects asked of CMU
     with pytest.raises(ValueError, match="--subjects S11: no such split folder"):
-        _data("cmu", None, ("S11",), None, "eval")
+        select_data("cmu", None, ("S11",), None, "eval")
     with pytest.raises(ValueError, match=r"--root \.\./shared/data/h36m: no such folder"):
         check_config(TrainConfig())
 

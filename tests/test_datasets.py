@@ -109,11 +109,13 @@ def test_every_registered_dataset_implements_the_protocol(name: str) -> None:
 
 def test_the_cli_offers_the_registry_names() -> None:
     from detgn.cli import CalibrateConfig, EvalConfig
-    from detgn.config import DatasetName, TrainConfig
+    from detgn.config import DataConfig, DatasetName, TrainConfig
 
     assert typing.get_args(DatasetName) == tuple(BUILTIN) == dataset_names()
-    for config in (EvalConfig, CalibrateConfig, TrainConfig):
+    for config in (DataConfig, TrainConfig):
         assert typing.get_type_hints(config)["dataset"] == DatasetName
+    for config in (EvalConfig, CalibrateConfig):  # their --dataset is DataConfig's
+        assert typing.get_type_hints(config)["data"] is DataConfig
 
 
 def test_the_registry_refuses_unknown_and_taken_names(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -207,6 +207,12 @@ def machine() -> dict:
     }
 
 
+def results(rows: list[dict]) -> dict:
+    """The JSON document of a benchmark (``detgn bench --json``): ``machine`` (:func:`machine`) and the
+    ``rows`` of :func:`benchmark`."""
+    return {"machine": machine(), "rows": rows}
+
+
 def _share(v: float | None) -> str:
     return "-" if v is None else f"{100.0 * v:.0f}%"
 

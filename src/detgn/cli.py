@@ -1,24 +1,26 @@
 """Command line: ``detgn eval``, ``train``, ``viz``, ... Parses arguments and calls the library.
 
-The library (and torch) is imported inside the ``run_*`` functions, so ``detgn --help`` and every verb's
-``--help`` import neither. Data settings left unset (``--root``, ``--subjects``, ``--protocol``) take the
-dataset's defaults (:func:`detgn.data.defaults.resolve_data`).
+Each verb is a config dataclass and a ``run_*`` function (:data:`VERBS`). Configs share nested ones,
+flattened into the verb's flags: :class:`detgn.config.DataConfig` (``--dataset``, ``--root``, ``--subjects``,
+``--protocol``, ``--actions``) and :class:`detgn.viz.options.VizOptions`. The library (and torch) is
+imported inside the ``run_*`` functions, so ``detgn --help`` and every verb's ``--help`` import neither.
+Data settings left unset (``--root``, ``--subjects``, ``--protocol``) take the dataset's defaults
+(:func:`detgn.data.defaults.resolve_data`).
 """
 
 from __future__ import annotations
 
 import sys
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import tyro
 
-from detgn.config import Backend, DatasetName, TrainConfig
-
-if TYPE_CHECKING:
-    from detgn.data.defaults import DataSelection
+from detgn.config import Backend, DataConfig, ProtocolName, TrainConfig
+from detgn.viz.options import VizOptions
 
 
 @dataclass(frozen=True)
@@ -28,25 +30,12 @@ class EvalConfig:
     model: str = "zero-velocity"
     """Forecaster: a baseline (zero-velocity, constant-velocity), a trained run folder / .safetensors or a
     shipped model name (e.g. cmu-demo-10-25)."""
-    dataset: DatasetName = "h36m"
-    """Dataset format of --root (handover, icl, npz: node-group datasets; --subjects then names split
-    parts: train, val, test)."""
-    root: Path | None = None
-    """Dataset folder (Human3.6M: holds S1, S5, ...; CMU: holds train/, test/); default: the dataset's
-    (../shared/data/h36m, ../shared/data/cmu, ../shared/data/handover, ../shared/data/icl_assembly; npz:
-    required)."""
-    subjects: tuple[str, ...] | None = None
-    """Human3.6M subjects (S11 is validation; S5 is the test subject), CMU split folders or split parts;
-    default: Human3.6M S11, CMU test, node-group datasets test."""
-    protocol: Literal["srnn8", "mao256", "all"] | None = None
-    """srnn8: 8 windows per action (LTD); mao256: 256 per action (HisRepItself); all: every window;
-    default: Human3.6M mao256, CMU srnn8 (mao256 is not defined for CMU), node-group datasets all."""
+    data: Annotated[DataConfig, tyro.conf.OmitArgPrefixes] = DataConfig()
+    """The windows to evaluate on."""
     input_frames: int = 10
     """N, observed frames at 25 fps."""
     output_frames: int = 25
     """T, forecast frames at 25 fps (25 = 1000 ms, 50 = 2000 ms)."""
-    actions: tuple[str, ...] = ()
-    """Evaluate only these actions (default: all of the dataset's)."""
     samples: int = 0
     """MC-dropout samples per member (paper: 32; covariance-heads models need none)."""
     draws: int = 16
@@ -87,23 +76,14 @@ class CalibrateConfig:
     model: Path
     """Trained run folder (or its .safetensors: calibration.json is written beside it); not a shipped
     model."""
-    dataset: DatasetName = "h36m"
-    """Dataset format of --root (node-group datasets: --subjects names split parts, e.g. val; the groups,
-    fps and split seed are the run's)."""
-    root: Path | None = None
-    """Dataset folder (default: the dataset's, as for detgn eval)."""
-    subjects: tuple[str, ...] | None = None
-    """Validation subjects to fit on, never the test subject (default: Human3.6M S11, CMU test, node-group
-    datasets val)."""
-    protocol: Literal["srnn8", "mao256", "all"] | None = None
-    """Windows to fit on (default: Human3.6M mao256, CMU srnn8, node-group datasets all)."""
+    data: Annotated[DataConfig, tyro.conf.OmitArgPrefixes] = DataConfig()
+    """Validation windows to fit on, never the test subject's (node-group datasets: the groups, fps and
+    split seed are the run's)."""
     samples: int | None = None
     """MC-dropout samples per member (default: 0 with covariance heads, the paper's 32 without)."""
     draws: int = 16
     """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) from its Gaussian,
     for the energy score, APD and tubes (the ellipsoids come from the covariance itself)."""
-    actions: tuple[str, ...] = ()
-    """Fit on these actions only (default: all of the dataset's)."""
 
 
 @dataclass(frozen=True)
@@ -166,7 +146,7 @@ class VizConfig:
     """Human3.6M subject or CMU split folder of the window (default: S11, test)."""
     action: str = "walking"
     """Action of the window."""
-    protocol: Literal["srnn8", "mao256", "all"] = "all"
+    protocol: ProtocolName = "all"
     """Windows of the action to choose from (and to evaluate on for the error and reliability plots)."""
     window: int = 0
     """Index of the drawn window among the protocol's windows of the action."""
@@ -174,20 +154,8 @@ class VizConfig:
     """A recording in the --dataset format instead (every window at stride 1); overrides --root."""
     out: Path = Path("viz")
     """Output folder."""
-    samples: int | None = None
-    """MC-dropout samples per member (default: 0 with covariance heads, the paper's 32 without)."""
-    p: float = 0.95
-    """Level of the drawn ellipsoids and tubes."""
-    horizons_ms: tuple[float, ...] = (80.0, 400.0, 720.0, 1000.0)
-    """Columns of the grid (ms after the last observed frame)."""
-    max_windows: int = 512
-    """At most this many windows (evenly spaced) for the error and reliability plots."""
-    gif: bool = True
-    """Also write the animation."""
-    rerun: bool = False
-    """Also write a rerun recording forecast.rrd (extra: rerun)."""
-    ros: bool = False
-    """Also write a ROS 2 bag of MarkerArray, forecast_bag/ (extra: ros)."""
+    draw: Annotated[VizOptions, tyro.conf.OmitArgPrefixes] = VizOptions()
+    """What to draw and write (detgn.viz.options.VizOptions)."""
     calibrated: bool = True
     """Use the run's calibration.json (if fitted on other subjects) for the ellipsoids and tubes."""
     seed: int = 0
@@ -202,34 +170,31 @@ def run_eval(cfg: EvalConfig) -> dict:
     from detgn.evaluate import evaluate, format_table
     from detgn.fileio import write_json
     from detgn.forecast import SamplingForecaster, make_forecaster
-    from detgn.model.shipped import resolve_model
-    from detgn.uncertainty.calibration import stored_calibration
+    from detgn.model.shipped import model_calibration
 
     for flag, value, low in (
         ("--input-frames", cfg.input_frames, 1), ("--output-frames", cfg.output_frames, 1),
         ("--samples", cfg.samples, 0), ("--draws", cfg.draws, 1), ("--stride", cfg.stride, 1),
     ):  # fmt: skip
         checks.at_least(flag, value, low)
-    data = _data(cfg.dataset, cfg.root, cfg.subjects, cfg.protocol, "eval")
+    data = cfg.data.select("eval")
     forecaster = make_forecaster(cfg.model, cfg.draws)
     info = forecaster.info if isinstance(forecaster, SamplingForecaster) else None  # baselines: none
     tw = test_windows(
-        cfg.dataset,
+        cfg.data.dataset,
         data.root,
         data.subjects,
         data.protocol,
         cfg.input_frames,
         cfg.output_frames,
-        cfg.actions or None,
+        cfg.data.actions or None,
         task_for_model(info, cfg.target, cfg.context, cfg.fps, cfg.split_seed),
         cfg.stride,
     )
     if not tw.starts:
         missing = tw.missing
         raise SystemExit(f"no windows to evaluate under {data.root} for {data.subjects}; missing: {missing}")
-    calibration = None
-    if cfg.uncertainty:
-        calibration = stored_calibration(resolve_model(cfg.model)[1], data.subjects, cfg.output_frames)
+    calibration = model_calibration(cfg.model, data.subjects, cfg.output_frames) if cfg.uncertainty else None
     result = evaluate(
         forecaster, tw, samples=cfg.samples, uncertainty=cfg.uncertainty, calibration=calibration
     )
@@ -256,25 +221,6 @@ def run_eval(cfg: EvalConfig) -> dict:
         write_json(cfg.json, result)
         print(f"wrote {cfg.json}")
     return result
-
-
-def _data(
-    dataset: str,
-    root: Path | None,
-    subjects: tuple[str, ...] | str | None,
-    protocol: str | None,
-    role: Literal["train", "val", "eval"],
-    flag: str = "--subjects",
-) -> DataSelection:
-    """The folder, subjects and protocol with the dataset's defaults for those not given
-    (:func:`detgn.data.defaults.resolve_data`), checked (``ValueError`` naming ``--root`` or ``flag``)."""
-    from detgn import checks
-    from detgn.data.defaults import resolve_data
-
-    data = resolve_data(dataset, root, subjects, protocol, role)
-    checks.dataset_root("--root", data.root)
-    checks.subjects(flag, dataset, data.subjects, data.root)
-    return data
 
 
 def format_uncertainty(result: dict) -> str:
@@ -316,18 +262,18 @@ def run_viz(cfg: VizConfig) -> Path:
 
     from detgn import checks
     from detgn.data.datasets import get_dataset
+    from detgn.data.defaults import select_data
     from detgn.data.windows import test_windows
     from detgn.model.ensemble import EnsembleForecaster
-    from detgn.model.shipped import resolve_model
-    from detgn.uncertainty.calibration import stored_calibration
-    from detgn.viz.render import VizOptions, motion_windows, render
+    from detgn.model.shipped import model_calibration
+    from detgn.viz.render import motion_windows, render
 
-    checks.at_least("--samples", cfg.samples, 0)
-    checks.at_least("--max-windows", cfg.max_windows, 1)
-    if not 0 < cfg.p < 1:
-        raise ValueError(f"--p {cfg.p}: a level in (0, 1)")
+    checks.at_least("--samples", cfg.draw.samples, 0)
+    checks.at_least("--max-windows", cfg.draw.max_windows, 1)
+    if not 0 < cfg.draw.p < 1:
+        raise ValueError(f"--p {cfg.draw.p}: a level in (0, 1)")
     if cfg.file is None:
-        data = _data(cfg.dataset, cfg.root, cfg.subject, cfg.protocol, "eval", "--subject")
+        data = select_data(cfg.dataset, cfg.root, cfg.subject, cfg.protocol, "eval", "--subject")
         subject = data.subjects[0]
     torch.manual_seed(cfg.seed)
     forecaster = EnsembleForecaster.from_path(cfg.model)
@@ -344,15 +290,9 @@ def run_viz(cfg: VizConfig) -> Path:
         if cfg.action not in tw.starts:
             raise SystemExit(f"no {cfg.action} windows for {subject} under {data.root} ({cfg.protocol})")
         where = f"{cfg.dataset} {subject} {cfg.action} ({cfg.protocol})"
-    calibration = None
-    if cfg.calibrated:
-        calibration = stored_calibration(resolve_model(cfg.model)[1], tw.subjects, mc.output_frames)
-    options = VizOptions(
-        p=cfg.p, horizons_ms=cfg.horizons_ms, samples=cfg.samples, max_windows=cfg.max_windows, gif=cfg.gif,
-        rerun=cfg.rerun, ros=cfg.ros,
-    )  # fmt: skip
+    calibration = model_calibration(cfg.model, tw.subjects, mc.output_frames) if cfg.calibrated else None
     title = f"{Path(cfg.model).name}: {where}, window {cfg.window}"
-    res = render(forecaster, tw, cfg.action, cfg.window, cfg.out, options, calibration, title)
+    res = render(forecaster, tw, cfg.action, cfg.window, cfg.out, cfg.draw, calibration, title)
     for kind, file in res.files.items():
         print(f"{kind:<24} {file}")
     return cfg.out
@@ -366,37 +306,19 @@ def run_calibrate(cfg: CalibrateConfig) -> Path:
     from detgn.data.windows import test_windows
     from detgn.fileio import write_json
     from detgn.model.ensemble import EnsembleForecaster
-    from detgn.model.shipped import is_shipped, resolve_model
-    from detgn.uncertainty.calibration import CALIBRATION_FILE
-    from detgn.uncertainty.report import collect_uncertainty
+    from detgn.model.shipped import calibration_target
+    from detgn.uncertainty.report import fit_calibration
 
     checks.at_least("--samples", cfg.samples, 0)
     checks.at_least("--draws", cfg.draws, 1)
-    if is_shipped(cfg.model):
-        raise ValueError(
-            f"--model {cfg.model}: a shipped model; calibrate needs a run folder to write "
-            f"{CALIBRATION_FILE} into (copy the model into one, or train a run)"
-        )
-    data = _data(cfg.dataset, cfg.root, cfg.subjects, cfg.protocol, "val")
+    path = calibration_target(cfg.model)
+    data = cfg.data.select("val")
     forecaster = EnsembleForecaster.from_path(cfg.model, draws=cfg.draws)
     mc = forecaster.model.cfg
-    n, t, actions = mc.input_frames, mc.output_frames, cfg.actions or None
+    n, t, actions = mc.input_frames, mc.output_frames, cfg.data.actions or None
     task = task_for_model(forecaster.info)
-    tw = test_windows(cfg.dataset, data.root, data.subjects, data.protocol, n, t, actions, task)
-    samples = forecaster.mc_samples(cfg.samples)
-    fitted = collect_uncertainty(forecaster, tw, samples, energy=False).fit()  # fit() ignores the folds
-    fitted.update(
-        fitted_on={
-            "dataset": cfg.dataset,
-            "subjects": list(tw.subjects),
-            "protocol": data.protocol,
-            "actions": list(tw.starts),
-        },
-        samples_per_member=samples,
-        predictive="heads" if forecaster.heads else "mc-dropout",
-        output_frames=mc.output_frames,
-    )
-    path = resolve_model(cfg.model)[1]
+    tw = test_windows(cfg.data.dataset, data.root, data.subjects, data.protocol, n, t, actions, task)
+    fitted = fit_calibration(forecaster, tw, cfg.samples)
     write_json(path, fitted)
     print(f"wrote {path}: conformal factors per horizon, p in {fitted['levels']}")
     return path
@@ -404,14 +326,10 @@ def run_calibrate(cfg: CalibrateConfig) -> Path:
 
 def run_assemble(cfg: AssembleConfig) -> Path:
     """Concatenate the members of several runs into ``cfg.out/best.safetensors``."""
-    from detgn.model.io import concat_members, load_ensemble, save_ensemble
+    from detgn.model.io import assemble, save_ensemble
     from detgn.model.shipped import resolve_model
 
-    loaded = [load_ensemble(resolve_model(p)[0]) for p in cfg.runs]
-    model = concat_members([m for m, _ in loaded])
-    first = {k: v for k, v in loaded[0][1].items() if k != "stored_dtype"}  # saved as float32 again
-    info = {**first, "members": [k for _, i in loaded for k in i.get("members", [])],
-            "assembled_from": [str(p) for p in cfg.runs]}  # fmt: skip
+    model, info = assemble([resolve_model(p)[0] for p in cfg.runs], [str(p) for p in cfg.runs])
     path = cfg.out / "best.safetensors"
     save_ensemble(model, path, info)
     print(f"wrote {path}: {model.cfg.members} members")
@@ -490,7 +408,7 @@ def run_export(cfg: ExportConfig) -> Path:
 
 def run_bench(cfg: BenchConfig) -> list[dict]:
     """Run ``detgn bench``: print the table, write JSON, return the rows."""
-    from detgn.bench import benchmark, machine
+    from detgn.bench import benchmark, results
     from detgn.fileio import write_json
 
     ensembles = []
@@ -503,10 +421,38 @@ def run_bench(cfg: BenchConfig) -> list[dict]:
     rows = benchmark(models, cfg.backends, tuple(ensembles), steps=cfg.steps, warmup=cfg.warmup,
                      threads=cfg.threads, heads=cfg.heads, draws=cfg.draws)  # fmt: skip
     if cfg.json is not None:
-        write_json(cfg.json, {"machine": machine(), "rows": rows})
+        write_json(cfg.json, results(rows))
         print(f"wrote {cfg.json}")
     return rows
 
+
+def run_train(cfg: TrainConfig) -> Path:
+    """Run ``detgn train`` (:func:`detgn.train.train`); returns the path of the run's best.safetensors."""
+    from detgn.train import train
+
+    return train(cfg)
+
+
+def run_convert(cfg: ConvertConfig) -> Path:
+    """Run ``detgn convert`` (:func:`detgn.convert.convert`); returns the written file."""
+    from detgn.convert import convert
+
+    return convert(cfg)
+
+
+VERBS: dict[str, tuple[type, Callable[[Any], object]]] = {
+    "eval": (EvalConfig, run_eval),
+    "train": (TrainConfig, run_train),
+    "assemble": (AssembleConfig, run_assemble),
+    "convert": (ConvertConfig, run_convert),
+    "calibrate": (CalibrateConfig, run_calibrate),
+    "demo": (DemoConfig, run_demo),
+    "export": (ExportConfig, run_export),
+    "bench": (BenchConfig, run_bench),
+    "viz": (VizConfig, run_viz),
+}
+"""``detgn VERB``: the config whose fields are its flags, and the function that runs it (in the order of
+``detgn --help``)."""
 
 USER_ERRORS = (ValueError, OSError)
 """What bad input raises (DataError and CheckpointError are ValueErrors; missing files are OSErrors):
@@ -529,43 +475,10 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def _dispatch(args: list[str]) -> None:
-    cfg = tyro.extras.subcommand_cli_from_dict(
-        {
-            "eval": Annotated[EvalConfig, tyro.conf.arg(name="")],
-            "train": TrainConfig,
-            "assemble": AssembleConfig,
-            "convert": ConvertConfig,
-            "calibrate": CalibrateConfig,
-            "demo": DemoConfig,
-            "export": ExportConfig,
-            "bench": BenchConfig,
-            "viz": VizConfig,
-        },
-        args=args,
-        prog="detgn",
-    )
-    if isinstance(cfg, EvalConfig):
-        run_eval(cfg)
-    elif isinstance(cfg, TrainConfig):
-        from detgn.train import train
-
-        train(cfg)
-    elif isinstance(cfg, AssembleConfig):
-        run_assemble(cfg)
-    elif isinstance(cfg, ConvertConfig):
-        from detgn.convert import convert
-
-        convert(cfg)
-    elif isinstance(cfg, CalibrateConfig):
-        run_calibrate(cfg)
-    elif isinstance(cfg, DemoConfig):
-        run_demo(cfg)
-    elif isinstance(cfg, ExportConfig):
-        run_export(cfg)
-    elif isinstance(cfg, BenchConfig):
-        run_bench(cfg)
-    elif isinstance(cfg, VizConfig):
-        run_viz(cfg)
+    configs = {name: config for name, (config, _) in VERBS.items()}
+    cfg = tyro.extras.subcommand_cli_from_dict(configs, args=args, prog="detgn")
+    run = {config: run for config, run in VERBS.values()}[type(cfg)]
+    run(cfg)
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Literal
 from detgn.data.datasets import BUILTIN, get_dataset
 
 if TYPE_CHECKING:
+    from detgn.data.defaults import DataSelection, Role
     from detgn.data.hrc import GroupTask
 
 DatasetName = Literal[tuple(BUILTIN)]  # the registry's built-in names, tyro's --dataset choices
@@ -19,6 +20,41 @@ DatasetName = Literal[tuple(BUILTIN)]  # the registry's built-in names, tyro's -
 Backend = Literal["torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx"]
 """A :class:`detgn.realtime.predictor.Predictor` backend (see :attr:`PredictorConfig.backend`)."""
 BACKENDS: tuple[str, ...] = ("torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx")
+
+ProtocolName = Literal["srnn8", "mao256", "all"]
+"""A test protocol of :mod:`detgn.data.windows`: srnn8 (8 windows per action, LTD), mao256 (256 per action,
+HisRepItself) or all (every window)."""
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """The recordings a verb reads (``detgn eval``, ``detgn calibrate``): each setting left at None takes the
+    dataset's default for what the subjects are for (:meth:`select`)."""
+
+    dataset: DatasetName = "h36m"
+    """Dataset format of --root (handover, icl, npz: node-group datasets, see detgn.data.hrc; --subjects
+    then names split parts: train, val, test)."""
+    root: Path | None = None
+    """Dataset folder (Human3.6M: holds S1, S5, ...; CMU: holds train/, test/); default: the dataset's
+    (../shared/data/h36m, ../shared/data/cmu, ../shared/data/handover, ../shared/data/icl_assembly; npz:
+    required)."""
+    subjects: tuple[str, ...] | None = None
+    """Human3.6M subjects (S11 is validation; S5 is the test subject), CMU split folders or split parts;
+    default: Human3.6M S11, CMU test, node-group datasets test for eval and val for calibrate (fit on
+    validation data, never on the test subject)."""
+    protocol: ProtocolName | None = None
+    """srnn8: 8 windows per action (LTD); mao256: 256 per action (HisRepItself); all: every window;
+    default: Human3.6M mao256, CMU srnn8 (mao256 is not defined for CMU), node-group datasets all."""
+    actions: tuple[str, ...] = ()
+    """Only these actions (default: all of the dataset's)."""
+
+    def select(self, role: Role) -> DataSelection:
+        """The folder, subjects and protocol, the dataset's defaults for ``role`` in place of those left at
+        None, checked (:func:`detgn.data.defaults.select_data`: ``ValueError`` naming ``--root`` or
+        ``--subjects``)."""
+        from detgn.data.defaults import select_data
+
+        return select_data(self.dataset, self.root, self.subjects, self.protocol, role)
 
 
 @dataclass(frozen=True)
@@ -37,7 +73,7 @@ class TrainConfig:
     """Validation subjects for early stopping and model selection, never the test subject (default:
     Human3.6M S11; CMU test, the release's only other split; node-group datasets: ignored, the split's val
     part)."""
-    val_protocol: Literal["srnn8", "mao256", "all"] | None = None
+    val_protocol: ProtocolName | None = None
     """Validation windows (default: Human3.6M mao256, CMU srnn8; CMU: srnn8 or all; node-group datasets:
     always all)."""
     actions: tuple[str, ...] = ()
@@ -116,8 +152,9 @@ class TrainConfig:
     """torch threads (0: leave torch's default)."""
     max_steps: int = 0
     """Stop after this many optimiser steps in total (0: no limit); for smoke tests."""
-    out: Path = Path("runs/h36m-10-25")
-    """Run folder: config.json, metrics.csv, last.safetensors (resume), best.safetensors (model)."""
+    out: Path | None = None
+    """Run folder: config.json, metrics.csv, last.safetensors (resume), best.safetensors (model); default:
+    runs/DATASET-N-T (--dataset, --input-frames, --output-frames), e.g. runs/h36m-10-25."""
     resume: bool = False
     """Continue from out/last.safetensors (and complete the outputs of its last epoch)."""
     overwrite: bool = False
@@ -147,19 +184,22 @@ class TrainConfig:
         return get_dataset(self.dataset).task(GroupTask(self.target, self.context, self.fps, self.split_seed))
 
     def resolved(self) -> TrainConfig:
-        """This config with the dataset's defaults (:func:`detgn.data.defaults.resolve_data`) for the data
-        settings left at None: ``root``, ``train_subjects``, ``val_subjects``, ``val_protocol``. Given values
-        are kept; resolving twice changes nothing."""
+        """This config with the defaults for the settings left at None: the dataset's
+        (:func:`detgn.data.defaults.resolve_data`) for ``root``, ``train_subjects``, ``val_subjects`` and
+        ``val_protocol``, ``runs/DATASET-N-T`` for ``out``. Given values are kept; resolving twice changes
+        nothing."""
         from detgn.data.defaults import resolve_data
 
         train = resolve_data(self.dataset, self.root, self.train_subjects, self.val_protocol, "train")
         val = resolve_data(self.dataset, train.root, self.val_subjects, self.val_protocol, "val")
+        out = self.out or Path(f"runs/{self.dataset}-{self.input_frames}-{self.output_frames}")
         return replace(
             self,
             root=train.root,
             train_subjects=train.subjects,
             val_subjects=val.subjects,
             val_protocol=val.protocol,
+            out=out,
         )
 
 

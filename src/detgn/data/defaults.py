@@ -1,9 +1,11 @@
 """What a dataset's folder, subjects and test protocol default to, resolved in one place.
 
-``detgn eval``, ``train``, ``calibrate`` and ``viz`` (and :class:`detgn.config.TrainConfig`) leave
-``root``, the subjects and the protocol at ``None``, meaning "the dataset's default"; :func:`resolve_data`
-fills them from the registered dataset's :attr:`~detgn.data.datasets.Dataset.defaults` (each dataset's
-class says what they are, e.g. :class:`detgn.data.h36m.Human36M`). Given values are kept as they are.
+``detgn eval``, ``train``, ``calibrate`` and ``viz`` (:class:`detgn.config.DataConfig`,
+:class:`detgn.config.TrainConfig`) leave ``root``, the subjects and the protocol at ``None``, meaning "the
+dataset's default"; :func:`resolve_data` fills them from the registered dataset's
+:attr:`~detgn.data.datasets.Dataset.defaults` (each dataset's class says what they are, e.g.
+:class:`detgn.data.h36m.Human36M`), and :func:`select_data` also checks them. Given values are kept as
+they are.
 
 Relative folders are relative to the working directory, as ``--root`` is.
 """
@@ -14,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+from detgn import checks
 from detgn.data.datasets import DatasetDefaults, get_dataset
 
 Role = Literal["train", "val", "eval"]
@@ -57,3 +60,24 @@ def resolve_data(
         tuple(getattr(d, role) if subjects is None else subjects),
         d.protocol if protocol is None else protocol,
     )
+
+
+def select_data(
+    dataset: str,
+    root: Path | str | None = None,
+    subjects: tuple[str, ...] | str | None = None,
+    protocol: str | None = None,
+    role: Role = "eval",
+    flag: str = "--subjects",
+) -> DataSelection:
+    """:func:`resolve_data`, then checked before any data is read: the folder must exist and every subject
+    (split folder, split part) be one ``dataset`` has (:func:`detgn.checks.subjects`).
+
+    Raises:
+        ValueError: as :func:`resolve_data`, or a missing folder (naming ``--root``) or subject (naming
+            ``flag``).
+    """
+    data = resolve_data(dataset, root, subjects, protocol, role)
+    checks.dataset_root("--root", data.root)
+    checks.subjects(flag, dataset, data.subjects, data.root)
+    return data

@@ -9,6 +9,7 @@ dtype is not the stored one (``info["stored_dtype"]``, default float32) or that 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -165,3 +166,18 @@ def concat_members(models: list[TGN]) -> TGN:
     states = [m.state_dict() for m in models]
     out.load_state_dict({k: torch.cat([s[k] for s in states]) for k in states[0]})
     return out.eval()
+
+
+def assemble(weights: Sequence[Path], sources: Sequence[str] | None = None) -> tuple[TGN, dict]:
+    """One ensemble of the members stored in ``weights`` (ensemble files, in member order;
+    :func:`concat_members`) and its ``info``: the first file's, with ``members`` (the member ids of every
+    file, in order) and ``assembled_from`` (``sources``, default the file paths). ``stored_dtype`` is
+    dropped: the assembled weights are float32 (:func:`load_ensemble` widens stored ones) and saved so."""
+    loaded = [load_ensemble(Path(w)) for w in weights]
+    first = {k: v for k, v in loaded[0][1].items() if k != "stored_dtype"}
+    info = {
+        **first,
+        "members": [k for _, i in loaded for k in i.get("members", [])],
+        "assembled_from": [str(s) for s in (weights if sources is None else sources)],
+    }
+    return concat_members([m for m, _ in loaded]), info

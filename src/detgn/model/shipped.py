@@ -10,12 +10,13 @@ be given wherever a run folder can (``detgn eval --model h36m-10-25``); loading 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
 
 from detgn import fileio
 from detgn.fileio import atomic_write_bytes, read_sum, sha256
-from detgn.uncertainty.calibration import CALIBRATION_FILE, read_calibration
+from detgn.uncertainty.calibration import CALIBRATION_FILE, read_calibration, stored_calibration
 
 
 class ChecksumError(ValueError):
@@ -82,6 +83,25 @@ def resolve_model(model: str | Path) -> tuple[Path, Path]:
     path = Path(model)
     folder = path if path.is_dir() else path.parent
     return (path / "best.safetensors" if path.is_dir() else path), folder / CALIBRATION_FILE
+
+
+def model_calibration(model: str | Path, subjects: Sequence[str], output_frames: int) -> dict | None:
+    """The stored recalibration of ``model`` (a shipped name, run folder or weights file,
+    :func:`resolve_model`) if it may score ``subjects`` over ``output_frames`` horizons, else ``None``: the
+    caller then cross-fits on the scored windows (the rule: :func:`~detgn.uncertainty.calibration.
+    stored_calibration`). ``detgn eval --uncertainty`` and ``detgn viz`` score with it."""
+    return stored_calibration(resolve_model(model)[1], tuple(subjects), output_frames)
+
+
+def calibration_target(model: str | Path) -> Path:
+    """Where ``detgn calibrate`` stores ``model``'s recalibration: its run folder's ``calibration.json``
+    (a weights file's is beside it). A shipped model is a ``ValueError``: its files are the package's."""
+    if is_shipped(model):
+        raise ValueError(
+            f"--model {model}: a shipped model; calibrate needs a run folder to write "
+            f"{CALIBRATION_FILE} into (copy the model into one, or train a run)"
+        )
+    return resolve_model(model)[1]
 
 
 def ship(run: Path, name: str) -> Path:

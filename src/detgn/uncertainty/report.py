@@ -200,6 +200,33 @@ class UncertaintyCollector:
         }
 
 
+def fit_calibration(forecaster: SamplingForecaster, tw, samples: int | None = None) -> dict:
+    """The recalibration ``detgn calibrate`` stores (``calibration.json``, read back by
+    :func:`~detgn.uncertainty.calibration.read_calibration`): :meth:`UncertaintyCollector.fit` on every
+    window of ``tw`` (a :class:`detgn.data.windows.EvalWindows`, no folds), and what it was fitted on and
+    with: ``fitted_on`` (dataset, subjects, protocol, actions), ``samples_per_member``, ``predictive``
+    (``heads`` or ``mc-dropout``) and ``output_frames``. Fit it on validation subjects, never on the ones
+    it will score (:func:`~detgn.uncertainty.calibration.stored_calibration` then refuses it).
+
+    Args:
+        samples: MC-dropout passes per member (None: the forecaster's default, ``mc_samples``).
+    """
+    samples = forecaster.mc_samples(samples)
+    fitted = collect_uncertainty(forecaster, tw, samples, energy=False).fit()
+    fitted.update(
+        fitted_on={
+            "dataset": tw.dataset,
+            "subjects": list(tw.subjects),
+            "protocol": tw.protocol,
+            "actions": list(tw.starts),
+        },
+        samples_per_member=samples,
+        predictive="heads" if forecaster.heads else "mc-dropout",
+        output_frames=tw.output_frames,
+    )
+    return fitted
+
+
 def _sharpness(logdet: np.ndarray, scale: dict | None = None) -> dict[str, dict[float, np.ndarray]]:
     """Mean volume, geometric-mean volume and mean equivalent radius per level and horizon."""
     vol = mean_volume_mm3(logdet, scale=scale)

@@ -7,7 +7,7 @@
 - :mod:`detgn.viz.rerun_rrd`: a rerun recording (optional extra ``rerun``).
 - :mod:`detgn.viz.ros_bag`: a ROS 2 bag of ``visualization_msgs/MarkerArray`` (optional extra ``ros``).
 - :mod:`detgn.viz.render`: everything above for a forecaster and a set of windows (``detgn viz`` and
-  ``detgn demo``).
+  ``detgn demo``), drawn as :class:`detgn.viz.options.VizOptions` says.
 
 Nothing here is imported by ``import detgn``; matplotlib, rerun and rosbags load on first use.
 """

@@ -21,37 +21,11 @@ from detgn.forecast import BASELINES, SamplingForecaster
 from detgn.skeleton import EvalJoints
 from detgn.uncertainty.calibration import coverage
 from detgn.uncertainty.report import collect_uncertainty
+from detgn.viz.options import VizOptions
 from detgn.viz.scene import ForecastScene, boundaries, forecast_scene
 
 RELIABILITY_LEVELS = np.round(np.concatenate([np.arange(0.05, 0.951, 0.05), [0.99]]), 3)
 """Nominal levels of the reliability curves."""
-
-
-@dataclass(frozen=True)
-class VizOptions:
-    """What to draw.
-
-    Attributes:
-        p: level of the drawn ellipsoids and tubes.
-        horizons_ms: columns of the grid (ms after the last observed frame; rounded to frames).
-        samples: MC-dropout samples per member (None: 0 with covariance heads, the paper's 32 without).
-        max_windows: at most this many windows (evenly spaced) for the error and reliability plots.
-        gif, rerun, ros: also write ``forecast.gif``, ``forecast.rrd``, ``forecast_bag/``.
-        draw_recalibrated: with a calibration, draw the recalibrated boundaries (else the model's
-            own); the numbers and the reliability plot show both either way.
-        elev, azim: camera angles of the 3D panels (degrees).
-    """
-
-    p: float = 0.95
-    horizons_ms: tuple[float, ...] = (80.0, 400.0, 720.0, 1000.0)
-    samples: int | None = None
-    max_windows: int = 512
-    gif: bool = True
-    rerun: bool = False
-    ros: bool = False
-    draw_recalibrated: bool = True
-    elev: float = 12.0
-    azim: float = -60.0
 
 
 @dataclass
