@@ -49,7 +49,7 @@ def heads_onto(cfg: TrainConfig, joints: int, context_joints: int) -> tuple[TGN,
     ids = [cfg.member] if cfg.member is not None else list(range(trained.cfg.members))
     if max(ids) >= trained.cfg.members:
         raise SystemExit(f"--member {cfg.member}: {cfg.heads_from} has {trained.cfg.members} members")
-    mcfg = replace(trained.cfg, covariance_heads=True, student_t=cfg.tails == "student", members=len(ids))
+    mcfg = replace(trained.cfg.subset(ids), covariance_heads=True, student_t=cfg.tails == "student")
     if cfg.dropout is not None:
         mcfg = replace(mcfg, dropout=cfg.dropout, spatial_dropout=cfg.dropout)
     model = init_members(mcfg, cfg.seed, ids)
@@ -61,7 +61,7 @@ def heads_onto(cfg: TrainConfig, joints: int, context_joints: int) -> tuple[TGN,
 
 def init_members(mcfg: TGNConfig, seed: int, members: list[int]) -> TGN:
     """An ensemble whose member ``i`` is initialised from ``(seed, members[i])`` alone."""
-    single = replace(mcfg, members=1)
+    single = mcfg.subset([0])  # the state does not depend on the per-member input scales
     states = []
     for k in members:
         torch.manual_seed(seed * 100_003 + k)
