@@ -91,8 +91,8 @@ train_step() {  # OUT TRAIN-ARGS... (skipped when OUT/.done exists, resumed when
   "$detgn" train "${h36m[@]}" "$@" --bf16 --threads 1 --out "$out" "${resume[@]}"
   touch "$out/.done"
 }
-heldout() {  # TAILS (gaussian or student)
-  local tails=$1 held=(S9 S8 S7) k subjects means=() heads=()
+heldout() {  # TAILS (gaussian or student) [NAME, default TAILS: the heads runs' name]
+  local tails=$1 name=${2:-$1} held=(S9 S8 S7) k subjects means=() heads=()
   for k in 0 1 2; do
     subjects=(S1 S6 S7 S8 S9)
     subjects=("${subjects[@]/${held[$k]}/}")
@@ -102,17 +102,17 @@ heldout() {  # TAILS (gaussian or student)
   done
   [[ -f runs/h36m-heldout-paper/best.safetensors ]] || "$detgn" assemble --runs "${means[@]}" --out runs/h36m-heldout-paper
   for k in 0 1 2; do
-    train_step "runs/h36m-heldout-$tails-m$k" --heads-from runs/h36m-heldout-paper --member "$k" \
-      --tails "$tails" --train-subjects "${held[$k]}" --epochs 3 --samples-per-epoch 4800
-    heads+=("runs/h36m-heldout-$tails-m$k")
+    train_step "runs/h36m-heldout-$name-m$k" --heads-from runs/h36m-heldout-paper --member "$k" \
+      --tails "$tails" --train-subjects "${held[$k]}" --epochs 3 --samples-per-epoch 4800 ${HEADS_ARGS:-}
+    heads+=("runs/h36m-heldout-$name-m$k")
   done
-  [[ -f runs/h36m-heldout-$tails/best.safetensors ]] || "$detgn" assemble --runs "${heads[@]}" --out "runs/h36m-heldout-$tails"
-  h36m_eval "h36m-heldout-$tails" 0
+  [[ -f runs/h36m-heldout-$name/best.safetensors ]] || "$detgn" assemble --runs "${heads[@]}" --out "runs/h36m-heldout-$name"
+  h36m_eval "h36m-heldout-$name" 0
 }
 
 chain=${1:-all}
 if [[ $chain == heldout ]]; then
-  heldout "${TAILS:-student}"
+  heldout "${TAILS:-student}" ${NAME:-}
 fi
 if [[ $chain == student ]]; then
   heads_fit_h36m h36m-cpu-student --tails student
