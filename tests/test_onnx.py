@@ -1,12 +1,15 @@
 """ONNX export: MC dropout stays random in onnxruntime, and matches the torch model in distribution;
-the deterministic mean matches torch; the predictor's onnx backend and ``detgn export``."""
+the deterministic mean matches torch, for one window and a batch; the graph's declared shapes and its
+``io`` metadata; the predictor's onnx backend and ``detgn export``."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pytest
 import torch
-from test_predictor import NAMES, N, T, grid, pose, tiny_model
+from conftest import NAMES, N, T, grid, heads_model, pose, tiny_model
 
 from detgn.cli import main
 from detgn.config import PredictorConfig
@@ -29,6 +32,103 @@ def exported(tmp_path_factory):
 def observation() -> np.ndarray:
     """``(N, C)`` mm, a realistic pose window (hundreds of mm, tens of mm of motion)."""
     return np.stack([pose(k / 25.0).reshape(-1) for k in range(N)]).astype(np.float32)
+
+
+def windows() -> np.ndarray:
+    """``(3, N, C)`` mm, three different windows: the observation, reversed in time, and moved 200 mm."""
+    x = observation()
+    return np.stack([x, x[::-1], x + np.float32(200.0)])
+
+
+# (model, S, draws): paper mode (MC dropout), Gaussian and Student-t covariance heads
+KINDS = {
+    "mc-dropout": (lambda: tiny_model(members=2, seed=1), 8, 0),
+    "heads": (lambda: heads_model(), 0, 6),
+    "student-t": (lambda: heads_model(student_t=True), 0, 6),
+}
+
+
+@pytest.fixture(scope="module", params=list(KINDS))
+def batched(request, tmp_path_factory):
+    make, samples, draws = KINDS[request.param]
+    model = make()
+    path = tmp_path_factory.mktemp("batched") / "m.onnx"
+    export_onnx(model, path, samples, {"joints": list(NAMES)}, draws=draws)
+    return model, SamplingGraph(model, samples, draws), OnnxSampler(path), path
+
+
+def test_batched_graph_matches_torch_window_by_window(batched):
+    """A batch of 3 windows: the point forecast (and a heads model's moments, which draw nothing) match
+    torch per window; every output is batch first; a batch of one and one plain window work too."""
+    model, graph, sampler, _ = batched
+    x = windows()
+    mean, center, cov, samples = sampler.run(x)
+    k = graph.sample_count
+    assert mean.shape == center.shape == (3, T, len(NAMES), 3) and cov.shape == (3, T, len(NAMES), 3, 3)
+    assert samples.shape == (3, k, T, len(NAMES), 3) and np.isfinite(samples).all()
+    with torch.inference_mode():
+        ref = [o.numpy() for o in graph(torch.from_numpy(x))]
+    exact = (0, 1, 2) if model.cfg.covariance_heads else (0,)  # MC-dropout moments are random
+    for i in exact:
+        onnx_out, torch_out = (mean, center, cov)[i], ref[i]
+        for w in range(3):
+            scale = np.abs(torch_out[w]).max()
+            np.testing.assert_allclose(onnx_out[w], torch_out[w], atol=1e-4 * scale, rtol=0)
+    assert np.abs(mean[0] - mean[1]).max() > 1.0  # the windows differ, and so do their forecasts
+    one = sampler.run(x[:1])
+    assert [o.shape for o in one] == [(1, *o.shape[1:]) for o in (mean, center, cov, samples)]
+    np.testing.assert_array_equal(one[0][0], mean[0])
+    plain = sampler.run(x[0])
+    assert [o.shape for o in plain] == [o.shape[1:] for o in (mean, center, cov, samples)]
+    np.testing.assert_array_equal(plain[0], mean[0])
+
+
+def test_batched_samples_are_new_every_run_and_every_window(batched):
+    _, graph, sampler, _ = batched
+    same = np.stack([observation()] * 3)  # one window three times: only the random numbers differ
+    a, b = sampler.run(same)[3], sampler.run(same)[3]
+    assert a.shape == (3, graph.sample_count, T, len(NAMES), 3)
+    assert np.abs(a - b).max() > 1.0  # a new draw every run
+    assert np.abs(a[0] - a[1]).max() > 1.0 and np.abs(a[1] - a[2]).max() > 1.0  # every window its own
+
+
+def test_graph_declares_its_shapes_and_io_metadata(batched):
+    """What a non-Python user reads: the declared input/output shapes (batch axis named), the random
+    nodes (shaped like the batch, so drawn anew per window), and the ``io`` metadata with the joints."""
+    import onnx
+
+    model, graph, sampler, path = batched
+    cfg, j, k = model.cfg, len(NAMES), graph.sample_count
+    want = {
+        "observed_mm": ["batch", N, cfg.nodes],
+        "mean_mm": ["batch", T, j, 3],
+        "center_mm": ["batch", T, j, 3],
+        "covariance_mm2": ["batch", T, j, 3, 3],
+        "samples_mm": ["batch", k, T, j, 3],
+    }
+    declared = {v.name: v.shape for v in (*sampler.session.get_inputs(), *sampler.session.get_outputs())}
+    assert declared == want
+    io = json.loads(sampler.session.get_modelmeta().custom_metadata_map["io"])
+    assert {t["name"]: t["shape"] for t in (*io["inputs"], *io["outputs"])} == want
+    assert io["joints"] == list(NAMES) and io["context_joints"] == 0
+    assert {t["unit"] for t in io["outputs"]} == {"mm", "mm^2"}
+    ops = {n.op_type for n in onnx.load(str(path)).graph.node}
+    assert "RandomUniformLike" in ops and ("RandomNormalLike" in ops) == cfg.covariance_heads
+    assert not ops & {"RandomUniform", "RandomNormal"}  # those have a fixed shape
+
+
+def test_dynamo_export_has_the_batch_axis(tmp_path):
+    pytest.importorskip("onnxscript")  # the dynamo exporter's dependency, not in the onnx extra
+    model = heads_model()
+    path = export_onnx(model, tmp_path / "d.onnx", 2, {"joints": list(NAMES)}, exporter="dynamo", draws=3)
+    sampler = OnnxSampler(path)
+    x = windows()
+    mean, _, _, samples = sampler.run(x)
+    with torch.inference_mode():
+        ref = SamplingGraph(model, 2, 3)(torch.from_numpy(x))[0].numpy()
+    np.testing.assert_allclose(mean, ref, atol=1e-4 * np.abs(ref).max(), rtol=0)
+    assert samples.shape == (3, 2 * 2 * 3, T, len(NAMES), 3)
+    assert np.abs(samples[0] - sampler.run(x[:1])[3][0]).max() > 1.0
 
 
 def test_metadata_round_trip(exported):

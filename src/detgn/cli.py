@@ -339,8 +339,9 @@ def run_assemble(cfg: AssembleConfig) -> Path:
 @dataclass(frozen=True)
 class ExportConfig:
     """Export a trained ensemble's sampling graph as one ONNX graph (onnxruntime draws new samples on
-    every run). Input ``observed_mm`` (N, C) mm; outputs ``mean_mm`` (T, J, 3), ``center_mm`` (T, J, 3),
-    ``covariance_mm2`` (T, J, 3, 3) and ``samples_mm`` (K, T, J, 3) (detgn.export)."""
+    every run). Input ``observed_mm`` (B, N, C) mm, B a dynamic batch of windows; outputs ``mean_mm``
+    (B, T, J, 3), ``center_mm`` (B, T, J, 3), ``covariance_mm2`` (B, T, J, 3, 3) and ``samples_mm``
+    (B, K, T, J, 3) (docs/REALTIME.md, The ONNX graph)."""
 
     model: Path
     """Trained run folder (its best.safetensors), a .safetensors ensemble or a shipped model name."""

@@ -173,4 +173,4 @@ def draw(
         nu = dof.to(means.dtype).view(k, *[1] * (len(shape) - 4), t, 1, 1)
         z = z * torch.sqrt((nu - 2.0) / nu / mixing(nu, shape, exact_mixing))
     x = means.unsqueeze(1) + (trils.unsqueeze(1) @ z.unsqueeze(-1)).squeeze(-1)
-    return x.reshape(k * draws, *means.shape[1:])
+    return x.flatten(0, 1)  # not reshape(k * draws, ...): ONNX reads a 0 there as 'keep'

@@ -49,11 +49,13 @@ class RowDropout(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         rate, threshold, scale = self.rate, self.threshold, self.scale
         rows = rate.shape[1]
-        if x.shape[1] > rows:  # a batch of windows, rows sample major: row r * B + b has rate[r]
-            windows = x.shape[1] // rows
-            rate, threshold, scale = (v.repeat_interleave(windows, dim=1) for v in (rate, threshold, scale))
-            rows = x.shape[1]
-        shape = (x.shape[0], rows, 1, x.shape[-1]) if self.spatial else (x.shape[0], rows, *x.shape[2:])
+        batch = x.shape[1] > rows  # a batch of windows, rows sample major: row r * B + b has rate[r]
+        windows = x.shape[1] // rows  # traced, so the export's batch axis stays dynamic
+        if batch:  # (M, R B, ...) -> (M, R, B, ...): the rates broadcast over the windows (no repeat)
+            x = x.unflatten(1, (rows, windows))
+            rate, threshold, scale = (v.unsqueeze(2) for v in (rate, threshold, scale))
+        head = (x.shape[0], rows, windows) if batch else (x.shape[0], rows)
+        shape = (*head, 1, x.shape[-1]) if self.spatial else (*head, *x.shape[len(head) :])
         keep = keep_mask(
             shape,
             rate,
@@ -64,7 +66,8 @@ class RowDropout(nn.Module):
             device=x.device,
         )
         # the fp32 scale promotes the product: bf16(1 / 0.9) would be 0.16 % low
-        return (x * keep * scale).to(x.dtype)
+        out = (x * keep * scale).to(x.dtype)
+        return out.flatten(1, 2) if batch else out
 
 
 def _swap_dropout(module: nn.Module, samples: int, hashed: bool) -> None:
@@ -114,6 +117,7 @@ class SamplingGraph(nn.Module):
         self.model = copy.deepcopy(model).eval()
         self.exact_mixing = exact_mixing
         _swap_dropout(self.model, samples, hashed_masks)
+        self.to(model.device)  # the new dropout rates join the model's device
 
     @property
     def sample_count(self) -> int:
@@ -156,4 +160,4 @@ class SamplingGraph(nn.Module):
 def _components(x: torch.Tensor) -> torch.Tensor:
     """``(R, B, M, ...)`` rows of every member -> ``(M R, B, ...)``, member major (``[m * R + r]``)."""
     x = x.transpose(0, 2)  # (M, B, R, ...)
-    return x.transpose(1, 2).reshape(x.shape[0] * x.shape[2], x.shape[1], *x.shape[3:])
+    return x.transpose(1, 2).flatten(0, 1)  # not reshape(M R, ...): ONNX reads a 0 there as 'keep'
