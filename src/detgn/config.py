@@ -97,6 +97,10 @@ class TrainConfig:
     tails: Literal["gaussian", "student"] = "gaussian"
     """heads: each member's error distribution: Gaussian, or Student-t with learned degrees of freedom
     (heavier tails; TGNConfig.student_t)."""
+    dof_lr_scale: float = 30.0
+    """Student-t heads: the learning rate of the degrees of freedom, as a multiple of --lr. Adam moves a
+    parameter by about its learning rate per step whatever its gradient, so at --lr itself they could
+    travel about 1 per 1,000 steps from their initial 6 (runs before 2026-12-16 used 1)."""
     heads_from: str = ""
     """Fit covariance heads onto this trained paper-mode ensemble (run folder, weights file or shipped
     model name): its members' means and network stay as they are, only the heads train (each member

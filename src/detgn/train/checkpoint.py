@@ -42,7 +42,7 @@ NOT_COMPARED_ON_RESUME = ("resume", "overwrite", "epochs", "max_steps", "threads
 """Settings a resumed run may change (a run folder may be moved); all others must match the checkpoint's."""
 _IGNORED_BY_GROUPED = ("train_subjects", "val_subjects", "val_protocol")
 """Settings node-group datasets ignore (their split's parts and every window): not compared on resume."""
-_BEFORE_THE_SETTING = {"uncertainty": "paper", "horizon_decay": 0.0}
+_BEFORE_THE_SETTING = {"uncertainty": "paper", "horizon_decay": 0.0, "dof_lr_scale": 1.0}
 """Settings whose default changed after they were added: what a checkpoint that lacks them ran with."""
 _ADAM_KEYS = ("step", "exp_avg", "exp_avg_sq")
 """Adam's state per parameter, as ``torch.optim.Adam`` names it."""

@@ -64,8 +64,9 @@ def check_config(cfg: TrainConfig) -> None:
         ("--warmup-steps", cfg.warmup_steps, 0), ("--max-steps", cfg.max_steps, 0),
     ):  # fmt: skip
         checks.at_least(flag, value, low)
-    if cfg.lr <= 0:
-        raise ValueError(f"--lr {cfg.lr}: must be positive")
+    for flag, value in (("--lr", cfg.lr), ("--dof-lr-scale", cfg.dof_lr_scale)):
+        if value <= 0:
+            raise ValueError(f"{flag} {value}: must be positive")
     if cfg.member is not None and not cfg.heads_from and cfg.member >= cfg.members:
         raise ValueError(f"--member {cfg.member}: the ensemble has --members {cfg.members}")
     checks.dataset_root("--root", cfg.root)
@@ -99,6 +100,7 @@ def train(cfg: TrainConfig) -> Path:
         nll_mean_gradient=cfg.nll_mean_gradient,
         horizon_decay=cfg.horizon_decay,
         velocity_weight=cfg.velocity_weight,
+        dof_lr_scale=cfg.dof_lr_scale,
     )
     augment = Augmentation(cfg, data, ids) if cfg.augment else None
     total_steps = (cfg.samples_per_epoch or len(data.starts)) // cfg.batch_size * cfg.epochs
@@ -197,7 +199,7 @@ def _train_epoch(
     for i, step_idx in enumerate(order):
         lr = learning_rate(cfg, state.epoch, state.steps + i, total_steps)
         for group in train_step.opt.param_groups:
-            group["lr"] = lr
+            group["lr"] = lr * group["lr_scale"]
         win = data.batch(data.starts[step_idx])  # (B, M, L, C)
         if augment:
             win = augment(win, {k: v[i] for k, v in draws.items()})

@@ -50,13 +50,21 @@ class TrainStep:
         nll_mean_gradient: bool = False,
         horizon_decay: float = 0.0,
         velocity_weight: float = 0.0,
+        dof_lr_scale: float = 1.0,
     ) -> None:
         self.model, self.bf16 = model, bf16
         self.nll_weight, self.nll_mean_gradient = nll_weight, nll_mean_gradient
         self.weights = horizon_weights(model.cfg.output_frames, horizon_decay) if horizon_decay else None
         self.velocity_weight = velocity_weight
-        trainable = [p for p in model.parameters() if p.requires_grad]  # all, or the fitted heads
-        self.opt = torch.optim.Adam(trainable, lr=lr, fused=True)
+        # all parameters, or the fitted heads; the Student-t degrees of freedom at their own rate
+        # (each group's "lr_scale" times the scheduled rate, set by the loop on every step)
+        named = [(name, p) for name, p in model.named_parameters() if p.requires_grad]
+        groups = [
+            {"params": [p for name, p in named if name != "dof_raw"], "lr_scale": 1.0},
+            {"params": [p for name, p in named if name == "dof_raw"], "lr_scale": dof_lr_scale},
+        ]
+        groups = [{**g, "lr": lr * g["lr_scale"]} for g in groups if g["params"]]
+        self.opt = torch.optim.Adam(groups, lr=lr, fused=True)
         self._loss = self._eager_loss
         if compile:
             for drop in model.dropouts():
