@@ -313,3 +313,8 @@ class TGN(nn.Module):
 
     def parameters_per_member(self) -> int:
         return sum(p.numel() for p in self.parameters()) // self.cfg.members
+
+    @property
+    def device(self) -> torch.device:
+        """The device of the weights (all on one: ``.to(device)`` moves every parameter and buffer)."""
+        return self.fc_w.device
