@@ -5,14 +5,11 @@ import itertools
 import json
 
 import numpy as np
-from conftest import shared
+from conftest import eval_windows, linear_motion, shared
 
-from detgn.cli import DemoConfig, main, run_demo
-from detgn.data.motion import Motion
-from detgn.data.windows import EvalWindows
+from detgn.cli import main
 from detgn.evaluate import evaluate, horizons
 from detgn.forecast import ConstantVelocity, ZeroVelocity
-from detgn.skeleton import H36M_EVAL
 
 
 def test_horizons_at_25_fps():
@@ -30,22 +27,8 @@ def test_horizons_at_25_fps():
     assert horizons(50, 25.0)[-1] == (2000, 49)
 
 
-def _linear_motion(frames=400, speed=2.0):
-    """Every joint moves along x at ``speed`` mm per frame."""
-    rest = H36M_EVAL.skeleton.rest_positions_mm()
-    t = np.arange(frames, dtype=np.float64)[:, None, None]
-    pos = rest[None] + t * np.array([speed, 0.0, 0.0])
-    return Motion(pos.astype(np.float32), 25.0, "mm", H36M_EVAL.skeleton, {"action": "walking"})
-
-
-def _windows(motion, n=10, t=25):
-    tw = EvalWindows("h36m", "all", ("S0",), n, t, 25.0, H36M_EVAL)
-    tw.starts["walking"] = [(motion, np.arange(0, motion.num_frames - n - t + 1, 7))]
-    return tw
-
-
 def test_baselines_on_linear_motion_have_known_errors():
-    tw = _windows(_linear_motion())
+    tw = eval_windows(linear_motion())
     cv = evaluate(ConstantVelocity(), tw)
     np.testing.assert_allclose(cv["mpjpe_mm"]["22"]["walking"], 0.0, atol=1e-3)
     zv = evaluate(ZeroVelocity(), tw)
@@ -96,11 +79,3 @@ def test_missing_subsequence_reported_under_mao256_and_evaluated_under_all(tmp_p
     assert set(mao["missing"]) == {"discussion", "phoning", "sitting", "sittingdown", "smoking", "waiting"}
     assert "phoning" in every["windows"] and "sitting" in every["windows"]
     assert set(every["missing"]) == {"discussion", "sittingdown", "smoking", "waiting"}
-
-
-def test_demo_on_the_shipped_clip(tmp_path):
-    out = run_demo(DemoConfig(out=tmp_path, samples=4, gif=False))
-    zv = json.loads((out / "zero-velocity.json").read_text())
-    cv = json.loads((out / "constant-velocity.json").read_text())
-    assert zv["dataset"] == "cmu" and set(zv["mpjpe_mm"]) == {"25", "38"} and zv["windows"]["walking"] > 100
-    assert zv["mpjpe_mm"]["25"]["walking"][0] > cv["mpjpe_mm"]["25"]["walking"][0]  # CV wins at 80 ms

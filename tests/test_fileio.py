@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_convert import recording
+from conftest import recording
 
 from detgn import fileio
 from detgn.data.cache import cached_arrays

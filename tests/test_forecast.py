@@ -6,8 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_evaluate import _linear_motion, _windows
-from test_predictive import heads_model
+from conftest import eval_windows, heads_model, linear_motion
 
 from detgn.evaluate import evaluate
 from detgn.forecast import ConstantVelocity, Forecaster, SamplingForecaster, ZeroVelocity
@@ -58,7 +57,7 @@ def test_the_ensemble_samples_and_the_baselines_forecast_points():
 
 
 def test_a_user_sampling_forecaster_is_scored_with_uncertainty():
-    tw = _windows(_linear_motion())
+    tw = eval_windows(linear_motion())
     zv = evaluate(ZeroVelocity(), tw)
     got = evaluate(GaussianZeroVelocity(spread_mm=10.0), tw, samples=8, uncertainty=True)
     assert got["mpjpe_mm"] == zv["mpjpe_mm"] and got["members"] == [zv["mpjpe_mm"]] * 2

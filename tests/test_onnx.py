@@ -258,3 +258,23 @@ def test_cli_export_of_a_shipped_name(tmp_path):
     joints = mc.human_nodes // 3
     assert mean.shape == (mc.output_frames, joints, 3) and cov.shape == (mc.output_frames, joints, 3, 3)
     assert samples.shape[1:] == mean.shape and np.isfinite(samples).all()
+
+
+@pytest.mark.parametrize("student_t", [False, True], ids=["gaussian", "student-t"])
+def test_onnx_graph_of_a_heads_model_matches_torch(tmp_path, student_t):
+    pytest.importorskip("onnxruntime")
+    from detgn.export import OnnxSampler, export_onnx
+
+    model = heads_model(student_t=student_t)
+    path = export_onnx(model, tmp_path / "h.onnx", 0, {"joints": list(NAMES)}, draws=6)
+    sampler = OnnxSampler(path)
+    assert sampler.draws == 6 and sampler.cfg.covariance_heads and sampler.cfg.student_t == student_t
+    x = observation()
+    mean_o, _center_o, cov_o, samples_o = sampler.run(x)
+    with torch.inference_mode():
+        mean_t, _center_t, cov_t, _ = SamplingGraph(model, 0, 6)(torch.from_numpy(x))
+    scale = np.abs(cov_t.numpy()).max()
+    np.testing.assert_allclose(mean_o, mean_t.numpy(), atol=1e-4 * np.abs(mean_t.numpy()).max(), rtol=0)
+    np.testing.assert_allclose(cov_o, cov_t.numpy(), atol=1e-4 * scale, rtol=0)
+    assert samples_o.shape == (2 * 6, T, len(NAMES), 3)
+    assert np.abs(samples_o - sampler.run(x)[3]).max() > 1e-3  # new draws every run

@@ -1,0 +1,72 @@
+"""The CLI's seams (:mod:`detgn.cli`): importing it (and ``detgn``) and every verb's ``--help`` load no
+torch; data settings left unset stay unset for the dataset to fill; the viz flags fill its options;
+``detgn demo``'s tables of the baselines on the shipped clip."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import tyro
+
+from detgn.cli import VERBS, CalibrateConfig, DemoConfig, EvalConfig, VizConfig, run_demo
+from detgn.config import DataConfig
+from detgn.viz.options import VizOptions
+
+
+def _python(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+
+
+def test_cli_and_package_import_without_torch():
+    done = _python("import detgn.cli, sys; assert 'torch' not in sys.modules")
+    assert done.returncode == 0, done.stderr
+    done = _python(
+        "import detgn, detgn.config, sys; assert 'torch' not in sys.modules and 'numpy' not in sys.modules"
+    )
+    assert done.returncode == 0, done.stderr
+
+
+@pytest.mark.parametrize("args", [["--help"], *([verb, "--help"] for verb in VERBS)])
+def test_help_loads_no_torch(args):
+    code = f"""
+import sys
+from detgn.cli import main
+try:
+    main({args!r})
+except SystemExit as e:
+    assert e.code == 0, e.code
+assert "torch" not in sys.modules, "torch imported"
+"""
+    done = _python(code)
+    assert done.returncode == 0, done.stderr
+    assert "usage: detgn" in done.stdout
+
+
+@pytest.mark.parametrize("config", [EvalConfig, CalibrateConfig])
+def test_cli_leaves_data_settings_to_the_dataset(config):
+    extra = ["--model", "run"] if config is CalibrateConfig else []
+    data = tyro.cli(config, args=["--dataset", "cmu", *extra]).data
+    assert (data.dataset, data.root, data.subjects, data.protocol) == ("cmu", None, None, None)
+    args = ["--root", "r", "--subjects", "S5", "S11", "--protocol", "srnn8", "--actions", "walking"]
+    data = tyro.cli(config, args=[*args, *extra]).data
+    assert data == DataConfig("h36m", Path("r"), ("S5", "S11"), "srnn8", ("walking",))
+    viz = tyro.cli(VizConfig, args=["--model", "run", "--dataset", "cmu"])
+    assert (viz.root, viz.subject) == (None, None)
+
+
+def test_viz_flags_fill_its_viz_options():
+    args = ["--model", "run", "--p", "0.9", "--no-gif", "--samples", "4", "--elev", "30"]
+    viz = tyro.cli(VizConfig, args=args)
+    assert viz.draw == VizOptions(p=0.9, gif=False, samples=4, elev=30.0)
+
+
+def test_demo_on_the_shipped_clip(tmp_path):
+    out = run_demo(DemoConfig(out=tmp_path, samples=4, gif=False))
+    zv = json.loads((out / "zero-velocity.json").read_text())
+    cv = json.loads((out / "constant-velocity.json").read_text())
+    assert zv["dataset"] == "cmu" and set(zv["mpjpe_mm"]) == {"25", "38"} and zv["windows"]["walking"] > 100
+    assert zv["mpjpe_mm"]["25"]["walking"][0] > cv["mpjpe_mm"]["25"]["walking"][0]  # CV wins at 80 ms

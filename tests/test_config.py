@@ -1,0 +1,13 @@
+"""The configs (:mod:`detgn.config`): the training run folder's default."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from detgn.train import TrainConfig
+
+
+def test_train_out_follows_the_dataset_and_frames():
+    assert TrainConfig().resolved().out == Path("runs/h36m-10-25")
+    assert TrainConfig(dataset="cmu", output_frames=50).resolved().out == Path("runs/cmu-10-50")
+    assert TrainConfig(dataset="cmu", out=Path("x")).resolved().out == Path("x")
