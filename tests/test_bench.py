@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
-from conftest import NAMES
+import pytest
+from conftest import NAMES, tiny_model
 
 from detgn.model.io import save_ensemble
+from detgn.model.tgn import TGN
+
+
+@pytest.fixture(scope="module")
+def model() -> TGN:
+    return tiny_model()
 
 
 def test_bench_rows_time_every_step(model, tmp_path):

@@ -5,7 +5,8 @@ flattened into the verb's flags: :class:`detgn.config.DataConfig` (``--dataset``
 ``--protocol``, ``--actions``) and :class:`detgn.viz.options.VizOptions`. The library (and torch) is
 imported inside the ``run_*`` functions, so ``detgn --help`` and every verb's ``--help`` import neither.
 Data settings left unset (``--root``, ``--subjects``, ``--protocol``) take the dataset's defaults
-(:func:`detgn.data.defaults.resolve_data`).
+(:func:`detgn.data.defaults.resolve_data`). The verbs that run the network take ``--device``
+(:class:`detgn.config.DeviceOption`).
 """
 
 from __future__ import annotations
@@ -19,12 +20,12 @@ from typing import Annotated, Any, Literal
 
 import tyro
 
-from detgn.config import Backend, DataConfig, ProtocolName, TrainConfig
+from detgn.config import Backend, DataConfig, DeviceOption, ProtocolName, TrainConfig
 from detgn.viz.options import VizOptions
 
 
 @dataclass(frozen=True)
-class EvalConfig:
+class EvalConfig(DeviceOption):
     """Evaluate a forecaster under one of the field's test protocols."""
 
     model: str = "zero-velocity"
@@ -69,7 +70,7 @@ class AssembleConfig:
 
 
 @dataclass(frozen=True)
-class CalibrateConfig:
+class CalibrateConfig(DeviceOption):
     """Fit the split-conformal recalibration and the isotropic baseline on validation windows and
     store them with the model (run folder / calibration.json), for evaluation on other subjects."""
 
@@ -114,7 +115,7 @@ class ConvertConfig:
 
 
 @dataclass(frozen=True)
-class DemoConfig:
+class DemoConfig(DeviceOption):
     """Forecast a held-out CMU walking clip with the pretrained ensemble shipped with detgn (no dataset
     needed): MPJPE and coverage next to the baselines, and the pictures of ``detgn viz``."""
 
@@ -131,7 +132,7 @@ class DemoConfig:
 
 
 @dataclass(frozen=True)
-class VizConfig:
+class VizConfig(DeviceOption):
     """Draw a trained ensemble's forecast of one window and its uncertainty (headless): forecast_grid.png,
     forecast.gif, error_vs_horizon.png, reliability.png, JSON, and optionally forecast.rrd / forecast_bag/."""
 
@@ -178,7 +179,7 @@ def run_eval(cfg: EvalConfig) -> dict:
     ):  # fmt: skip
         checks.at_least(flag, value, low)
     data = cfg.data.select("eval")
-    forecaster = make_forecaster(cfg.model, cfg.draws)
+    forecaster = make_forecaster(cfg.model, cfg.draws, cfg.device)
     info = forecaster.info if isinstance(forecaster, SamplingForecaster) else None  # baselines: none
     tw = test_windows(
         cfg.data.dataset,
@@ -252,7 +253,7 @@ def run_demo(cfg: DemoConfig) -> Path:
     from detgn.demo import run_demo as demo
 
     out = cfg.out or Path(tempfile.mkdtemp(prefix="detgn-demo-"))
-    demo(out, samples=cfg.samples, window=cfg.window, gif=cfg.gif, seed=cfg.seed)
+    demo(out, samples=cfg.samples, window=cfg.window, gif=cfg.gif, seed=cfg.seed, device=cfg.device)
     return out
 
 
@@ -276,7 +277,7 @@ def run_viz(cfg: VizConfig) -> Path:
         data = select_data(cfg.dataset, cfg.root, cfg.subject, cfg.protocol, "eval", "--subject")
         subject = data.subjects[0]
     torch.manual_seed(cfg.seed)
-    forecaster = EnsembleForecaster.from_path(cfg.model)
+    forecaster = EnsembleForecaster.from_path(cfg.model, device=cfg.device)
     mc = forecaster.model.cfg
     if cfg.file is not None:
         dataset = get_dataset(cfg.dataset)
@@ -313,7 +314,7 @@ def run_calibrate(cfg: CalibrateConfig) -> Path:
     checks.at_least("--draws", cfg.draws, 1)
     path = calibration_target(cfg.model)
     data = cfg.data.select("val")
-    forecaster = EnsembleForecaster.from_path(cfg.model, draws=cfg.draws)
+    forecaster = EnsembleForecaster.from_path(cfg.model, device=cfg.device, draws=cfg.draws)
     mc = forecaster.model.cfg
     n, t, actions = mc.input_frames, mc.output_frames, cfg.data.actions or None
     task = task_for_model(forecaster.info)
@@ -359,7 +360,7 @@ class ExportConfig:
 
 
 @dataclass(frozen=True)
-class BenchConfig:
+class BenchConfig(DeviceOption):
     """Latency of the streaming predictor's step (forward pass + ellipsoids) per backend and (M, S)."""
 
     presets: tuple[str, ...] = ("paper", "cpu", "realtime")
@@ -420,7 +421,7 @@ def run_bench(cfg: BenchConfig) -> list[dict]:
         ensembles.append((int(m), int(s)))
     models = (*cfg.presets, *(str(r) for r in cfg.runs))
     rows = benchmark(models, cfg.backends, tuple(ensembles), steps=cfg.steps, warmup=cfg.warmup,
-                     threads=cfg.threads, heads=cfg.heads, draws=cfg.draws)  # fmt: skip
+                     threads=cfg.threads, heads=cfg.heads, draws=cfg.draws, device=cfg.device)  # fmt: skip
     if cfg.json is not None:
         write_json(cfg.json, results(rows))
         print(f"wrote {cfg.json}")

@@ -88,6 +88,7 @@ def run_demo(
     gif: bool = True,
     seed: int = 0,
     max_windows: int = 512,
+    device: str = "auto",
 ) -> object:
     """Forecast the shipped clip with the shipped model, print the tables, write the pictures.
 
@@ -103,6 +104,7 @@ def run_demo(
         gif: also write the animation.
         seed: torch seed of the MC-dropout masks and the trajectory draws.
         max_windows: at most this many of the clip's 131 windows (evenly spaced) behind the numbers.
+        device: where the network runs (:func:`detgn.config.resolve_device`).
     Returns:
         the :class:`detgn.viz.render.VizResult`.
     """
@@ -115,7 +117,7 @@ def run_demo(
 
     torch.manual_seed(seed)
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="detgn-demo-"))
-    forecaster = EnsembleForecaster.from_path(shipped_model_path())
+    forecaster = EnsembleForecaster.from_path(shipped_model_path(), device=device)
     forecaster.name = f"de-tgn {MODEL_NAME} (shipped)"
     cfg = forecaster.model.cfg
     clip = load_cmu_file(demo_clip_path(), use_cache=False)
