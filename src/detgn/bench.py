@@ -65,6 +65,8 @@ class BenchCase:
     """Ellipsoid level."""
     seed: int = 0
     """Seed of the weights (presets) and of the synthetic stream."""
+    device: str = "auto"
+    """Where the torch backends run (:attr:`detgn.config.PredictorConfig.device`; onnx: the CPU)."""
 
 
 def _model(case: BenchCase):
@@ -93,12 +95,13 @@ def _model(case: BenchCase):
 
 def run_case(case: BenchCase) -> dict:
     """Time one configuration in this process; returns the result row (ms, MiB)."""
+    from detgn.config import resolve_device
     from detgn.realtime.predictor import Predictor, PredictorConfig, freeze_gc, set_torch_threads
 
     model, info = _model(case)
     session_threads = (case.threads or None) if case.backend == "onnx" else None
     cfg = PredictorConfig(backend=case.backend, samples=case.samples, draws=case.draws, p=case.p,
-                          threads=session_threads)  # fmt: skip
+                          threads=session_threads, device=case.device)  # fmt: skip
     # the two process-wide steps of a serving process, timed with it: torch's threads (every backend,
     # as a serving process would set them), and the collector frozen once the predictor is made
     set_torch_threads(case.threads)
@@ -124,6 +127,7 @@ def run_case(case: BenchCase) -> dict:
     params = sum(p.numel() for p in model.parameters()) // model.cfg.members
     return {
         **asdict(case),
+        "device": "onnxruntime CPU" if case.backend == "onnx" else resolve_device(case.device),
         "heads": model.cfg.covariance_heads,
         "params_per_member": params,
         "joints": joints,
@@ -204,6 +208,7 @@ def machine() -> dict:
         "torch": torch.__version__,
         "onnxruntime": ort,
         "torch_threads_default": torch.get_num_threads(),
+        "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
     }
 
 
@@ -240,10 +245,15 @@ def benchmark(
     backends: tuple[str, ...],
     ensembles: tuple[tuple[int, int], ...] = ENSEMBLES,
     isolate: bool = True,
-    **case: int | float,
+    **case: int | float | str,
 ) -> list[dict]:
     """Every ``model x backend x (M, S)`` case (:class:`BenchCase` fields in ``case``), printed as it
-    finishes; returns the rows."""
+    finishes; returns the rows. A backend that cannot run on ``case["device"]`` is refused before any
+    case runs (``ValueError``: onnx on CUDA)."""
+    from detgn.config import PredictorConfig
+
+    for backend in backends:
+        PredictorConfig(backend=backend, device=str(case.get("device", "auto")))  # checks the pair
     rows = []
     print(format_rows([]))
     for model in models:

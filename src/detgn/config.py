@@ -1,10 +1,14 @@
 """Configuration dataclasses that need no torch: what ``detgn train`` and the streaming predictor are
 given. :mod:`detgn.cli` builds its ``--help`` from them without importing torch; :mod:`detgn.train` and
-:mod:`detgn.realtime.predictor` re-export them (``from detgn.train import TrainConfig`` keeps working)."""
+:mod:`detgn.realtime.predictor` re-export them (``from detgn.train import TrainConfig`` keeps working).
+
+Every config that runs the network takes its ``device`` from :class:`DeviceOption`, and
+:func:`resolve_device` is the one place that turns it into a torch device (the rest of the code reads
+the device from the tensors)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
@@ -21,9 +25,46 @@ Backend = Literal["torch", "torch-bf16", "torch-compile", "torch-compile-bf16", 
 """A :class:`detgn.realtime.predictor.Predictor` backend (see :attr:`PredictorConfig.backend`)."""
 BACKENDS: tuple[str, ...] = ("torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx")
 
+Device = Literal["auto", "cpu", "cuda"]
+"""A ``--device`` value (:class:`DeviceOption`); :func:`resolve_device` also takes ``cuda:N``."""
+
 ProtocolName = Literal["srnn8", "mao256", "all"]
 """A test protocol of :mod:`detgn.data.windows`: srnn8 (8 windows per action, LTD), mao256 (256 per action,
 HisRepItself) or all (every window)."""
+
+
+def resolve_device(name: str) -> str:
+    """The torch device that ``name`` (a :data:`Device`, or ``cuda:N``) stands for: ``auto`` is ``cuda``
+    when torch finds a CUDA device, else ``cpu``; the others are returned as given once checked.
+
+    Raises:
+        ValueError: an unknown name, or CUDA asked for where torch finds none (the message names
+            ``--device``).
+    """
+    import torch  # on call: the configs stay torch-free
+
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    kind, colon, index = name.partition(":")
+    if kind not in ("cpu", "cuda") or (colon and not (kind == "cuda" and index.isdigit())):
+        raise ValueError(f"--device {name}: not a device (auto, cpu, cuda or cuda:N)")
+    if kind == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {name}: torch finds no CUDA device here; use --device cpu or auto")
+    if colon and int(index) >= torch.cuda.device_count():
+        raise ValueError(f"--device {name}: torch finds {torch.cuda.device_count()} CUDA device(s)")
+    return name
+
+
+@dataclass(frozen=True)
+class DeviceOption:
+    """The ``device`` setting, shared by the configs of what runs the network (``detgn train``, ``eval``,
+    ``calibrate``, ``viz``, ``bench``, ``demo``; :class:`PredictorConfig`). Keyword-only, so a config
+    that inherits it may still have required fields."""
+
+    device: Device = field(default="auto", kw_only=True)
+    """Where the network runs: auto (CUDA when torch finds a CUDA device, else the CPU), cpu or cuda (an
+    error where torch finds none). bf16 autocast and torch.compile run on it; results come back to the
+    CPU as numpy."""
 
 
 @dataclass(frozen=True)
@@ -58,7 +99,7 @@ class DataConfig:
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(DeviceOption):
     """Train a DE-TGN ensemble."""
 
     dataset: DatasetName = "h36m"
@@ -145,7 +186,7 @@ class TrainConfig:
     patience: int = 10
     """Stop after this many epochs without a validation improvement of any member."""
     bf16: bool = False
-    """bf16 autocast on the CPU (AMX); weights and optimiser stay fp32."""
+    """bf16 autocast on the --device (CPU: AMX where it has it; CUDA); weights and optimiser stay fp32."""
     compile: bool = False
     """torch.compile the forward pass and loss (inductor): 1-3 min to compile at the start of every
     (resumed) run, then faster steps (benchmarks/bench_train.py). Its dropout masks come from a
@@ -190,8 +231,9 @@ class TrainConfig:
     def resolved(self) -> TrainConfig:
         """This config with the defaults for the settings left at None: the dataset's
         (:func:`detgn.data.defaults.resolve_data`) for ``root``, ``train_subjects``, ``val_subjects`` and
-        ``val_protocol``, ``runs/DATASET-N-T`` for ``out``. Given values are kept; resolving twice changes
-        nothing."""
+        ``val_protocol``, ``runs/DATASET-N-T`` for ``out``; and ``device`` resolved
+        (:func:`resolve_device`: ``auto`` becomes ``cuda`` or ``cpu``). Given values are kept; resolving
+        twice changes nothing."""
         from detgn.data.defaults import resolve_data
 
         train = resolve_data(self.dataset, self.root, self.train_subjects, self.val_protocol, "train")
@@ -204,11 +246,12 @@ class TrainConfig:
             val_subjects=val.subjects,
             val_protocol=val.protocol,
             out=out,
+            device=resolve_device(self.device),
         )
 
 
 @dataclass(frozen=True)
-class PredictorConfig:
+class PredictorConfig(DeviceOption):
     """How a :class:`detgn.realtime.predictor.Predictor` runs and how it treats faulty input."""
 
     backend: Backend = "torch"
@@ -216,7 +259,8 @@ class PredictorConfig:
     (onnxruntime on the exported sampling graph, :mod:`detgn.export`), or ``torch-compile`` and
     ``torch-compile-bf16``: the torch backends with the graph compiled by ``torch.compile``
     (inductor fuses the attention's element-wise work; needs a C++ compiler, and compiles for
-    15-60 s when the predictor is made)."""
+    15-60 s when the predictor is made). The torch backends run on ``device``; ``onnx`` runs on the
+    CPU (onnxruntime's CPU execution provider) and refuses a cuda ``device``."""
     samples: int | None = None
     """S, MC-dropout samples per member (paper: 32). None: 0 for a covariance-heads model (its
     Gaussians carry the uncertainty), 32 for a paper-mode one. 0 on a paper-mode model: mean only,
@@ -249,6 +293,11 @@ class PredictorConfig:
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.backend == "onnx" and self.device.startswith("cuda"):
+            raise ValueError(
+                f"--device {self.device}: the onnx backend runs on the CPU (onnxruntime's CPU execution "
+                "provider); the torch backends run on CUDA"
+            )
         if self.samples is not None and self.samples < 0:
             raise ValueError(f"samples must be >= 0, got {self.samples}")
         if self.draws < 0:

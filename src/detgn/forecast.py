@@ -122,10 +122,11 @@ class ConstantVelocity:
 BASELINES: dict[str, type] = {ZeroVelocity.name: ZeroVelocity, ConstantVelocity.name: ConstantVelocity}
 
 
-def make_forecaster(name: str, draws: int | None = None) -> Forecaster:
+def make_forecaster(name: str, draws: int | None = None, device: str = "auto") -> Forecaster:
     """A forecaster by name: ``zero-velocity``, ``constant-velocity``, a shipped model
     (:func:`detgn.model.shipped.shipped_names`), or the path of a trained run folder / ``.safetensors``
-    ensemble (``draws``: its trajectories per member with covariance heads; None: the default)."""
+    ensemble (``draws``: its trajectories per member with covariance heads; None: the default;
+    ``device``: where its network runs, :func:`detgn.config.resolve_device`; the baselines run in numpy)."""
     from detgn.model.shipped import shipped_names
 
     if name in BASELINES:
@@ -133,7 +134,9 @@ def make_forecaster(name: str, draws: int | None = None) -> Forecaster:
     if Path(name).exists() or name in shipped_names():
         from detgn.model.ensemble import DEFAULT_DRAWS, EnsembleForecaster  # torch: trained models only
 
-        return EnsembleForecaster.from_path(name, draws=DEFAULT_DRAWS if draws is None else draws)
+        return EnsembleForecaster.from_path(
+            name, device=device, draws=DEFAULT_DRAWS if draws is None else draws
+        )
     raise ValueError(
         f"unknown model {name!r}: not a baseline ({', '.join(BASELINES)}), a shipped model "
         f"({', '.join(shipped_names())}) nor an existing run path"

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from detgn.config import resolve_device
 from detgn.model.io import load_ensemble
 from detgn.model.predictive import MM_PER_M, PAPER_SAMPLES, mc_samples
 from detgn.model.sampling import SamplingGraph
@@ -43,6 +44,8 @@ class EnsembleForecaster:
     - :meth:`sample`: its samples only.
 
     ``draws``: trajectories drawn per member (and MC-dropout pass) of a covariance-heads model.
+    ``device``: where the network runs (:func:`detgn.config.resolve_device`; ``model`` is moved there);
+    the observations go to it and the results come back to the CPU as numpy.
     """
 
     def __init__(
@@ -50,19 +53,19 @@ class EnsembleForecaster:
         model: TGN,
         name: str = "de-tgn",
         info: dict | None = None,
-        device: str = "cpu",
+        device: str = "auto",
         draws: int = DEFAULT_DRAWS,
     ) -> None:
-        self.model = model.eval().to(device)
+        self.device = resolve_device(device)
+        self.model = model.eval().to(self.device)
         self.name = name
         self.info = info or {}
-        self.device = device
         self.draws = draws
         self.max_batch = 256  # windows per forward pass (the dense attention is (M, B, heads, C, C))
         self._graphs: dict[int, SamplingGraph] = {}
 
     @classmethod
-    def from_path(cls, path: Path, device: str = "cpu", draws: int = DEFAULT_DRAWS) -> EnsembleForecaster:
+    def from_path(cls, path: Path, device: str = "auto", draws: int = DEFAULT_DRAWS) -> EnsembleForecaster:
         """Load a run folder (its ``best.safetensors``), a weights file or a shipped model name."""
         model, info = load_ensemble(resolve_model(path)[0])
         return cls(model, name=str(path), info=info, device=device, draws=draws)
@@ -142,8 +145,8 @@ class EnsembleForecaster:
         x = self._check(obs, output_frames) * MM_PER_M  # (B, N, C) mm, the graph's input
         graph = self.sampling_graph(samples)
         outs = [graph(c) for c in x.split(max(1, self.max_batch // (samples + 1)))]
-        mean, center, cov = (torch.cat([o[i] for o in outs]).numpy() for i in range(3))
-        draws = torch.cat([o[3] for o in outs], dim=1).numpy()  # (K, B, T, J, 3)
+        mean, center, cov = (torch.cat([o[i] for o in outs]).cpu().numpy() for i in range(3))
+        draws = torch.cat([o[3] for o in outs], dim=1).cpu().numpy()  # (K, B, T, J, 3)
         pred = Predictive(mean, center, cov, draws, "heads" if self.heads else "mc-dropout", self.dof)
         return pred.window(0) if single else pred
 
@@ -162,17 +165,19 @@ def _batched(observed: np.ndarray) -> tuple[np.ndarray, bool]:
 
 
 def load_model(
-    name_or_path: str | Path, device: str = "cpu", draws: int = DEFAULT_DRAWS
+    name_or_path: str | Path, device: str = "auto", draws: int = DEFAULT_DRAWS
 ) -> EnsembleForecaster:
     """The trained ensemble of a shipped model name (:func:`detgn.model.shipped.shipped_names`, its
     SHA-256 checked), a run folder (its ``best.safetensors``) or a ``.safetensors`` weights file; a path
-    that exists wins over a shipped name. ``device``: a torch device (``"cpu"``, ``"cuda"``); ``draws``:
-    trajectories per member of a covariance-heads model. Forecasts take ``(N, J, 3)`` or
-    ``(B, N, J, 3)`` poses in mm (:class:`EnsembleForecaster`); ``info["joints"]`` names the joints.
+    that exists wins over a shipped name. ``device``: where the network runs (auto, cpu, cuda or cuda:N,
+    :func:`detgn.config.resolve_device`); ``draws``: trajectories per member of a covariance-heads model.
+    Forecasts take ``(N, J, 3)`` or ``(B, N, J, 3)`` poses in mm (:class:`EnsembleForecaster`);
+    ``info["joints"]`` names the joints.
 
     Raises:
         FileNotFoundError: neither a shipped model nor an existing path (the message lists the shipped).
         detgn.model.io.CheckpointError: a file that is not a detgn ensemble.
+        ValueError: a ``device`` torch does not have (:func:`detgn.config.resolve_device`).
     """
     if not is_shipped(name_or_path) and not Path(name_or_path).exists():
         raise FileNotFoundError(

@@ -4,7 +4,7 @@ Activations are laid out member first, ``(M, B, ...)``. Every parameter has the 
 member ``m`` only ever touches weights ``[m]``, so members are independent networks (and independent
 for Adam, which is element-wise) that share one forward pass; slicing or concatenating parameters
 along axis 0 splits or assembles ensembles. Convolutions are written as batched matrix products over
-the member axis (one GEMM per layer; bf16 autocast sends them to AMX on this CPU).
+the member axis (one GEMM per layer; bf16 autocast sends them to AMX on CPUs that have it).
 """
 
 from __future__ import annotations
@@ -119,10 +119,10 @@ class MemberLayerNorm(nn.Module):
         y = nn.functional.layer_norm(x, self.shape, eps=1e-5)
         expand = (x.shape[0],) + (1,) * (x.dim() - 1 - len(self.shape)) + self.shape
         w, b = self.weight.view(expand), self.bias.view(expand)
-        if torch.is_autocast_enabled("cpu"):
+        if torch.is_autocast_enabled(x.device.type):
             # keep activations in the autocast dtype between layers: the next matrix product would
             # cast them anyway, and bf16 element-wise ops move half the bytes
-            dtype = torch.get_autocast_dtype("cpu")
+            dtype = torch.get_autocast_dtype(x.device.type)
             y, w, b = y.to(dtype), w.to(dtype), b.to(dtype)
         return torch.addcmul(b, y, w)
 

@@ -251,7 +251,7 @@ class TGN(nn.Module):
         observed = observed * scale
         padded = torch.cat([observed, observed[:, :, -1:].expand(-1, -1, cfg.output_frames, -1)], dim=2)
         h = (self.dct @ padded).transpose(-1, -2)  # (M, B, C, F) trajectory coefficients per node
-        with torch.autocast("cpu", enabled=False):  # small GAT products: fp32 was faster here
+        with torch.autocast(h.device.type, enabled=False):  # small GAT products: fp32 was faster here
             h = self.gat(h.float())
         x = self.idct @ h.transpose(-1, -2)  # (M, B, L, C) back to time, nodes as channels
         feats = self.decoder(self.encoder(self.tcn_in(x)))  # (M, B, L, W)

@@ -11,6 +11,10 @@ covariance heads the mixture's moments and ``draws`` trajectories per member):
 - ``onnx``: the exported graph in onnxruntime (:class:`detgn.export.OnnxSampler`, the optional
   ``onnx`` extra).
 
+The torch backends run on :attr:`detgn.config.PredictorConfig.device` (the window goes there, the
+outputs come back to the CPU). The ``onnx`` backend always runs on the CPU: its session has
+onnxruntime's CPU execution provider only, whatever CUDA the machine has.
+
 The torch backends run on torch's thread pool, which is process-wide: it is set only by the explicit
 :func:`detgn.realtime.predictor.set_torch_threads`. The ONNX session takes its own threads
 (:attr:`detgn.config.PredictorConfig.threads`).
@@ -25,7 +29,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 import torch
 
-from detgn.config import PredictorConfig
+from detgn.config import PredictorConfig, resolve_device
 from detgn.model.sampling import SamplingGraph
 from detgn.model.tgn import TGN
 
@@ -43,20 +47,27 @@ class NetworkBackend(Protocol):
 
 
 class TorchBackend:
-    """The sampling graph in torch, fp32 or under bf16 autocast, eager or compiled; numpy in and out."""
+    """The sampling graph in torch, fp32 or under bf16 autocast, eager or compiled, on ``device`` (a
+    torch device, :func:`detgn.config.resolve_device`; the graph's copy of ``model`` is moved there);
+    numpy in and out."""
 
-    def __init__(self, model: TGN, samples: int, draws: int, bf16: bool, compile: bool = False) -> None:
-        self.graph = SamplingGraph(model, samples, draws, hashed_masks=compile)  # inductor's rand is slow
+    def __init__(
+        self, model: TGN, samples: int, draws: int, bf16: bool, compile: bool = False, device: str = "auto"
+    ) -> None:
+        self.device = torch.device(resolve_device(device))
+        # hashed masks when compiled: inductor's rand is slow
+        self.graph = SamplingGraph(model, samples, draws, hashed_masks=compile).to(self.device)
         self.bf16 = bf16
         if compile:  # shapes never change; compiled on the first run (Predictor's warm-up)
             self.graph = torch.compile(self.graph, dynamic=False)
 
     def run(self, observed_mm: np.ndarray) -> tuple[np.ndarray, ...]:
         """``(N, C)`` mm -> mean, center, covariance, samples (:class:`SamplingGraph`), numpy."""
-        x = torch.from_numpy(observed_mm)
-        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+        x = torch.from_numpy(observed_mm).to(self.device)
+        bf16 = torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16)
+        with torch.inference_mode(), bf16:
             out = self.graph(x)
-        return tuple(o.numpy() for o in out)
+        return tuple(o.cpu().numpy() for o in out)
 
 
 def onnx_backend(model: TGN, info: dict, cfg: PredictorConfig, samples: int, fps: float) -> OnnxSampler:
@@ -85,4 +96,6 @@ def make_backend(model: TGN, info: dict, cfg: PredictorConfig, samples: int, fps
     if cfg.backend == "onnx":
         return onnx_backend(model, info, cfg, samples, fps)
     b = cfg.backend
-    return TorchBackend(model, samples, cfg.draws, bf16=b.endswith("bf16"), compile="compile" in b)
+    return TorchBackend(
+        model, samples, cfg.draws, bf16=b.endswith("bf16"), compile="compile" in b, device=cfg.device
+    )

@@ -108,7 +108,8 @@ class Predictor:
         model: the ensemble (``M`` members); ``human_nodes / 3`` joints, ``context_nodes`` extra.
         info: the run's info (``"joints"``: joint names; ``"fps"``: the model's rate; ``"segments"``:
             the bones, for the unit check and the proximity tubes).
-        config: backend, samples, level and the fault handling.
+        config: backend, device, samples, level and the fault handling (``model`` itself stays where it
+            is: the backend runs a copy on ``config.device``).
         calibration: a stored recalibration (the dict of ``calibration.json``), or None.
     """
 

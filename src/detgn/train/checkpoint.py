@@ -5,8 +5,9 @@ After every epoch a run folder holds (:data:`RUN_FILES`, besides ``config.json``
 
 - ``last.safetensors``, the epoch's commit (:class:`Checkpoint`): tensors ``model/<name>`` (the
   weights now), ``best/<name>`` (each member's weights at its best epoch), ``optim/<name>/<key>``
-  (Adam's ``step``, ``exp_avg`` and ``exp_avg_sq`` of each trainable parameter) and ``rng/torch``
-  (the dropout stream); metadata ``state``, the JSON object ``{"state": {"epoch", "steps", "best",
+  (Adam's ``step``, ``exp_avg`` and ``exp_avg_sq`` of each trainable parameter), ``rng/torch``
+  (the CPU generator: the dropout stream) and, from a run on CUDA, ``rng/cuda`` (its generator: the
+  dropout stream there); metadata ``state``, the JSON object ``{"state": {"epoch", "steps", "best",
   "best_epoch", "stale"}, "history": [one object per epoch], "train_config": {the settings a resume
   must match}}`` (:class:`TrainState`, :class:`EpochRow`);
 - ``best.safetensors``: the best weights as an ensemble file (:func:`detgn.model.io.save_ensemble`)
@@ -38,8 +39,9 @@ from detgn.model.tgn import TGN
 RUN_FILES = ("best.safetensors", "last.safetensors", "metrics.csv")
 """What a run folder holds once an epoch has finished."""
 
-NOT_COMPARED_ON_RESUME = ("resume", "overwrite", "epochs", "max_steps", "threads", "out")
-"""Settings a resumed run may change (a run folder may be moved); all others must match the checkpoint's."""
+NOT_COMPARED_ON_RESUME = ("resume", "overwrite", "epochs", "max_steps", "threads", "out", "device")
+"""Settings a resumed run may change (a run folder may be moved, to another device); all others must match
+the checkpoint's."""
 _IGNORED_BY_GROUPED = ("train_subjects", "val_subjects", "val_protocol")
 """Settings node-group datasets ignore (their split's parts and every window): not compared on resume."""
 _BEFORE_THE_SETTING = {"uncertainty": "paper", "horizon_decay": 0.0, "dof_lr_scale": 1.0}
@@ -173,6 +175,9 @@ class Checkpoint:
     parameter that has taken a step."""
     rng: torch.Tensor
     """torch's CPU generator state (``torch.get_rng_state``): the dropout stream."""
+    cuda_rng: torch.Tensor | None = None
+    """A run on CUDA: its device's generator state (``torch.cuda.get_rng_state``), the dropout stream
+    there; None on the CPU."""
 
     @classmethod
     def capture(
@@ -184,7 +189,7 @@ class Checkpoint:
         opt: torch.optim.Adam,
     ) -> Checkpoint:
         """The checkpoint of a run now: ``model`` and ``best`` as they are (not copied), Adam's state
-        and the RNG's copied."""
+        and the RNG's (the CPU's, and the model's CUDA device's) copied."""
         optimizer = {}
         for name, p in model.named_parameters():
             held = opt.state.get(p, {})
@@ -192,15 +197,21 @@ class Checkpoint:
                 if key in held:
                     optimizer[f"{name}/{key}"] = torch.as_tensor(held[key]).clone()
         train_config = jsonable(cfg, exclude=NOT_COMPARED_ON_RESUME)
-        return cls(state, train_config, model.state_dict(), best, optimizer, torch.get_rng_state())
+        device = model.device
+        cuda_rng = torch.cuda.get_rng_state(device) if device.type == "cuda" else None
+        return cls(state, train_config, model.state_dict(), best, optimizer, torch.get_rng_state(), cuda_rng)
 
     def restore(self, model: TGN, opt: torch.optim.Adam) -> None:
-        """Load the weights into ``model``, Adam's state into ``opt`` and set torch's RNG state."""
+        """Load the weights into ``model``, Adam's state into ``opt`` (on the model's device) and set
+        torch's RNG state (and, on CUDA, the device's generator, if the run was on CUDA)."""
         model.load_state_dict(self.model)
+        device, saved = model.device, self.optimizer
         for name, p in model.named_parameters():
-            if f"{name}/step" in self.optimizer:
-                opt.state[p] = {key: self.optimizer[f"{name}/{key}"].clone() for key in _ADAM_KEYS}
+            if f"{name}/step" in saved:
+                opt.state[p] = {key: saved[f"{name}/{key}"].to(device, copy=True) for key in _ADAM_KEYS}
         torch.set_rng_state(self.rng)
+        if self.cuda_rng is not None and device.type == "cuda":
+            torch.cuda.set_rng_state(self.cuda_rng, device)
 
 
 def read_checkpoint(path: Path) -> Checkpoint:
@@ -214,7 +225,7 @@ def read_checkpoint(path: Path) -> Checkpoint:
 
     state = TrainState.from_json(saved["state"], saved["history"])
     weights = prefixed("model/"), prefixed("best/"), prefixed("optim/")
-    return Checkpoint(state, saved["train_config"], *weights, tensors["rng/torch"])
+    return Checkpoint(state, saved["train_config"], *weights, tensors["rng/torch"], tensors.get("rng/cuda"))
 
 
 def write_checkpoint(path: Path, ckpt: Checkpoint) -> None:
@@ -223,6 +234,8 @@ def write_checkpoint(path: Path, ckpt: Checkpoint) -> None:
     tensors.update({f"best/{k}": v for k, v in ckpt.best.items()})
     tensors.update({f"optim/{k}": v for k, v in ckpt.optimizer.items()})
     tensors["rng/torch"] = ckpt.rng
+    if ckpt.cuda_rng is not None:
+        tensors["rng/cuda"] = ckpt.cuda_rng
     history = [row.to_json() for row in ckpt.state.history]
     saved = {"state": ckpt.state.state_json(), "history": history, "train_config": ckpt.train_config}
     atomic_save(tensors, path, {"state": json.dumps(saved)})

@@ -18,6 +18,11 @@ Choices the paper leaves open (documented in ``config.json`` of every run):
 Node-group datasets (:class:`detgn.data.hrc.NodeGroupDataset`) train on the ``train`` part
 of their seeded split and validate on ``val`` (every window, protocol ``all``); ``target`` is forecast
 and the ``context`` groups are extra input nodes (``TGNConfig.context_nodes``), after the target's.
+
+The run trains on ``--device`` (:func:`detgn.config.resolve_device`): the members are initialised on the
+CPU and moved there, each batch is drawn and augmented on the CPU and moved there, and validation runs
+there. A resume may change the device (``device`` is not compared); bit-for-bit continuation holds on
+the device the run was on.
 """
 
 from __future__ import annotations
@@ -91,6 +96,7 @@ def train(cfg: TrainConfig) -> Path:
     data = TrainingWindows(cfg)
     val = Validation(cfg, data.context_joints)
     model, ids = _members(cfg, data)
+    model.to(cfg.device)  # initialised on the CPU, so a member's weights do not depend on the device
     train_step = TrainStep(
         model,
         cfg.lr,
@@ -113,7 +119,8 @@ def train(cfg: TrainConfig) -> Path:
         f"validation: {val.protocol}; zero velocity there: {val.zero_velocity_mm:.2f} mm (mean over T frames)"
     )
     size = f"{model.parameters_per_member():,} parameters each"
-    print(f"members {ids}, {size}, preset {cfg.preset}, bf16 {cfg.bf16}, compile {cfg.compile}")
+    flags = f"bf16 {cfg.bf16}, compile {cfg.compile}, device {cfg.device}"
+    print(f"members {ids}, {size}, preset {cfg.preset}, {flags}")
 
     while state.epoch < cfg.epochs and state.stale < cfg.patience:
         epoch = state.epoch
@@ -189,11 +196,12 @@ def _train_epoch(
     total_steps: int,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Run the ``(steps, B, M)`` window indices ``order`` of epoch ``state.epoch`` (with the step's
-    augmentation ``draws``); returns the ``(M,)`` mean training MPJPE (mm) and, with covariance heads,
-    NLL (nats, densities in mm^-3) of its steps."""
+    augmentation ``draws``, drawn on the CPU; the windows then go to the model's device); returns the
+    ``(M,)`` mean training MPJPE (mm) and, with covariance heads, NLL (nats, densities in mm^-3) of its
+    steps, on that device."""
     model, members = train_step.model, order.shape[-1]
     model.train()
-    loss_sum, nll_sum = torch.zeros(members), torch.zeros(members)
+    loss_sum, nll_sum = (torch.zeros(members, device=model.device) for _ in range(2))
     total, desc = len(order) * cfg.batch_size * members, f"epoch {state.epoch + 1}/{cfg.epochs}"
     bar = tqdm(total=total, unit="sample", unit_scale=True, leave=False, desc=desc, mininterval=1.0)
     for i, step_idx in enumerate(order):
@@ -203,6 +211,7 @@ def _train_epoch(
         win = data.batch(data.starts[step_idx])  # (B, M, L, C)
         if augment:
             win = augment(win, {k: v[i] for k, v in draws.items()})
+        win = win.to(model.device)
         obs, fut = win[:, :, : cfg.input_frames], win[:, :, cfg.input_frames :, : model.cfg.human_nodes]
         losses, nll = train_step(obs, fut)
         loss_sum += losses

@@ -39,7 +39,7 @@ def forecast_loss(
     errors. Inputs ``(B, M, T, J * 3)``, metres."""
     err = _errors(pred, target)  # (B, M, T, J, 3)
     per_frame = err.norm(dim=-1).mean(dim=(0, 3))  # (M, T)
-    w = torch.ones(err.shape[2]) if weights is None else weights
+    w = torch.ones(err.shape[2], device=err.device) if weights is None else weights.to(err.device)
     loss = (per_frame * w).mean(dim=-1)
     if velocity_weight:
         # the forecast's step out of the last observed frame errs by its first frame's error

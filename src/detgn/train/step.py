@@ -22,9 +22,9 @@ def learning_rate(cfg: TrainConfig, epoch: int, step: int, total_steps: int) -> 
     return lr * min(1.0, (step + 1) / cfg.warmup_steps) if cfg.warmup_steps else lr
 
 
-def autocast(bf16: bool) -> AbstractContextManager:
-    """bf16 autocast on the CPU, or nothing."""
-    return torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else nullcontext()
+def autocast(device_type: str, bf16: bool) -> AbstractContextManager:
+    """bf16 autocast on ``device_type`` (the tensors' ``device.type``: CPU or CUDA), or nothing."""
+    return torch.autocast(device_type, dtype=torch.bfloat16) if bf16 else nullcontext()
 
 
 class TrainStep:
@@ -32,12 +32,12 @@ class TrainStep:
     (:func:`forecast_loss` with ``horizon_decay`` and ``velocity_weight``, plus the NLL with covariance
     heads), backward, Adam (fused: one kernel over all parameters).
 
-    ``step(obs, fut)`` takes ``(B, M, N, C)`` observations and ``(B, M, T, C_x)`` futures (metres) and
-    returns the ``(M,)`` MPJPE (metres) and, with covariance heads, the ``(M,)`` per-frame NLL (nats,
-    densities in m^-3, without the temporal correlation's term; else None), detached. ``nll_weight``
-    and ``nll_mean_gradient``: see :class:`TrainConfig`. ``compile``: run the forward pass and loss
-    through ``torch.compile``, with hashed dropout masks (inductor's own ``rand`` costs more than the
-    rest of a dropout layer).
+    ``step(obs, fut)`` takes ``(B, M, N, C)`` observations and ``(B, M, T, C_x)`` futures (metres, on the
+    model's device, where the bf16 autocast runs) and returns the ``(M,)`` MPJPE (metres) and, with
+    covariance heads, the ``(M,)`` per-frame NLL (nats, densities in m^-3, without the temporal
+    correlation's term; else None), detached, on that device. ``nll_weight`` and ``nll_mean_gradient``:
+    see :class:`TrainConfig`. ``compile``: run the forward pass and loss through ``torch.compile``, with
+    hashed dropout masks (inductor's own ``rand`` costs more than the rest of a dropout layer).
     """
 
     def __init__(
@@ -54,7 +54,8 @@ class TrainStep:
     ) -> None:
         self.model, self.bf16 = model, bf16
         self.nll_weight, self.nll_mean_gradient = nll_weight, nll_mean_gradient
-        self.weights = horizon_weights(model.cfg.output_frames, horizon_decay) if horizon_decay else None
+        frames = model.cfg.output_frames
+        self.weights = horizon_weights(frames, horizon_decay).to(model.device) if horizon_decay else None
         self.velocity_weight = velocity_weight
         # all parameters, or the fitted heads; the Student-t degrees of freedom at their own rate
         # (each group's "lr_scale" times the scheduled rate, set by the loop on every step)
@@ -72,7 +73,7 @@ class TrainStep:
             self._loss = torch.compile(self._eager_loss)
 
     def _eager_loss(self, obs: torch.Tensor, fut: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        with autocast(self.bf16):
+        with autocast(obs.device.type, self.bf16):
             pred, tril = self.model.predict(obs, detach_heads=not self.nll_mean_gradient)
         # (2, M): the loss of the mean and its plain MPJPE (the same tensor by default)
         mean = torch.stack(forecast_loss(pred, fut, self.weights, self.velocity_weight))

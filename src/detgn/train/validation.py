@@ -45,12 +45,14 @@ class Validation:
     @torch.no_grad()
     def scores(self, model: TGN, bf16: bool, chunk: int = 128) -> tuple[np.ndarray, float, np.ndarray]:
         """Per-member and ensemble-mean MPJPE (mm) averaged over all future frames and windows, and with
-        covariance heads the per-member NLL (:func:`nll_loss`, densities in mm^-3; else NaN)."""
+        covariance heads the per-member NLL (:func:`nll_loss`, densities in mm^-3; else NaN). The windows
+        run on the model's device, ``chunk`` at a time."""
         model.eval()
-        sums, ens, nll = torch.zeros(model.cfg.members), 0.0, torch.zeros(model.cfg.members)
+        device, members = model.device, model.cfg.members
+        sums, ens, nll = torch.zeros(members, device=device), 0.0, torch.zeros(members, device=device)
         for i in range(0, len(self.observed), chunk):
-            obs, fut = self.observed[i : i + chunk], self.future[i : i + chunk]
-            with autocast(bf16):
+            obs, fut = self.observed[i : i + chunk].to(device), self.future[i : i + chunk].to(device)
+            with autocast(device.type, bf16):
                 y, tril = model.predict(obs)
             y = y.float()  # (B, M, T, C)
             sums += mpjpe_loss(y, fut[:, None]) * len(obs)
@@ -58,7 +60,6 @@ class Validation:
             if tril is not None:
                 nll += nll_loss(y, tril, fut[:, None], dof=model.dof())[0] * len(obs)
         n = len(self.observed)
-        nll_mm = (
-            (nll / n).numpy() + MM3_PER_M3_NATS if model.cfg.covariance_heads else np.full(len(sums), np.nan)
-        )
-        return (sums / n).numpy() * MM_PER_M, ens / n * MM_PER_M, nll_mm
+        heads = model.cfg.covariance_heads
+        nll_mm = (nll / n).cpu().numpy() + MM3_PER_M3_NATS if heads else np.full(members, np.nan)
+        return (sums / n).cpu().numpy() * MM_PER_M, ens / n * MM_PER_M, nll_mm
