@@ -9,7 +9,9 @@ detgn=${DETGN:-.venv/bin/detgn}
 mkdir -p runs/results
 h36m=(--dataset h36m --root ../shared/data/h36m)
 # chains: paper, heads (training); eval-paper, eval-heads; ship-cmu, ship-h36m; all (everything in order);
-# student (Student-t heads against Gaussian heads, fitted onto the paper-mode runs; not part of all)
+# student (Student-t heads against Gaussian heads, fitted onto the paper-mode runs; not part of all);
+# dof (the same t heads with the degrees of freedom at their own learning rate; not part of all);
+# heads-lr (as dof, the heads at 10x the learning rate; not part of all); ship-student (below)
 handover=(--dataset handover --root ../shared/data/handover --target giver --context receiver)
 
 # the short-run budget: 10 epochs of 4800 windows per member (1500 steps of 32), cpu preset, bf16
@@ -110,9 +112,45 @@ heldout() {  # TAILS (gaussian or student) [NAME, default TAILS: the heads runs'
   h36m_eval "h36m-heldout-$name" 0
 }
 
+# The shipped models with Student-t heads (chain ship-student): the t heads fitted onto the shipped
+# paper-mode ensembles as they were before any heads (runs/shipped-paper/NAME.safetensors, taken from the
+# git history: git show 92128ae:src/detgn/assets/models/h36m-10-25.safetensors, c4bba15 for
+# cmu-demo-10-25), means unchanged; SHIP_ARGS: the heads' learning rates (default: chain dof's)
+ship_student() {
+  local args=(--tails student ${SHIP_ARGS:---dof-lr-scale 30})
+  train_step runs/h36m-10-25-student --heads-from runs/shipped-paper/h36m-10-25.safetensors "${args[@]}" \
+    --input-frames 10 --output-frames 25 --epochs 3 --samples-per-epoch 4800
+  [[ -f runs/h36m-10-25-student/calibration.json ]] ||
+    "$detgn" calibrate --model runs/h36m-10-25-student "${h36m[@]}" --subjects S11 --protocol mao256
+  [[ -d runs/cmu-split ]] || .venv/bin/python scripts/cmu_split.py ../shared/data/cmu runs/cmu-split
+  local cmu=(--dataset cmu --root runs/cmu-split)
+  [[ -f runs/cmu-demo-10-25-student/.done ]] || {
+    "$detgn" train "${cmu[@]}" --train-subjects train --val-subjects val --val-protocol all \
+      --heads-from runs/shipped-paper/cmu-demo-10-25.safetensors "${args[@]}" --input-frames 10 \
+      --output-frames 25 --bf16 --threads 1 --epochs 6 --samples-per-epoch 4800 \
+      --out runs/cmu-demo-10-25-student && touch runs/cmu-demo-10-25-student/.done
+  }
+  [[ -f runs/cmu-demo-10-25-student/calibration.json ]] ||
+    "$detgn" calibrate --model runs/cmu-demo-10-25-student "${cmu[@]}" --subjects val --protocol srnn8 \
+      --actions basketball basketball_signal directing_traffic jumping running soccer
+}
+
 chain=${1:-all}
 if [[ $chain == heldout ]]; then
   heldout "${TAILS:-student}" ${NAME:-}
+fi
+if [[ $chain == ship-student ]]; then
+  ship_student
+fi
+if [[ $chain == dof ]]; then  # the t heads fitted in-sample as in chain student, nu at --dof-lr-scale 30
+  heads_fit_h36m h36m-cpu-student-dof30 --tails student --dof-lr-scale 30
+  h36m_eval h36m-cpu-student-dof30 0
+  heads_fit_handover handover-giver-receiver-student-dof30 --tails student --dof-lr-scale 30
+  handover_eval handover-giver-receiver-student-dof30 0
+fi
+if [[ $chain == heads-lr ]]; then  # as chain dof, the heads at 10x the learning rate (nu kept at 30x 1e-3)
+  heads_fit_h36m h36m-cpu-student-hlr10 --tails student --lr 1e-2 --dof-lr-scale 3
+  h36m_eval h36m-cpu-student-hlr10 0
 fi
 if [[ $chain == student ]]; then
   heads_fit_h36m h36m-cpu-student --tails student
