@@ -1,19 +1,23 @@
 """The CLI's seams (:mod:`detgn.cli`): importing it (and ``detgn``) and every verb's ``--help`` load no
-torch; data settings left unset stay unset for the dataset to fill; the viz flags fill its options;
-``detgn demo``'s tables of the baselines on the shipped clip."""
+torch; ``detgn --version``; ``--json -`` writes the JSON alone to stdout; data settings left unset stay
+unset for the dataset to fill; the viz flags fill its options; ``detgn demo``'s tables of the baselines
+on the shipped clip."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+from importlib.metadata import version
 from pathlib import Path
 
 import pytest
 import tyro
 
+import detgn
 from detgn.cli import VERBS, CalibrateConfig, DemoConfig, EvalConfig, VizConfig, run_demo
 from detgn.config import DataConfig
+from detgn.model.shipped import assets
 from detgn.viz.options import VizOptions
 
 
@@ -44,6 +48,30 @@ assert "torch" not in sys.modules, "torch imported"
     done = _python(code)
     assert done.returncode == 0, done.stderr
     assert "usage: detgn" in done.stdout
+
+
+def test_version_is_the_package_s_and_loads_no_torch():
+    assert detgn.__version__ == version("detgn")  # the source and the installed metadata agree
+    done = _python(
+        "import sys; from detgn.cli import main; main(['--version']); assert 'torch' not in sys.modules"
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == f"detgn {detgn.__version__}\n" and done.stderr == ""
+    script = subprocess.run([sys.executable, "-m", "detgn.cli", "--version"], capture_output=True, text=True)
+    assert script.stdout == done.stdout
+
+
+def test_eval_json_dash_writes_the_json_alone_to_stdout():
+    root = str(assets() / "cmu")  # the shipped held-out walking clip: no dataset needed
+    data = "--dataset cmu --subjects val --protocol srnn8 --actions walking".split()
+    args = [sys.executable, "-m", "detgn.cli", "eval", "--model", "zero-velocity", "--root", root, *data]
+    done = subprocess.run([*args, "--json", "-"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)  # the whole of stdout is one JSON document
+    assert result["model"] == "zero-velocity" and result["windows"] == {"walking": 8}
+    assert "average" in done.stderr and "wrote" not in done.stderr  # the table went to stderr
+    table = subprocess.run(args, capture_output=True, text=True, timeout=300)  # without --json: stdout
+    assert table.returncode == 0 and "average" in table.stdout
 
 
 @pytest.mark.parametrize("config", [EvalConfig, CalibrateConfig])

@@ -4,6 +4,7 @@ temporary; what a killed writer leaves in a run folder is what ``detgn.train.rem
 
 from __future__ import annotations
 
+import json
 import os
 from fnmatch import fnmatch
 from pathlib import Path
@@ -110,3 +111,19 @@ def test_a_killed_metrics_write_leaves_an_orphan_that_remove_orphans_deletes(tmp
     assert (tmp_path / "metrics.csv").read_text() == before
     assert remove_orphans(tmp_path) == [fileio.temporary_path(tmp_path / "metrics.csv")]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.csv"]
+
+
+def test_json_to_stdout_moves_every_other_message_to_stderr(capsys, tmp_path):
+    with fileio.json_to_stdout("-"):
+        print("a table")
+        assert fileio.write_json(
+            Path(fileio.STDOUT), {"mpjpe_mm": [1.5, float("nan"), float("inf")]}
+        ) == Path("-")
+    out, err = capsys.readouterr()
+    assert json.loads(out) == {"mpjpe_mm": [1.5, None, None]} and err == "a table\n"
+    assert not (tmp_path / "-").exists() and not Path("-").exists()
+    with fileio.json_to_stdout(tmp_path / "r.json"):  # a file: nothing moves
+        print("a table")
+        fileio.write_json(tmp_path / "r.json", {"a": 1})
+    assert capsys.readouterr() == ("a table\n", "")
+    assert json.loads((tmp_path / "r.json").read_text()) == {"a": 1}

@@ -12,7 +12,6 @@ Data settings left unset (``--root``, ``--subjects``, ``--protocol``) take the d
 from __future__ import annotations
 
 import sys
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,7 +45,7 @@ class EvalConfig(DeviceOption):
     """Also report coverage, recalibrated coverage, sharpness, NLL and energy score (paper-mode models
     need --samples)."""
     json: Path | None = None
-    """Also write the results as JSON to this file."""
+    """Also write the results as JSON to this file (-: to stdout, every other message to stderr)."""
     target: str = ""
     """Node-group datasets: the forecast group (default: the model's, else the dataset's)."""
     context: tuple[str, ...] | None = None
@@ -119,8 +118,8 @@ class DemoConfig(DeviceOption):
     """Forecast a held-out CMU walking clip with the pretrained ensemble shipped with detgn (no dataset
     needed): MPJPE and coverage next to the baselines, and the pictures of ``detgn viz``."""
 
-    out: Path | None = None
-    """Output folder (default: a new temporary folder, printed)."""
+    out: Path = Path("detgn-demo")
+    """Output folder (its files are listed when written)."""
     samples: int | None = None
     """MC-dropout samples per member (default: 0 with covariance heads, the paper's 32 without)."""
     window: int = 60
@@ -138,7 +137,7 @@ class VizConfig(DeviceOption):
 
     model: Path
     """Trained run folder (or .safetensors, or a shipped model name); its calibration.json, if any,
-    recalibrates the ellipsoids."""
+    recalibrates the ellipsoids (else they are cross-fitted over two folds of the windows)."""
     dataset: Literal["h36m", "cmu"] = "h36m"
     """Dataset format of --root or --file."""
     root: Path | None = None
@@ -158,7 +157,8 @@ class VizConfig(DeviceOption):
     draw: Annotated[VizOptions, tyro.conf.OmitArgPrefixes] = VizOptions()
     """What to draw and write (detgn.viz.options.VizOptions)."""
     calibrated: bool = True
-    """Use the run's calibration.json (if fitted on other subjects) for the ellipsoids and tubes."""
+    """Use the run's calibration.json (if fitted on other subjects) for the numbers and the drawn ellipsoids
+    and tubes (else: factors cross-fitted over two folds of the windows)."""
     seed: int = 0
     """Seed of the MC-dropout masks."""
 
@@ -169,7 +169,7 @@ def run_eval(cfg: EvalConfig) -> dict:
     from detgn.data.hrc import task_for_model
     from detgn.data.windows import test_windows
     from detgn.evaluate import evaluate, format_table
-    from detgn.fileio import write_json
+    from detgn.fileio import is_stdout, write_json
     from detgn.forecast import SamplingForecaster, make_forecaster
     from detgn.model.shipped import model_calibration
 
@@ -220,7 +220,8 @@ def run_eval(cfg: EvalConfig) -> dict:
         print(f"skipped: {tw.skipped}" if tw.skipped else absent)
     if cfg.json is not None:
         write_json(cfg.json, result)
-        print(f"wrote {cfg.json}")
+        if not is_stdout(cfg.json):
+            print(f"wrote {cfg.json}")
     return result
 
 
@@ -252,9 +253,8 @@ def run_demo(cfg: DemoConfig) -> Path:
     """Run ``detgn demo`` (:func:`detgn.demo.run_demo`); returns the output folder."""
     from detgn.demo import run_demo as demo
 
-    out = cfg.out or Path(tempfile.mkdtemp(prefix="detgn-demo-"))
-    demo(out, samples=cfg.samples, window=cfg.window, gif=cfg.gif, seed=cfg.seed, device=cfg.device)
-    return out
+    demo(cfg.out, samples=cfg.samples, window=cfg.window, gif=cfg.gif, seed=cfg.seed, device=cfg.device)
+    return cfg.out
 
 
 def run_viz(cfg: VizConfig) -> Path:
@@ -294,8 +294,7 @@ def run_viz(cfg: VizConfig) -> Path:
     calibration = model_calibration(cfg.model, tw.subjects, mc.output_frames) if cfg.calibrated else None
     title = f"{Path(cfg.model).name}: {where}, window {cfg.window}"
     res = render(forecaster, tw, cfg.action, cfg.window, cfg.out, cfg.draw, calibration, title)
-    for kind, file in res.files.items():
-        print(f"{kind:<24} {file}")
+    print(f"drawn: {res.drawn.label}\n{res.listing()}")
     return cfg.out
 
 
@@ -382,7 +381,7 @@ class BenchConfig(DeviceOption):
     threads: int = 0
     """Network threads (0: library default)."""
     json: Path | None = Path("bench_predictor.json")
-    """Write the rows and the machine to this file."""
+    """Write the rows and the machine to this file (-: to stdout, every other message to stderr)."""
 
 
 def run_export(cfg: ExportConfig) -> Path:
@@ -411,7 +410,7 @@ def run_export(cfg: ExportConfig) -> Path:
 def run_bench(cfg: BenchConfig) -> list[dict]:
     """Run ``detgn bench``: print the table, write JSON, return the rows."""
     from detgn.bench import benchmark, results
-    from detgn.fileio import write_json
+    from detgn.fileio import is_stdout, write_json
 
     ensembles = []
     for e in cfg.ensembles:
@@ -424,7 +423,8 @@ def run_bench(cfg: BenchConfig) -> list[dict]:
                      threads=cfg.threads, heads=cfg.heads, draws=cfg.draws, device=cfg.device)  # fmt: skip
     if cfg.json is not None:
         write_json(cfg.json, results(rows))
-        print(f"wrote {cfg.json}")
+        if not is_stdout(cfg.json):
+            print(f"wrote {cfg.json}")
     return rows
 
 
@@ -456,14 +456,23 @@ VERBS: dict[str, tuple[type, Callable[[Any], object]]] = {
 """``detgn VERB``: the config whose fields are its flags, and the function that runs it (in the order of
 ``detgn --help``)."""
 
+DESCRIPTION = "detgn --version: the installed version. --debug (anywhere): tracebacks for bad input."
+"""The first lines of ``detgn --help``."""
+
 USER_ERRORS = (ValueError, OSError)
 """What bad input raises (DataError and CheckpointError are ValueErrors; missing files are OSErrors):
 the CLI prints its one-line message and exits 2, with the traceback only under --debug."""
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point of the ``detgn`` console script (``--debug`` anywhere: tracebacks for bad input)."""
+    """Entry point of the ``detgn`` console script (``--debug`` anywhere: tracebacks for bad input;
+    ``detgn --version``: the installed version)."""
     args = list(argv if argv is not None else sys.argv[1:])
+    if args == ["--version"]:
+        from detgn import __version__  # the package alone: no numpy, no torch
+
+        print(f"detgn {__version__}")
+        return
     debug = "--debug" in args
     args = [a for a in args if a != "--debug"]
     try:
@@ -477,10 +486,13 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def _dispatch(args: list[str]) -> None:
+    from detgn.fileio import json_to_stdout
+
     configs = {name: config for name, (config, _) in VERBS.items()}
-    cfg = tyro.extras.subcommand_cli_from_dict(configs, args=args, prog="detgn")
+    cfg = tyro.extras.subcommand_cli_from_dict(configs, args=args, prog="detgn", description=DESCRIPTION)
     run = {config: run for config, run in VERBS.values()}[type(cfg)]
-    run(cfg)
+    with json_to_stdout(getattr(cfg, "json", None)):  # --json -: stdout holds the JSON alone
+        run(cfg)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,6 @@ were made"):
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +24,8 @@ from detgn.model.shipped import assets
 
 MODEL_NAME = "cmu-demo-10-25"
 CLIP = ("cmu", "val", "walking", "walking_5.txt.gz")
+DEFAULT_OUT = Path("detgn-demo")
+"""Where the demo writes when no folder is given (relative to the working directory)."""
 
 
 def shipped_model_path() -> Path:
@@ -90,14 +91,15 @@ def run_demo(
     max_windows: int = 512,
     device: str = "auto",
 ) -> object:
-    """Forecast the shipped clip with the shipped model, print the tables, write the pictures.
+    """Forecast the shipped clip with the shipped model, print the tables, write the pictures and list
+    them.
 
-    The pictures draw the model's own uncertainty (its predictive distribution); the shipped
-    recalibration was fitted on other actions and, on this walking clip, inflates the ellipsoids beyond
-    what is needed (its coverage is printed and plotted next to the raw one).
+    The pictures draw the ellipsoids and tubes recalibrated by the shipped recalibration (fitted on other
+    actions), the one whose coverage is printed; the boundary row and a printed line say so, with its
+    coverage on the clip's windows.
 
     Args:
-        out: output folder (default: a new temporary folder).
+        out: output folder (default: :data:`DEFAULT_OUT`, ``./detgn-demo``).
         samples: MC-dropout samples per member (None: the model's default,
             :meth:`detgn.model.ensemble.EnsembleForecaster.mc_samples`).
         window: which of the clip's windows the grid and GIF show.
@@ -116,7 +118,7 @@ def run_demo(
     from detgn.viz.render import VizOptions, motion_windows, render
 
     torch.manual_seed(seed)
-    out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="detgn-demo-"))
+    out = Path(out) if out is not None else DEFAULT_OUT
     forecaster = EnsembleForecaster.from_path(shipped_model_path(), device=device)
     forecaster.name = f"de-tgn {MODEL_NAME} (shipped)"
     cfg = forecaster.model.cfg
@@ -127,9 +129,10 @@ def run_demo(
         f"model: {MODEL_NAME}, {cfg.members} members, {cfg.input_frames} -> {cfg.output_frames} frames; "
         f"clip: CMU {name} (held out from training), {clip.num_frames} frames at {clip.fps:g} fps"
     )
-    options = VizOptions(samples=samples, gif=gif, draw_recalibrated=False, max_windows=max_windows)
+    options = VizOptions(samples=samples, gif=gif, max_windows=max_windows)
     title = f"CMU {name} (held out from training), window {window}"
     res = render(forecaster, tw, "walking", window, out, options, shipped_calibration(), title)
     print(summary(res))
-    print(f"pictures and JSON in {out}")
+    print(f"\ndrawn: {res.drawn.label}")
+    print(f"pictures and JSON in {out}/:\n{res.listing()}")
     return res

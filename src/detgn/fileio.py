@@ -7,6 +7,8 @@
   in a run folder is deleted by :func:`detgn.train.checkpoint.remove_orphans` (it matches ``.*.tmp``).
 - :func:`write_json`: every result JSON (eval tables, calibration, benchmarks, picture summaries) goes
   through it: NaN and +-inf become ``null`` and the file is always valid JSON (``allow_nan=False``).
+  The path ``-`` is standard output; inside :func:`json_to_stdout` (the CLI's ``--json -``) every other
+  write to ``sys.stdout`` goes to stderr, so that stdout holds the JSON alone.
 - :func:`sha256`, :func:`sum_file`, :func:`read_sum`: a file's SHA-256 and its sidecar
   ``NAME.sha256`` in ``sha256sum`` format (``"<hex>  <name>\\n"``), as shipped models and user runs store.
 """
@@ -17,13 +19,19 @@ import hashlib
 import json
 import math
 import os
+import sys
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, redirect_stdout
+from contextvars import ContextVar
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
 SUM_SUFFIX = ".sha256"
+STDOUT = "-"
+"""The output path that means standard output (``--json -``)."""
+_json_stream: ContextVar[TextIO | None] = ContextVar("detgn_json_stream", default=None)
 
 
 def temporary_path(path: Path) -> Path:
@@ -89,9 +97,36 @@ def dumps_json(payload: object) -> str:
     return json.dumps(json_safe(payload), indent=2, allow_nan=False)
 
 
+def is_stdout(path: Path | str | None) -> bool:
+    """Whether an output path is :data:`STDOUT` (``-``)."""
+    return path is not None and str(path) == STDOUT
+
+
+@contextmanager
+def json_to_stdout(path: Path | str | None) -> Iterator[None]:
+    """When ``path`` is ``-``, reserve standard output for :func:`write_json`: within the block, ``print``
+    and other writes to ``sys.stdout`` go to ``sys.stderr``, and ``write_json("-", ...)`` writes to the
+    stdout the block began with. Any other ``path``: nothing changes."""
+    if not is_stdout(path):
+        yield
+        return
+    token = _json_stream.set(sys.stdout)
+    try:
+        with redirect_stdout(sys.stderr):
+            yield
+    finally:
+        _json_stream.reset(token)
+
+
 def write_json(path: Path, payload: object) -> Path:
     """Write ``payload`` as strict JSON (:func:`dumps_json`) atomically (:func:`atomic_write_text`; the
-    folder is created if absent). Returns ``path``."""
+    folder is created if absent), or to standard output when ``path`` is ``-`` (:func:`json_to_stdout`).
+    Returns ``path``."""
+    if is_stdout(path):
+        stream = _json_stream.get() or sys.stdout
+        stream.write(dumps_json(payload) + "\n")
+        stream.flush()
+        return Path(path)
     return atomic_write_text(path, dumps_json(payload))
 
 

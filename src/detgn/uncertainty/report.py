@@ -15,6 +15,8 @@ there is only one).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from tqdm import tqdm
 
@@ -101,6 +103,13 @@ class UncertaintyCollector:
             self.energy_sum = self.energy_sum + energy_score(pred.samples, target) * len(target)
             self.count += len(target)
 
+    def own_scale(self, levels: Sequence[float], output_frames: int) -> dict[float, np.ndarray] | None:
+        """The distribution's own level-``p`` regions before recalibration as factors ``{p: (T,)}`` on
+        ``chi2_3(p)`` (Student-t heads: not ``chi2_3(p)`` itself); None: Gaussian, factor 1."""
+        if self.dof is None:
+            return None
+        return {p: np.broadcast_to(student_level_factor(p, self.dof), (output_frames,)) for p in levels}
+
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.concatenate(getattr(self, k)) for k in ("d2", "logdet", "mean", "target", "fold")}
         if len(np.unique(out["fold"])) < 2:  # one recording only: fold by window parity
@@ -135,31 +144,26 @@ class UncertaintyCollector:
         def by_level(d):
             return {str(p): at(v) for p, v in d.items()}
 
-        # the distribution's own levels before recalibration (Student-t: not chi2_3(p))
-        own = None
-        if self.dof is not None:
-            own = {p: np.broadcast_to(student_level_factor(p, self.dof), d2.shape[1:2]) for p in LEVELS}
+        own = self.own_scale(LEVELS, d2.shape[1])
         nll = gaussian_nll(d2, logdet) if self.dof is None else student_nll(d2, logdet, self.dof)
 
         # the isotropic baseline's sigma_t and both recalibrations, each fitted on data it is not scored on
         iso_d2, iso_logdet = np.empty_like(d2), np.empty_like(logdet)
-        recal, iso_recal = (
-            {p: np.zeros(d2.shape[1]) for p in LEVELS},
-            {p: np.zeros(d2.shape[1]) for p in LEVELS},
-        )
+        scales = fold_scales(d2, fold, stored)
+        recal = {p: fold_coverage(d2, fold, scales, p) for p in LEVELS}
+        iso_recal = {p: np.zeros(d2.shape[1]) for p in LEVELS}
         iso_energy = np.zeros(d2.shape[1])
         # sharpness after recalibration: the volumes the recalibrated coverages come with
         sharp = {k: {p: np.zeros(d2.shape[1]) for p in LEVELS} for k in ("vol", "geo", "rad")}
         iso_sharp = {k: {p: np.zeros(d2.shape[1]) for p in LEVELS} for k in ("vol", "geo", "rad")}
         for f in (0, 1):
             test, fit = fold == f, fold != f
+            scale = scales[f]
             if stored is not None:
                 var = np.asarray(stored["isotropic_variance_mm2"])
-                scale = {p: np.asarray(stored["scale"][str(p)]) for p in LEVELS}
                 iso_scale = {p: np.asarray(stored["isotropic_scale"][str(p)]) for p in LEVELS}
             else:
                 var = fit_isotropic_variance(mean[fit], target[fit])
-                scale = conformal_scale(d2[fit])
                 iso_fit_d2, _ = isotropic_scores(mean[fit], target[fit], var)
                 iso_scale = conformal_scale(iso_fit_d2)
             iso_d2[test], iso_logdet[test] = isotropic_scores(mean[test], target[test], var)
@@ -170,7 +174,6 @@ class UncertaintyCollector:
                     for p in LEVELS:
                         out[key][p] += parts[key][p] * share
             for p in LEVELS:
-                recal[p] += coverage(d2[test], (p,), scale)[p] * share
                 iso_recal[p] += coverage(iso_d2[test], (p,), iso_scale)[p] * share
             iso_energy += isotropic_energy_score(mean[test], target[test], var) * share
         return {
@@ -198,6 +201,33 @@ class UncertaintyCollector:
                 "energy_score_mm": at(iso_energy),
             },
         }
+
+
+def fold_scales(
+    d2: np.ndarray, fold: np.ndarray, stored: dict | None = None, levels: Sequence[float] = LEVELS
+) -> tuple[dict[float, np.ndarray], dict[float, np.ndarray]]:
+    """The conformal factors ``{p: (T,)}`` that the windows of fold 0 and those of fold 1 are scored with:
+    the ``stored`` ones (``calibration.json``), else those fitted on the other fold (never on the scored
+    windows).
+
+    Args:
+        d2: ``(W, T, J)`` squared Mahalanobis distances.
+        fold: ``(W,)`` the fold, 0 or 1, of each window (:meth:`UncertaintyCollector.arrays`).
+    """
+    if stored is not None:
+        scale = {p: np.asarray(stored["scale"][str(p)]) for p in levels}
+        return scale, scale
+    return conformal_scale(d2[fold != 0], levels), conformal_scale(d2[fold != 1], levels)
+
+
+def fold_coverage(d2: np.ndarray, fold: np.ndarray, scales: tuple[dict, dict], p: float) -> np.ndarray:
+    """``(T,)`` fraction of (window, joint) units inside the recalibrated level-``p`` ellipsoid, the windows
+    of each fold scored with its factors of :func:`fold_scales` (the report's recalibrated coverage)."""
+    out = np.zeros(d2.shape[1])
+    for f in (0, 1):
+        test = fold == f
+        out += coverage(d2[test], (p,), scales[f])[p] * (test.sum() / len(fold))
+    return out
 
 
 def fit_calibration(forecaster: SamplingForecaster, tw, samples: int | None = None) -> dict:

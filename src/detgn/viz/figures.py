@@ -5,11 +5,14 @@ Figures are built on :class:`matplotlib.figure.Figure` directly (Agg canvas, no 
 global backend switch); the GIF is written by Pillow (:class:`matplotlib.animation.PillowWriter`), so
 no ffmpeg is needed. Every 3D panel of one picture shares the same limits, equal axes (a millimetre is
 as long along every axis) and a ground plane under the lowest foot of the window, and the data's
-vertical axis (``ForecastScene.up``) is drawn upwards.
+vertical axis (``ForecastScene.up``) is drawn upwards; every panel of the grid has the same ticks and
+axis labels (mm, data axes, the vertical one marked ``up``). :func:`grid_figure` and
+:func:`error_figure` return the figures that :func:`forecast_grid` and :func:`error_vs_horizon` write.
 """
 
 from __future__ import annotations
 
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,9 +65,22 @@ def _view(scene: ForecastScene, elev: float, azim: float) -> _View:
     return _View(centre=centre, half_h=half_h, half_v=half_v, floor=floor, elev=elev, azim=azim)
 
 
-def _setup_axes(ax: object, view: _View, ticks: bool) -> None:
-    """Limits, equal axes, camera; axis lines and ticks (mm) only where ``ticks`` (one reference panel
-    per picture: the ground grid gives the scale elsewhere, and ticks are slow to draw)."""
+def axis_labels(up: str) -> tuple[str, str, str]:
+    """Labels of the plot's x, y and z axes (z up): the data axis each one shows, with its sign, in mm;
+    the vertical one marked ``up`` (e.g. ``("x (mm)", "-z (mm)", "y, up (mm)")`` for ``up="y"``)."""
+    rot = sc.z_up_rotation(up)  # each row holds one +-1: plot axis i = sign * data axis j
+    labels = []
+    for i, row in enumerate(rot):
+        j = int(np.flatnonzero(row)[0])
+        sign = "-" if row[j] < 0 else ""
+        labels.append(f"{sign}{'xyz'[j]}{', up' if i == 2 else ''} (mm)")
+    return labels[0], labels[1], labels[2]
+
+
+def _setup_axes(ax: object, view: _View, labels: tuple[str, str, str] | None) -> None:
+    """Limits, equal axes, camera; axis lines, ticks and the ``labels`` (:func:`axis_labels`), or none
+    when ``labels`` is None (the animation's panels: the ground grid gives the scale, and ticks are slow
+    to draw)."""
     c, h, v = view.centre, view.half_h, view.half_v
     ax.set_xlim(c[0] - h, c[0] + h)
     ax.set_ylim(c[1] - h, c[1] + h)
@@ -72,7 +88,7 @@ def _setup_axes(ax: object, view: _View, ticks: bool) -> None:
     ax.set_box_aspect((h, h, v), zoom=1.15)  # equal axes: a millimetre is as long along x, y and z
     ax.view_init(elev=view.elev, azim=view.azim)
     ax.set_proj_type("ortho")
-    if not ticks:
+    if labels is None:
         ax.set_axis_off()
         return
     for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
@@ -80,9 +96,9 @@ def _setup_axes(ax: object, view: _View, ticks: bool) -> None:
         axis._axinfo["grid"]["color"] = (0.88, 0.88, 0.88, 1.0)
         axis.set_major_locator(MaxNLocator(3))
     ax.tick_params(labelsize=6, pad=0)
-    ax.set_xlabel("x (mm)", fontsize=7, labelpad=-8)
-    ax.set_ylabel("depth (mm)", fontsize=7, labelpad=-8)
-    ax.set_zlabel("up (mm)", fontsize=7, labelpad=-8)
+    ax.set_xlabel(labels[0], fontsize=7, labelpad=-8)
+    ax.set_ylabel(labels[1], fontsize=7, labelpad=-4)
+    ax.set_zlabel(labels[2], fontsize=7, labelpad=-8)
 
 
 def _draw_ground(ax: object, view: _View) -> None:
@@ -160,7 +176,12 @@ def _draw_boundaries(ax: object, scene: ForecastScene, bounds: Boundaries, frame
     )
 
 
-def _legend_handles(scene: ForecastScene, bounds: Boundaries | None) -> list:
+def _label(bounds: Boundaries, label: str | None) -> str:
+    """``label``, or what ``bounds`` says of itself (:func:`detgn.viz.scene.boundary_label`)."""
+    return label if label is not None else sc.boundary_label(bounds.p, "" if bounds.recalibrated else None)
+
+
+def _legend_handles(scene: ForecastScene, bounds: Boundaries | None, label: str | None = None) -> list:
     handles = [
         Line2D([], [], color=sc.SIDE_COLOURS["left"], lw=2.5, label="left limbs"),
         Line2D([], [], color=sc.SIDE_COLOURS["right"], lw=2.5, label="right limbs"),
@@ -168,13 +189,7 @@ def _legend_handles(scene: ForecastScene, bounds: Boundaries | None) -> list:
         Line2D([], [], color=sc.TRUTH_OVERLAY_COLOUR, lw=2.5, label="ground truth (behind forecasts)"),
     ]
     if bounds is not None:
-        recal = ", recalibrated" if bounds.recalibrated else ""
-        handles.append(
-            Patch(
-                facecolor=sc.rgba(sc.SIDE_COLOURS["left"], 0.3),
-                label=f"p = {bounds.p:g} ellipsoid / tube{recal}",
-            )
-        )
+        handles.append(Patch(facecolor=sc.rgba(sc.SIDE_COLOURS["left"], 0.3), label=_label(bounds, label)))
         handles.append(Line2D([], [], ls="", marker="o", ms=4, color="black", label="true joint position"))
     if scene.partner is not None:
         handles.append(Line2D([], [], color=sc.PARTNER_COLOUR, lw=3, label="robot / partner"))
@@ -210,36 +225,58 @@ def forecast_grid(
     elev: float = 12.0,
     azim: float = -60.0,
     dpi: int = 110,
+    label: str | None = None,
 ) -> Path:
-    """The paper's Fig. 4 layout as a PNG: rows ground truth, mean forecast, samples, uncertainty
-    boundary; one column per future frame in ``frames`` (0-based).
+    """Write :func:`grid_figure` as a PNG to ``path``; returns ``path``."""
+    fig = grid_figure(scene, bounds, frames, elev=elev, azim=azim, dpi=dpi, label=label)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    return path
+
+
+def grid_figure(
+    scene: ForecastScene,
+    bounds: Boundaries,
+    frames: list[int],
+    *,
+    elev: float = 12.0,
+    azim: float = -60.0,
+    dpi: int = 110,
+    label: str | None = None,
+) -> Figure:
+    """The paper's Fig. 4 layout: rows ground truth, mean forecast, samples, uncertainty boundary; one
+    column per future frame in ``frames`` (0-based). Every panel has the same limits, ticks and axis
+    labels (:func:`axis_labels`).
 
     Args:
         scene: the window (mm); bounds: its boundaries (:func:`detgn.viz.scene.boundaries`).
         frames: future frame indices, e.g. ``[1, 9, 17, 24]`` for 80, 400, 720, 1000 ms at 25 fps.
-        path: the PNG to write. elev, azim: camera angles (degrees). dpi: resolution.
-    Returns:
-        ``path``.
+        elev, azim: camera angles (degrees). dpi: resolution.
+        label: what the boundary row draws, its name and legend entry (default: raw or recalibrated, as
+            ``bounds`` says; :func:`detgn.viz.render.render` adds how and the coverage it was scored at).
     """
     for f in frames:
         if not 0 <= f < scene.output_frames:
             raise ValueError(f"frame {f} outside the forecast's {scene.output_frames} frames")
     view = _view(scene, elev, azim)
+    labels = axis_labels(scene.up)
+    label = _label(bounds, label)
     rows = 4
     cols = len(frames)
     k = scene.samples.shape[0]
-    fig = Figure(figsize=(3.0 * cols + 1.2, 3.0 * rows + 1.6), dpi=dpi)
+    fig = Figure(figsize=(3.0 * cols + 1.2, 3.3 * rows + 1.9), dpi=dpi)
     row_names = [
         "ground truth",
         "mean forecast\n(ensemble, dropout off)",
         f"{k} trajectory samples\n({_source(scene)})",
-        f"p = {bounds.p:g} boundary\n(joint ellipsoids, bone tubes)",
+        textwrap.fill(label, 34),
     ]
     pred = list(scene.predicted)
     for c, f in enumerate(frames):
         for r in range(rows):
             ax = fig.add_subplot(rows, cols, r * cols + c + 1, projection="3d", computed_zorder=False)
-            _setup_axes(ax, view, ticks=(r == rows - 1 and c == 0))
+            _setup_axes(ax, view, labels)
             _draw_ground(ax, view)
             _draw_partner(ax, scene, scene.input_frames + f)
             if r == 0:
@@ -277,12 +314,10 @@ def forecast_grid(
         f"({_ms(scene.horizon_ms(t - 1))}); positions in mm, global translation and rotation removed",
         fontsize=12,
     )
-    fig.legend(handles=_legend_handles(scene, bounds), loc="lower center", ncol=4, fontsize=9, frameon=False)
-    fig.subplots_adjust(left=0.05, right=0.99, top=0.92, bottom=0.075, wspace=0.0, hspace=0.14)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
-    return path
+    handles = _legend_handles(scene, bounds, label)
+    fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=9, frameon=False)
+    fig.subplots_adjust(left=0.05, right=0.99, top=0.93, bottom=0.08, wspace=0.05, hspace=0.3)
+    return fig
 
 
 def forecast_gif(
@@ -294,24 +329,28 @@ def forecast_gif(
     azim: float = -60.0,
     dpi: int = 80,
     playback: float = 1.0,
+    label: str | None = None,
 ) -> Path:
     """Animated GIF of the whole window, one frame per motion frame (``N + T`` frames): the observed
     frames, then the forecast. Panels: ground truth | mean forecast and samples | uncertainty boundary.
 
     Args:
         playback: speed relative to real time (1 = the data's fps).
+        label: what the boundary panel draws (as :func:`grid_figure`'s).
     Returns:
         ``path``.
     """
     view = _view(scene, elev, azim)
     fig = Figure(figsize=(11.0, 4.6), dpi=dpi)
     axes = [fig.add_subplot(1, 3, i + 1, projection="3d", computed_zorder=False) for i in range(3)]
-    fig.subplots_adjust(left=0.0, right=1.0, top=0.84, bottom=0.10, wspace=0.0)
-    fig.legend(handles=_legend_handles(scene, bounds), loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.subplots_adjust(left=0.0, right=1.0, top=0.84, bottom=0.13, wspace=0.0)
+    label = _label(bounds, label)
+    handles = _legend_handles(scene, bounds, label)
+    fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=8, frameon=False)
     names = [
         "ground truth",
         f"mean forecast + {scene.samples.shape[0]} samples",
-        f"p = {bounds.p:g} boundary",
+        textwrap.fill(label, 44),
     ]
     writer = PillowWriter(fps=scene.fps * playback)
     path = Path(path)
@@ -320,7 +359,7 @@ def forecast_gif(
     pred = list(scene.predicted)
     title = fig.suptitle("", fontsize=11)
     for k, ax in enumerate(axes):
-        _setup_axes(ax, view, ticks=False)
+        _setup_axes(ax, view, None)
         _draw_ground(ax, view)
         ax.set_title(names[k], fontsize=10)
     static = [len(ax.collections) for ax in axes]  # the ground stays; the rest is redrawn per frame
@@ -365,7 +404,20 @@ def error_vs_horizon(
     *,
     thin: tuple[str, ...] = (),
 ) -> Path:
-    """MPJPE (mm) against the horizon (ms), one line per forecaster.
+    """Write :func:`error_figure` as a PNG to ``path``; returns ``path``."""
+    fig = error_figure(horizons_ms, curves, title, thin=thin)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return path
+
+
+def error_figure(
+    horizons_ms: list[float], curves: dict[str, list[float]], title: str, *, thin: tuple[str, ...] = ()
+) -> Figure:
+    """MPJPE (mm) against the horizon (ms), one line per forecaster. A curve that runs away (constant
+    velocity) leaves the chart rather than squash the others; where it is off the chart a triangle on the
+    top edge marks it, with its value (mm) under it.
 
     Args:
         horizons_ms: ``(H,)`` horizons. curves: ``{label: (H,) MPJPE in mm}``, drawn in order.
@@ -375,29 +427,48 @@ def error_vs_horizon(
     fig = Figure(figsize=(7.5, 4.8), dpi=110)
     ax = fig.add_subplot(1, 1, 1)
     styles = {"zero-velocity": ("#7f7f7f", "s"), "constant-velocity": ("#bcbd22", "^")}
+    colours = {}
     for label, values in curves.items():
         if label in thin:
-            ax.plot(horizons_ms, values, ls="--", lw=1.0, marker=".", label=label, alpha=0.8)
+            style = dict(ls="--", lw=1.0, marker=".", alpha=0.8)
         elif label in styles:
-            col, mk = styles[label]
-            ax.plot(horizons_ms, values, color=col, marker=mk, lw=1.8, label=label)
+            style = dict(color=styles[label][0], marker=styles[label][1], lw=1.8)
         else:
-            ax.plot(horizons_ms, values, color="black", marker="o", lw=2.5, label=label)
+            style = dict(color="black", marker="o", lw=2.5)
+        (line,) = ax.plot(horizons_ms, values, label=label, **style)
+        colours[label] = line.get_color()
     ax.set_xlabel("forecast horizon (ms after the last observed frame)")
     ax.set_ylabel("MPJPE at that frame (mm)")
     ax.set_xlim(0, max(horizons_ms) * 1.03)
-    # a baseline that runs away (constant velocity) leaves the chart rather than squash the others
     tops = sorted(max(v) for v in curves.values())
-    top = tops[-1] if len(tops) < 2 or tops[-1] < 1.3 * tops[-2] else tops[-2]
-    ax.set_ylim(0, 1.1 * top)
+    top = 1.1 * (tops[-1] if len(tops) < 2 or tops[-1] < 1.3 * tops[-2] else tops[-2])
+    ax.set_ylim(0, top)
+    off_chart = [_mark_off_chart(ax, horizons_ms, v, colours[k], top) for k, v in curves.items()]
+    handles = ax.get_legend_handles_labels()[0]
+    if any(off_chart):
+        handles.append(Line2D([], [], ls="", marker="^", color="#555555", label="off the chart (value, mm)"))
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=9)
+    ax.legend(handles=handles, fontsize=9)
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    return fig
+
+
+def _mark_off_chart(
+    ax: object, horizons_ms: list[float], values: list[float], colour: str, top: float
+) -> bool:
+    """Triangles on the top edge (y = ``top``, mm) where ``values`` exceed it, each value written under its
+    triangle; returns whether there were any."""
+    x, v = np.asarray(horizons_ms, np.float64), np.asarray(values, np.float64)
+    off = v > top
+    if not off.any():
+        return False
+    marker = dict(ls="", marker="^", ms=8, markeredgecolor="black", markeredgewidth=0.5, zorder=5)
+    ax.plot(x[off], np.full(off.sum(), top), color=colour, clip_on=False, gid="off-chart", **marker)
+    for xi, vi in zip(x[off], v[off], strict=True):
+        text = dict(ha="center", va="top", fontsize=7, color="#333333", gid="off-chart")
+        ax.annotate(f"{vi:.0f}", (xi, top), xytext=(0, -8), textcoords="offset points", **text)
+    return True
 
 
 def reliability(

@@ -25,8 +25,9 @@ class VizOptions:
     ros: bool = False
     """Also write a ROS 2 bag of MarkerArray, forecast_bag/ (extra: ros)."""
     draw_recalibrated: bool = True
-    """With a stored calibration, draw the recalibrated ellipsoids and tubes (else the model's own); the
-    numbers and the reliability plot show both either way."""
+    """Draw the recalibrated ellipsoids and tubes, by the rule of the printed recalibrated coverage (the
+    stored calibration, else cross-fitted over two folds of the windows); else the model's own. The
+    pictures say which and at what coverage; the numbers and the reliability plot show both either way."""
     elev: float = 12.0
     """Camera elevation of the 3D panels (degrees)."""
     azim: float = -60.0

@@ -3,7 +3,9 @@
 The numbers come from the evaluation code: MPJPE tables from :func:`detgn.evaluate.evaluate` (model,
 members, zero- and constant-velocity baselines, on the same windows), coverage from
 :mod:`detgn.uncertainty.report` and :mod:`detgn.uncertainty.calibration` (the same Gaussians whose
-ellipsoids are drawn).
+ellipsoids are drawn). The drawn boundaries are recalibrated by the rule of the reported recalibrated
+coverage (the stored factors, else those cross-fitted on the other fold), and the boundary row says so
+and at what coverage (:class:`DrawnBoundaries`).
 """
 
 from __future__ import annotations
@@ -20,12 +22,36 @@ from detgn.fileio import write_json
 from detgn.forecast import BASELINES, SamplingForecaster
 from detgn.skeleton import EvalJoints
 from detgn.uncertainty.calibration import coverage
-from detgn.uncertainty.report import collect_uncertainty
+from detgn.uncertainty.report import UncertaintyCollector, collect_uncertainty, fold_coverage, fold_scales
 from detgn.viz.options import VizOptions
-from detgn.viz.scene import ForecastScene, boundaries, forecast_scene
+from detgn.viz.scene import ForecastScene, boundaries, boundary_label, forecast_scene
 
 RELIABILITY_LEVELS = np.round(np.concatenate([np.arange(0.05, 0.951, 0.05), [0.99]]), 3)
 """Nominal levels of the reliability curves."""
+
+
+@dataclass(frozen=True)
+class DrawnBoundaries:
+    """What the boundary row of the pictures draws, and how often that kind of boundary holds the truth."""
+
+    p: float
+    """Level of the ellipsoids and tubes."""
+    recalibration: str | None
+    """How they are recalibrated: the report's ``recalibration`` (``"stored with the model"``, or
+    ``"cross-fitted over 2 folds"``: the drawn window gets the factors fitted on the fold without it), or
+    None: raw, the model's own level-``p`` regions."""
+    coverage: float
+    """Fraction of the true joint positions inside that kind of level-``p`` ellipsoid, over the scored
+    windows and predicted joints, averaged over the report's horizons (at a level of the report: the mean
+    of its printed ``coverage`` or ``coverage_recalibrated`` row)."""
+    windows: int
+    """Scored windows."""
+
+    @property
+    def label(self) -> str:
+        """The boundary row's name and legend entry, and the line ``detgn viz`` and ``detgn demo`` print
+        (:func:`detgn.viz.scene.boundary_label`)."""
+        return boundary_label(self.p, self.recalibration, self.coverage, self.windows)
 
 
 @dataclass
@@ -37,12 +63,18 @@ class VizResult:
         model: :func:`detgn.evaluate.evaluate` result of the model, plus the uncertainty report keys.
         baselines: ``{name: evaluate result}`` on the same windows.
         scene: the drawn window.
+        drawn: what the boundary row draws.
     """
 
     files: dict[str, Path] = field(default_factory=dict)
     model: dict = field(default_factory=dict)
     baselines: dict[str, dict] = field(default_factory=dict)
     scene: ForecastScene | None = None
+    drawn: DrawnBoundaries | None = None
+
+    def listing(self) -> str:
+        """The written files, one ``kind  path`` line each (what ``detgn viz`` and ``detgn demo`` print)."""
+        return "\n".join(f"{kind:<24} {file}" for kind, file in self.files.items())
 
 
 def motion_windows(
@@ -108,7 +140,8 @@ def render(
         action, window: the drawn window: index into ``tw.windows(action)``.
         out: output folder (created).
         calibration: stored recalibration (``calibration.json``) fitted on other data, or ``None``
-            (the reliability plot then shows recalibration cross-fitted over two folds of ``tw``).
+            (the numbers, the reliability plot and the drawn boundaries then recalibrate cross-fitted over
+            two folds of the scored windows; ``options.draw_recalibrated=False`` draws raw boundaries).
         title: describes the data on every picture (default: dataset, action, window).
     Returns:
         :class:`VizResult`.
@@ -131,23 +164,7 @@ def render(
         forecaster, wins[window][:, :j], tw.eval_joints, n, samples, title, fps=tw.fps,
         partner=partner, model_input=model_input[0],
     )  # fmt: skip
-    bounds = boundaries(scene, options.p, calibration if options.draw_recalibrated else None)
     res = VizResult(scene=scene)
-    res.files["grid"] = figures.forecast_grid(
-        scene, bounds, frames, out / "forecast_grid.png", elev=options.elev, azim=options.azim
-    )
-    if options.gif:
-        res.files["gif"] = figures.forecast_gif(
-            scene, bounds, out / "forecast.gif", elev=options.elev, azim=options.azim
-        )
-    if options.rerun:
-        from detgn.viz.rerun_rrd import write_rrd
-
-        res.files["rrd"] = write_rrd(scene, bounds, out / "forecast.rrd")
-    if options.ros:
-        from detgn.viz.ros_bag import write_bag
-
-        res.files["bag"] = write_bag(scene, bounds, out / "forecast_bag")
 
     # numbers over (up to max_windows of) all windows
     stats = thin_windows(tw, options.max_windows)
@@ -158,8 +175,31 @@ def render(
     hz_frames = [k for _, k in hz]
     collector = collect_uncertainty(forecaster, stats, samples)
     res.model.update(collector.report(hz_frames, calibration), samples_per_member=samples)
-    d2 = collector.arrays()["d2"]  # (W, T, J_pred)
-    curves = coverage(d2, tuple(float(p) for p in RELIABILITY_LEVELS))
+    scores = collector.arrays()
+    d2 = scores["d2"]  # (W, T, J_pred)
+
+    at = _stats_position(tw, stats, action, window)
+    drawn_fold = int(scores["fold"][at]) if at is not None else 0  # not scored: neither fold holds it
+    how = res.model["recalibration"]
+    drawn_calibration, res.drawn = drawn_boundaries(
+        collector, drawn_fold, options.p, calibration, how, hz_frames, options.draw_recalibrated
+    )
+    bounds = boundaries(scene, options.p, drawn_calibration)
+    look = dict(elev=options.elev, azim=options.azim, label=res.drawn.label)
+    res.files["grid"] = figures.forecast_grid(scene, bounds, frames, out / "forecast_grid.png", **look)
+    if options.gif:
+        res.files["gif"] = figures.forecast_gif(scene, bounds, out / "forecast.gif", **look)
+    if options.rerun:
+        from detgn.viz.rerun_rrd import write_rrd
+
+        res.files["rrd"] = write_rrd(scene, bounds, out / "forecast.rrd")
+    if options.ros:
+        from detgn.viz.ros_bag import write_bag
+
+        res.files["bag"] = write_bag(scene, bounds, out / "forecast_bag")
+
+    levels = tuple(float(p) for p in RELIABILITY_LEVELS)
+    curves = coverage(d2, levels, collector.own_scale(levels, t))  # the report's raw coverage, at every level
     count = sum(res.model["windows"].values())
     where = f"{tw.dataset} {'/'.join(tw.subjects)} {', '.join(stats.starts)}: {count} windows"
     joints = str(len(tw.eval_joints.predicted))
@@ -177,7 +217,6 @@ def render(
         ms: {float(p): res.model["coverage_recalibrated"][p][i] for p in res.model["coverage_recalibrated"]}
         for i, (ms, _) in enumerate(hz)
     }
-    how = res.model["recalibration"]
     res.files["reliability"] = figures.reliability(
         RELIABILITY_LEVELS, {ms: np.array([curves[float(p)][k] for p in RELIABILITY_LEVELS]) for ms, k in hz},
         out / "reliability.png",
@@ -188,3 +227,60 @@ def render(
     for name, r in res.baselines.items():
         res.files[f"{name}_json"] = write_json(out / f"{name}.json", r)
     return res
+
+
+def drawn_boundaries(
+    collector: UncertaintyCollector,
+    drawn_fold: int,
+    p: float,
+    calibration: dict | None,
+    recalibration: str,
+    frames: list[int],
+    recalibrate: bool = True,
+) -> tuple[dict | None, DrawnBoundaries]:
+    """The calibration the drawn window's boundaries are built with and what they are, by the rule of the
+    report's recalibrated coverage (:func:`detgn.uncertainty.report.fold_scales`).
+
+    Recalibrated where ``recalibrate`` and the factors of level ``p`` exist and are finite: the stored
+    ``calibration``'s, else those fitted on the scored windows outside ``drawn_fold``. Else raw.
+
+    Args:
+        collector: the scored windows' uncertainty (:func:`detgn.uncertainty.report.collect_uncertainty`).
+        drawn_fold: the drawn window's fold (as :meth:`~detgn.uncertainty.report.UncertaintyCollector.arrays`
+            folds the scored windows).
+        recalibration: the report's ``recalibration`` (how ``calibration``, or the cross-fit, recalibrates).
+        frames: the report's horizon frames, over which the coverage is averaged.
+    Returns:
+        ``({"scale": {str(p): (T,) factors}}`` or None for raw, :class:`DrawnBoundaries`).
+    """
+    scores = collector.arrays()
+    d2, fold = scores["d2"], scores["fold"]  # (W, T, J), (W,)
+    scales = None
+    if recalibrate and (calibration is None or str(p) in calibration.get("scale", {})):
+        scales = fold_scales(d2, fold, calibration, (p,))
+        if not all(np.isfinite(s[p]).all() for s in scales):  # too few windows for level p
+            scales = None
+    if scales is None:
+        own = coverage(d2, (p,), collector.own_scale((p,), d2.shape[1]))[p]
+        return None, DrawnBoundaries(p, None, float(np.mean(own[frames])), len(d2))
+    covered = fold_coverage(d2, fold, scales, p)
+    drawn = DrawnBoundaries(p, recalibration, float(np.mean(covered[frames])), len(d2))
+    return {"scale": {str(p): scales[drawn_fold][p].tolist()}}, drawn
+
+
+def _stats_position(tw: EvalWindows, stats: EvalWindows, action: str, window: int) -> int | None:
+    """Index of window ``window`` of ``tw``'s ``action`` among the windows of ``stats`` (a
+    :func:`thin_windows` of ``tw``) in the order they are scored, or None if it was thinned out."""
+    offset = 0
+    for a, recordings in stats.starts.items():
+        if a != action:
+            offset += sum(len(s) for _, s in recordings)
+            continue
+        k = window
+        for (_, every), (_, kept) in zip(tw.starts[action], recordings, strict=True):
+            if k < len(every):
+                hit = np.flatnonzero(kept == every[k])
+                return offset + int(hit[0]) if len(hit) else None
+            k -= len(every)
+            offset += len(kept)
+    return None

@@ -20,7 +20,7 @@ from detgn.uncertainty import boundaries as builder
 from detgn.uncertainty.boundaries import Boundaries, Predictive
 from detgn.uncertainty.segment import Tubes, tube_surface
 
-__all__ = ["Boundaries", "ForecastScene", "boundaries", "forecast_scene", "tube_mesh"]
+__all__ = ["Boundaries", "ForecastScene", "boundaries", "boundary_label", "forecast_scene", "tube_mesh"]
 
 SIDE_COLOURS = {"left": "#1f5fbf", "right": "#d62728", "centre": "#4d4d4d"}
 """Limb colours by the person's side (blue left, red right, dark grey spine and head)."""
@@ -242,6 +242,26 @@ def boundaries(
     pred = list(scene.predicted)
     dist = scene.predictive or Predictive.from_samples(scene.mean[:, pred], scene.samples[:, :, pred])
     return builder.boundaries(dist, p, calibration, scene.uncertain_segments, n_stations, scene.samples)
+
+
+def boundary_label(
+    p: float, recalibration: str | None, coverage: float | None = None, windows: int = 0
+) -> str:
+    """What a picture's boundary row draws, e.g. ``"p = 0.95 ellipsoids / tubes, recalibrated (stored with
+    the model; coverage 0.962 on these 131 windows)"`` or ``"p = 0.95 ellipsoids / tubes, raw (not
+    recalibrated; coverage ...)"``.
+
+    Args:
+        p: the level. recalibration: how the drawn boundaries were recalibrated (e.g. ``"stored with the
+            model"``; ``""``: not said), or None: raw, the model's own level-``p`` regions.
+        coverage: fraction of true joint positions inside the drawn kind of ellipsoid on the ``windows``
+            scored windows (None: not said).
+    """
+    notes = ["not recalibrated"] if recalibration is None else [recalibration] if recalibration else []
+    if coverage is not None:
+        notes.append(f"coverage {coverage:.3f} on these {windows} windows")
+    kind = "raw" if recalibration is None else "recalibrated"
+    return f"p = {p:g} ellipsoids / tubes, {kind}" + (f" ({'; '.join(notes)})" if notes else "")
 
 
 def tube_mesh(
