@@ -20,6 +20,7 @@ from typing import Annotated, Any, Literal
 import tyro
 
 from detgn.config import Backend, DataConfig, DeviceOption, ProtocolName, TrainConfig
+from detgn.realtime.serve import ServeConfig, run_serve
 from detgn.viz.options import VizOptions
 
 
@@ -451,6 +452,7 @@ VERBS: dict[str, tuple[type, Callable[[Any], object]]] = {
     "demo": (DemoConfig, run_demo),
     "export": (ExportConfig, run_export),
     "bench": (BenchConfig, run_bench),
+    "serve": (ServeConfig, run_serve),
     "viz": (VizConfig, run_viz),
 }
 """``detgn VERB``: the config whose fields are its flags, and the function that runs it (in the order of

@@ -18,6 +18,9 @@ Topics:
 - ``/detgn/partner``: ``LINE_LIST`` links and ``SPHERE_LIST`` nodes of the robot / partner (only
   when the scene has one).
 Marker ids are stable from frame to frame, so each message replaces the previous one.
+
+:class:`MarkerMessages` and :func:`bone_points` build these markers; ``detgn serve``
+(:mod:`detgn.realtime.views`) publishes live ones with them.
 """
 
 from __future__ import annotations
@@ -70,7 +73,7 @@ def write_bag(
         shutil.rmtree(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     ts = get_typestore(Stores.ROS2_HUMBLE)
-    msgs = _Messages(ts)
+    msgs = MarkerMessages(ts)
     up = scene.up
     segs = scene.skeleton.segments
     bone_col = [tuple(c) for c in scene.bone_colours]
@@ -80,9 +83,6 @@ def write_bag(
     n, t = scene.input_frames, scene.output_frames
     rot = turn @ bounds.ellipsoids.rotation  # (T, Jp, 3, 3) axes in the z-up frame
     quat = rotation_to_quaternion_xyzw(rot)
-
-    def bone_points(pose: np.ndarray) -> np.ndarray:  # (2 S, 3) m, z up
-        return to_z_up(link_ends(pose, segs).reshape(-1, 3), up) * M_PER_MM
 
     def twice(colours: list) -> list:
         return [c for c in colours for _ in range(2)]
@@ -96,9 +96,10 @@ def write_bag(
             stamp_ns = round((i + 1) * 1e9 / scene.fps)
             f = i - n
             truth = scene.observed[i] if f < 0 else scene.truth[f]
+            truth_bones = bone_points(truth, segs, up)
             out = {
                 "/detgn/ground_truth": [
-                    msgs.lines(stamp_ns, "ground_truth", 0, bone_points(truth), twice(bone_col), 0.012)
+                    msgs.lines(stamp_ns, "ground_truth", 0, truth_bones, twice(bone_col), 0.012)
                 ]
             }
             if scene.partner is not None:
@@ -114,10 +115,9 @@ def write_bag(
                     )
                 out["/detgn/partner"] = part
             if f >= 0:
-                out["/detgn/forecast/mean"] = [
-                    msgs.lines(stamp_ns, "mean", 0, bone_points(scene.mean[f]), twice(bone_col), 0.01)
-                ]
-                pts = np.concatenate([bone_points(s) for s in scene.samples[picked, f]])
+                mean = bone_points(scene.mean[f], segs, up)
+                out["/detgn/forecast/mean"] = [msgs.lines(stamp_ns, "mean", 0, mean, twice(bone_col), 0.01)]
+                pts = np.concatenate([bone_points(s, segs, up) for s in scene.samples[picked, f]])
                 faint = [(r, g, b, 0.2) for r, g, b, _ in twice(bone_col)] * len(picked)
                 out["/detgn/forecast/samples"] = [msgs.lines(stamp_ns, "samples", 0, pts, faint, 0.003)]
                 ell = bounds.ellipsoids
@@ -138,18 +138,33 @@ def write_bag(
     return path
 
 
-class _Messages:
-    """Builders of ``visualization_msgs`` messages from a rosbags typestore."""
+def bone_points(pose: np.ndarray, segments: tuple[tuple[int, int], ...], up: str) -> np.ndarray:
+    """``(2 S, 3)`` m in the z-up frame: the end points of the ``S`` bones of a ``(J, 3)`` mm pose whose
+    vertical axis is ``up``, pair by pair (a ``LINE_LIST``'s points)."""
+    return to_z_up(link_ends(pose, segments).reshape(-1, 3), up) * M_PER_MM
+
+
+class MarkerMessages:
+    """Builders of ``visualization_msgs`` messages from a rosbags typestore (``ts``, e.g. ROS 2 Humble's).
+
+    Args:
+        frame_id: every marker's ``header.frame_id``.
+        lifetime_ns: every marker's ``lifetime`` (0: until replaced); live markers expire so that a stale
+            forecast vanishes.
+    """
 
     ARRAY = "visualization_msgs/msg/MarkerArray"
 
-    def __init__(self, ts: object) -> None:
+    def __init__(self, ts: object, frame_id: str = FRAME_ID, lifetime_ns: int = 0) -> None:
+        self.frame_id = frame_id
+        sec, nanosec = divmod(int(lifetime_ns), 10**9)
         t = ts.types
         self.Marker = t["visualization_msgs/msg/Marker"]
         self.MarkerArray = t[self.ARRAY]
         self.Header = t["std_msgs/msg/Header"]
         self.Time = t["builtin_interfaces/msg/Time"]
         self.Duration = t["builtin_interfaces/msg/Duration"]
+        self.lifetime = self.Duration(sec=sec, nanosec=nanosec)
         self.Pose = t["geometry_msgs/msg/Pose"]
         self.Point = t["geometry_msgs/msg/Point"]
         self.Quaternion = t["geometry_msgs/msg/Quaternion"]
@@ -172,7 +187,7 @@ class _Messages:
         m = self.Marker
         pts = np.zeros((0, 3)) if points is None else np.asarray(points, np.float64)
         header = self.Header(
-            stamp=self.Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9), frame_id=FRAME_ID
+            stamp=self.Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9), frame_id=self.frame_id
         )
         identity = self.Pose(
             position=self.Point(x=0.0, y=0.0, z=0.0), orientation=self.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
@@ -180,8 +195,8 @@ class _Messages:
         return m(
             header=header, ns=ns, id=ident, type=kind, action=m.ADD, pose=pose or identity,
             scale=self.Vector3(x=float(scale[0]), y=float(scale[1]), z=float(scale[2])),
-            color=self._colour(colour), lifetime=self.Duration(sec=0, nanosec=0), frame_locked=False,
-            points=[self.Point(x=float(x), y=float(y), z=float(z)) for x, y, z in pts],
+            color=self._colour(colour), lifetime=self.lifetime, frame_locked=False,
+            points=[self.Point(x=x, y=y, z=z) for x, y, z in pts.tolist()],
             colors=[self._colour(c) for c in (colours or [])], texture_resource="",
             texture=self.no_image, uv_coordinates=[], text="", mesh_resource="", mesh_file=self.no_mesh,
             mesh_use_embedded_materials=False,
