@@ -27,3 +27,14 @@ def subjects(flag: str, dataset: str, names: tuple[str, ...], root: Path) -> Non
     if not names:
         raise ValueError(f"{flag}: give at least one")
     get_dataset(dataset).check_parts(flag, tuple(names), Path(root))
+
+
+def group_flags(dataset: str, given: dict[str, object]) -> None:
+    """Flags that only node-group datasets read (``--target``, ``--context``, ``--fps``, ...; ``given``:
+    flag -> value, None or empty: not given) must not be given for a one-group dataset (Human3.6M, CMU),
+    which would silently ignore them."""
+    if get_dataset(dataset).grouped:
+        return
+    for flag, value in given.items():
+        if value not in (None, "", ()):
+            raise ValueError(f"{flag} {value}: applies to node-group datasets only, not --dataset {dataset}")

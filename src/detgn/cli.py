@@ -179,6 +179,7 @@ def run_eval(cfg: EvalConfig) -> dict:
         ("--samples", cfg.samples, 0), ("--draws", cfg.draws, 1), ("--stride", cfg.stride, 1),
     ):  # fmt: skip
         checks.at_least(flag, value, low)
+    checks.group_flags(cfg.data.dataset, {"--target": cfg.target, "--context": cfg.context, "--fps": cfg.fps})
     data = cfg.data.select("eval")
     forecaster = make_forecaster(cfg.model, cfg.draws, cfg.device)
     info = forecaster.info if isinstance(forecaster, SamplingForecaster) else None  # baselines: none
