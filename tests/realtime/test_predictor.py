@@ -18,7 +18,7 @@ from detgn.model.io import save_ensemble
 from detgn.model.tgn import TGN
 from detgn.realtime.predictor import Predictor, freeze_gc, set_torch_threads
 from detgn.realtime.stream import Status
-from detgn.uncertainty.boundaries import boundaries, joint_boundaries
+from detgn.uncertainty.boundaries import boundaries, joint_boundaries, raw_factor
 from detgn.uncertainty.ellipsoid import joint_ellipsoids
 
 
@@ -334,3 +334,21 @@ def test_predictor_ellipsoids_come_from_the_total_covariance_and_recalibrate_wit
     d_raw = raw.proximity(f, far, [(0, 1)], segments).distance[0]
     d_cal = cal.proximity(g, far, [(0, 1)], segments).distance[0]
     assert d_cal < d_raw  # the recalibrated (larger) tubes come closer to the link
+
+
+def test_student_t_proximity_tubes_are_those_of_the_one_builder():
+    """Without a recalibration, a Student-t model's proximity tubes are the t's own level-p sections, as
+    :func:`detgn.uncertainty.boundaries.boundaries` draws them, not the Gaussian's."""
+    from detgn.uncertainty.proximity import forecast_proximity
+
+    pred = Predictor(heads_model(student_t=True), {"joints": list(NAMES)}, PredictorConfig(draws=16))
+    f = [pred.step(pose(t), t) for t in grid(N)][-1].forecast
+    segments = [(0, 1), (1, 2), (2, 3)]
+    link = np.array([[5000.0, 0.0, 0.0], [5000.0, 100.0, 0.0]])  # held, mm
+    got = pred.proximity(f, link, [(0, 1)], segments)
+    own = raw_factor(f.predictive, 0.95, T, 2)
+    assert own is not None and not np.allclose(own, 1.0)  # the t's level differs from the Gaussian's
+    want = forecast_proximity(f.samples, segments, link, [(0, 1)], 0.95, own)
+    gaussian = forecast_proximity(f.samples, segments, link, [(0, 1)], 0.95, None)
+    np.testing.assert_allclose(got.distance, want.distance)
+    assert not np.allclose(got.distance, gaussian.distance)

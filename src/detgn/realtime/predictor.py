@@ -268,7 +268,12 @@ class Predictor:
         bones = segments if segments is not None else self.info.get("segments")
         if not bones:
             raise ValueError("no human segments: pass segments=, or use a run whose info lists them")
-        factor = self._factor if forecast.recalibrated else None
+        # the tubes of boundaries(): recalibrated, else the distribution's own level-p sections (2D)
+        factor = (
+            self._factor
+            if forecast.recalibrated
+            else raw_factor(forecast.predictive, forecast.p, self.output_frames, 2)
+        )
         bones = [tuple(b) for b in bones]
         return forecast_proximity(forecast.samples, bones, partner, links, forecast.p, factor)
 
