@@ -68,3 +68,22 @@ def test_augmentation_refuses_what_it_cannot_do():
     with pytest.raises(SystemExit, match="context groups"):
         Augmentation(TrainConfig(augment=("mirror",)), _Data(context_joints=3))
     Augmentation(TrainConfig(dataset="npz", augment=("reverse",)), _Data())  # time needs no axis
+
+
+def test_training_frames_are_memory_mapped_from_the_cache(tmp_path):
+    from conftest import shared, tiny_train_config
+
+    from detgn.train import TrainingWindows
+
+    cfg = tiny_train_config(shared("h36m"), tmp_path)
+    in_memory = TrainingWindows(cfg, use_cache=False)
+    mapped = TrainingWindows(cfg)
+    assert type(in_memory.frames) is np.ndarray and isinstance(mapped.frames, np.memmap)
+    np.testing.assert_array_equal(mapped.frames, in_memory.frames)
+    np.testing.assert_array_equal(mapped.starts, in_memory.starts)
+    assert mapped.frames.shape == (in_memory.frames.shape[0], J, 3) and mapped.frames.dtype == np.float32
+    starts = mapped.starts[[[0, 5], [9, 2]]]
+    assert torch.equal(mapped.batch(starts), in_memory.batch(starts))
+    hit = TrainingWindows(cfg)  # the same entry, read again
+    assert hit.frames.filename == mapped.frames.filename
+    assert mapped.motion_scale(10) == in_memory.motion_scale(10)

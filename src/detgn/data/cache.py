@@ -13,6 +13,13 @@ with SHA-256, 4x the ~0.25 s a warm load of it takes; ``stat`` costs ~1 ms.
 Entries are written atomically (:func:`detgn.fileio.atomic_path`). An entry that is unreadable, lacks an
 expected array, has another shape than expected or holds NaN/inf is rebuilt from the source, never
 trusted (see ``expect`` of :func:`cached_arrays`).
+
+Training frames (:func:`cached_frames`): the frames of many sources end to end, one float32 ``.npy``
+entry (``frames.<digest>.npy``) keyed by every source's path and ``stat`` as above (in order), the kind
+of conversion and :data:`CACHE_VERSION`; memory-mapped read-only, so a training set larger than memory
+trains. It is written one piece at a time, and its NaN/inf check reads it in chunks, so neither holds
+the whole array in memory. Entries are never deleted: a changed source leaves the old entry behind, as
+for the per-file entries (empty the folder to reclaim the space).
 """
 
 from __future__ import annotations
@@ -20,7 +27,7 @@ from __future__ import annotations
 import hashlib
 import os
 import zipfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -42,10 +49,14 @@ def cache_dir() -> Path:
     return Path(base) / "detgn"
 
 
-def _entry(source: Path, kind: str) -> Path:
+def source_key(source: Path) -> str:
+    """What an entry's key holds of ``source``: its absolute path, size, mtime, inode and ctime."""
     st = source.stat()
-    stat = f"{st.st_size}|{st.st_mtime_ns}|{st.st_ino}|{st.st_ctime_ns}"
-    key = f"{source.resolve()}|{stat}|{kind}|{CACHE_VERSION}"
+    return f"{source.resolve()}|{st.st_size}|{st.st_mtime_ns}|{st.st_ino}|{st.st_ctime_ns}"
+
+
+def _entry(source: Path, kind: str) -> Path:
+    key = f"{source_key(source)}|{kind}|{CACHE_VERSION}"
     digest = hashlib.sha256(key.encode()).hexdigest()[:32]
     return cache_dir() / f"{source.name}.{digest}.npz"
 
@@ -103,3 +114,99 @@ def cached_arrays(
     except OSError:
         pass  # a read-only or full cache directory only costs speed
     return arrays
+
+
+_CHECK_BYTES = 1 << 26
+"""Bytes of a frames entry its NaN/inf check reads at a time."""
+
+
+def frames_entry(sources: Sequence[Path], kind: str) -> Path:
+    """The cache file of :func:`cached_frames` for ``sources`` (in order) and ``kind``."""
+    key = "\n".join([*(source_key(Path(s)) for s in sources), kind, str(CACHE_VERSION)])
+    return cache_dir() / f"frames.{hashlib.sha256(key.encode()).hexdigest()[:32]}.npy"
+
+
+def cached_frames(
+    sources: Sequence[Path] | None,
+    kind: str,
+    shape: tuple[int, ...],
+    build: Callable[[], Iterable[np.ndarray]],
+    use_cache: bool = True,
+) -> np.ndarray:
+    """The float32 array of ``shape`` that ``build()``'s pieces make end to end (along the first axis),
+    memory-mapped read-only from its cache entry (:func:`frames_entry`), built on a miss.
+
+    Args:
+        sources: the files the pieces derive from, in order (each must exist); None: not cached (a
+            piece without a file), the pieces are concatenated in memory.
+        kind: names the conversion and its parameters.
+        shape: ``(rows, ...)``: the rows of all pieces together, then the shape of a row.
+        build: yields the pieces in order, each ``(rows_i, *shape[1:])``; called on a miss, once (again
+            only if a piece holds NaN/inf or the folder cannot be written: then the array is built in
+            memory and not stored), its pieces written to the entry one at a time.
+        use_cache: ``False`` concatenates the pieces in memory and writes nothing.
+    Returns:
+        ``np.memmap`` (read-only) of the entry, or an in-memory array when not cached.
+    Raises:
+        ValueError: the pieces do not make ``shape`` (e.g. a source changed between the caller's look at
+            it and ``build``); nothing is stored.
+    """
+    if not use_cache or sources is None or not shape[0]:
+        return _concatenated(build(), shape)
+    entry = frames_entry(sources, kind)
+    frames = _valid_frames(entry, shape)
+    if frames is not None:
+        return frames
+    try:
+        with atomic_path(entry) as tmp, open(tmp, "wb") as f:
+            _write_frames(f, build(), shape)
+    except (OSError, _NotFinite):
+        return _concatenated(build(), shape)  # a read-only or full cache folder only costs memory
+    return np.load(entry, mmap_mode="r", allow_pickle=False)
+
+
+class _NotFinite(Exception):
+    """A piece holds NaN/inf: the loader's checks judge it; a bad entry would only be rebuilt each time."""
+
+
+def _pieces(pieces: Iterable[np.ndarray], shape: tuple[int, ...]) -> Iterable[np.ndarray]:
+    """Each piece as float32, checked against ``shape``; ``ValueError`` when they do not make it."""
+    rows = 0
+    for piece in pieces:
+        if piece.shape[1:] != shape[1:]:
+            raise ValueError(f"frames of shape {piece.shape[1:]}, expected {shape[1:]}")
+        rows += len(piece)
+        yield np.ascontiguousarray(piece, dtype=np.float32)
+    if rows != shape[0]:
+        raise ValueError(f"{rows} frames, expected {shape[0]}: did a source change while it was read?")
+
+
+def _concatenated(pieces: Iterable[np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
+    out = list(_pieces(pieces, shape))
+    return np.concatenate(out) if out else np.zeros(shape, np.float32)
+
+
+def _write_frames(f, pieces: Iterable[np.ndarray], shape: tuple[int, ...]) -> None:
+    header = {"descr": np.lib.format.dtype_to_descr(np.dtype(np.float32)), "fortran_order": False}
+    np.lib.format.write_array_header_1_0(f, {**header, "shape": shape})
+    for piece in _pieces(pieces, shape):
+        if not np.isfinite(piece).all():
+            raise _NotFinite
+        f.write(piece.data)
+
+
+def _valid_frames(entry: Path, shape: tuple[int, ...]) -> np.ndarray | None:
+    """The entry memory-mapped, if it is a float32 array of ``shape`` with no NaN/inf (read in chunks, not
+    through the map, so that the check leaves no pages resident); else None."""
+    try:
+        frames = np.load(entry, mmap_mode="r", allow_pickle=False)
+        if frames.dtype != np.float32 or frames.shape != shape or not frames.flags.c_contiguous:
+            return None
+        with open(entry, "rb") as f:
+            f.seek(frames.offset)
+            while chunk := f.read(_CHECK_BYTES):
+                if len(chunk) % 4 or not np.isfinite(np.frombuffer(chunk, np.float32)).all():
+                    return None
+        return frames
+    except (OSError, ValueError):
+        return None  # absent, or a corrupt entry: rebuild it

@@ -6,62 +6,95 @@ and a resumed run see the same windows as the batched run."""
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from detgn.config import TrainConfig
-from detgn.data.datasets import get_dataset, load_parts
+from detgn.data.cache import cached_frames
+from detgn.data.datasets import get_dataset
+from detgn.data.groups import GroupedMotion
+from detgn.data.motion import SkippedFiles
 from detgn.data.windows import training_starts
 from detgn.train.members import member_ids
 
 
 class TrainingWindows:
     """All training windows of the predicted joints (then any context joints), in metres, as one array
-    plus start indices."""
+    plus start indices.
 
-    def __init__(self, cfg: TrainConfig) -> None:
+    The array is memory-mapped from its cache entry (:func:`detgn.data.cache.cached_frames`, keyed by
+    the recordings' files as the conversion cache is), so a training set larger than memory trains:
+    the parts (subjects, split folders) are read one at a time to list their recordings, and on a miss
+    read again and written to the entry recording by recording. ``use_cache=False``, or a recording
+    with no source file, builds the array in memory instead."""
+
+    def __init__(self, cfg: TrainConfig, use_cache: bool = True) -> None:
         cfg = cfg.resolved()
         dataset, task = get_dataset(cfg.dataset), cfg.task
         self.length = cfg.input_frames + cfg.output_frames
         parts = ("train",) if cfg.grouped else cfg.train_subjects
         actions = cfg.actions or None
-        recordings, self.missing = load_parts(dataset, cfg.root, parts, task, actions, self.length)
+
+        def load(part: str) -> tuple[list[GroupedMotion], SkippedFiles]:
+            return dataset.load(Path(cfg.root), part, task, actions, self.length)
+
+        first, sources, lengths, skipped = None, [], [], []
+        for part in parts:  # what the windows come from, one part in memory at a time
+            recordings, left_out = load(part)
+            first = recordings[0] if first is None and recordings else first
+            sources += [rec.meta.get("source") for rec in recordings]
+            lengths += [rec.num_frames for rec in recordings]
+            skipped.append(left_out)
+        self.missing = SkippedFiles.joined(skipped)
         # node-group datasets say why each file was left out; Human3.6M and CMU count their gaps
         count = f"{len(self.missing)} absent" if self.missing else ""
         self.skipped = self.missing.summary() if cfg.grouped else count
-        if not recordings:
+        if first is None:
             raise SystemExit(f"no {cfg.dataset} training data under {cfg.root} for {', '.join(parts)}")
-        ej = dataset.eval_joints(recordings[0].group(task.target).skeleton)
+        ej = dataset.eval_joints(first.group(task.target).skeleton)
         self.joints = len(ej.predicted)
         self.skeleton = ej.predicted_skeleton
         self.joint_names = self.skeleton.joint_names
         self.segments = self.skeleton.segments
-        self.fps = recordings[0].fps
-        frames, starts, offset = [], [], 0
-        for rec in recordings:
+        self.fps = first.fps
+
+        def frames(rec: GroupedMotion) -> np.ndarray:  # (frames, J + J_context, 3) metres
             stacked = rec.in_units("m").stacked(task.target, task.context)  # (frames, J_tgt + J_ctx, 3)
             keep = [*ej.predicted, *range(ej.skeleton.num_joints, stacked.skeleton.num_joints)]
-            frames.append(stacked.positions[:, keep])
-            starts.append(training_starts(stacked.num_frames, self.length, cfg.stride) + offset)
-            offset += stacked.num_frames
-        self.context_joints = frames[0].shape[1] - self.joints
-        self.frames = np.concatenate(frames).astype(np.float32)  # (all frames, J + J_context, 3) metres
+            return stacked.positions[:, keep].astype(np.float32)
+
+        self.context_joints = frames(first).shape[1] - self.joints
+        files = [Path(s) for s in sources if s is not None and Path(s).is_file()]
+        kind = json.dumps({"train-frames": cfg.dataset, "task": task.to_dict(), "joints": list(ej.predicted)})
+        self.frames = cached_frames(  # (all frames, J + J_context, 3) metres
+            files if len(files) == len(sources) else None,
+            kind,
+            (sum(lengths), self.joints + self.context_joints, 3),
+            lambda: (frames(rec) for part in parts for rec in load(part)[0]),
+            use_cache,
+        )
+        offsets = np.cumsum([0, *lengths[:-1]])
+        starts = [
+            training_starts(n, self.length, cfg.stride) + o for n, o in zip(lengths, offsets, strict=True)
+        ]
         self.starts = np.concatenate(starts)
 
     def motion_scale(self, input_frames: int, sample: int = 50) -> float:
         """``1 / std`` of the observation relative to its last frame, over every ``sample``-th window:
         the network's :attr:`TGNConfig.input_scale` (positions in metres)."""
         idx = self.starts[::sample, None] + np.arange(input_frames)
-        obs = self.frames[idx]  # (W, N, J, 3)
+        obs = np.asarray(self.frames[idx])  # (W, N, J, 3)
         return float(1.0 / (obs - obs[:, -1:]).std())
 
     def batch(self, starts: np.ndarray) -> torch.Tensor:
         """``(*starts.shape, L, J * 3)`` windows for an index array of window starts."""
         idx = starts[..., None] + np.arange(self.length)
-        w = self.frames[idx]  # (..., L, J, 3)
+        w = np.asarray(self.frames[idx])  # (..., L, J, 3), a copy (read from the map)
         return torch.from_numpy(w.reshape(*w.shape[:-2], -1))
 
 
