@@ -194,7 +194,13 @@ class TrainConfig(DeviceOption):
     seed: int = 0
     """Seed of initialisation, data order and dropout."""
     threads: int = 0
-    """torch threads (0: leave torch's default)."""
+    """torch threads (0: leave torch's default; with several processes on the CPU, each its share of the
+    cores, or torchrun's OMP_NUM_THREADS)."""
+    nproc: int = 1
+    """Data-parallel processes to start on this machine (torch.distributed: gloo on the CPU, NCCL with one
+    CUDA device each); each takes --batch-size / nproc windows of every batch, so the run computes what
+    one process would (docs/TRAINING.md; several machines: torchrun). config.json records the processes
+    the run had on all machines."""
     max_steps: int = 0
     """Stop after this many optimiser steps in total (0: no limit); for smoke tests."""
     out: Path | None = None

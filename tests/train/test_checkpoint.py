@@ -135,3 +135,31 @@ def test_resume_compares_resolved_settings():
     handover = {**jsonable(TrainConfig(dataset="handover").resolved()), "train_subjects": ["S1"]}
     assert handover["val_subjects"] == ["val"] and handover["val_protocol"] == "all"
     assert resume_changes(handover, TrainConfig(dataset="handover")) == []
+
+
+def test_a_data_parallel_checkpoint_keeps_every_ranks_dropout_stream(tmp_path):
+    model = _model()
+    opt = torch.optim.Adam(model.parameters())
+    streams = []
+    for seed in (1, 2):  # ranks 1 and 2, as Processes.gather_rng hands them to rank 0
+        torch.manual_seed(seed)
+        streams.append((torch.get_rng_state(), None))
+    torch.manual_seed(0)
+    best = {k: v.clone() for k, v in model.state_dict().items()}
+    ckpt = Checkpoint.capture(TrainState.start(2), TrainConfig(), model, best, opt, tuple(streams))
+    write_checkpoint(tmp_path / "last.safetensors", ckpt)
+    tensors, _ = read_safetensors(tmp_path / "last.safetensors")
+    assert {k for k in tensors if k.startswith("rng")} == {"rng/torch", "rng/rank1/torch", "rng/rank2/torch"}
+    back = read_checkpoint(tmp_path / "last.safetensors")
+    fresh = _model()
+    fresh_opt = torch.optim.Adam(fresh.parameters())
+    for rank, seed in ((0, 0), (1, 1), (2, 2)):
+        assert back.restore(fresh, fresh_opt, rank)
+        draw = torch.rand(3)
+        torch.manual_seed(seed)
+        assert torch.equal(draw, torch.rand(3)), rank
+    torch.manual_seed(5)
+    assert not back.restore(fresh, fresh_opt, rank=3)  # a rank the run did not have
+    draw = torch.rand(3)
+    torch.manual_seed(5)
+    assert torch.equal(draw, torch.rand(3))  # its stream left as it was

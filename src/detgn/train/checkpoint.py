@@ -7,9 +7,11 @@ After every epoch a run folder holds (:data:`RUN_FILES`, besides ``config.json``
   weights now), ``best/<name>`` (each member's weights at its best epoch), ``optim/<name>/<key>``
   (Adam's ``step``, ``exp_avg`` and ``exp_avg_sq`` of each trainable parameter), ``rng/torch``
   (the CPU generator: the dropout stream) and, from a run on CUDA, ``rng/cuda`` (its generator: the
-  dropout stream there); metadata ``state``, the JSON object ``{"state": {"epoch", "steps", "best",
-  "best_epoch", "stale"}, "history": [one object per epoch], "train_config": {the settings a resume
-  must match}}`` (:class:`TrainState`, :class:`EpochRow`);
+  dropout stream there); from a data-parallel run, ``rng/rank<r>/torch`` (and ``rng/rank<r>/cuda``)
+  for each rank ``r >= 1`` (:mod:`detgn.train.distributed`; rank 0's are ``rng/torch``); metadata
+  ``state``, the JSON object ``{"state": {"epoch", "steps", "best", "best_epoch", "stale"}, "history":
+  [one object per epoch], "train_config": {the settings a resume must match}}`` (:class:`TrainState`,
+  :class:`EpochRow`);
 - ``best.safetensors``: the best weights as an ensemble file (:func:`detgn.model.io.save_ensemble`)
   whose ``info`` describes the run (:func:`run_info`) and each member's best epoch and score;
 - ``metrics.csv``: one row per epoch (:func:`write_metrics`).
@@ -39,9 +41,9 @@ from detgn.model.tgn import TGN
 RUN_FILES = ("best.safetensors", "last.safetensors", "metrics.csv")
 """What a run folder holds once an epoch has finished."""
 
-NOT_COMPARED_ON_RESUME = ("resume", "overwrite", "epochs", "max_steps", "threads", "out", "device")
-"""Settings a resumed run may change (a run folder may be moved, to another device); all others must match
-the checkpoint's."""
+NOT_COMPARED_ON_RESUME = ("resume", "overwrite", "epochs", "max_steps", "threads", "out", "device", "nproc")
+"""Settings a resumed run may change (a run folder may be moved, to another device or number of
+processes); all others must match the checkpoint's."""
 _IGNORED_BY_GROUPED = ("train_subjects", "val_subjects", "val_protocol")
 """Settings node-group datasets ignore (their split's parts and every window): not compared on resume."""
 _BEFORE_THE_SETTING = {"uncertainty": "paper", "horizon_decay": 0.0, "dof_lr_scale": 1.0}
@@ -178,6 +180,9 @@ class Checkpoint:
     cuda_rng: torch.Tensor | None = None
     """A run on CUDA: its device's generator state (``torch.cuda.get_rng_state``), the dropout stream
     there; None on the CPU."""
+    ranks_rng: tuple[tuple[torch.Tensor, torch.Tensor | None], ...] = ()
+    """A data-parallel run: ranks 1, 2, ...'s generator states, each the CPU's and (on CUDA) its
+    device's, as ``rng`` and ``cuda_rng`` are rank 0's; ``()`` for one process."""
 
     @classmethod
     def capture(
@@ -187,9 +192,11 @@ class Checkpoint:
         model: TGN,
         best: dict[str, torch.Tensor],
         opt: torch.optim.Adam,
+        ranks_rng: tuple[tuple[torch.Tensor, torch.Tensor | None], ...] = (),
     ) -> Checkpoint:
         """The checkpoint of a run now: ``model`` and ``best`` as they are (not copied), Adam's state
-        and the RNG's (the CPU's, and the model's CUDA device's) copied."""
+        and the RNG's (the CPU's, and the model's CUDA device's) copied; ``ranks_rng``: the other
+        ranks' (:meth:`detgn.train.distributed.Processes.gather_rng`)."""
         optimizer = {}
         for name, p in model.named_parameters():
             held = opt.state.get(p, {})
@@ -199,19 +206,26 @@ class Checkpoint:
         train_config = jsonable(cfg, exclude=NOT_COMPARED_ON_RESUME)
         device = model.device
         cuda_rng = torch.cuda.get_rng_state(device) if device.type == "cuda" else None
-        return cls(state, train_config, model.state_dict(), best, optimizer, torch.get_rng_state(), cuda_rng)
+        rng = torch.get_rng_state()
+        return cls(state, train_config, model.state_dict(), best, optimizer, rng, cuda_rng, ranks_rng)
 
-    def restore(self, model: TGN, opt: torch.optim.Adam) -> None:
+    def restore(self, model: TGN, opt: torch.optim.Adam, rank: int = 0) -> bool:
         """Load the weights into ``model``, Adam's state into ``opt`` (on the model's device) and set
-        torch's RNG state (and, on CUDA, the device's generator, if the run was on CUDA)."""
+        torch's RNG state to rank ``rank``'s (and, on CUDA, the device's generator, if the run was on
+        CUDA). Returns whether the checkpoint held that rank's state (False: a rank the run did not
+        have, e.g. resumed on more processes; its RNG is left as it was)."""
         model.load_state_dict(self.model)
         device, saved = model.device, self.optimizer
         for name, p in model.named_parameters():
             if f"{name}/step" in saved:
                 opt.state[p] = {key: saved[f"{name}/{key}"].to(device, copy=True) for key in _ADAM_KEYS}
-        torch.set_rng_state(self.rng)
-        if self.cuda_rng is not None and device.type == "cuda":
-            torch.cuda.set_rng_state(self.cuda_rng, device)
+        if rank > len(self.ranks_rng):
+            return False
+        rng, cuda_rng = (self.rng, self.cuda_rng) if rank == 0 else self.ranks_rng[rank - 1]
+        torch.set_rng_state(rng)
+        if cuda_rng is not None and device.type == "cuda":
+            torch.cuda.set_rng_state(cuda_rng, device)
+        return True
 
 
 def read_checkpoint(path: Path) -> Checkpoint:
@@ -225,7 +239,12 @@ def read_checkpoint(path: Path) -> Checkpoint:
 
     state = TrainState.from_json(saved["state"], saved["history"])
     weights = prefixed("model/"), prefixed("best/"), prefixed("optim/")
-    return Checkpoint(state, saved["train_config"], *weights, tensors["rng/torch"], tensors.get("rng/cuda"))
+    ranks, r = [], 1
+    while f"rng/rank{r}/torch" in tensors:
+        ranks.append((tensors[f"rng/rank{r}/torch"], tensors.get(f"rng/rank{r}/cuda")))
+        r += 1
+    rng = tensors["rng/torch"], tensors.get("rng/cuda"), tuple(ranks)
+    return Checkpoint(state, saved["train_config"], *weights, *rng)
 
 
 def write_checkpoint(path: Path, ckpt: Checkpoint) -> None:
@@ -236,6 +255,10 @@ def write_checkpoint(path: Path, ckpt: Checkpoint) -> None:
     tensors["rng/torch"] = ckpt.rng
     if ckpt.cuda_rng is not None:
         tensors["rng/cuda"] = ckpt.cuda_rng
+    for r, (rng, cuda_rng) in enumerate(ckpt.ranks_rng, start=1):
+        tensors[f"rng/rank{r}/torch"] = rng
+        if cuda_rng is not None:
+            tensors[f"rng/rank{r}/cuda"] = cuda_rng
     history = [row.to_json() for row in ckpt.state.history]
     saved = {"state": ckpt.state.state_json(), "history": history, "train_config": ckpt.train_config}
     atomic_save(tensors, path, {"state": json.dumps(saved)})

@@ -23,6 +23,10 @@ The run trains on ``--device`` (:func:`detgn.config.resolve_device`): the member
 CPU and moved there, each batch is drawn and augmented on the CPU and moved there, and validation runs
 there. A resume may change the device (``device`` is not compared); bit-for-bit continuation holds on
 the device the run was on.
+
+With several processes (``torchrun``, or ``--nproc``: :mod:`detgn.train.distributed`) each trains on its
+share of every batch and validates every W-th chunk of the validation windows; rank 0 alone writes the
+run folder and prints. One process runs exactly the code path it ran before (no process group).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from detgn import checks
 from detgn.config import TrainConfig
 from detgn.model.ensemble import MM_PER_M
 from detgn.model.tgn import TGN
+from detgn.train import distributed
 from detgn.train.checkpoint import (
     Checkpoint,
     EpochRow,
@@ -66,12 +71,14 @@ def check_config(cfg: TrainConfig) -> None:
         ("--members", cfg.members, 1), ("--member", cfg.member, 0), ("--batch-size", cfg.batch_size, 1),
         ("--epochs", cfg.epochs, 1), ("--samples-per-epoch", cfg.samples_per_epoch, 0),
         ("--stride", cfg.stride, 1), ("--val-stride", cfg.val_stride, 1), ("--threads", cfg.threads, 0),
-        ("--warmup-steps", cfg.warmup_steps, 0), ("--max-steps", cfg.max_steps, 0),
+        ("--warmup-steps", cfg.warmup_steps, 0), ("--max-steps", cfg.max_steps, 0), ("--nproc", cfg.nproc, 1),
     ):  # fmt: skip
         checks.at_least(flag, value, low)
     for flag, value in (("--lr", cfg.lr), ("--dof-lr-scale", cfg.dof_lr_scale)):
         if value <= 0:
             raise ValueError(f"{flag} {value}: must be positive")
+    if cfg.batch_size % cfg.nproc:
+        raise ValueError(f"--batch-size {cfg.batch_size}: must be a multiple of --nproc {cfg.nproc}")
     if cfg.member is not None and not cfg.heads_from and cfg.member >= cfg.members:
         raise ValueError(f"--member {cfg.member}: the ensemble has --members {cfg.members}")
     checks.dataset_root("--root", cfg.root)
@@ -83,17 +90,32 @@ def check_config(cfg: TrainConfig) -> None:
 def train(cfg: TrainConfig) -> Path:
     """Train (or resume) the run in ``cfg.out``; returns the path of ``best.safetensors``. The data
     settings left at None take the dataset's defaults, and the run stores them resolved (config.json,
-    last.safetensors), so a resume with or without the same explicit flags compares equal."""
+    last.safetensors), so a resume with or without the same explicit flags compares equal. With
+    ``cfg.nproc > 1`` outside torchrun, starts that many processes here that train the run together
+    (:func:`detgn.train.distributed.launch`); inside one of several, trains its share."""
     cfg = cfg.resolved()
     check_config(cfg)
     check_run_folder(cfg)
+    if cfg.nproc > 1 and not distributed.launched():
+        return distributed.launch(cfg)
+    cfg, procs = distributed.start(cfg)
+    try:
+        return _train(cfg, procs)
+    finally:
+        distributed.stop(procs)
+
+
+def _train(cfg: TrainConfig, procs: distributed.Processes) -> Path:
+    """:func:`train` in this process, rank ``procs.rank`` of ``procs.world``."""
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    for orphan in remove_orphans(out):
-        print(f"removed {orphan} (left by a killed run)")
-    data = TrainingWindows(cfg)
+    if procs.main:
+        out.mkdir(parents=True, exist_ok=True)
+        for orphan in remove_orphans(out):
+            print(f"removed {orphan} (left by a killed run)")
+    with distributed.builder_first(procs):  # the training frames' cache entry, built once per machine
+        data = TrainingWindows(cfg)
     val = Validation(cfg, data.context_joints)
     model, ids = _members(cfg, data)
     model.to(cfg.device)  # initialised on the CPU, so a member's weights do not depend on the device
@@ -107,20 +129,17 @@ def train(cfg: TrainConfig) -> Path:
         horizon_decay=cfg.horizon_decay,
         velocity_weight=cfg.velocity_weight,
         dof_lr_scale=cfg.dof_lr_scale,
+        data_parallel=procs.parallel,
     )
     augment = Augmentation(cfg, data, ids) if cfg.augment else None
     total_steps = (cfg.samples_per_epoch or len(data.starts)) // cfg.batch_size * cfg.epochs
     info = run_info(cfg, data.joint_names, data.segments, data.fps, ids, val.protocol)
     run = RunFolder(out, info, "val_nll" if cfg.heads_from else "val_mpjpe_mm")
-    state, best = _start_or_resume(cfg, run, model, train_step.opt)
-    run.write_config(cfg, model)
-    print(f"{len(data.starts)} training windows (files skipped: {data.skipped or 'none'})")
-    print(
-        f"validation: {val.protocol}; zero velocity there: {val.zero_velocity_mm:.2f} mm (mean over T frames)"
-    )
-    size = f"{model.parameters_per_member():,} parameters each"
-    flags = f"bf16 {cfg.bf16}, compile {cfg.compile}, device {cfg.device}"
-    print(f"members {ids}, {size}, preset {cfg.preset}, {flags}")
+    state, best = _start_or_resume(cfg, run, model, train_step.opt, procs)
+    procs.check_same("the steps taken before", state.steps, model.device)
+    if procs.main:
+        run.write_config(cfg, model)
+        _print_start(cfg, data, val, model, ids, procs)
 
     while state.epoch < cfg.epochs and state.stale < cfg.patience:
         epoch = state.epoch
@@ -128,11 +147,14 @@ def train(cfg: TrainConfig) -> Path:
         draws = augment.draws(len(order), epoch) if augment else {}
         if cfg.max_steps:
             order = order[: max(cfg.max_steps - state.steps, 0)]
+        order, draws = procs.shard(order), {k: procs.shard(v) for k, v in draws.items()}  # this rank's
         t0 = time.perf_counter()
-        train_mm, train_nll = _train_epoch(cfg, data, train_step, augment, order, draws, state, total_steps)
+        train_mm, train_nll = _train_epoch(
+            cfg, data, train_step, augment, order, draws, state, total_steps, procs
+        )
         seconds = time.perf_counter() - t0
         steps = state.steps + len(order)
-        members_mm, ensemble_mm, members_nll = val.scores(model, cfg.bf16)
+        members_mm, ensemble_mm, members_nll = val.scores(model, cfg.bf16, procs=procs)
         heads = model.cfg.covariance_heads
         row = EpochRow(
             epoch=epoch + 1,
@@ -150,8 +172,10 @@ def train(cfg: TrainConfig) -> Path:
         score = members_nll if run.selected_on == "val_nll" else members_mm
         state = _keep_improved(state, score, epoch, model, best)
         state = replace(state, epoch=epoch + 1, steps=steps, history=(*state.history, row))
-        run.commit(Checkpoint.capture(state, cfg, model, best, train_step.opt), model)
-        _print_epoch(row)
+        ranks_rng = procs.gather_rng(model.device)
+        if procs.main:
+            run.commit(Checkpoint.capture(state, cfg, model, best, train_step.opt, ranks_rng), model)
+            _print_epoch(row)
         if cfg.max_steps and state.steps >= cfg.max_steps:
             break
     return out / "best.safetensors"
@@ -167,21 +191,24 @@ def _members(cfg: TrainConfig, data: TrainingWindows) -> tuple[TGN, list[int]]:
 
 
 def _start_or_resume(
-    cfg: TrainConfig, run: RunFolder, model: TGN, opt: torch.optim.Adam
+    cfg: TrainConfig, run: RunFolder, model: TGN, opt: torch.optim.Adam, procs: distributed.Processes
 ) -> tuple[TrainState, dict[str, torch.Tensor]]:
     """The state to start from and each member's best weights: with ``--resume`` and a
-    ``last.safetensors``, its checkpoint loaded into ``model``, ``opt`` and torch's RNG; else a fresh
-    state, the initial weights, and the dropout stream seeded from ``cfg.seed``."""
+    ``last.safetensors``, its checkpoint loaded into ``model``, ``opt`` and torch's RNG (this rank's);
+    else a fresh state, the initial weights, and the dropout stream seeded from ``cfg.seed`` (and the
+    rank, :func:`detgn.train.distributed.rank_seed`)."""
     if not (cfg.resume and run.last.exists()):
-        torch.manual_seed(cfg.seed)  # the dropout stream
+        torch.manual_seed(distributed.rank_seed(cfg.seed, procs.rank))  # the dropout stream
         initial = {k: v.clone() for k, v in model.state_dict().items()}
         return TrainState.start(len(run.info["members"])), initial
     ckpt = read_checkpoint(run.last)
     check_resumable(run.last, ckpt, cfg)
-    ckpt.restore(model, opt)
-    print(f"resumed {run.path} at epoch {ckpt.state.epoch} ({ckpt.state.steps} steps)")
-    # a kill after last.safetensors but before best.safetensors or metrics.csv: complete the epoch
-    run.write_results(ckpt, model)
+    if not ckpt.restore(model, opt, procs.rank):  # a rank the run did not have
+        torch.manual_seed(distributed.rank_seed(cfg.seed, procs.rank))
+    if procs.main:
+        print(f"resumed {run.path} at epoch {ckpt.state.epoch} ({ckpt.state.steps} steps)")
+        # a kill after last.safetensors but before best.safetensors or metrics.csv: complete the epoch
+        run.write_results(ckpt, model)
     return ckpt.state, ckpt.best
 
 
@@ -194,16 +221,21 @@ def _train_epoch(
     draws: dict[str, np.ndarray],
     state: TrainState,
     total_steps: int,
+    procs: distributed.Processes,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Run the ``(steps, B, M)`` window indices ``order`` of epoch ``state.epoch`` (with the step's
-    augmentation ``draws``, drawn on the CPU; the windows then go to the model's device); returns the
-    ``(M,)`` mean training MPJPE (mm) and, with covariance heads, NLL (nats, densities in mm^-3) of its
-    steps, on that device."""
+    augmentation ``draws``, drawn on the CPU; the windows then go to the model's device; with several
+    processes this rank's share of each batch); returns the ``(M,)`` mean training MPJPE (mm) and, with
+    covariance heads, NLL (nats, densities in mm^-3) of its steps (over all processes), on that
+    device."""
     model, members = train_step.model, order.shape[-1]
     model.train()
     loss_sum, nll_sum = (torch.zeros(members, device=model.device) for _ in range(2))
     total, desc = len(order) * cfg.batch_size * members, f"epoch {state.epoch + 1}/{cfg.epochs}"
-    bar = tqdm(total=total, unit="sample", unit_scale=True, leave=False, desc=desc, mininterval=1.0)
+    bar = tqdm(
+        total=total, unit="sample", unit_scale=True, leave=False, desc=desc, mininterval=1.0,
+        disable=not procs.main,
+    )  # fmt: skip
     for i, step_idx in enumerate(order):
         lr = learning_rate(cfg, state.epoch, state.steps + i, total_steps)
         for group in train_step.opt.param_groups:
@@ -221,6 +253,7 @@ def _train_epoch(
         bar.set_postfix(mpjpe_mm=f"{float(losses.mean()) * MM_PER_M:.1f}", refresh=False)
     bar.close()
     steps = max(len(order), 1)
+    loss_sum, nll_sum = procs.mean(loss_sum), procs.mean(nll_sum)
     return loss_sum / steps * MM_PER_M, nll_sum / steps + MM3_PER_M3_NATS
 
 
@@ -241,6 +274,25 @@ def _keep_improved(
 
 def _floats(values: np.ndarray | torch.Tensor) -> tuple[float, ...]:
     return tuple(float(v) for v in values)
+
+
+def _print_start(
+    cfg: TrainConfig,
+    data: TrainingWindows,
+    val: Validation,
+    model: TGN,
+    ids: list[int],
+    procs: distributed.Processes,
+) -> None:
+    print(f"{len(data.starts)} training windows (files skipped: {data.skipped or 'none'})")
+    print(
+        f"validation: {val.protocol}; zero velocity there: {val.zero_velocity_mm:.2f} mm (mean over T frames)"
+    )
+    size = f"{model.parameters_per_member():,} parameters each"
+    flags = f"bf16 {cfg.bf16}, compile {cfg.compile}, device {cfg.device}"
+    if procs.parallel:
+        flags += f", {procs.world} processes of {cfg.batch_size // procs.world} windows a member and step"
+    print(f"members {ids}, {size}, preset {cfg.preset}, {flags}")
 
 
 def _print_epoch(row: EpochRow) -> None:

@@ -10,6 +10,7 @@ import torch
 from detgn.config import TrainConfig
 from detgn.model.predictive import copula_nll
 from detgn.model.tgn import TGN
+from detgn.train import distributed
 from detgn.train.losses import forecast_loss, horizon_weights, nll_loss
 
 
@@ -38,6 +39,9 @@ class TrainStep:
     correlation's term; else None), detached, on that device. ``nll_weight`` and ``nll_mean_gradient``:
     see :class:`TrainConfig`. ``compile``: run the forward pass and loss through ``torch.compile``, with
     hashed dropout masks (inductor's own ``rand`` costs more than the rest of a dropout layer).
+    ``data_parallel``: one of several processes (:mod:`detgn.train.distributed`, the process group
+    joined): the forward pass runs through DistributedDataParallel, which averages the gradients over
+    the processes, so their equal shares of a batch give the gradients of the whole batch.
     """
 
     def __init__(
@@ -51,8 +55,10 @@ class TrainStep:
         horizon_decay: float = 0.0,
         velocity_weight: float = 0.0,
         dof_lr_scale: float = 1.0,
+        data_parallel: bool = False,
     ) -> None:
         self.model, self.bf16 = model, bf16
+        self._predict = distributed.data_parallel(model) if data_parallel else model.predict
         self.nll_weight, self.nll_mean_gradient = nll_weight, nll_mean_gradient
         frames = model.cfg.output_frames
         self.weights = horizon_weights(frames, horizon_decay).to(model.device) if horizon_decay else None
@@ -74,7 +80,7 @@ class TrainStep:
 
     def _eager_loss(self, obs: torch.Tensor, fut: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         with autocast(obs.device.type, self.bf16):
-            pred, tril = self.model.predict(obs, detach_heads=not self.nll_mean_gradient)
+            pred, tril = self._predict(obs, detach_heads=not self.nll_mean_gradient)
         # (2, M): the loss of the mean and its plain MPJPE (the same tensor by default)
         mean = torch.stack(forecast_loss(pred, fut, self.weights, self.velocity_weight))
         if tril is None:

@@ -9,6 +9,7 @@ from detgn.config import TrainConfig
 from detgn.data.windows import test_windows
 from detgn.model.ensemble import MM_PER_M
 from detgn.model.tgn import TGN
+from detgn.train.distributed import Processes
 from detgn.train.losses import MM3_PER_M3_NATS, mpjpe_loss, nll_loss
 from detgn.train.step import autocast
 
@@ -43,14 +44,18 @@ class Validation:
         self.zero_velocity_mm = float(mpjpe_loss(last, self.future[:, None])[0]) * MM_PER_M
 
     @torch.no_grad()
-    def scores(self, model: TGN, bf16: bool, chunk: int = 128) -> tuple[np.ndarray, float, np.ndarray]:
+    def scores(
+        self, model: TGN, bf16: bool, chunk: int = 128, procs: Processes | None = None
+    ) -> tuple[np.ndarray, float, np.ndarray]:
         """Per-member and ensemble-mean MPJPE (mm) averaged over all future frames and windows, and with
         covariance heads the per-member NLL (:func:`nll_loss`, densities in mm^-3; else NaN). The windows
-        run on the model's device, ``chunk`` at a time."""
+        run on the model's device, ``chunk`` at a time; with several processes (``procs``) each runs
+        every W-th chunk and all get the sums over all."""
         model.eval()
+        procs = procs or Processes()
         device, members = model.device, model.cfg.members
         sums, ens, nll = torch.zeros(members, device=device), 0.0, torch.zeros(members, device=device)
-        for i in range(0, len(self.observed), chunk):
+        for i in range(0, len(self.observed), chunk)[procs.rank :: procs.world]:
             obs, fut = self.observed[i : i + chunk].to(device), self.future[i : i + chunk].to(device)
             with autocast(device.type, bf16):
                 y, tril = model.predict(obs)
@@ -59,6 +64,9 @@ class Validation:
             ens += float(mpjpe_loss(y.mean(dim=1, keepdim=True), fut[:, None])[0]) * len(obs)
             if tril is not None:
                 nll += nll_loss(y, tril, fut[:, None], dof=model.dof())[0] * len(obs)
+        if procs.parallel:
+            total = procs.sum(torch.cat([sums, nll, torch.tensor([ens], device=device)]))
+            sums, nll, ens = total[:members], total[members:-1], float(total[-1])
         n = len(self.observed)
         heads = model.cfg.covariance_heads
         nll_mm = (nll / n).cpu().numpy() + MM3_PER_M3_NATS if heads else np.full(members, np.nan)
