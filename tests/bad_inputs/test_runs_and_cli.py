@@ -128,6 +128,8 @@ def test_a_corrupt_checkpoint_is_one_line_naming_the_file(tmp_path, capsys):
         (["calibrate", "--model", "x", "--samples", "-1"], "--samples -1"),
         (["eval", "--target", "giver"], "--target giver: applies to node-group datasets only"),
         (["eval", "--fps", "30"], "--fps 30.0: applies to node-group datasets only"),
+        (["train", "--context", "robot"], "--context ('robot',): applies to node-group datasets only"),
+        (["train", "--fps", "30"], "--fps 30.0: applies to node-group datasets only"),
     ],
 )
 def test_bad_arguments_are_one_line_naming_the_flag(argv, flag, tmp_path, capsys, monkeypatch):

@@ -107,3 +107,18 @@ def test_icl_joint_at_origin(tmp_path: Path) -> None:
     lines[0] = " ".join(fields)
     with pytest.raises(DataError, match=r"line 1, frame 0: joint RightShoulder at exactly \(0, 0, 0\)"):
         load_icl_file(_icl_write(tmp_path, lines))
+
+
+def test_icl_load_keeps_only_the_requested_actions() -> None:
+    """``--actions`` reaches node-group training: :meth:`NodeGroupDataset.load` keeps only those tasks."""
+    from detgn.data.datasets import get_dataset
+    from detgn.data.hrc import GroupTask
+
+    need(ICL)
+    ds = get_dataset("icl")
+    every, _ = ds.load(ICL, "train", GroupTask())
+    tasks = sorted({ds.action_of(r) for r in every})
+    assert len(tasks) > 1
+    kept, _ = ds.load(ICL, "train", GroupTask(), actions=(tasks[0],))
+    assert 0 < len(kept) < len(every)
+    assert {ds.action_of(r) for r in kept} == {tasks[0]}

@@ -154,7 +154,8 @@ class NodeGroupDataset:
             part: ``train``, ``val`` or ``test``.
             task: groups, fps and split seed (target and context are checked here: a recording lacking
                 one is a :class:`DataError` naming the file and the group).
-            actions: not used: every recording of the part is read (its action is known once read).
+            actions: only recordings of these actions (:meth:`action_of`; None: all). Every recording of
+                the part is read first: its action is known once read.
             min_frames: recordings with fewer frames after resampling (shorter than one window of
                 ``input_frames + output_frames``) are left out with a warning naming the file.
         Returns:
@@ -168,6 +169,8 @@ class NodeGroupDataset:
         recs, skipped = self.recordings(Path(root), part, task.split_seed)
         out, too_short = [], {}
         for r in recs:
+            if actions and self.action_of(r) not in actions:
+                continue
             for name in (task.target, *task.context):
                 r.group(name)
             r = r.resampled(task.fps) if task.fps else r

@@ -83,6 +83,8 @@ def check_config(cfg: TrainConfig) -> None:
         raise ValueError(f"--member {cfg.member}: the ensemble has --members {cfg.members}")
     checks.dataset_root("--root", cfg.root)
     if not cfg.grouped:
+        fps = None if cfg.fps == TrainConfig.fps else cfg.fps  # one-group datasets are read at 25 fps
+        checks.group_flags(cfg.dataset, {"--target": cfg.target, "--context": cfg.context, "--fps": fps})
         checks.subjects("--train-subjects", cfg.dataset, cfg.train_subjects, cfg.root)
         checks.subjects("--val-subjects", cfg.dataset, cfg.val_subjects, cfg.root)
 
