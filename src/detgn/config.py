@@ -135,9 +135,10 @@ class TrainConfig(DeviceOption):
     paper: DE-TGN as published, MPJPE only; uncertainty from the members' and MC-dropout spread."""
     nll_weight: float = 1.0
     """heads: weight of the NLL (nats per joint and frame) against the MPJPE (metres)."""
-    tails: Literal["gaussian", "student"] = "gaussian"
-    """heads: each member's error distribution: Gaussian, or Student-t with learned degrees of freedom
-    (heavier tails; TGNConfig.student_t)."""
+    tails: Literal["gaussian", "student"] = "student"
+    """heads: each member's error distribution: Student-t with learned degrees of freedom (heavy tails,
+    TGNConfig.student_t; the default since it met issue 16's calibration targets, docs/RESULTS.md), or
+    Gaussian (runs before 2026-12-16)."""
     dof_lr_scale: float = 30.0
     """Student-t heads: the learning rate of the degrees of freedom, as a multiple of --lr. Adam moves a
     parameter by about its learning rate per step whatever its gradient, so at --lr itself they could

@@ -129,8 +129,8 @@ def test_resume_compares_resolved_settings():
     assert resume_changes(saved, TrainConfig()) == []  # the same run, its settings left to the defaults
     assert resume_changes(saved, TrainConfig(val_protocol="srnn8")) == [("val_protocol", "mao256", "srnn8")]
     old = {k: v for k, v in saved.items() if k != "tails"}  # a setting added after the checkpoint
-    assert resume_changes(old, TrainConfig()) == []
-    assert resume_changes(old, TrainConfig(tails="student"))[0][0] == "tails"
+    assert resume_changes(old, TrainConfig(tails="gaussian")) == []  # what runs before it used
+    assert resume_changes(old, TrainConfig()) == [("tails", "gaussian", "student")]  # its default since
     # node-group runs ignore subjects and protocol: older checkpoints stored Human3.6M's there
     handover = {**jsonable(TrainConfig(dataset="handover").resolved()), "train_subjects": ["S1"]}
     assert handover["val_subjects"] == ["val"] and handover["val_protocol"] == "all"

@@ -46,7 +46,7 @@ NOT_COMPARED_ON_RESUME = ("resume", "overwrite", "epochs", "max_steps", "threads
 processes); all others must match the checkpoint's."""
 _IGNORED_BY_GROUPED = ("train_subjects", "val_subjects", "val_protocol")
 """Settings node-group datasets ignore (their split's parts and every window): not compared on resume."""
-_BEFORE_THE_SETTING = {"uncertainty": "paper", "horizon_decay": 0.0, "dof_lr_scale": 1.0}
+_BEFORE_THE_SETTING = {"uncertainty": "paper", "horizon_decay": 0.0, "dof_lr_scale": 1.0, "tails": "gaussian"}
 """Settings whose default changed after they were added: what a checkpoint that lacks them ran with."""
 _ADAM_KEYS = ("step", "exp_avg", "exp_avg_sq")
 """Adam's state per parameter, as ``torch.optim.Adam`` names it."""
