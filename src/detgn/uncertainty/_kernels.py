@@ -3,8 +3,8 @@
 
 Each kernel computes what the numpy function it names computes, with the same formulas and branch
 decisions, in plain loops without temporary arrays; results agree with the numpy path to rounding
-(``tests/test_uncertainty_geometry.py``). The numpy functions stay the reference and the fallback
-where numba is not installed. Import this module only through
+(``tests/uncertainty/``: test_moments, test_ellipsoid, test_segment). The numpy functions stay the
+reference and the fallback where numba is not installed. Import this module only through
 :func:`detgn.uncertainty.ellipsoid.compiled_kernels` (it imports numba, which takes ~0.5 s).
 
 Compilation takes ~15 s on the first use on a machine (for all kernels; a 2-core Xeon); the result
