@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from detgn.config import TrainConfig
 from detgn.data.windows import test_windows
@@ -55,7 +56,11 @@ class Validation:
         procs = procs or Processes()
         device, members = model.device, model.cfg.members
         sums, ens, nll = torch.zeros(members, device=device), 0.0, torch.zeros(members, device=device)
-        for i in range(0, len(self.observed), chunk)[procs.rank :: procs.world]:
+        starts = range(0, len(self.observed), chunk)[procs.rank :: procs.world]
+        bar = tqdm(
+            starts, desc="validation", unit="chunk", leave=False, mininterval=1.0, disable=not procs.main
+        )
+        for i in bar:
             obs, fut = self.observed[i : i + chunk].to(device), self.future[i : i + chunk].to(device)
             with autocast(device.type, bf16):
                 y, tril = model.predict(obs)
