@@ -66,7 +66,8 @@ def summary(res: object) -> str:
     lines.append(_row("  change vs zero-velocity (%)", list(-gain), "+7.0f"))
     members = len(m.get("members", [])) or 1
     source = (
-        f"predictive covariance of the {members} members' Gaussians (covariance heads)"
+        f"predictive covariance of the {members} members' "
+        f"{'Student-t distributions' if m.get('student_t_dof') else 'Gaussians'} (covariance heads)"
         if m["predictive"] == "heads"
         else f"{m['samples_per_member']} x {members} MC-dropout samples"
     )

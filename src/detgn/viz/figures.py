@@ -212,7 +212,7 @@ def _joint_errors(scene: ForecastScene, pose: np.ndarray, frame: int) -> float:
 def _source(scene: ForecastScene) -> str:
     """What the scene's samples are drawn from, for a picture's label."""
     if scene.predictive is not None and scene.predictive.source == "heads":
-        return "members' Gaussians"
+        return "members' Gaussians" if scene.predictive.dof is None else "members' Student-t"
     return "MC dropout, all members"
 
 
