@@ -117,6 +117,23 @@ def test_graph_declares_its_shapes_and_io_metadata(batched):
     assert not ops & {"RandomUniform", "RandomNormal"}  # those have a fixed shape
 
 
+@pytest.mark.parametrize("kind", ["heads", "student-t"])
+def test_one_window_graph_matches_the_batched_one(kind, tmp_path):
+    """``batch=False`` (the Predictor's own export): fixed shapes with ``B = 1``, the same deterministic
+    outputs as the batched graph for one window; a batch of two is refused by onnxruntime."""
+    make, samples, draws = KINDS[kind]
+    model = make()
+    one = OnnxSampler(export_onnx(model, tmp_path / "one.onnx", samples, {}, draws=draws, batch=False))
+    many = OnnxSampler(export_onnx(model, tmp_path / "many.onnx", samples, {}, draws=draws))
+    declared = {v.name: v.shape[0] for v in (*one.session.get_inputs(), *one.session.get_outputs())}
+    assert set(declared.values()) == {1}
+    x = observation()
+    for a, b in list(zip(one.run(x), many.run(x), strict=True))[:3]:  # mean, center, covariance
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-3)
+    with pytest.raises(Exception, match=r"(?i)dimension|shape"):
+        one.run(windows()[:2])
+
+
 def test_dynamo_export_has_the_batch_axis(tmp_path):
     pytest.importorskip("onnxscript")  # the dynamo exporter's dependency, not in the onnx extra
     model = heads_model()

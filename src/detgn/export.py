@@ -62,14 +62,16 @@ class BatchFirst(nn.Module):
         return mean, center, cov, samples.transpose(0, 1)
 
 
-def graph_io(cfg: TGNConfig, sample_count: int, joints: list[str] | None) -> dict:
-    """The exported graph's input and outputs (name, shape with ``"batch"`` for the dynamic axis, dtype,
-    unit, meaning), ``joints`` (the ``J`` names in the order of the joint axes and of the input's first
-    ``3 J`` channels; None if the info has none) and ``context_joints`` (``C_y / 3``): the ``io`` metadata."""
+def graph_io(cfg: TGNConfig, sample_count: int, joints: list[str] | None, batch: bool = True) -> dict:
+    """The exported graph's input and outputs (name, shape with ``"batch"`` for the dynamic axis, or 1
+    for a one-window graph (``batch=False``), dtype, unit, meaning), ``joints`` (the ``J`` names in the
+    order of the joint axes and of the input's first ``3 J`` channels; None if the info has none) and
+    ``context_joints`` (``C_y / 3``): the ``io`` metadata."""
     n, t, j = cfg.input_frames, cfg.output_frames, cfg.human_nodes // 3
+    lead = BATCH if batch else 1
 
     def tensor(name: str, shape: tuple, unit: str, meaning: str) -> dict:
-        return {"name": name, "shape": [BATCH, *shape], "dtype": "float32", "unit": unit, "meaning": meaning}
+        return {"name": name, "shape": [lead, *shape], "dtype": "float32", "unit": unit, "meaning": meaning}
 
     channels = "x, y, z per joint in `joints` order, then x, y, z per context joint"
     return {
@@ -107,6 +109,7 @@ def export_onnx(
     opset: int = 18,
     exporter: Exporter = "legacy",
     draws: int = 0,
+    batch: bool = True,
 ) -> Path:
     """Write ``model``'s sampling graph with ``samples`` (``S``) MC-dropout passes per member as one ONNX
     graph.
@@ -123,6 +126,8 @@ def export_onnx(
             (``torch.export``; fewer nodes before optimisation; needs the ``onnxscript`` package, which
             the ``onnx`` extra does not install).
         draws: trajectories per component of a covariance-heads model (ignored without heads).
+        batch: a dynamic batch axis ``B`` (the default); False: a graph of one window (``B = 1``), whose
+            fixed shapes onnxruntime optimises further (about 10 % faster per window; the Predictor's).
     Returns:
         ``path``.
     """
@@ -134,9 +139,11 @@ def export_onnx(
     path.parent.mkdir(parents=True, exist_ok=True)
     graph = SamplingGraph(model, samples, draws, exact_mixing=False)  # ONNX has no gamma sampler
     cfg = model.cfg
-    # two windows: SamplingGraph's batch path is traced (its one-window path broadcasts one row)
-    example = torch.zeros(2, cfg.input_frames, cfg.nodes)
-    if exporter == "dynamo":
+    # batch: two windows, so SamplingGraph's batch path is traced (its one-window path broadcasts one row)
+    example = torch.zeros(2 if batch else 1, cfg.input_frames, cfg.nodes)
+    if not batch:
+        dynamic = {}
+    elif exporter == "dynamo":
         dynamic = {"dynamic_shapes": ({0: torch.export.Dim(BATCH)},)}
     else:
         dynamic = {"dynamic_axes": {name: {0: BATCH} for name in (INPUT_NAME, *OUTPUT_NAMES)}}
@@ -157,7 +164,7 @@ def export_onnx(
             **dynamic,
         )
     proto = onnx.load(str(path))
-    io = graph_io(cfg, graph.sample_count, (info or {}).get("joints"))
+    io = graph_io(cfg, graph.sample_count, (info or {}).get("joints"), batch)
     values = {v.name: v for v in (*proto.graph.input, *proto.graph.output)}
     for tensor in (*io["inputs"], *io["outputs"]):
         _declare_shape(values[tensor["name"]], tensor["shape"])

@@ -79,7 +79,7 @@ def onnx_backend(model: TGN, info: dict, cfg: PredictorConfig, samples: int, fps
     draws = cfg.draws if model.cfg.covariance_heads else 0
     if path is None:
         path = Path(tempfile.mkdtemp(prefix="detgn-onnx-")) / "model.onnx"
-        export_onnx(model, path, samples, info, fps=fps, draws=draws)
+        export_onnx(model, path, samples, info, fps=fps, draws=draws, batch=False)  # one window per step
     sampler = OnnxSampler(path, threads=cfg.threads)
     if sampler.samples != samples or sampler.draws != draws or sampler.cfg != model.cfg:
         raise ValueError(
