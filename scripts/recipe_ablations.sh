@@ -2,7 +2,7 @@
 # Issue 17's recipe ablations: one change at a time against the current recipe, every row at the
 # short-run budget of issue 16's comparison (cpu preset, 3 members, 10 epochs of 4800 windows per
 # member = 1500 steps of 32, bf16, one thread), covariance heads on (they read detached features, so
-# the mean trains as without them; Gaussian, as the baseline). The baseline row is that comparison's runs/h36m-cpu-heads.
+# the mean trains as without them; Gaussian, and nu's rate of runs before it, as the baseline). The baseline row is that comparison's runs/h36m-cpu-heads.
 # Each row is validated on S11 `mao256` every epoch (model selection) and evaluated there per horizon.
 # Two chains run side by side, one thread each: `recipe_ablations.sh a`, `recipe_ablations.sh b`; a
 # killed chain resumes its row from the last epoch when run again, finished rows are skipped.
@@ -19,7 +19,7 @@ row() {  # NAME TRAIN-ARGS...
   [[ -f $json ]] && return 0
   local resume=()
   [[ -f $out/last.safetensors ]] && resume=(--resume)
-  "$detgn" train "${h36m[@]}" --horizon-decay 0 --tails gaussian "$@" --preset cpu --members 3 --epochs 10 --samples-per-epoch 4800 --bf16 \
+  "$detgn" train "${h36m[@]}" --horizon-decay 0 --tails gaussian --dof-lr-scale 1 "$@" --preset cpu --members 3 --epochs 10 --samples-per-epoch 4800 --bf16 \
     --threads 1 --out "$out" "${resume[@]}"
   "$detgn" eval --model "$out" "${h36m[@]}" --subjects S11 --protocol mao256 --json "$json"
 }
