@@ -61,6 +61,21 @@ def test_version_is_the_package_s_and_loads_no_torch():
     assert script.stdout == done.stdout
 
 
+def test_a_reader_that_leaves_ends_the_cli_quietly():
+    """``detgn ... | head``: stdout closed before the help is written ends with SIGPIPE's status 141 and
+    nothing on stderr, not a one-line "Broken pipe" error."""
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "from detgn.cli import main; main(['eval', '--help'])"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    proc.stdout.close()  # the reader is gone before the child writes anything
+    err = proc.stderr.read()
+    assert proc.wait(timeout=60) == 141, err
+    assert err == ""
+
+
 def test_eval_json_dash_writes_the_json_alone_to_stdout():
     root = str(assets() / "cmu")  # the shipped held-out walking clip: no dataset needed
     data = "--dataset cmu --subjects val --protocol srnn8 --actions walking".split()

@@ -11,6 +11,7 @@ Data settings left unset (``--root``, ``--subjects``, ``--protocol``) take the d
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -480,6 +481,9 @@ def main(argv: list[str] | None = None) -> None:
     args = [a for a in args if a != "--debug"]
     try:
         _dispatch(args)
+    except BrokenPipeError:  # the reader left (`detgn ... | head`): end quietly, as SIGPIPE would
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit's flush
+        raise SystemExit(141) from None
     except USER_ERRORS as err:
         if debug:
             raise
