@@ -268,12 +268,11 @@ class Predictor:
         bones = segments if segments is not None else self.info.get("segments")
         if not bones:
             raise ValueError("no human segments: pass segments=, or use a run whose info lists them")
-        # the tubes of boundaries(): recalibrated, else the distribution's own level-p sections (2D)
-        factor = (
-            self._factor
-            if forecast.recalibrated
-            else raw_factor(forecast.predictive, forecast.p, self.output_frames, 2)
-        )
+        # the rule of boundaries() and of _predict's ellipsoids: the stored factors of level p, else the
+        # distribution's own level-p sections (2D)
+        factor = self._factor
+        if factor is None:
+            factor = raw_factor(forecast.predictive, forecast.p, self.output_frames, 2)
         bones = [tuple(b) for b in bones]
         return forecast_proximity(forecast.samples, bones, partner, links, forecast.p, factor)
 

@@ -82,9 +82,9 @@ def check_config(cfg: TrainConfig) -> None:
     if cfg.member is not None and not cfg.heads_from and cfg.member >= cfg.members:
         raise ValueError(f"--member {cfg.member}: the ensemble has --members {cfg.members}")
     checks.dataset_root("--root", cfg.root)
+    fps = None if cfg.fps == TrainConfig.fps else cfg.fps  # its default: not given
+    checks.group_flags(cfg.dataset, {"--target": cfg.target, "--context": cfg.context, "--fps": fps})
     if not cfg.grouped:
-        fps = None if cfg.fps == TrainConfig.fps else cfg.fps  # one-group datasets are read at 25 fps
-        checks.group_flags(cfg.dataset, {"--target": cfg.target, "--context": cfg.context, "--fps": fps})
         checks.subjects("--train-subjects", cfg.dataset, cfg.train_subjects, cfg.root)
         checks.subjects("--val-subjects", cfg.dataset, cfg.val_subjects, cfg.root)
 
