@@ -11,7 +11,8 @@ h36m=(--dataset h36m --root ../shared/data/h36m)
 # chains: paper, heads (training); eval-paper, eval-heads; ship-cmu, ship-h36m; all (everything in order);
 # student (Student-t heads against Gaussian heads, fitted onto the paper-mode runs; not part of all);
 # dof (the same t heads with the degrees of freedom at their own learning rate; not part of all);
-# heads-lr (as dof, the heads at 10x the learning rate; not part of all); ship-student (below)
+# heads-lr (as dof, the heads at 10x the learning rate; not part of all); scaled (as dof, the heads
+# starting at the means' errors, the default since 2026-12-16); ship-student (below)
 handover=(--dataset handover --root ../shared/data/handover --target giver --context receiver)
 
 # the short-run budget: 10 epochs of 4800 windows per member (1500 steps of 32), cpu preset, bf16
@@ -147,6 +148,12 @@ if [[ $chain == dof ]]; then  # the t heads fitted in-sample as in chain student
   h36m_eval h36m-cpu-student-dof30 0
   heads_fit_handover handover-giver-receiver-student-dof30 --tails student --dof-lr-scale 30
   handover_eval handover-giver-receiver-student-dof30 0
+fi
+if [[ $chain == scaled ]]; then  # as chain dof, the heads starting at the means' training errors per frame
+  heads_fit_handover handover-giver-receiver-student-scaled --tails student --dof-lr-scale 30
+  handover_eval handover-giver-receiver-student-scaled 0
+  heads_fit_h36m h36m-cpu-student-scaled --tails student --dof-lr-scale 30
+  h36m_eval h36m-cpu-student-scaled 0
 fi
 if [[ $chain == heads-lr ]]; then  # as chain dof, the heads at 10x the learning rate (nu kept at 30x 1e-3)
   heads_fit_h36m h36m-cpu-student-hlr10 --tails student --lr 1e-2 --dof-lr-scale 3

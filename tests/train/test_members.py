@@ -77,3 +77,40 @@ def test_student_heads_train_and_report_their_own_levels(tmp_path):
     own = boundaries(pred.window(0), 0.5).ellipsoids.covariance
     factor = student_level_factor(0.5, pred.dof)[:, None, None, None]  # (T, 1, 1, 1) against (T, J, 3, 3)
     np.testing.assert_allclose(own, plain * factor, rtol=1e-5)
+
+
+def test_heads_start_at_the_size_of_the_means_errors():
+    from detgn.train.members import start_heads_at_errors
+
+    torch.manual_seed(0)
+    model = init_members(tiny_config(members=2, covariance_heads=True), seed=1, members=[0, 1]).eval()
+    cfg = model.cfg
+    # windows whose future drifts away from the last observed pose, faster in later frames
+    steps = torch.randn(64, 1, cfg.human_nodes) * 0.01
+    time = torch.arange(cfg.padded_frames, dtype=torch.float32)[None, :, None]
+    windows = torch.randn(64, 1, cfg.nodes) + steps * time.clamp_min(0)
+    sigma = start_heads_at_errors(model, windows, chunk=16)
+    obs, fut = windows[:, : cfg.input_frames], windows[:, cfg.input_frames :, : cfg.human_nodes]
+    with torch.no_grad():
+        mean, tril = model.predict(obs)
+    rms = ((mean - fut[:, None]) ** 2).mean(dim=(0, 3)).sqrt()  # (M, T) metres per axis
+    torch.testing.assert_close(sigma.float(), rms, rtol=1e-4, atol=0)
+    assert float(rms[:, -1].min()) > 2 * float(rms[:, 0].max())  # the test's errors grow with t
+    # an untrained head now predicts that standard deviation on every axis of every joint
+    diag = torch.diagonal(tril, dim1=-2, dim2=-1)  # (B, M, T, J, 3)
+    torch.testing.assert_close(diag, rms[None, :, :, None, None].expand_as(diag), rtol=1e-4, atol=0)
+
+
+def test_heads_saved_before_sigma_offset_load_with_the_scale_they_were_trained_with(tmp_path):
+    from detgn.model.io import save_ensemble
+
+    model = init_members(tiny_config(members=2, covariance_heads=True), seed=1, members=[0, 1]).eval()
+    obs = torch.randn(3, model.cfg.input_frames, model.cfg.nodes) * 0.1
+    with torch.no_grad():
+        before = model.predict(obs)[1]
+    old = {k: v for k, v in model.state_dict().items() if k != "sigma_offset"}  # as saved before it
+    save_ensemble(model, tmp_path / "old.safetensors", info={}, state=old)
+    loaded, _ = load_ensemble(tmp_path / "old.safetensors")
+    assert torch.equal(loaded.sigma_offset, torch.zeros_like(loaded.sigma_offset))
+    with torch.no_grad():
+        torch.testing.assert_close(loaded.predict(obs)[1], before, rtol=0, atol=0)

@@ -129,7 +129,9 @@ DOF_MIN = 2.05
 the scale matrix), so the mixture's moments and ellipsoids stay defined."""
 DOF_AT_INIT = 6.0
 _DOF_STEP_AT_INIT = 0.05  # nu_t - nu_(t-1) of an untrained head
-HEAD_PARAMETERS = ("tcn_cov.weight", "tcn_cov.bias", "fc_cov_w", "fc_cov_b", "time_tril", "dof_raw")
+HEAD_PARAMETERS = (
+    "tcn_cov.weight", "tcn_cov.bias", "fc_cov_w", "fc_cov_b", "sigma_offset", "time_tril", "dof_raw",
+)  # fmt: skip
 """The covariance heads' parameters (what ``detgn train --heads-from`` fits)."""
 
 
@@ -216,6 +218,10 @@ class TGN(nn.Module):
             # zero-initialised like fc_w: an untrained head predicts SIGMA_AT_INIT on every axis
             self.fc_cov_w = nn.Parameter(torch.zeros(m, length, t))
             self.fc_cov_b = nn.Parameter(torch.zeros(m, 1, t))
+            # per frame, added to the three diagonal entries' pre-activation of every joint: the scale
+            # the heads start from (zero: SIGMA_AT_INIT; set_sigma_at_init puts it at a trained mean's
+            # errors). Weights saved before it existed load with zeros (_load_from_state_dict).
+            self.sigma_offset = nn.Parameter(torch.zeros(m, t))
             # lower-triangular factor of the temporal correlation (rows normalised in time_factor);
             # all ones below the diagonal start it at a random walk's, corr(t, t') = sqrt(t / t')
             self.time_tril = nn.Parameter(torch.ones(m, t, t).tril())
@@ -265,13 +271,30 @@ class TGN(nn.Module):
         r = (r @ self.fc_cov_w.unsqueeze(1) + self.fc_cov_b.unsqueeze(1)).transpose(-1, -2).float()
         r = r.reshape(*r.shape[:3], cfg.human_nodes // 3, 6)  # (M, B, T, J, 6)
         scale = scale.unsqueeze(-1) if isinstance(scale, torch.Tensor) else scale  # (M, 1, 1, 1, 1)
-        diag = nn.functional.softplus(r[..., :3] + _SOFTPLUS_OFFSET) / scale + _SIGMA_MIN_M
+        offset = self.sigma_offset[:, None, :, None, None] + _SOFTPLUS_OFFSET  # (M, 1, T, 1, 1)
+        diag = nn.functional.softplus(r[..., :3] + offset) / scale + _SIGMA_MIN_M
         off = r[..., 3:] / scale
         zero = torch.zeros_like(off[..., 0])
         tril = torch.stack([diag[..., 0], zero, zero, off[..., 0], diag[..., 1], zero,
                             off[..., 1], off[..., 2], diag[..., 2]], dim=-1)  # fmt: skip
         tril = tril.view(*r.shape[:4], 3, 3)  # (M, B, T, J, 3, 3) metres
         return y.transpose(0, 1), tril.transpose(0, 1)
+
+    @torch.no_grad()
+    def set_sigma_at_init(self, sigma: torch.Tensor) -> None:
+        """Make heads whose outputs are zero (untrained) predict ``sigma`` ``(M, T)`` (metres, standard
+        deviation per axis, > 0) for every joint of member m at frame t, by setting ``sigma_offset``."""
+        scale = torch.tensor(self.cfg.member_scales(), dtype=torch.float64)[:, None]  # (M, 1)
+        units = (sigma.double().cpu() - _SIGMA_MIN_M).clamp_min(1e-6) * scale  # network output units
+        offset = torch.log(torch.expm1(units)) - _SOFTPLUS_OFFSET  # inverse of the softplus above
+        self.sigma_offset.copy_(offset.to(self.sigma_offset))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        # weights saved before sigma_offset existed: zero, the scale they were trained with
+        key = prefix + "sigma_offset"
+        if self.cfg.covariance_heads and key not in state_dict:
+            state_dict[key] = torch.zeros_like(self.sigma_offset)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def dof(self) -> torch.Tensor | None:
         """``(M, T)`` each member's Student-t degrees of freedom ``nu_t > 2`` per future frame,

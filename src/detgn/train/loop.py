@@ -56,10 +56,19 @@ from detgn.train.checkpoint import (
     run_info,
 )
 from detgn.train.losses import MM3_PER_M3_NATS
-from detgn.train.members import heads_onto, init_members, member_ids, model_config
+from detgn.train.members import (
+    heads_onto,
+    init_members,
+    member_ids,
+    model_config,
+    start_heads_at_errors,
+)
 from detgn.train.step import TrainStep, learning_rate
 from detgn.train.validation import Validation
 from detgn.train.windows import Augmentation, TrainingWindows, epoch_order
+
+HEADS_SCALE_WINDOWS = 1024
+"""Training windows whose errors set the scale that heads fitted onto trained means start from."""
 
 
 def check_config(cfg: TrainConfig) -> None:
@@ -186,7 +195,11 @@ def _train(cfg: TrainConfig, procs: distributed.Processes) -> Path:
 def _members(cfg: TrainConfig, data: TrainingWindows) -> tuple[TGN, list[int]]:
     """The ensemble to train, initialised (fresh, or the heads onto ``--heads-from``), and its member ids."""
     if cfg.heads_from:
-        return heads_onto(cfg, data.joints, data.context_joints)
+        model, ids = heads_onto(cfg, data.joints, data.context_joints)
+        # the members' errors on training windows drawn from the seed alone: the same on every rank
+        pick = np.random.default_rng([cfg.seed, 7]).permutation(len(data.starts))[:HEADS_SCALE_WINDOWS]
+        start_heads_at_errors(model, data.batch(data.starts[np.sort(pick)]))
+        return model, ids
     scale = round(data.motion_scale(cfg.input_frames), 3)
     ids = member_ids(cfg)
     return init_members(model_config(cfg, data.joints, scale, data.context_joints), cfg.seed, ids), ids

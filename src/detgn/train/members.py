@@ -59,6 +59,28 @@ def heads_onto(cfg: TrainConfig, joints: int, context_joints: int) -> tuple[TGN,
     return model, ids
 
 
+@torch.no_grad()
+def start_heads_at_errors(model: TGN, windows: torch.Tensor, chunk: int = 256) -> torch.Tensor:
+    """Start the untrained heads of ``model`` at the size of its trained means' errors on ``windows``
+    ``(B, N + T, C)`` (metres): per member and future frame, the root-mean-square error per axis over
+    windows and joints (:meth:`TGN.set_sigma_at_init`); returns it, ``(M, T)`` metres. Without this
+    the heads start at ``SIGMA_AT_INIT`` on every frame, several times the short horizons' errors
+    (17 mm against 6 mm at 80 ms on Human3.6M), and a heads fit of a few thousand steps at ``--lr``
+    ends with covariances still too large there (docs/RESULTS.md)."""
+    cfg, was_training = model.cfg, model.training
+    model.eval()
+    total = torch.zeros(cfg.members, cfg.output_frames, dtype=torch.float64)
+    for part in windows.split(chunk):
+        part = part.to(model.device, torch.float32)
+        obs, fut = part[:, : cfg.input_frames], part[:, cfg.input_frames :, : cfg.human_nodes]
+        err = model(obs) - fut[:, None]  # (B, M, T, C_x)
+        total += (err.double() ** 2).sum(dim=(0, 3)).cpu()
+    model.train(was_training)
+    sigma = (total / (len(windows) * cfg.human_nodes)).sqrt()  # per axis: C_x = 3 J scalars
+    model.set_sigma_at_init(sigma)
+    return sigma
+
+
 def init_members(mcfg: TGNConfig, seed: int, members: list[int]) -> TGN:
     """An ensemble whose member ``i`` is initialised from ``(seed, members[i])`` alone."""
     single = mcfg.subset([0])  # the state does not depend on the per-member input scales
