@@ -2,8 +2,8 @@
 run folder, the ensemble-mean S11 validation MPJPE (mean over the T frames, 22 joints, mm; the
 ``val_ensemble_mpjpe_mm`` column of metrics.csv) after each epoch against the cumulative training time
 of the epochs (hours; validation excluded). Reading the curves at a budget gives the best preset for it
-when the schedule does not depend on the run's length (the exponential per-epoch decay does; cosine
-does not). Usage::
+when the schedule does not depend on the run's length (the exponential per-epoch decay does not; cosine
+does). Prints, per run, the best validation error reached within each budget. Usage::
 
     python scripts/size_plot.py OUT.png LABEL=RUN [LABEL=RUN ...]
 """
@@ -26,6 +26,15 @@ def curve(run: Path) -> tuple[list[float], list[float]]:
     return hours, [float(r["val_ensemble_mpjpe_mm"]) for r in rows]
 
 
+BUDGETS_H = (0.5, 1.5, 3.0)
+
+
+def best_within(hours: list[float], mm: list[float], budget: float) -> float | None:
+    """The lowest validation error of the epochs that ended within ``budget`` hours (None: none did)."""
+    inside = [v for h, v in zip(hours, mm, strict=True) if h <= budget]
+    return min(inside) if inside else None
+
+
 def main(argv: list[str]) -> None:
     import matplotlib
 
@@ -37,11 +46,15 @@ def main(argv: list[str]) -> None:
     for label, _, run in pairs:
         hours, mm = curve(Path(run))
         ax.plot(hours, mm, marker="o", markersize=3, label=f"{label} (best {min(mm):.1f} mm)")
-    for budget in (0.5, 1.5, 3.0):
+        cells = [best_within(hours, mm, b) for b in BUDGETS_H]
+        text = ", ".join(f"{b * 60:.0f} min: " + ("-" if v is None else f"{v:.2f} mm") for b, v in
+                         zip(BUDGETS_H, cells, strict=True))  # fmt: skip
+        print(f"{label}: {text} ({hours[-1] * 60:.0f} min trained, {len(mm)} epochs)")
+    for budget in BUDGETS_H:
         ax.axvline(budget, color="0.85", linewidth=0.8, zorder=0)
     ax.set_xlabel("training wall time on this 2-core CPU, one thread (h)")
     ax.set_ylabel("S11 val. MPJPE, mean over 25 frames (mm)")
-    ax.set_title("Human3.6M 10 -> 25, ensemble of 3, S11 mao256", fontsize=9)
+    ax.set_title("Human3.6M 10 -> 25, S11 mao256 validation (one member per preset)", fontsize=9)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()

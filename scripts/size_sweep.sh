@@ -1,18 +1,23 @@
 #!/bin/bash
-# Issue 17 item 2 (compute-optimal size): one long run per preset at the recipe of docs/RESULTS.md
-# ("Recipe ablations"), exponential per-epoch decay (so the run at wall time t is the run with budget t),
-# 3 members, one thread, 4,800 windows per member per epoch, no early stop. Each call trains for at most
-# MINUTES (default 170) and resumes where the last call stopped (a killed run loses at most one epoch):
-#   scripts/size_sweep.sh PRESET [MINUTES]      e.g. realtime, cpu, paper
-# then: python scripts/size_plot.py docs/compute_optimal.png realtime=runs/size-realtime cpu=runs/size-cpu ...
-# A run folder does not survive a new machine: between sessions keep runs/size-PRESET/last.safetensors.
+# Issue 17 item 2 (compute-optimal size): one long run per preset, member MEMBER (default 0) alone (members
+# are independent jobs: the winner's run is a member of the next shipped model), at the recipe the
+# ablations kept (docs/RESULTS.md "Recipe ablations": horizon weighting, the default, and dropout 0; the
+# paper mode's mean, heads fitted onto it afterwards), one thread, 19,200 windows per epoch, no early
+# stop. Exponential per-epoch decay does not depend on the run's length, so the run after t minutes is
+# the run with budget t. Each call trains until the run's training time reaches MINUTES (--max-minutes,
+# summed over calls) and resumes where the last call stopped (a killed run loses at most one epoch):
+#   scripts/size_sweep.sh PRESET MINUTES [MEMBER]      e.g. realtime 30, cpu 180, paper 180
+# then: python scripts/size_plot.py docs/compute_optimal.png realtime=runs/size-realtime-m0 cpu=...
+# RECIPE: other train flags (default: --uncertainty paper --dropout 0). A run folder does not survive a
+# new machine: between sessions keep runs/size-PRESET-mK/ (last.safetensors and metrics.csv).
 set -euo pipefail
 detgn=${DETGN:-.venv/bin/detgn}
 preset=${1:?preset}
-minutes=${2:-170}
-out=runs/size-$preset
+minutes=${2:?minutes}
+member=${3:-0}
+out=runs/size-$preset-m$member
 resume=()
 [[ -f $out/last.safetensors ]] && resume=(--resume)
-timeout "${minutes}m" "$detgn" train --dataset h36m --root ../shared/data/h36m --preset "$preset" --members 3 \
-  --epochs 400 --patience 400 --samples-per-epoch 4800 --bf16 --threads 1 ${RECIPE:-} --out "$out" \
-  "${resume[@]}" || [[ $? == 124 ]]
+"$detgn" train --dataset h36m --root ../shared/data/h36m --preset "$preset" --member "$member" \
+  --epochs 1000 --patience 1000 --samples-per-epoch 19200 --max-minutes "$minutes" --bf16 --threads 1 \
+  ${RECIPE:---uncertainty paper --dropout 0} --out "$out" "${resume[@]}"

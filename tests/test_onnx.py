@@ -113,7 +113,9 @@ def test_graph_declares_its_shapes_and_io_metadata(batched):
     assert io["joints"] == list(NAMES) and io["context_joints"] == 0
     assert {t["unit"] for t in io["outputs"]} == {"mm", "mm^2"}
     ops = {n.op_type for n in onnx.load(str(path)).graph.node}
-    assert "RandomUniformLike" in ops and ("RandomNormalLike" in ops) == cfg.covariance_heads
+    # dropout masks only where MC-dropout passes are drawn; Gaussian draws only with heads
+    assert ("RandomUniformLike" in ops) == (graph.samples > 0)
+    assert ("RandomNormalLike" in ops) == cfg.covariance_heads
     assert not ops & {"RandomUniform", "RandomNormal"}  # those have a fixed shape
 
 

@@ -204,6 +204,10 @@ class TrainConfig(DeviceOption):
     the run had on all machines."""
     max_steps: int = 0
     """Stop after this many optimiser steps in total (0: no limit); for smoke tests."""
+    max_minutes: float = 0.0
+    """Stop after the epoch at which the run's training time reaches this many minutes (the epochs'
+    own seconds summed over resumes, validation excluded; 0: no limit): a wall-clock budget. A resume
+    with a larger value trains on."""
     out: Path | None = None
     """Run folder: config.json, metrics.csv, last.safetensors (resume), best.safetensors (model); default:
     runs/DATASET-N-T (--dataset, --input-frames, --output-frames), e.g. runs/h36m-10-25."""

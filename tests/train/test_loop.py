@@ -46,3 +46,12 @@ def test_train_two_steps_then_eval_end_to_end(tmp_path):
     assert len(result["members"]) == 2 and result["windows"] == {"walking": 8}
     assert result["apd_mm"]["walking"] > 0 and len(result["apd_members_mm"]) == 2
     assert set(result["mpjpe_mm"]) == {"22", "32"}
+
+
+def test_max_minutes_stops_after_the_epoch_that_spends_it_and_a_resume_trains_on(tmp_path):
+    root = shared("h36m")
+    run = tmp_path / "run"
+    train(_cfg(root, run, epochs=3, max_minutes=1e-6))  # any epoch takes longer than 60 microseconds
+    assert len((run / "metrics.csv").read_text().splitlines()) == 2  # header + epoch 1
+    train(_cfg(root, run, epochs=3, resume=True))  # no budget: the other two epochs
+    assert len((run / "metrics.csv").read_text().splitlines()) == 4

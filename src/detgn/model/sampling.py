@@ -71,9 +71,12 @@ class RowDropout(nn.Module):
 
 
 def _swap_dropout(module: nn.Module, samples: int, hashed: bool) -> None:
-    """Replace every :class:`MemberDropout` below ``module`` by a :class:`RowDropout` over ``1 + S`` rows."""
+    """Replace every :class:`MemberDropout` below ``module`` by a :class:`RowDropout` over ``1 + S`` rows
+    (``S = 0``: by the identity, the deterministic forecast's dropout, so that graph draws no masks)."""
     for name, child in module.named_children():
-        if isinstance(child, MemberDropout):
+        if isinstance(child, MemberDropout) and samples == 0:
+            setattr(module, name, nn.Identity())  # a rate-0 RowDropout costs a mask draw and two products
+        elif isinstance(child, MemberDropout):
             rates = torch.full((1 + samples,), float(child.p))
             rates[0] = 0.0  # row 0: the deterministic forecast
             setattr(module, name, RowDropout(rates, child.spatial, hashed))

@@ -41,7 +41,9 @@ from detgn.model.tgn import TGN
 RUN_FILES = ("best.safetensors", "last.safetensors", "metrics.csv")
 """What a run folder holds once an epoch has finished."""
 
-NOT_COMPARED_ON_RESUME = ("resume", "overwrite", "epochs", "max_steps", "threads", "out", "device", "nproc")
+NOT_COMPARED_ON_RESUME = (
+    "resume", "overwrite", "epochs", "max_steps", "max_minutes", "threads", "out", "device", "nproc",
+)  # fmt: skip
 """Settings a resumed run may change (a run folder may be moved, to another device or number of
 processes); all others must match the checkpoint's."""
 _IGNORED_BY_GROUPED = ("train_subjects", "val_subjects", "val_protocol")

@@ -152,7 +152,7 @@ def _train(cfg: TrainConfig, procs: distributed.Processes) -> Path:
         run.write_config(cfg, model)
         _print_start(cfg, data, val, model, ids, procs)
 
-    while state.epoch < cfg.epochs and state.stale < cfg.patience:
+    while state.epoch < cfg.epochs and state.stale < cfg.patience and not _out_of_time(cfg, state):
         epoch = state.epoch
         order = epoch_order(cfg, len(data.starts), epoch, ids)
         draws = augment.draws(len(order), epoch) if augment else {}
@@ -190,6 +190,11 @@ def _train(cfg: TrainConfig, procs: distributed.Processes) -> Path:
         if cfg.max_steps and state.steps >= cfg.max_steps:
             break
     return out / "best.safetensors"
+
+
+def _out_of_time(cfg: TrainConfig, state: TrainState) -> bool:
+    """Whether the run has spent ``--max-minutes`` of training time (its epochs' seconds)."""
+    return cfg.max_minutes > 0 and sum(row.seconds for row in state.history) >= cfg.max_minutes * 60
 
 
 def _members(cfg: TrainConfig, data: TrainingWindows) -> tuple[TGN, list[int]]:
