@@ -55,3 +55,24 @@ def test_max_minutes_stops_after_the_epoch_that_spends_it_and_a_resume_trains_on
     assert len((run / "metrics.csv").read_text().splitlines()) == 2  # header + epoch 1
     train(_cfg(root, run, epochs=3, resume=True))  # no budget: the other two epochs
     assert len((run / "metrics.csv").read_text().splitlines()) == 4
+
+
+def test_a_run_folder_restored_from_its_last_checkpoint_alone_resumes_bit_for_bit(tmp_path):
+    """Training across sessions: a run folder lost with its machine comes back from its committed
+    last.safetensors (and .sha256) alone; best.safetensors and metrics.csv are rebuilt from it."""
+    import shutil
+
+    from safetensors.torch import load_file
+
+    root = shared("h36m")
+    straight = train(_cfg(root, tmp_path / "a", epochs=2))
+    train(_cfg(root, tmp_path / "b", epochs=1))  # session 1: one epoch
+    carried = tmp_path / "b2"
+    carried.mkdir()
+    for name in ("last.safetensors", "last.safetensors.sha256"):
+        shutil.copy(tmp_path / "b" / name, carried / name)
+    resumed = train(_cfg(root, carried, epochs=2, resume=True))  # session 2, another machine
+    a, b = load_file(str(straight)), load_file(str(resumed))
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    assert len((carried / "metrics.csv").read_text().splitlines()) == 3  # both epochs
