@@ -210,6 +210,13 @@ def run_eval(cfg: EvalConfig) -> dict:
             f"member {k}: average MPJPE ({key} joints) "
             + " ".join(f"{v:.2f}" for v in member[key]["average"])
         )
+    for joints, gain in result.get("ensemble_vs_best_member_pct", {}).items():
+        beats = "beats" if max(gain) < 0 else "does NOT beat"
+        print(
+            f"ensemble vs its best member ({joints} joints, average, %): "
+            + " ".join(f"{v:+.1f}" for v in gain)
+            + f": {beats} every member at every horizon"
+        )
     if "apd_mm" in result:
         members = " ".join(f"{m['average']:.2f}" for m in result["apd_members_mm"])
         ens = result["apd_mm"]["average"]

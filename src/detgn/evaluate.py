@@ -144,6 +144,12 @@ def evaluate(
     extra: dict = {}
     if sampling is not None:
         extra["members"] = tables[1:]
+        if len(tables) > 2:  # the paper's Table II claim: the ensemble beats each of its members
+            extra["ensemble_vs_best_member_pct"] = {
+                joints: [100.0 * (e / min(col) - 1.0) for e, *col in
+                         zip(rows["average"], *(t[joints]["average"] for t in tables[1:]), strict=True)]
+                for joints, rows in table.items()
+            }  # fmt: skip
     if apd_all:
         extra.update(apd_mm=apd_all, apd_members_mm=apd_members, samples_per_member=samples)
         extra.update(predictive=source)  # docs/UNCERTAINTY.md: the two predictive distributions

@@ -3,6 +3,7 @@ two-step run evaluates."""
 
 import json
 
+import numpy as np
 import pytest
 import torch
 from conftest import shared
@@ -46,6 +47,10 @@ def test_train_two_steps_then_eval_end_to_end(tmp_path):
     assert len(result["members"]) == 2 and result["windows"] == {"walking": 8}
     assert result["apd_mm"]["walking"] > 0 and len(result["apd_members_mm"]) == 2
     assert set(result["mpjpe_mm"]) == {"22", "32"}
+    ens, members = result["mpjpe_mm"]["32"]["average"], [m["32"]["average"] for m in result["members"]]
+    best = np.min(members, axis=0)  # per horizon, the better member
+    gain = result["ensemble_vs_best_member_pct"]["32"]
+    np.testing.assert_allclose(gain, 100 * (np.array(ens) / best - 1), rtol=1e-9)
 
 
 def test_max_minutes_stops_after_the_epoch_that_spends_it_and_a_resume_trains_on(tmp_path):
