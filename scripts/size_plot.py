@@ -30,9 +30,10 @@ BUDGETS_H = (0.5, 1.5, 3.0)
 
 
 def best_within(hours: list[float], mm: list[float], budget: float) -> float | None:
-    """The lowest validation error of the epochs that ended within ``budget`` hours (None: none did)."""
+    """The lowest validation error of the epochs that ended within ``budget`` hours (None: none did, or
+    the run has not trained that long yet)."""
     inside = [v for h, v in zip(hours, mm, strict=True) if h <= budget]
-    return min(inside) if inside else None
+    return min(inside) if inside and hours[-1] >= budget else None
 
 
 def main(argv: list[str]) -> None:
@@ -47,7 +48,7 @@ def main(argv: list[str]) -> None:
         hours, mm = curve(Path(run))
         ax.plot(hours, mm, marker="o", markersize=3, label=f"{label} (best {min(mm):.1f} mm)")
         cells = [best_within(hours, mm, b) for b in BUDGETS_H]
-        text = ", ".join(f"{b * 60:.0f} min: " + ("-" if v is None else f"{v:.2f} mm") for b, v in
+        text = ", ".join(f"{b * 60:.0f} min: " + ("not reached" if v is None else f"{v:.2f} mm") for b, v in
                          zip(BUDGETS_H, cells, strict=True))  # fmt: skip
         print(f"{label}: {text} ({hours[-1] * 60:.0f} min trained, {len(mm)} epochs)")
     for budget in BUDGETS_H:
