@@ -9,13 +9,18 @@
 #   scripts/size_sweep.sh PRESET MINUTES [MEMBER]      e.g. realtime 30, cpu 180, paper 180
 # then: python scripts/size_plot.py docs/compute_optimal.png realtime=runs/size-realtime-m0 cpu=...
 # RECIPE: other train flags (default: --uncertainty paper --dropout 0). A run folder does not survive a
-# new machine: between sessions keep runs/size-PRESET-mK/ (last.safetensors and metrics.csv).
+# new machine: an unfinished run's last.safetensors (and .sha256) is committed under carried/ at the end
+# of a session, and a call without the run folder restores it from there (docs/TRAINING.md).
 set -euo pipefail
 detgn=${DETGN:-.venv/bin/detgn}
 preset=${1:?preset}
 minutes=${2:?minutes}
 member=${3:-0}
 out=runs/size-$preset-m$member
+carried=carried/size-$preset-m$member  # a committed checkpoint of an unfinished run (lost machines)
+if [[ ! -f $out/last.safetensors && -f $carried/last.safetensors ]]; then
+  mkdir -p "$out" && cp "$carried"/last.safetensors "$carried"/last.safetensors.sha256 "$out"/
+fi
 resume=()
 [[ -f $out/last.safetensors ]] && resume=(--resume)
 "$detgn" train --dataset h36m --root ../shared/data/h36m --preset "$preset" --member "$member" \
