@@ -351,6 +351,17 @@ def run_info(
     }
 
 
+def last_checkpoint(out: Path) -> Path:
+    """The ``last.safetensors`` of run folder ``out``: the checkpoint a resume reads."""
+    return Path(out) / "last.safetensors"
+
+
+def resumes(cfg: TrainConfig) -> bool:
+    """Whether ``detgn train`` with ``cfg`` continues a run: ``--resume`` and a checkpoint in ``--out``
+    (``--resume`` on a folder without one starts fresh)."""
+    return cfg.resume and last_checkpoint(cfg.out).exists()
+
+
 @dataclass(frozen=True)
 class RunFolder:
     """A run's folder (``--out``) and what its ``best.safetensors`` says about the run."""
@@ -366,7 +377,7 @@ class RunFolder:
     @property
     def last(self) -> Path:
         """``last.safetensors``, the checkpoint a resume reads."""
-        return self.path / "last.safetensors"
+        return last_checkpoint(self.path)
 
     def write_config(self, cfg: TrainConfig, model: TGN) -> None:
         """``config.json``: the resolved training settings, the network's config and its size."""

@@ -53,6 +53,7 @@ from detgn.train.checkpoint import (
     check_run_folder,
     read_checkpoint,
     remove_orphans,
+    resumes,
     run_info,
 )
 from detgn.train.losses import MM3_PER_M3_NATS
@@ -128,7 +129,8 @@ def _train(cfg: TrainConfig, procs: distributed.Processes) -> Path:
     with distributed.builder_first(procs):  # the training frames' cache entry, built once per machine
         data = TrainingWindows(cfg)
     val = Validation(cfg, data.context_joints)
-    model, ids = _members(cfg, data)
+    resuming = resumes(cfg)
+    model, ids = _members(cfg, data, fresh=not resuming)
     model.to(cfg.device)  # initialised on the CPU, so a member's weights do not depend on the device
     train_step = TrainStep(
         model,
@@ -146,7 +148,7 @@ def _train(cfg: TrainConfig, procs: distributed.Processes) -> Path:
     total_steps = (cfg.samples_per_epoch or len(data.starts)) // cfg.batch_size * cfg.epochs
     info = run_info(cfg, data.joint_names, data.segments, data.fps, ids, val.protocol)
     run = RunFolder(out, info, "val_nll" if cfg.heads_from else "val_mpjpe_mm")
-    state, best = _start_or_resume(cfg, run, model, train_step.opt, procs)
+    state, best = _start_or_resume(cfg, run, model, train_step.opt, procs, resuming)
     procs.check_same("the steps taken before", state.steps, model.device)
     if procs.main:
         run.write_config(cfg, model)
@@ -197,10 +199,14 @@ def _out_of_time(cfg: TrainConfig, state: TrainState) -> bool:
     return cfg.max_minutes > 0 and sum(row.seconds for row in state.history) >= cfg.max_minutes * 60
 
 
-def _members(cfg: TrainConfig, data: TrainingWindows) -> tuple[TGN, list[int]]:
-    """The ensemble to train, initialised (fresh, or the heads onto ``--heads-from``), and its member ids."""
+def _members(cfg: TrainConfig, data: TrainingWindows, fresh: bool) -> tuple[TGN, list[int]]:
+    """The ensemble to train, initialised (fresh, or the heads onto ``--heads-from``), and its member ids.
+    ``fresh``: the run starts here (a resumed one loads its weights over these, so the heads' starting
+    scale is not measured)."""
     if cfg.heads_from:
         model, ids = heads_onto(cfg, data.joints, data.context_joints)
+        if not fresh:
+            return model, ids
         # the members' errors on training windows drawn from the seed alone: the same on every rank
         pick = np.random.default_rng([cfg.seed, 7]).permutation(len(data.starts))[:HEADS_SCALE_WINDOWS]
         start_heads_at_errors(model, data.batch(data.starts[np.sort(pick)]))
@@ -211,13 +217,18 @@ def _members(cfg: TrainConfig, data: TrainingWindows) -> tuple[TGN, list[int]]:
 
 
 def _start_or_resume(
-    cfg: TrainConfig, run: RunFolder, model: TGN, opt: torch.optim.Adam, procs: distributed.Processes
+    cfg: TrainConfig,
+    run: RunFolder,
+    model: TGN,
+    opt: torch.optim.Adam,
+    procs: distributed.Processes,
+    resuming: bool,
 ) -> tuple[TrainState, dict[str, torch.Tensor]]:
-    """The state to start from and each member's best weights: with ``--resume`` and a
-    ``last.safetensors``, its checkpoint loaded into ``model``, ``opt`` and torch's RNG (this rank's);
+    """The state to start from and each member's best weights: when ``resuming`` (:func:`resumes`), the
+    run's ``last.safetensors`` loaded into ``model``, ``opt`` and torch's RNG (this rank's);
     else a fresh state, the initial weights, and the dropout stream seeded from ``cfg.seed`` (and the
     rank, :func:`detgn.train.distributed.rank_seed`)."""
-    if not (cfg.resume and run.last.exists()):
+    if not resuming:
         torch.manual_seed(distributed.rank_seed(cfg.seed, procs.rank))  # the dropout stream
         initial = {k: v.clone() for k, v in model.state_dict().items()}
         return TrainState.start(len(run.info["members"])), initial
