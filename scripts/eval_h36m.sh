@@ -2,7 +2,8 @@
 # The evaluations behind docs/RESULTS.md for one trained Human3.6M ensemble, on S11 (validation):
 #   bash scripts/eval_h36m.sh runs/h36m-10-25 25 docs/results/h36m-10-25
 # srnn8 and all: deterministic ensemble mean and members; mao256: also 8 MC-dropout samples per
-# member (APD, uncertainty metrics, cross-fitted recalibration); both baselines on the same windows.
+# member (APD, uncertainty metrics, cross-fitted recalibration; SAMPLES=0: a heads model's own covariance);
+# both baselines on the same windows.
 set -euo pipefail
 run=$1; frames=$2; out=$3
 detgn=${DETGN:-.venv/bin/detgn}
@@ -14,5 +15,5 @@ for protocol in srnn8 mao256 all; do
   done
 done
 "$detgn" eval --model "$run" "${common[@]}" --protocol srnn8 --json "$out/ensemble-srnn8.json"
-"$detgn" eval --model "$run" "${common[@]}" --protocol mao256 --samples 8 --uncertainty --json "$out/ensemble-mao256.json"
+"$detgn" eval --model "$run" "${common[@]}" --protocol mao256 --samples "${SAMPLES:-8}" --uncertainty --json "$out/ensemble-mao256.json"
 "$detgn" eval --model "$run" "${common[@]}" --protocol all --json "$out/ensemble-all.json"

@@ -85,27 +85,25 @@ heads_fit_handover() {  # NAME TRAIN-ARGS...
 # subjects but one (S9, S8, S7 for k = 0, 1, 2: bagging by subject), its heads are then fitted on that
 # subject alone, so they learn the size of errors on motion the mean has not seen. Same per-member budget
 # as h36m_run (10 epochs of 4800 windows) and as heads_fit_h36m (3 epochs). A killed step resumes.
-train_step() {  # OUT TRAIN-ARGS... (skipped when OUT/.done exists, resumed when OUT/last.safetensors does)
+# shellcheck source=scripts/steps.sh
+source "$(dirname "$0")/steps.sh"
+h36m_step() {  # OUT TRAIN-ARGS...: train_step on Human3.6M
   local out=$1
   shift
-  [[ -f $out/.done ]] && return 0
-  local resume=()
-  [[ -f $out/last.safetensors ]] && resume=(--resume)
-  "$detgn" train "${h36m[@]}" "$@" --bf16 --threads 1 --out "$out" "${resume[@]}"
-  touch "$out/.done"
+  train_step "$out" "${h36m[@]}" "$@"
 }
 heldout() {  # TAILS (gaussian or student) [NAME, default TAILS: the heads runs' name]
   local tails=$1 name=${2:-$1} held=(S9 S8 S7) k subjects means=() heads=()
   for k in 0 1 2; do
     subjects=(S1 S6 S7 S8 S9)
     subjects=("${subjects[@]/${held[$k]}/}")
-    train_step "runs/h36m-heldout-paper-m$k" --horizon-decay 0 --uncertainty paper --preset cpu --members 3 \
+    h36m_step "runs/h36m-heldout-paper-m$k" --horizon-decay 0 --uncertainty paper --preset cpu --members 3 \
       --member "$k" --train-subjects ${subjects[*]} --epochs 10 --samples-per-epoch 4800
     means+=("runs/h36m-heldout-paper-m$k")
   done
   [[ -f runs/h36m-heldout-paper/best.safetensors ]] || "$detgn" assemble --runs "${means[@]}" --out runs/h36m-heldout-paper
   for k in 0 1 2; do
-    train_step "runs/h36m-heldout-$name-m$k" --heads-from runs/h36m-heldout-paper --member "$k" \
+    h36m_step "runs/h36m-heldout-$name-m$k" --heads-from runs/h36m-heldout-paper --member "$k" \
       --tails "$tails" --train-subjects "${held[$k]}" --epochs 3 --samples-per-epoch 4800 ${HEADS_ARGS:-}
     heads+=("runs/h36m-heldout-$name-m$k")
   done
@@ -119,7 +117,7 @@ heldout() {  # TAILS (gaussian or student) [NAME, default TAILS: the heads runs'
 # cmu-demo-10-25), means unchanged; SHIP_ARGS: the heads' learning rates (default: chain dof's)
 ship_student() {
   local args=(--tails student ${SHIP_ARGS:---dof-lr-scale 30})
-  train_step runs/h36m-10-25-student --heads-from runs/shipped-paper/h36m-10-25.safetensors "${args[@]}" \
+  h36m_step runs/h36m-10-25-student --heads-from runs/shipped-paper/h36m-10-25.safetensors "${args[@]}" \
     --input-frames 10 --output-frames 25 --epochs 3 --samples-per-epoch 4800
   [[ -f runs/h36m-10-25-student/calibration.json ]] ||
     "$detgn" calibrate --model runs/h36m-10-25-student "${h36m[@]}" --subjects S11 --protocol mao256

@@ -11,18 +11,22 @@
 # RECIPE: other train flags (default: --uncertainty paper --dropout 0). A run folder does not survive a
 # new machine: an unfinished run's last.safetensors (and .sha256) is committed under carried/ at the end
 # of a session, and a call without the run folder restores it from there (docs/TRAINING.md).
+# DATA: the dataset flags (default: Human3.6M, S11 validation); PREFIX: the run's name, runs/PREFIX-PRESET-mK
+# (default: size). The CMU members of scripts/ship_retrained.sh are PREFIX=cmu with the CMU split's flags.
 set -euo pipefail
 detgn=${DETGN:-.venv/bin/detgn}
 preset=${1:?preset}
 minutes=${2:?minutes}
 member=${3:-0}
-out=runs/size-$preset-m$member
-carried=carried/size-$preset-m$member  # a committed checkpoint of an unfinished run (lost machines)
+prefix=${PREFIX:-size}
+out=runs/$prefix-$preset-m$member
+carried=carried/$prefix-$preset-m$member  # a committed checkpoint of an unfinished run (lost machines)
 if [[ ! -f $out/last.safetensors && -f $carried/last.safetensors ]]; then
   mkdir -p "$out" && cp "$carried"/last.safetensors "$carried"/last.safetensors.sha256 "$out"/
 fi
 resume=()
 [[ -f $out/last.safetensors ]] && resume=(--resume)
-"$detgn" train --dataset h36m --root ../shared/data/h36m --preset "$preset" --member "$member" \
+# shellcheck disable=SC2086  # DATA and RECIPE are word lists
+"$detgn" train ${DATA:---dataset h36m --root ../shared/data/h36m} --preset "$preset" --member "$member" \
   --epochs 1000 --patience 1000 --samples-per-epoch 19200 --max-minutes "$minutes" --bf16 --threads 1 \
   ${RECIPE:---uncertainty paper --dropout 0} --out "$out" "${resume[@]}"
