@@ -42,6 +42,8 @@ def main(argv: list[str]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    if len(argv) < 2 or any("=" not in a for a in argv[1:]):
+        sys.exit("usage: python scripts/size_plot.py OUT.png LABEL=RUN [LABEL=RUN ...]")
     out, pairs = Path(argv[0]), [a.partition("=") for a in argv[1:]]
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
     for label, _, run in pairs:
@@ -55,7 +57,7 @@ def main(argv: list[str]) -> None:
         ax.axvline(budget, color="0.85", linewidth=0.8, zorder=0)
     ax.set_xlabel("training wall time on this 2-core CPU, one thread (h)")
     ax.set_ylabel("S11 val. MPJPE, mean over 25 frames (mm)")
-    ax.set_title("Human3.6M 10 -> 25, S11 mao256 validation (one member per preset)", fontsize=9)
+    ax.set_title("Human3.6M 10 -> 25, S11 mao256 validation (one training run per line)", fontsize=9)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
