@@ -68,7 +68,6 @@ if [[ $stage == ship || $stage == all ]]; then
   [[ -f $heads/calibration.json ]] || "$detgn" calibrate --model "$heads" "${data[@]}" "${calib[@]}"
   if [[ $dataset == h36m ]]; then
     SAMPLES=0 bash "$here/eval_h36m.sh" "$heads" 25 docs/results/h36m-10-25
-    cp docs/results/h36m-10-25/ensemble-mao256.json docs/results/heads/shipped-h36m-10-25-S11-S0.json
   else
     out=docs/results/cmu-demo-10-25
     mkdir -p "$out"

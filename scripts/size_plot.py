@@ -37,13 +37,13 @@ def best_within(hours: list[float], mm: list[float], budget: float) -> float | N
 
 
 def main(argv: list[str]) -> None:
+    if len(argv) < 2 or any("=" not in a for a in argv[1:]):
+        sys.exit("usage: python scripts/size_plot.py OUT.png LABEL=RUN [LABEL=RUN ...]")
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    if len(argv) < 2 or any("=" not in a for a in argv[1:]):
-        sys.exit("usage: python scripts/size_plot.py OUT.png LABEL=RUN [LABEL=RUN ...]")
     out, pairs = Path(argv[0]), [a.partition("=") for a in argv[1:]]
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
     for label, _, run in pairs:
