@@ -68,6 +68,9 @@ class AssembleConfig:
     """Run folders (or best.safetensors files, or shipped model names) of the members, in member order."""
     out: Path = Path("runs/assembled")
     """Folder for the assembled ensemble's best.safetensors."""
+    overwrite: bool = False
+    """Replace an ensemble already in --out (its best.safetensors; a calibration.json there is removed:
+    it belongs to the weights replaced)."""
 
 
 @dataclass(frozen=True)
@@ -339,8 +342,12 @@ def run_assemble(cfg: AssembleConfig) -> Path:
     from detgn.model.io import assemble, save_ensemble
     from detgn.model.shipped import resolve_model
 
+    path, calibration = cfg.out / "best.safetensors", cfg.out / "calibration.json"
+    held = [p.name for p in (path, calibration) if p.exists()]
+    if held and not cfg.overwrite:
+        raise ValueError(f"--out {cfg.out}: holds {', '.join(held)}; --overwrite replaces it")
     model, info = assemble([resolve_model(p)[0] for p in cfg.runs], [str(p) for p in cfg.runs])
-    path = cfg.out / "best.safetensors"
+    calibration.unlink(missing_ok=True)  # fitted to the weights being replaced
     save_ensemble(model, path, info)
     print(f"wrote {path}: {model.cfg.members} members")
     return path

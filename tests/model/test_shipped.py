@@ -64,3 +64,20 @@ def test_shipped_model_checksum(tmp_path):
         verify(bad, tmp_path / (path.name + ".sha256"))
     with pytest.raises(ChecksumError, match="missing"):
         verify(bad, tmp_path / "absent.sha256")
+
+
+def test_assemble_refuses_an_existing_ensemble_unless_overwrite(tmp_path, capsys):
+    out = tmp_path / "two"
+    main(["assemble", "--runs", "cmu-demo-10-25", "cmu-demo-10-25", "--out", str(out)])
+    before = (out / "best.safetensors").read_bytes()
+    (out / "calibration.json").write_text("{}")
+    with pytest.raises(SystemExit) as err:
+        main(["assemble", "--runs", "cmu-demo-10-25", "--out", str(out)])
+    assert err.value.code == 2
+    message = capsys.readouterr().err
+    assert "--overwrite" in message and "best.safetensors" in message and "Traceback" not in message
+    assert (out / "best.safetensors").read_bytes() == before and (out / "calibration.json").exists()
+    main(["assemble", "--runs", "cmu-demo-10-25", "--out", str(out), "--overwrite"])
+    model, _ = load_ensemble(out / "best.safetensors")
+    one, _ = load_ensemble(shipped.resolve_model("cmu-demo-10-25")[0])
+    assert model.cfg.members == one.cfg.members and not (out / "calibration.json").exists()
