@@ -4,7 +4,8 @@
 # ablations kept), then Student-t covariance heads fitted onto the means (issue 16's recipe: heads only,
 # starting at the means' errors), recalibrated on validation, evaluated there and shipped:
 #   scripts/ship_retrained.sh h36m|cmu [members|heads|ship|all]      (default: all)
-# members: trains members $MEMBERS (default "0 1 2") one after another with scripts/size_sweep.sh (resumed
+# members: trains members $MEMBERS (default "0 1 2") one after another with scripts/size_sweep.sh (RECIPE: its
+#   train flags, default the dataset's recipe below; resumed
 #   where they stopped, restored from carried/ on a new machine); two cores: run MEMBERS=0 and MEMBERS=1
 #   side by side, then MEMBERS=2. Human3.6M: runs/size-cpu-mK, the size sweep's own runs (member 0 is its
 #   cpu curve); CMU: runs/cmu-cpu-mK on runs/cmu-split (scripts/cmu_split.py; val = each action's
@@ -27,6 +28,7 @@ case $dataset in
     data=(--dataset h36m --root ../shared/data/h36m)
     train=()
     minutes=${MINUTES:-90}
+    recipe=${RECIPE:---uncertainty paper --dropout 0}  # scripts/size_sweep.sh's: the ablations' recipe
     means_prefix=size
     heads_budget=(--epochs 3 --samples-per-epoch 4800)
     calib=(--subjects S11 --protocol mao256)
@@ -37,6 +39,8 @@ case $dataset in
     data=(--dataset cmu --root runs/cmu-split)
     train=(--train-subjects train --val-subjects val --val-protocol all)
     minutes=${MINUTES:-60}
+    # CMU's training split is small: dropout 0 alone overfits it, augmentation does not (docs/RESULTS.md "CMU")
+    recipe=${RECIPE:---uncertainty paper --dropout 0 --augment mirror rotate}
     means_prefix=cmu
     heads_budget=(--epochs 6 --samples-per-epoch 4800)
     # every validation window of the actions but walking: the demo clip (walking_5) stays out of the fit
@@ -52,7 +56,7 @@ heads=runs/ship-$dataset-student
 
 if [[ $stage == members || $stage == all ]]; then
   for k in "${members[@]}"; do
-    PREFIX=$means_prefix DATA="${data[*]} ${train[*]}" "$here/size_sweep.sh" cpu "$minutes" "$k"
+    RECIPE=$recipe PREFIX=$means_prefix DATA="${data[*]} ${train[*]}" "$here/size_sweep.sh" cpu "$minutes" "$k"
   done
 fi
 if [[ $stage == heads || $stage == all ]]; then
