@@ -16,6 +16,7 @@ actions) and the fit at ``M`` = 5, 10 and the floor; writes them as JSON.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import itertools
 from pathlib import Path
 
@@ -27,6 +28,21 @@ from detgn.fileio import write_json
 from detgn.forecast import make_forecaster
 
 
+class MemberForecasts:
+    """A forecaster's ``forecast_members``, run once per batch of observations and reused by every subset
+    (each :func:`evaluate` call sees the same windows in the same batches)."""
+
+    def __init__(self, base) -> None:
+        self.base, self._memo = base, {}
+
+    def __call__(self, observed: np.ndarray, output_frames: int) -> np.ndarray:
+        """``(M, B, T, J, 3)`` mm, all members."""
+        key = (observed.shape, output_frames, hashlib.sha1(observed.tobytes()).digest())
+        if key not in self._memo:
+            self._memo[key] = np.asarray(self.base.forecast_members(observed, output_frames))
+        return self._memo[key]
+
+
 class MemberSubset:
     """Members ``idx`` of a sampling forecaster as an ensemble of their own (point forecasts only: no
     predictive distribution, so :func:`evaluate` scores the mean and the members)."""
@@ -34,8 +50,8 @@ class MemberSubset:
     heads = False
     draws = 0
 
-    def __init__(self, base, idx: tuple[int, ...]) -> None:
-        self.base, self.idx = base, list(idx)
+    def __init__(self, base, forecasts: MemberForecasts, idx: tuple[int, ...]) -> None:
+        self.forecasts, self.idx = forecasts, list(idx)
         self.name = f"{base.name} members {'+'.join(map(str, idx))}"
         self.context_joints, self.info = base.context_joints, base.info
 
@@ -48,7 +64,7 @@ class MemberSubset:
 
     def forecast_members(self, observed: np.ndarray, output_frames: int) -> np.ndarray:
         """``(M, B, T, J, 3)`` mm: the chosen members' point forecasts."""
-        return np.asarray(self.base.forecast_members(observed, output_frames))[self.idx]
+        return self.forecasts(observed, output_frames)[self.idx]
 
     def forecast(self, observed: np.ndarray, output_frames: int) -> np.ndarray:
         return self.forecast_members(observed, output_frames).mean(axis=0)
@@ -82,12 +98,13 @@ def main() -> None:
         args.dataset, args.root, tuple(args.subjects), args.protocol, args.input_frames, args.output_frames,
         tuple(args.actions) if args.actions else None,
     )  # fmt: skip
+    forecasts = MemberForecasts(base)
     subsets: dict[str, dict] = {}
     by_size: dict[int, list[np.ndarray]] = {}
     joints = ""
     for size in range(1, n + 1):
         for idx in itertools.combinations(range(n), size):
-            table = evaluate(MemberSubset(base, idx), tw)["mpjpe_mm"]
+            table = evaluate(MemberSubset(base, forecasts, idx), tw)["mpjpe_mm"]
             joints = max(table, key=int)  # the full skeleton (32 for Human3.6M, 38 for CMU)
             row = np.array(table[joints]["average"])
             subsets["+".join(map(str, idx))] = {j: table[j]["average"] for j in table}

@@ -4,16 +4,15 @@
 # ablations kept), then Student-t covariance heads fitted onto the means (issue 16's recipe: heads only,
 # starting at the means' errors), recalibrated on validation, evaluated there and shipped:
 #   scripts/ship_retrained.sh h36m|cmu [members|heads|ship|all]      (default: all)
-# members: trains members $MEMBERS (default "0 1 2") one after another with scripts/size_sweep.sh (RECIPE: its
-#   train flags, default the dataset's recipe below; resumed
-#   where they stopped, restored from carried/ on a new machine); two cores: run MEMBERS=0 and MEMBERS=1
-#   side by side, then MEMBERS=2. Human3.6M: runs/size-cpu-mK, the size sweep's own runs (member 0 is its
+# members: trains members $MEMBERS (default "0 1 2") one after another with scripts/size_sweep.sh (RECIPE:
+#   their train flags, default the dataset's recipe below; resumed where they stopped, restored from
+#   carried/ on a new machine); two cores: run MEMBERS=0 and MEMBERS=1 side by side, then MEMBERS=2. Human3.6M: runs/size-cpu-mK, the size sweep's own runs (member 0 is its
 #   cpu curve); CMU: runs/cmu-cpu-mK on runs/cmu-split (scripts/cmu_split.py; val = each action's
 #   highest-numbered file, the demo clip among them).
 # heads: assembles the means (runs/ship-D-paper) and fits member K's heads (runs/ship-D-student-mK) for K in
 #   $MEMBERS; heads of different members can run side by side too.
-# ship: assembles the heads (runs/ship-D-student), recalibrates (S = 0), evaluates (JSON under docs/results/), and copies the
-#   weights into the package (scripts/ship_model.py). Every finished step is skipped on a rerun.
+# ship: assembles the heads (runs/ship-D-student), recalibrates (S = 0), evaluates (JSON under docs/results/),
+#   and copies the weights into the package (scripts/ship_model.py). Every finished step is skipped on a rerun.
 set -euo pipefail
 detgn=${DETGN:-.venv/bin/detgn}
 here=$(dirname "$0")
@@ -79,6 +78,7 @@ if [[ $stage == ship || $stage == all ]]; then
       "$detgn" eval --model "$baseline" "${data[@]}" --subjects val --protocol all --json "$out/$baseline-all.json" > /dev/null
     done
     "$detgn" eval --model "$heads" "${data[@]}" --subjects val --protocol all --uncertainty --json "$out/ensemble-all.json"
+    "$detgn" eval --model "$heads" "${data[@]}" --subjects val --protocol srnn8 --json "$out/ensemble-srnn8.json"
   fi
   .venv/bin/python "$here/ship_model.py" "$heads" "$name"
 fi

@@ -341,8 +341,9 @@ def run_assemble(cfg: AssembleConfig) -> Path:
     """Concatenate the members of several runs into ``cfg.out/best.safetensors``."""
     from detgn.model.io import assemble, save_ensemble
     from detgn.model.shipped import resolve_model
+    from detgn.uncertainty.calibration import CALIBRATION_FILE
 
-    path, calibration = cfg.out / "best.safetensors", cfg.out / "calibration.json"
+    path, calibration = cfg.out / "best.safetensors", cfg.out / CALIBRATION_FILE
     held = [p.name for p in (path, calibration) if p.exists()]
     if held and not cfg.overwrite:
         raise ValueError(f"--out {cfg.out}: holds {', '.join(held)}; --overwrite replaces it")
