@@ -20,7 +20,7 @@ from typing import Annotated, Any, Literal
 
 import tyro
 
-from detgn.config import Backend, DataConfig, DeviceOption, ProtocolName, TrainConfig
+from detgn.config import ONLINE_STEP, Backend, DataConfig, DeviceOption, ProtocolName, TrainConfig
 from detgn.realtime.serve import ServeConfig, run_serve
 from detgn.viz.options import VizOptions
 
@@ -58,6 +58,12 @@ class EvalConfig(DeviceOption):
     """Node-group datasets: seed of the split (default: the model's, else 0)."""
     stride: int = 1
     """Node-group datasets: step between windows (1: every window, protocol all)."""
+    online: bool = False
+    """Also replay every recording of the subjects (or split parts) frame by frame, one stream per subject
+    or part, through the online calibration of the streaming Predictor; JSON key online (model and
+    isotropic ball, docs/UNCERTAINTY.md). --protocol still selects the offline windows."""
+    online_step: float = ONLINE_STEP
+    """--online: the update's step of the log factor per scored forecast."""
 
 
 @dataclass(frozen=True)
@@ -187,6 +193,7 @@ def run_eval(cfg: EvalConfig) -> dict:
     data = cfg.data.select("eval")
     forecaster = make_forecaster(cfg.model, cfg.draws, cfg.device)
     info = forecaster.info if isinstance(forecaster, SamplingForecaster) else None  # baselines: none
+    task = task_for_model(info, cfg.target, cfg.context, cfg.fps, cfg.split_seed)
     tw = test_windows(
         cfg.data.dataset,
         data.root,
@@ -195,7 +202,7 @@ def run_eval(cfg: EvalConfig) -> dict:
         cfg.input_frames,
         cfg.output_frames,
         cfg.data.actions or None,
-        task_for_model(info, cfg.target, cfg.context, cfg.fps, cfg.split_seed),
+        task,
         cfg.stride,
     )
     if not tw.starts:
@@ -226,6 +233,11 @@ def run_eval(cfg: EvalConfig) -> dict:
         print(f"APD (mm, predictive {result.get('predictive')}): ensemble {ens:.2f}, members {members}")
     if "coverage" in result:
         print(format_uncertainty(result))
+    if cfg.online:
+        from detgn.uncertainty.replay import format_online
+
+        result["online"] = run_online(cfg, forecaster, tw, data, task)
+        print(format_online(result["online"], result["horizons_ms"]))
     if tw.missing_files:
         absent = (
             f"{len(tw.missing_files)} requested file(s) absent and skipped: {', '.join(tw.missing_files)}"
@@ -236,6 +248,22 @@ def run_eval(cfg: EvalConfig) -> dict:
         if not is_stdout(cfg.json):
             print(f"wrote {cfg.json}")
     return result
+
+
+def run_online(cfg: EvalConfig, forecaster, tw, data, task) -> dict:
+    """``detgn eval --online``'s replay on every window of ``data``'s recordings (protocol all, stride 1)."""
+    from detgn.data.windows import test_windows
+    from detgn.forecast import SamplingForecaster
+    from detgn.model.shipped import model_calibration
+    from detgn.uncertainty.replay import online_report
+
+    if not isinstance(forecaster, SamplingForecaster):
+        raise SystemExit(f"detgn eval: error: --online: {cfg.model} has no predictive distribution")
+    if tw.protocol != "all":  # every window of every recording, whatever --protocol and --stride say
+        tw = test_windows(cfg.data.dataset, data.root, data.subjects, "all", cfg.input_frames,
+                          cfg.output_frames, cfg.data.actions or None, task, 1)  # fmt: skip
+    stored = model_calibration(cfg.model, data.subjects, cfg.output_frames)
+    return online_report(forecaster, tw, cfg.online_step, stored, cfg.samples)
 
 
 def format_uncertainty(result: dict) -> str:

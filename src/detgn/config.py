@@ -25,6 +25,10 @@ Backend = Literal["torch", "torch-bf16", "torch-compile", "torch-compile-bf16", 
 """A :class:`detgn.realtime.predictor.Predictor` backend (see :attr:`PredictorConfig.backend`)."""
 BACKENDS: tuple[str, ...] = ("torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx")
 
+ONLINE_STEP = 0.05
+"""The default step of the online calibration's log factors (:mod:`detgn.uncertainty.online`), chosen on
+validation data (docs/UNCERTAINTY.md, "Online calibration")."""
+
 Device = Literal["auto", "cpu", "cuda"]
 """A ``--device`` value (:class:`DeviceOption`); :func:`resolve_device` also takes ``cuda:N``."""
 
@@ -282,11 +286,17 @@ class PredictorConfig(DeviceOption):
     need none)."""
     p: float = 0.95
     """Level of the joint ellipsoids (probability mass inside); with a stored recalibration it must
-    be one of its levels (0.5, 0.9, 0.95, 0.99)."""
+    be one of its levels (0.5, 0.9, 0.95, 0.99, 0.995)."""
     recalibrate: bool = True
     """Scale the covariances by the stored split-conformal factors (``RUN/calibration.json`` from
     ``detgn calibrate``) when there are any; :attr:`detgn.realtime.predictor.Forecast.recalibrated`
     says whether they were."""
+    online: bool = True
+    """Adapt the factors to the stream: each horizon's truth, once it arrives, moves its factor by an
+    adaptive conformal update, starting from the stored ones (detgn.uncertainty.online); off: the
+    factors stay the stored ones (the coverage is still counted)."""
+    online_step: float = ONLINE_STEP
+    """The online update's step of the log factor per scored forecast (0: frozen as well)."""
     max_hold_frames: int = 2
     """k: a missing joint's last good value is held for up to this many consecutive input frames."""
     max_gap_s: float = 0.12
@@ -317,6 +327,8 @@ class PredictorConfig(DeviceOption):
             raise ValueError(f"p must be in (0, 1), got {self.p}")
         if self.max_hold_frames < 0:
             raise ValueError(f"max_hold_frames must be >= 0, got {self.max_hold_frames}")
+        if not 0.0 <= self.online_step <= 1.0:
+            raise ValueError(f"online_step must be in [0, 1], got {self.online_step}")
         if not self.max_gap_s > 0.0:
             raise ValueError(f"max_gap_s must be > 0, got {self.max_gap_s}")
         if self.fps is not None and not self.fps > 0.0:

@@ -294,7 +294,7 @@ def test_replay_over_zenoh_matches_the_offline_predictor_and_foxglove_receives_t
         if i == 31:
             sent.append((b"\xff not json", None))
     offline = [None if frame is None else pred.step(*frame) for _, frame in sent]
-    pred.reset()
+    pred.reset(calibration=True)  # the served stream starts where the offline one did
 
     port = free_port()
     keys = Keys(f"test{port}")

@@ -34,9 +34,15 @@ from detgn.model.shipped import resolve_model
 from detgn.model.tgn import TGN, TGNConfig
 from detgn.realtime.backends import make_backend
 from detgn.realtime.stream import ObservationStream, Status
-from detgn.uncertainty.boundaries import Predictive, joint_boundaries, raw_factor, recalibration_factor
-from detgn.uncertainty.calibration import read_calibration
-from detgn.uncertainty.ellipsoid import Ellipsoids
+from detgn.uncertainty.boundaries import (
+    Predictive,
+    joint_boundaries,
+    recalibration_factor,
+    scaled,
+)
+from detgn.uncertainty.calibration import LEVELS, read_calibration
+from detgn.uncertainty.ellipsoid import Ellipsoids, student_level_factor
+from detgn.uncertainty.online import OnlineCalibration, initial_factors
 
 if TYPE_CHECKING:
     from detgn.uncertainty.proximity import Proximity
@@ -57,9 +63,13 @@ class Forecast:
         ellipsoids: level-``p`` :class:`Ellipsoids` of batch shape ``(T, J)``, centred on the sample
             mean; or None.
         p: the ellipsoids' level.
-        recalibrated: whether the stored conformal factors were applied.
+        recalibrated: whether the stored conformal factors were applied (as the online update's start).
         held_joints: names of joints (``context{j}`` for context joints) held from an earlier frame
             somewhere in the window.
+        predictive: the predictive distribution (None without uncertainty).
+        factors: ``(T,)`` the factors on ``chi2_3(p)`` the ellipsoids were drawn with (stored or own
+            level, moved by the online update); None without uncertainty.
+        tube_factors: ``(T,)`` the factors the proximity tubes' samples are scaled with (None: none).
     """
 
     timestamp: float
@@ -73,6 +83,8 @@ class Forecast:
     recalibrated: bool
     held_joints: tuple[str, ...]
     predictive: Predictive | None = None
+    factors: np.ndarray | None = None
+    tube_factors: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -150,6 +162,20 @@ class Predictor:
         self._dof = None if dof is None else np.asarray(dof)  # (T,) Student-t levels
         self._factor = recalibration_factor(self.calibration, cfg.p, mc.output_frames)
         self.horizons_s = np.arange(1, mc.output_frames + 1) / self.fps
+        self.online: OnlineCalibration | None = None
+        """The stream's calibration state (None without uncertainty): :meth:`step` feeds it back."""
+        if self.uncertain:
+            levels = tuple(sorted({*LEVELS, cfg.p}))
+            start = initial_factors(levels, mc.output_frames, self.calibration, self._dof)
+            self.online = OnlineCalibration(
+                levels, start, self.horizons_s, cfg.online_step, not cfg.online, cfg.max_gap_s
+            )
+            # the tubes' factors before the update: the stored ones, else the own 2D level (one rule with
+            # detgn.uncertainty.boundaries.boundaries); the update multiplies them by its ratio
+            self._tube_start = self._factor
+            if self._tube_start is None and self._dof is not None:
+                own = student_level_factor(cfg.p, self._dof, 2)
+                self._tube_start = np.broadcast_to(own, (mc.output_frames,))
         self.window_s = self.stream.window_s
         self.backend = make_backend(model, info, cfg, self.samples, self.fps)
         self._warm_up(mc)
@@ -160,17 +186,15 @@ class Predictor:
         self._predict(np.zeros((mc.input_frames, mc.nodes), np.float32))
 
     def _predict(self, observed: np.ndarray) -> tuple[Predictive, Ellipsoids | None] | None:
-        """The predictive distribution of one ``(N, C)`` mm window and its level-``p`` ellipsoids; None
-        when the network's output has NaN or inf."""
+        """The predictive distribution of one ``(N, C)`` mm window and its unscaled level-``p`` ellipsoids
+        (the floored covariance; :meth:`step` applies the factors); None when the network's output has
+        NaN or inf."""
         out = self.backend.run(observed)
         if not all(np.isfinite(o).all() for o in out):
             return None
         mean, center, cov, samples = out
         pred = Predictive(mean, center, cov, samples, "heads" if self._heads else "mc-dropout", self._dof)
-        if not self.uncertain:
-            return pred, None
-        factor = raw_factor(pred, self.config.p, self.output_frames) if self._factor is None else self._factor
-        return pred, joint_boundaries(pred, self.config.p, factor)
+        return pred, (joint_boundaries(pred, self.config.p) if self.uncertain else None)
 
     @classmethod
     def from_run(cls, path: Path | str, **config) -> Predictor:
@@ -196,9 +220,13 @@ class Predictor:
             calibration = _usable_calibration(stored, calib_file, cfg.p, model.cfg.output_frames)
         return cls(model, info, cfg, calibration)
 
-    def reset(self) -> None:
-        """Forget every frame (the next one starts a new window, timestamps may start over)."""
+    def reset(self, calibration: bool = False) -> None:
+        """Forget every frame (the next one starts a new window, timestamps may start over) and the
+        forecasts still waiting for their truth. The online calibration keeps its factors unless
+        ``calibration`` (a new person): then it starts again from the stored ones."""
         self.stream.reset()
+        if self.online is not None:
+            self.online.reset() if calibration else self.online.forget_pending()
 
     def step(self, frame: np.ndarray, timestamp: float, context: np.ndarray | None = None) -> StepResult:
         """Add one frame and forecast from the window ending at it.
@@ -214,6 +242,8 @@ class Predictor:
             :class:`StepResult`; ``.forecast`` is set only when ``.status`` is ``Status.OK``.
         """
         seen = self.stream.push(frame, timestamp, context)
+        if self.online is not None and seen.status.accepted:
+            self.online.observe(timestamp, frame)  # the truth of earlier forecasts' horizons
         if seen.window is None:
             return StepResult(seen.status, seen.message)
         predicted = self._predict(seen.window)
@@ -223,6 +253,13 @@ class Predictor:
                 Status.NON_FINITE_FORECAST, "the forecast has NaN or inf values: no forecast; window reset"
             )
         pred, ell = predicted
+        factors = tube_factors = None
+        if self.online is not None and ell is not None:
+            self.online.issue(timestamp, ell.center, ell.rotation, ell.eigenvalues)
+            factors = self.online.factor(self.config.p)
+            ratio = self.online.ratio(self.config.p)
+            tube_factors = ratio if self._tube_start is None else self._tube_start * ratio
+            ell = scaled(ell, factors)
         forecast = Forecast(
             timestamp=float(timestamp),
             horizons_s=self.horizons_s,
@@ -235,6 +272,8 @@ class Predictor:
             recalibrated=self.calibration is not None,
             held_joints=seen.held_joints,
             predictive=pred if self.uncertain else None,
+            factors=factors,
+            tube_factors=tube_factors,
         )
         return StepResult(Status.OK, "ok", forecast)
 
@@ -268,13 +307,8 @@ class Predictor:
         bones = segments if segments is not None else self.info.get("segments")
         if not bones:
             raise ValueError("no human segments: pass segments=, or use a run whose info lists them")
-        # the rule of boundaries() and of _predict's ellipsoids: the stored factors of level p, else the
-        # distribution's own level-p sections (2D)
-        factor = self._factor
-        if factor is None:
-            factor = raw_factor(forecast.predictive, forecast.p, self.output_frames, 2)
         bones = [tuple(b) for b in bones]
-        return forecast_proximity(forecast.samples, bones, partner, links, forecast.p, factor)
+        return forecast_proximity(forecast.samples, bones, partner, links, forecast.p, forecast.tube_factors)
 
 
 # Process-wide steps of a serving process: explicit, never taken on import or when a Predictor is made.

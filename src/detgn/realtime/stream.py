@@ -77,6 +77,12 @@ class Status(StrEnum):
     NON_FINITE_FORECAST = "non_finite_forecast"
     """The network's forecast has NaN or inf values: no forecast, window reset."""
 
+    @property
+    def accepted(self) -> bool:
+        """Whether the frame was taken as an observation (its finite joints are the truth of earlier
+        forecasts: :mod:`detgn.uncertainty.online`)."""
+        return self in (Status.OK, Status.FILLING, Status.GAP_RESET, Status.MISSING_JOINTS)
+
 
 @dataclass(frozen=True, eq=False)
 class Observation:

@@ -112,7 +112,11 @@ def joint_boundaries(
     pred: Predictive, p: float, factor: np.ndarray | None = None, floor_mm2: float = 1.0
 ) -> Ellipsoids:
     """Level-``p`` ellipsoids of ``pred``'s covariance (floored), times ``factor[t]`` ``(T,)`` if given."""
-    ell = ellipsoids_from_covariance(pred.center, pred.covariance, p, floor_mm2=floor_mm2)
+    return scaled(ellipsoids_from_covariance(pred.center, pred.covariance, p, floor_mm2=floor_mm2), factor)
+
+
+def scaled(ell: Ellipsoids, factor: np.ndarray | None) -> Ellipsoids:
+    """Ellipsoids of batch ``(..., T, J)`` with each horizon's covariance times ``factor[t]`` ``(T,)``."""
     if factor is None:
         return ell
     c = np.asarray(factor, np.float64)[:, None]  # (T, 1) against the (..., T, J) batch

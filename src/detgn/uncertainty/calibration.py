@@ -32,8 +32,13 @@ from detgn.data.motion import DataError
 from detgn.uncertainty.boundaries import Predictive, joint_boundaries
 from detgn.uncertainty.ellipsoid import Backend, chi2_threshold, compiled_kernels, ellipsoid_mahalanobis_sq
 
-LEVELS = (0.5, 0.9, 0.95, 0.99)
-"""Ellipsoid levels reported in the evaluation."""
+LEVELS = (0.5, 0.9, 0.95, 0.99, 0.995)
+"""Ellipsoid levels reported in the evaluation, fitted by ``detgn calibrate`` and tracked online (0.99
+and 0.995: the levels a safety case asks for)."""
+
+PLAUSIBLE_FACTOR = (1e-3, 1e3)
+"""The range of a covariance factor (stored or online): outside it the ellipsoid's axes would change by
+more than ~30x, which no calibration of a trained model needs; a stored one outside is refused."""
 
 CALIBRATION_FILE = "calibration.json"
 """Name of the stored recalibration in a run folder (written by ``detgn calibrate``)."""
@@ -50,6 +55,9 @@ def _numbers(path: Path, field: str, values: object, positive: bool, null: bool 
         if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v) or (positive and v <= 0):
             want = "a positive number" if positive else "a number"
             raise DataError(f"{path}: field {field}[{i}]: {v!r:.60} is not {want}")
+        lo, hi = PLAUSIBLE_FACTOR
+        if null and math.isfinite(v) and not lo <= v <= hi:
+            raise DataError(f"{path}: field {field}[{i}]: factor {v:g} not in [{lo:g}, {hi:g}]")
     return [float(v) for v in values]
 
 
@@ -283,13 +291,15 @@ def lag1_correlation(moments: np.ndarray) -> np.ndarray:
 
 
 def isotropic_energy_score(mean: np.ndarray, target: np.ndarray, variance_mm2: np.ndarray) -> np.ndarray:
-    """``(T,)`` exact energy score of ``N(mean, sigma_t^2 I)`` in 3D, mm.
+    """``(T,)`` exact energy score of ``N(mean, sigma_t^2 I)`` in 3D, mm; ``variance_mm2`` ``(T,)``, or
+    ``(W, T)``: one per window and horizon.
 
     ``E||X - y||`` is the mean of a non-central chi distribution with 3 degrees of freedom:
     ``sigma (sqrt(2 / pi) exp(-l^2 / 2) + (l + 1 / l) erf(l / sqrt 2))``, ``l = ||y - mean|| / sigma``;
     ``E||X - X'|| = 4 sigma / sqrt(pi)``.
     """
-    sigma = np.sqrt(np.asarray(variance_mm2))[None, :, None]
+    var = np.asarray(variance_mm2)
+    sigma = np.sqrt(var)[None, :, None] if var.ndim == 1 else np.sqrt(var)[:, :, None]
     lam = np.maximum(np.linalg.norm(target - mean, axis=-1) / sigma, 1e-12)
     e_dist = sigma * (
         np.sqrt(2.0 / math.pi) * np.exp(-0.5 * lam**2) + (lam + 1.0 / lam) * erf(lam / math.sqrt(2.0))

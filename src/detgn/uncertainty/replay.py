@@ -1,0 +1,295 @@
+"""``detgn eval --online``: every test recording replayed frame by frame through the online calibration.
+
+Each subject (or split part) is one stream: its recordings in file order, the state carried across them
+as across a gap (:meth:`~detgn.uncertainty.online.OnlineCalibration.forget_pending`). At every frame the
+truth of the earlier forecasts' horizons is fed back (:meth:`~detgn.uncertainty.online.OnlineCalibration.
+observe`), then the forecast from the window ending there is issued with the current factors, exactly as
+:meth:`detgn.realtime.predictor.Predictor.step` does; the forecasts themselves are computed in batches
+(the same sampling graph), because the update does not change them.
+
+The isotropic ball ``N(mean, sigma_t^2 I)`` gets the same update. Both start from the model's stored
+calibration when it may score these subjects (:func:`~detgn.uncertainty.calibration.stored_calibration`);
+else from what needs no truth at all: the model's own levels, and for the ball ``sigma_t^2`` = the
+model's mean predictive variance per axis over the stream's first recording, at factor 1.
+
+Reported per level and horizon: long-run coverage; per-recording coverage (minimum, 10th percentile,
+share within ``p +- 0.05``); the mean equivalent radius of the sets as issued; and, under the adapted
+scale of level 0.95 (the online factor over the own level's), NLL and energy score. Units: mm, nats.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm import tqdm
+
+from detgn.forecast import SamplingForecaster
+from detgn.uncertainty.boundaries import Predictive, joint_boundaries
+from detgn.uncertainty.calibration import LEVELS, energy_score, isotropic_energy_score
+from detgn.uncertainty.ellipsoid import chi2_threshold, student_level_factor
+from detgn.uncertainty.online import OnlineCalibration, initial_factors
+
+SCALE_LEVEL = 0.95
+"""The level whose online factor scales the distribution for the NLL and the energy score."""
+
+
+@dataclass
+class _Tally:
+    """Sums of one set kind (model or ball) over the scored (forecast, horizon) pairs."""
+
+    levels: tuple[float, ...]
+    horizons: int
+    covered: np.ndarray = field(init=False)
+    units: np.ndarray = field(init=False)
+    radius: np.ndarray = field(init=False)
+    nll: np.ndarray = field(init=False)
+    energy: np.ndarray = field(init=False)
+    windows: np.ndarray = field(init=False)
+    recordings: list = field(default_factory=list)  # (L, T) coverage per recording
+
+    def __post_init__(self) -> None:
+        shape = (len(self.levels), self.horizons)
+        self.covered, self.units, self.radius = np.zeros(shape), np.zeros(self.horizons), np.zeros(shape)
+        self.nll, self.energy, self.windows = (np.zeros(self.horizons) for _ in range(3))
+
+    def block(self, frames: list[int]) -> dict:
+        def at(v) -> list[float]:
+            return [float(x) for x in np.asarray(v)[frames]]
+
+        per_rec = np.array(self.recordings)  # (R, L, T)
+        p = np.asarray(self.levels)[None, :, None]
+        with np.errstate(invalid="ignore"):
+            within = (np.abs(per_rec - p) <= 0.05).mean(axis=0)
+
+        def by_level(v) -> dict[str, list[float]]:
+            return {str(p): at(row) for p, row in zip(self.levels, v, strict=True)}
+
+        return {
+            "coverage": by_level(self.covered / self.units),
+            "radius_mm": by_level(self.radius / self.units),
+            "recording_coverage_p10": by_level(np.nanpercentile(per_rec, 10, axis=0)),
+            "recording_coverage_min": by_level(np.nanmin(per_rec, axis=0)),
+            "recording_within_0.05": by_level(within),
+            "nll": at(self.nll / self.units),
+            "energy_score_mm": at(self.energy / self.windows),
+        }
+
+
+def online_report(
+    forecaster: SamplingForecaster,
+    tw,
+    step: float,
+    stored: dict | None = None,
+    samples: int = 0,
+    batch_size: int = 256,
+    frozen: bool = False,
+) -> dict:
+    """The ``online`` JSON block of ``detgn eval --online`` on the every-window layout ``tw`` (an
+    :class:`~detgn.data.windows.EvalWindows` of protocol ``all``: each recording's windows at stride 1).
+
+    Args:
+        forecaster: the model (its :meth:`~detgn.forecast.SamplingForecaster.predictive`).
+        step: the update's step (:attr:`detgn.config.PredictorConfig.online_step`).
+        stored: the model's stored calibration, usable on these subjects, or None (see the module doc).
+        samples: MC-dropout passes per member.
+        frozen: score the starting factors without moving them (the update's baseline).
+    """
+    t, fps, n_in = tw.output_frames, tw.fps, tw.input_frames
+    horizons_s = np.arange(1, t + 1) / fps
+    frames = [k for ms, k in _horizons(t, fps)]
+    levels = LEVELS
+    streams = _streams(tw)
+    model, ball = _Tally(levels, t), _Tally(levels, t)
+    first_motion, first_starts = next(iter(streams.values()))[0]
+    probe = _forecasts(forecaster, tw, first_motion, first_starts[:1], samples, 1)  # its levels' dof
+    dof = None if probe.dof is None else np.broadcast_to(np.asarray(probe.dof, np.float64), (t,))
+    own = np.array([_own(p, dof, t) for p in levels])  # (L, T) the distribution's own levels
+    bar = tqdm(total=sum(tw.counts().values()), unit="window", desc="online replay", leave=False)
+    for recordings in streams.values():
+        cal = OnlineCalibration(levels, initial_factors(levels, t, stored, dof), horizons_s, step, frozen)
+        ball_cal, ball_var = None, None
+        if stored is not None:
+            ball_var = np.asarray(stored["isotropic_variance_mm2"], np.float64)
+            ball_cal = OnlineCalibration(levels, _iso_start(stored, levels, t), horizons_s, step, frozen)
+        for motion, starts in recordings:
+            truth = motion.positions[:, list(tw.eval_joints.predicted)].astype(np.float64)  # (F, J, 3)
+            pred = _forecasts(forecaster, tw, motion, starts, samples, batch_size)
+            ell = joint_boundaries(pred, 0.5)  # unscaled, floored: the Predictor's sets before the factors
+            logdet = np.log(ell.eigenvalues).sum(axis=-1)  # (W, T, J)
+            if ball_cal is None:  # no stored state: the ball starts at the model's own mean variance
+                ball_var = np.trace(ell.covariance, axis1=-2, axis2=-1).mean(axis=(0, 2)) / 3.0
+                ball_cal = OnlineCalibration(levels, np.ones((len(levels), t)), horizons_s, step, frozen)
+            rec_m, rec_b = _replay(cal, ell, truth, starts, n_in, fps), _replay(
+                ball_cal, _ball(pred.mean, ball_var), truth, starts, n_in, fps
+            )
+            future = np.stack([truth[s + n_in : s + n_in + t] for s in starts])  # (W, T, J, 3)
+            _tally(model, rec_m, logdet, own[levels.index(SCALE_LEVEL)], dof, pred, future)
+            ball_logdet = np.broadcast_to(3.0 * np.log(ball_var)[None, :, None], logdet.shape)
+            _tally(ball, rec_b, ball_logdet, np.ones(t), None, pred, future, ball_var)
+            cal.forget_pending()
+            ball_cal.forget_pending()
+            bar.update(len(starts))
+    bar.close()
+    return {
+        "levels": [float(p) for p in levels],
+        "step": step,
+        "frozen": frozen,
+        "start": "stored calibration" if stored is not None else "own levels (no stored calibration usable)",
+        "streams": len(streams),
+        "recordings": sum(len(r) for r in streams.values()),
+        "scale_level": SCALE_LEVEL,
+        **model.block(frames),
+        "isotropic": ball.block(frames),
+    }
+
+
+def _horizons(t: int, fps: float) -> list[tuple[int, int]]:
+    from detgn.evaluate import horizons
+
+    return horizons(t, fps)
+
+
+def _own(p: float, dof: np.ndarray | None, t: int) -> np.ndarray:
+    return np.ones(t) if dof is None else np.broadcast_to(student_level_factor(p, dof), (t,))
+
+
+def _iso_start(stored: dict, levels: tuple[float, ...], t: int) -> np.ndarray:
+    return initial_factors(levels, t, {"scale": stored.get("isotropic_scale", {})}, None)
+
+
+def _streams(tw) -> dict[str, list]:
+    """``{subject or part: [(motion, (W,) starts), ...]}``, recordings in file order."""
+    out: dict[str, list] = defaultdict(list)
+    for pairs in tw.starts.values():
+        for motion, starts in pairs:
+            key = str(motion.meta.get("subject", motion.meta.get("part", "/".join(tw.subjects))))
+            out[key].append((motion, starts))
+    for key in out:
+        out[key].sort(key=lambda pair: str(pair[0].meta.get("source", "")))
+    return dict(out)
+
+
+def _forecasts(forecaster, tw, motion, starts, samples: int, batch_size: int) -> Predictive:
+    """The predictive distribution of every window of one recording, batch ``(W, T, J)``."""
+    from detgn.data.windows import gather_windows
+
+    length = tw.input_frames + tw.output_frames
+    parts = []
+    for b in range(0, len(starts), batch_size):
+        chunk = gather_windows(motion.positions, starts[b : b + batch_size], length)
+        observed, _ = tw.split(chunk, forecaster.context_joints)
+        parts.append(forecaster.predictive(observed, tw.output_frames, samples))
+    first = parts[0]
+    return Predictive(
+        *(np.concatenate([getattr(p, k) for p in parts], axis=a) for k, a in
+          (("mean", 0), ("center", 0), ("covariance", 0), ("samples", 1))),
+        first.source, first.dof,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class _Sets:
+    """Per-window ellipsoids the calibration scores: centres, axes (columns) and eigenvalues."""
+
+    center: np.ndarray
+    rotation: np.ndarray
+    eigenvalues: np.ndarray
+
+
+def _ball(mean: np.ndarray, var: np.ndarray) -> _Sets:
+    w, t, j, _ = mean.shape
+    eig = np.broadcast_to(np.asarray(var)[None, :, None, None], (w, t, j, 3))
+    return _Sets(mean, np.broadcast_to(np.eye(3), (w, t, j, 3, 3)), eig)
+
+
+def _replay(cal: OnlineCalibration, sets, truth: np.ndarray, starts: np.ndarray, n_in: int, fps: float):
+    """Stream one recording through ``cal``: observe every frame, issue each window's sets at its last
+    observed frame. Returns ``(window, horizon, d2 (J,), log factors (L,))`` arrays of every scored pair."""
+    issue_at = {int(s) + n_in - 1: w for w, s in enumerate(starts)}
+    window_of: dict[int, int] = {}
+    got = []
+    for f in range(len(truth)):
+        scored = cal.observe(f / fps, truth[f])
+        if scored is not None:
+            got.append(scored)
+        w = issue_at.get(f)
+        if w is not None:
+            fid = cal.issue(f / fps, sets.center[w], sets.rotation[w], sets.eigenvalues[w])
+            window_of[fid] = w
+    win = np.concatenate([[window_of[i] for i in s.forecast] for s in got]).astype(np.int64)
+    return (win, np.concatenate([s.horizon for s in got]), np.concatenate([s.d2 for s in got]),
+            np.concatenate([s.log_factor for s in got]))  # fmt: skip
+
+
+def _tally(out: _Tally, rec, logdet, own, dof, pred, future, ball_var=None) -> None:
+    """Add one recording's scored pairs to ``out``: coverage, radius, NLL and energy score.
+
+    Args:
+        rec: :func:`_replay`'s scored pairs; logdet: ``(W, T, J)`` of the unscaled sets (mm^2 units);
+        own: ``(T,)`` the own factors of :data:`SCALE_LEVEL`; dof: ``(T,)`` Student-t, or None;
+        pred: the windows' predictive distribution; future: ``(W, T, J, 3)`` truth, mm;
+        ball_var: the ball's ``(T,)`` variances (None: the model, scored by its samples).
+    """
+    win, k, d2, log_c = rec
+    levels = out.levels
+    chi2 = np.array([chi2_threshold(p, 3) for p in levels])
+    c = np.exp(log_c)  # (K, L)
+    inside = (d2[:, None, :] <= c[:, :, None] * chi2[None, :, None]).sum(axis=2)  # (K, L)
+    jn = d2.shape[1]
+    cov = np.zeros((len(levels), out.horizons))
+    units = np.zeros(out.horizons)
+    np.add.at(cov.T, k, inside)
+    np.add.at(units, k, jn)
+    out.covered += cov
+    out.units += units
+    out.recordings.append(cov / units)
+    ld = logdet[win, k]  # (K, J)
+    rad = np.sqrt(c[:, :, None] * chi2[None, :, None]) * np.exp(ld / 6.0)[:, None, :]  # (K, L, J)
+    np.add.at(out.radius.T, k, rad.sum(axis=2))
+    # the adapted scale: the online factor of SCALE_LEVEL over the own level's
+    s = c[:, out.levels.index(SCALE_LEVEL)] / own[k]  # (K,)
+    d2s, lds = d2 / s[:, None], ld + 3.0 * np.log(s)[:, None]
+    if dof is None:
+        nll = 0.5 * (d2s + lds + 3.0 * math.log(2.0 * math.pi))
+    else:
+        from scipy.special import gammaln
+
+        nu = dof[k][:, None]
+        const = gammaln(nu / 2.0) - gammaln((nu + 3.0) / 2.0) + 1.5 * np.log((nu - 2.0) * math.pi)
+        nll = const + 0.5 * lds + (nu + 3.0) / 2.0 * np.log1p(d2s / (nu - 2.0))
+    np.add.at(out.nll, k, nll.sum(axis=1))
+    # energy score per horizon over the windows, with each (window, horizon) scaled as it was issued
+    w_n = len(future)
+    scale = np.ones((w_n, out.horizons))
+    scale[win, k] = s
+    if ball_var is None:
+        x = pred.samples
+        centre = x.mean(axis=0, keepdims=True)
+        x = centre + (x - centre) * np.sqrt(scale)[None, :, :, None, None]
+        out.energy += energy_score(x, future) * w_n
+    else:
+        out.energy += isotropic_energy_score(pred.mean, future, ball_var[None, :] * scale) * w_n
+    out.windows += w_n
+
+
+
+def format_online(online: dict, horizons_ms: list[int]) -> str:
+    """The console table of :func:`online_report`'s block: coverage at every level, per-recording 10th
+    percentile and radius at 0.95 and 0.99, NLL and energy score, model then ball."""
+    hz = " ".join(f"{h:>7}" for h in horizons_ms)
+    lines = [
+        f"online calibration ({online['streams']} stream(s), {online['recordings']} recordings, step "
+        f"{online['step']:g}, start: {online['start']}); horizons (ms) {hz}"
+    ]
+    for name, block in (("model", online), ("isotropic", online["isotropic"])):
+        for key in ("coverage", "recording_coverage_p10", "radius_mm"):
+            for p in online["levels"]:
+                if key == "coverage" or p in (0.95, 0.99):
+                    row = " ".join(f"{v:7.3g}" for v in block[key][str(p)])
+                    lines.append(f"{name:<9} {key:<24} p={p:<5} {row}")
+        for key in ("nll", "energy_score_mm"):
+            lines.append(f"{name:<9} {key:<32} " + " ".join(f"{v:7.2f}" for v in block[key]))
+    return "\n".join(lines)

@@ -1,0 +1,170 @@
+"""Online calibration (adaptive conformal updates in a stream): recovery after a shift, frozen factors,
+reset and gaps, delayed truth at other rates; and the Predictor feeding itself back."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import FPS, NAMES, J, N, T, grid, heads_model, pose
+
+from detgn.config import PredictorConfig
+from detgn.realtime.predictor import Predictor
+from detgn.uncertainty.calibration import PLAUSIBLE_FACTOR
+from detgn.uncertainty.ellipsoid import chi2_threshold
+from detgn.uncertainty.online import OnlineCalibration, initial_factors
+
+LEVELS = (0.9, 0.95, 0.99)
+H = 5  # horizons of the synthetic streams
+JOINTS = 22
+
+
+def synthetic_stream(cal: OnlineCalibration, scale: np.ndarray, seed: int = 0) -> list:
+    """Feed ``len(scale)`` steps at 25 fps: the truth is 0, each forecast's centre the truth's negative error
+    ``N(0, scale[step]^2 I)`` mm under a unit covariance; returns every :class:`Scored`."""
+    rng = np.random.default_rng(seed)
+    vecs = np.broadcast_to(np.eye(3), (H, JOINTS, 3, 3))
+    vals = np.ones((H, JOINTS, 3))
+    out = []
+    for i, s in enumerate(scale):
+        t = i / FPS
+        scored = cal.observe(t, np.zeros((JOINTS, 3)))
+        if scored is not None:
+            out.append((i, scored))
+        cal.issue(t, rng.normal(0.0, s, (H, JOINTS, 3)), vecs, vals)
+    return out
+
+
+def windowed_coverage(scored: list, level: int, start: int, stop: int) -> np.ndarray:
+    """``(H,)`` coverage of the forecasts scored at steps ``[start, stop)``, each as it was issued."""
+    inside, units = np.zeros(H), np.zeros(H)
+    for i, s in scored:
+        if start <= i < stop:
+            limit = np.exp(s.log_factor[:, level])[:, None] * chi2_threshold(LEVELS[level], 3)
+            np.add.at(inside, s.horizon, (s.d2 <= limit).sum(axis=1))
+            np.add.at(units, s.horizon, s.d2.shape[1])
+    return inside / units
+
+
+def make(frozen: bool = False, initial: float = 1.0) -> OnlineCalibration:
+    return OnlineCalibration(
+        LEVELS, np.full((len(LEVELS), H), initial), np.arange(1, H + 1) / FPS, 0.05, frozen
+    )
+
+
+def test_coverage_returns_within_1000_steps_after_the_error_scale_doubles():
+    change = 3000
+    scale = np.r_[np.full(change, 10.0), np.full(2000, 20.0)]
+    cal = make(initial=100.0)  # start 10x too wide in standard deviation
+    scored = synthetic_stream(cal, scale)
+    for level, p in enumerate(LEVELS):
+        before = windowed_coverage(scored, level, change - 500, change)
+        assert np.all(np.abs(before - p) <= 0.02), (p, before)
+        just_after = windowed_coverage(scored, level, change, change + 50)
+        assert np.all(just_after < p - 0.05), (p, just_after)  # the shift is real
+        recovered = windowed_coverage(scored, level, change + 500, change + 1000)
+        assert np.all(np.abs(recovered - p) <= 0.02), (p, recovered)
+    # the factor tracks the variance: 4x after the doubling, on the scale of the errors' 100 mm^2
+    f95 = cal.factor(0.95)
+    assert np.all((f95 > 300.0) & (f95 < 600.0)), f95
+
+
+def test_frozen_factors_stay_the_stored_ones_exactly():
+    cal = make(frozen=True, initial=1.7)
+    scored = synthetic_stream(cal, np.full(400, 5.0))
+    assert scored  # forecasts were scored ...
+    np.testing.assert_array_equal(cal.factors(), np.full((len(LEVELS), H), 1.7))  # ... and nothing moved
+    assert np.all(cal.units > 0) and np.all(cal.coverage() < 0.5)  # coverage is still counted
+
+
+def test_reset_starts_from_the_stored_state_and_forget_pending_keeps_it():
+    cal = make(initial=1.0)
+    synthetic_stream(cal, np.full(300, 3.0))
+    moved = cal.factors().copy()
+    assert np.all(moved > 2.0)
+    cal.forget_pending()  # a reset of the observation window: the factors stay
+    np.testing.assert_array_equal(cal.factors(), moved)
+    assert cal.observe(100.0, np.zeros((JOINTS, 3))) is None  # nothing pending any more
+    cal.reset()  # a new person
+    np.testing.assert_array_equal(cal.factors(), np.ones((len(LEVELS), H)))
+    assert cal.units.sum() == 0
+
+
+def test_a_gap_drops_the_horizons_in_it_and_keeps_the_factors():
+    cal = make()
+    vecs, vals = np.broadcast_to(np.eye(3), (H, JOINTS, 3, 3)), np.ones((H, JOINTS, 3))
+    cal.observe(0.0, np.zeros((JOINTS, 3)))
+    cal.issue(0.0, np.full((H, JOINTS, 3), 10.0), vecs, vals)
+    before = cal.factors().copy()
+    assert cal.observe(1.0, np.zeros((JOINTS, 3))) is None  # 1 s gap: every horizon fell into it
+    np.testing.assert_array_equal(cal.factors(), before)
+    assert cal.units.sum() == 0
+
+
+def test_truth_between_frames_is_interpolated_at_other_rates():
+    """At 50 fps input a horizon 1/25 s ahead falls on a frame; at 30 fps between two frames."""
+    for fps_in in (50.0, 30.0):
+        cal = make()
+        vecs, vals = np.broadcast_to(np.eye(3), (H, JOINTS, 3, 3)), np.ones((H, JOINTS, 3))
+        speed = np.array([100.0, 0.0, 0.0])  # mm/s, the truth moves linearly
+        target = np.arange(1, H + 1) / FPS
+        cal.observe(0.0, np.zeros((JOINTS, 3)))
+        center = np.broadcast_to((target[:, None] * speed)[:, None, :], (H, JOINTS, 3))
+        cal.issue(0.0, center, vecs, vals)  # centred on the true future: d2 = 0
+        d2 = []
+        for i in range(1, int(fps_in * 0.3)):
+            s = cal.observe(i / fps_in, np.broadcast_to(speed * i / fps_in, (JOINTS, 3)))
+            if s is not None:
+                d2.append(s.d2)
+        d2 = np.concatenate(d2)
+        assert len(d2) == H and np.abs(d2).max() < 1e-9
+
+
+def test_missing_joints_are_not_scored():
+    cal = make()
+    vecs, vals = np.broadcast_to(np.eye(3), (H, JOINTS, 3, 3)), np.ones((H, JOINTS, 3))
+    cal.observe(0.0, np.zeros((JOINTS, 3)))
+    cal.issue(0.0, np.zeros((H, JOINTS, 3)), vecs, vals)
+    truth = np.zeros((JOINTS, 3))
+    truth[:5] = np.nan
+    s = cal.observe(1 / FPS, truth)
+    assert s is not None and np.isnan(s.d2[0, :5]).all()
+    assert cal.units[0] == JOINTS - 5
+
+
+def test_initial_factors_and_their_range():
+    stored = {"scale": {"0.95": [2.0] * H, "0.99": [np.inf] * H}}
+    start = initial_factors((0.9, 0.95, 0.99), H, stored, None)
+    np.testing.assert_array_equal(start, [[1.0] * H, [2.0] * H, [1.0] * H])  # inf: own level instead
+    with pytest.raises(ValueError, match="must lie in"):
+        make(initial=PLAUSIBLE_FACTOR[1] * 10)
+
+
+# ---- the Predictor feeds itself back -------------------------------------------------------------------
+
+
+def test_predictor_updates_its_factors_from_its_own_stream():
+    model = heads_model(student_t=True)
+    info = {"joints": list(NAMES)}
+    live = Predictor(model, info, PredictorConfig(draws=2, online_step=0.2))
+    frozen = Predictor(model, info, PredictorConfig(draws=2, online=False))
+    start = live.online.factors().copy()
+    times = grid(N + 3 * T)
+    for t in times:
+        a, b = live.step(pose(t), t), frozen.step(pose(t), t)
+    assert a.ok and b.ok
+    assert live.online.units.sum() > 0 and np.all(live.online.units == frozen.online.units)
+    assert not np.allclose(live.online.factors(), start)  # the truth moved them
+    np.testing.assert_array_equal(frozen.online.factors(), start)
+    np.testing.assert_allclose(b.forecast.factors, start[live.online.levels.index(0.95)])
+    # the ellipsoids are drawn with the factors the forecast reports
+    np.testing.assert_allclose(a.forecast.factors, live.online.factor(0.95))
+    # a gap resets the window, not the calibration; an explicit reset returns to the start
+    moved = live.online.factors().copy()
+    gap = times[-1] + 2.0
+    assert live.step(pose(gap), gap).status.value == "gap_reset"
+    np.testing.assert_array_equal(live.online.factors(), moved)
+    live.reset()
+    np.testing.assert_array_equal(live.online.factors(), moved)
+    live.reset(calibration=True)
+    np.testing.assert_array_equal(live.online.factors(), start)
+    assert T == live.output_frames and J == live.joints
