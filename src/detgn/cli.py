@@ -20,7 +20,7 @@ from typing import Annotated, Any, Literal
 
 import tyro
 
-from detgn.config import ONLINE_STEP, Backend, DataConfig, DeviceOption, ProtocolName, TrainConfig
+from detgn.config import Backend, DataConfig, DeviceOption, ProtocolName, TrainConfig
 from detgn.realtime.serve import ServeConfig, run_serve
 from detgn.viz.options import VizOptions
 
@@ -62,8 +62,15 @@ class EvalConfig(DeviceOption):
     """Also replay every recording of the subjects (or split parts) frame by frame, one stream per subject
     or part, through the online calibration of the streaming Predictor; JSON key online (model and
     isotropic ball, docs/UNCERTAINTY.md). --protocol still selects the offline windows."""
-    online_step: float = ONLINE_STEP
-    """--online: the update's step of the log factor per scored forecast."""
+    online_step: float | None = None
+    """--online: the update's step of the log factor per scored forecast (default: the step stored with the
+    model's calibration, else detgn.config.ONLINE_STEP)."""
+    volume: bool = False
+    """Also report the human's occupied volume over the horizon at p = 0.95 and 0.99 (the union of the
+    joints' ellipsoids, m^3) beside ISO 13855's separation distance K T + C (JSON key occupied_volume;
+    docs/UNCERTAINTY.md)."""
+    volume_every: int = 16
+    """--volume: every k-th window of each action."""
 
 
 @dataclass(frozen=True)
@@ -233,6 +240,12 @@ def run_eval(cfg: EvalConfig) -> dict:
         print(f"APD (mm, predictive {result.get('predictive')}): ensemble {ens:.2f}, members {members}")
     if "coverage" in result:
         print(format_uncertainty(result))
+    if cfg.volume:
+        from detgn.uncertainty.volume import format_volume, volume_report
+
+        stored = model_calibration(cfg.model, data.subjects, cfg.output_frames)
+        result["occupied_volume"] = volume_report(forecaster, tw, calibration=stored, every=cfg.volume_every)
+        print(format_volume(result["occupied_volume"], result["horizons_ms"]))
     if cfg.online:
         from detgn.uncertainty.replay import format_online
 
@@ -254,7 +267,7 @@ def run_online(cfg: EvalConfig, forecaster, tw, data, task) -> dict:
     """``detgn eval --online``'s replay on every window of ``data``'s recordings (protocol all, stride 1)."""
     from detgn.data.windows import test_windows
     from detgn.forecast import SamplingForecaster
-    from detgn.model.shipped import model_calibration
+    from detgn.model.shipped import model_calibration, resolve_model
     from detgn.uncertainty.replay import online_report
 
     if not isinstance(forecaster, SamplingForecaster):
@@ -262,8 +275,13 @@ def run_online(cfg: EvalConfig, forecaster, tw, data, task) -> dict:
     if tw.protocol != "all":  # every window of every recording, whatever --protocol and --stride say
         tw = test_windows(cfg.data.dataset, data.root, data.subjects, "all", cfg.input_frames,
                           cfg.output_frames, cfg.data.actions or None, task, 1)  # fmt: skip
+    from detgn.uncertainty.calibration import read_calibration
+    from detgn.uncertainty.online import online_step
+
     stored = model_calibration(cfg.model, data.subjects, cfg.output_frames)
-    return online_report(forecaster, tw, cfg.online_step, stored, cfg.samples)
+    calib_file = resolve_model(cfg.model)[1]
+    step = online_step(cfg.online_step, read_calibration(calib_file) if calib_file.is_file() else None)
+    return online_report(forecaster, tw, step, stored, cfg.samples)
 
 
 def format_uncertainty(result: dict) -> str:

@@ -295,8 +295,9 @@ class PredictorConfig(DeviceOption):
     """Adapt the factors to the stream: each horizon's truth, once it arrives, moves its factor by an
     adaptive conformal update, starting from the stored ones (detgn.uncertainty.online); off: the
     factors stay the stored ones (the coverage is still counted)."""
-    online_step: float = ONLINE_STEP
-    """The online update's step of the log factor per scored forecast (0: frozen as well)."""
+    online_step: float | None = None
+    """The online update's step of the log factor per scored forecast (None: the step stored with the
+    model's calibration, chosen on its validation data, else ONLINE_STEP; 0: frozen as well)."""
     max_hold_frames: int = 2
     """k: a missing joint's last good value is held for up to this many consecutive input frames."""
     max_gap_s: float = 0.12
@@ -327,7 +328,7 @@ class PredictorConfig(DeviceOption):
             raise ValueError(f"p must be in (0, 1), got {self.p}")
         if self.max_hold_frames < 0:
             raise ValueError(f"max_hold_frames must be >= 0, got {self.max_hold_frames}")
-        if not 0.0 <= self.online_step <= 1.0:
+        if self.online_step is not None and not 0.0 <= self.online_step <= 1.0:
             raise ValueError(f"online_step must be in [0, 1], got {self.online_step}")
         if not self.max_gap_s > 0.0:
             raise ValueError(f"max_gap_s must be > 0, got {self.max_gap_s}")

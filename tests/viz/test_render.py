@@ -41,7 +41,7 @@ def test_render_writes_every_picture_and_consistent_json(clip_windows, tmp_path)
     model = json.loads(res.files["model_json"].read_text())
     zv = json.loads(res.files["zero-velocity_json"].read_text())
     assert sum(model["windows"].values()) == sum(zv["windows"].values()) == 24
-    assert set(model["coverage"]) == {"0.5", "0.9", "0.95", "0.99"} and len(model["members"]) == 2
+    assert set(model["coverage"]) == {"0.5", "0.9", "0.95", "0.99", "0.995"} and len(model["members"]) == 2
     # the noisy copy of the last pose is worse than the last pose itself
     assert np.all(np.array(model["mpjpe_mm"]["25"]["average"]) > np.array(zv["mpjpe_mm"]["25"]["average"]))
     with pytest.raises(ValueError, match="window 999"):

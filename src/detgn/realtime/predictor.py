@@ -42,7 +42,7 @@ from detgn.uncertainty.boundaries import (
 )
 from detgn.uncertainty.calibration import LEVELS, read_calibration
 from detgn.uncertainty.ellipsoid import Ellipsoids, student_level_factor
-from detgn.uncertainty.online import OnlineCalibration, initial_factors
+from detgn.uncertainty.online import OnlineCalibration, initial_factors, online_step
 
 if TYPE_CHECKING:
     from detgn.uncertainty.proximity import Proximity
@@ -167,9 +167,9 @@ class Predictor:
         if self.uncertain:
             levels = tuple(sorted({*LEVELS, cfg.p}))
             start = initial_factors(levels, mc.output_frames, self.calibration, self._dof)
-            self.online = OnlineCalibration(
-                levels, start, self.horizons_s, cfg.online_step, not cfg.online, cfg.max_gap_s
-            )
+            step = online_step(cfg.online_step, calibration)
+            frozen = not cfg.online
+            self.online = OnlineCalibration(levels, start, self.horizons_s, step, frozen, cfg.max_gap_s)
             # the tubes' factors before the update: the stored ones, else the own 2D level (one rule with
             # detgn.uncertainty.boundaries.boundaries); the update multiplies them by its ratio
             self._tube_start = self._factor

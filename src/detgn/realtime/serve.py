@@ -346,13 +346,20 @@ class Server:
                 if self.cfg.report_every_s and time.monotonic() >= next_report:
                     next_report += self.cfg.report_every_s
                     print(f"detgn serve: {self.stats.line(self.deadline_ms)}", file=sys.stderr)
+                    self._say_calibration()
         except KeyboardInterrupt:
             pass
         finally:
             pictures.stop()
             self._tally(start)
         print(f"detgn serve: done: {self.stats.line(self.deadline_ms)}", file=sys.stderr)
+        self._say_calibration()
         return self.stats
+
+    def _say_calibration(self) -> None:
+        line = calibration_line(self.predictor)
+        if line:
+            print(f"detgn serve: {line}", file=sys.stderr)
 
     def _tally(self, start: float) -> None:
         self.stats.received, self.stats.dropped = self.inbox.received, self.inbox.dropped
@@ -453,6 +460,26 @@ class Server:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def calibration_line(predictor: Predictor) -> str:
+    """The online calibration's state in one line (empty without one): per reported horizon the current
+    factor of level ``p`` and the running coverage of the scored joints since the start or reset."""
+    from detgn.evaluate import horizons
+
+    online = predictor.online
+    if online is None:
+        return ""
+    p = predictor.config.p
+    i = online.levels.index(p)
+    mode = "frozen" if online.frozen else f"online, step {online.step[0]:g}"
+    cov = online.coverage()[i]
+    cells = " ".join(
+        f"{ms}ms x{f:.3g}/" + ("-" if math.isnan(c) else f"{c:.3f}")
+        for ms, k in horizons(predictor.output_frames, predictor.fps)
+        for f, c in [(online.factor(p)[k], cov[k])]
+    )
+    return f"calibration ({mode}) p={p:g} factor/coverage per horizon: {cells}"
 
 
 def run_serve(cfg: ServeConfig) -> ServeStats:

@@ -112,6 +112,9 @@ def read_calibration(path: Path) -> dict:
     for key in ("levels", "isotropic_variance_mm2"):
         if key in stored:
             _numbers(path, key, stored[key], positive=True)
+    step = stored.get("online_step", 0.5)
+    if isinstance(step, bool) or not isinstance(step, (int, float)) or not 0.0 < step <= 1.0:
+        raise DataError(f"{path}: field online_step: {step!r:.60} is not a number in (0, 1]")
     for key in ("output_frames", "windows", "samples_per_member"):
         value = stored.get(key, 0)
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:

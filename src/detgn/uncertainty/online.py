@@ -34,6 +34,14 @@ from detgn.uncertainty.calibration import PLAUSIBLE_FACTOR
 from detgn.uncertainty.ellipsoid import chi2_threshold, student_level_factor
 
 
+def online_step(requested: float | None, calibration: dict | None) -> float:
+    """The update's step: ``requested``, else the ``online_step`` stored with the model's calibration
+    (chosen on its validation data), else :data:`~detgn.config.ONLINE_STEP`."""
+    if requested is not None:
+        return float(requested)
+    return float((calibration or {}).get("online_step", ONLINE_STEP))
+
+
 def initial_factors(
     levels: Sequence[float], output_frames: int, calibration: dict | None, dof: np.ndarray | None
 ) -> np.ndarray:

@@ -21,15 +21,17 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.special import gammaln
 from tqdm import tqdm
 
 from detgn.forecast import SamplingForecaster
 from detgn.uncertainty.boundaries import Predictive, joint_boundaries
 from detgn.uncertainty.calibration import LEVELS, energy_score, isotropic_energy_score
-from detgn.uncertainty.ellipsoid import chi2_threshold, student_level_factor
+from detgn.uncertainty.ellipsoid import Ellipsoids, chi2_threshold, student_level_factor
 from detgn.uncertainty.online import OnlineCalibration, initial_factors
 
 SCALE_LEVEL = 0.95
@@ -74,8 +76,51 @@ class _Tally:
             "recording_coverage_min": by_level(np.nanmin(per_rec, axis=0)),
             "recording_within_0.05": by_level(within),
             "nll": at(self.nll / self.units),
-            "energy_score_mm": at(self.energy / self.windows),
+            **({"energy_score_mm": at(self.energy / self.windows)} if self.windows.all() else {}),
         }
+
+
+@dataclass(frozen=True, eq=False)
+class Recording:
+    """One recording's forecasts, ready to replay (:func:`prepare`).
+
+    Attributes:
+        stream: the subject or part it belongs to; truth: ``(F, J, 3)`` mm, the predicted joints;
+        starts: ``(W,)`` window starts (window ``w`` is issued at frame ``starts[w] + N - 1``);
+        sets: the unscaled floored ellipsoids, batch ``(W, T, J)``; mean: ``(W, T, J, 3)`` point forecast;
+        samples: ``(K, W, T, J, 3)`` trajectories, or None (no energy score); dof: ``(T,)`` or None.
+    """
+
+    stream: str
+    truth: np.ndarray
+    starts: np.ndarray
+    sets: Ellipsoids
+    mean: np.ndarray
+    samples: np.ndarray | None
+    dof: np.ndarray | None
+
+    @property
+    def logdet(self) -> np.ndarray:
+        return np.log(self.sets.eigenvalues).sum(axis=-1)  # (W, T, J)
+
+
+def prepare(forecaster: SamplingForecaster, tw, samples: int = 0, batch_size: int = 256,
+            keep_samples: bool = True) -> Iterator[Recording]:  # fmt: skip
+    """Every recording of the every-window layout ``tw`` (an :class:`~detgn.data.windows.EvalWindows` of
+    protocol ``all``: each recording's windows at stride 1), stream by stream, recordings in file order,
+    with the forecaster's predictive distribution of every window. Shows a progress bar."""
+    bar = tqdm(total=sum(tw.counts().values()), unit="window", desc="online replay", leave=False)
+    for stream, recordings in _streams(tw).items():
+        for motion, starts in recordings:
+            pred = _forecasts(forecaster, tw, motion, starts, samples, batch_size)
+            t = tw.output_frames
+            dof = None if pred.dof is None else np.broadcast_to(np.asarray(pred.dof, np.float64), (t,))
+            yield Recording(
+                stream, motion.positions[:, list(tw.eval_joints.predicted)].astype(np.float64), starts,
+                joint_boundaries(pred, 0.5), pred.mean, pred.samples if keep_samples else None, dof,
+            )  # fmt: skip
+            bar.update(len(starts))
+    bar.close()
 
 
 def online_report(
@@ -87,59 +132,70 @@ def online_report(
     batch_size: int = 256,
     frozen: bool = False,
 ) -> dict:
-    """The ``online`` JSON block of ``detgn eval --online`` on the every-window layout ``tw`` (an
-    :class:`~detgn.data.windows.EvalWindows` of protocol ``all``: each recording's windows at stride 1).
+    """The ``online`` JSON block of ``detgn eval --online``: :func:`replay` of :func:`prepare`.
 
     Args:
         forecaster: the model (its :meth:`~detgn.forecast.SamplingForecaster.predictive`).
+        tw: every window of the recordings (protocol ``all``, stride 1).
         step: the update's step (:attr:`detgn.config.PredictorConfig.online_step`).
         stored: the model's stored calibration, usable on these subjects, or None (see the module doc).
         samples: MC-dropout passes per member.
         frozen: score the starting factors without moving them (the update's baseline).
     """
-    t, fps, n_in = tw.output_frames, tw.fps, tw.input_frames
+    recordings = prepare(forecaster, tw, samples, batch_size)
+    return replay(recordings, tw.input_frames, tw.output_frames, tw.fps, step, stored, frozen)
+
+
+def replay(
+    recordings: Iterable[Recording],
+    input_frames: int,
+    output_frames: int,
+    fps: float,
+    step: float,
+    stored: dict | None = None,
+    frozen: bool = False,
+) -> dict:
+    """Stream ``recordings`` (stream by stream, in order) through the online calibration of the model and
+    of the isotropic ball; the ``online`` JSON block (see the module doc). Arguments as
+    :func:`online_report`."""
+    t, n_in = output_frames, input_frames
     horizons_s = np.arange(1, t + 1) / fps
     frames = [k for ms, k in _horizons(t, fps)]
     levels = LEVELS
-    streams = _streams(tw)
     model, ball = _Tally(levels, t), _Tally(levels, t)
-    first_motion, first_starts = next(iter(streams.values()))[0]
-    probe = _forecasts(forecaster, tw, first_motion, first_starts[:1], samples, 1)  # its levels' dof
-    dof = None if probe.dof is None else np.broadcast_to(np.asarray(probe.dof, np.float64), (t,))
-    own = np.array([_own(p, dof, t) for p in levels])  # (L, T) the distribution's own levels
-    bar = tqdm(total=sum(tw.counts().values()), unit="window", desc="online replay", leave=False)
-    for recordings in streams.values():
-        cal = OnlineCalibration(levels, initial_factors(levels, t, stored, dof), horizons_s, step, frozen)
-        ball_cal, ball_var = None, None
-        if stored is not None:
-            ball_var = np.asarray(stored["isotropic_variance_mm2"], np.float64)
-            ball_cal = OnlineCalibration(levels, _iso_start(stored, levels, t), horizons_s, step, frozen)
-        for motion, starts in recordings:
-            truth = motion.positions[:, list(tw.eval_joints.predicted)].astype(np.float64)  # (F, J, 3)
-            pred = _forecasts(forecaster, tw, motion, starts, samples, batch_size)
-            ell = joint_boundaries(pred, 0.5)  # unscaled, floored: the Predictor's sets before the factors
-            logdet = np.log(ell.eigenvalues).sum(axis=-1)  # (W, T, J)
-            if ball_cal is None:  # no stored state: the ball starts at the model's own mean variance
-                ball_var = np.trace(ell.covariance, axis1=-2, axis2=-1).mean(axis=(0, 2)) / 3.0
-                ball_cal = OnlineCalibration(levels, np.ones((len(levels), t)), horizons_s, step, frozen)
-            rec_m, rec_b = _replay(cal, ell, truth, starts, n_in, fps), _replay(
-                ball_cal, _ball(pred.mean, ball_var), truth, starts, n_in, fps
-            )
-            future = np.stack([truth[s + n_in : s + n_in + t] for s in starts])  # (W, T, J, 3)
-            _tally(model, rec_m, logdet, own[levels.index(SCALE_LEVEL)], dof, pred, future)
-            ball_logdet = np.broadcast_to(3.0 * np.log(ball_var)[None, :, None], logdet.shape)
-            _tally(ball, rec_b, ball_logdet, np.ones(t), None, pred, future, ball_var)
-            cal.forget_pending()
-            ball_cal.forget_pending()
-            bar.update(len(starts))
-    bar.close()
+    streams, count, current = set(), 0, None
+    cal = ball_cal = ball_var = None
+    for rec in recordings:
+        own = np.array([_own(p, rec.dof, t) for p in levels])  # (L, T) the distribution's own levels
+        if rec.stream != current:  # a new stream: both start again
+            current = rec.stream
+            streams.add(current)
+            start = initial_factors(levels, t, stored, rec.dof)
+            cal = OnlineCalibration(levels, start, horizons_s, step, frozen)
+            ball_cal, ball_var = None, None
+            if stored is not None:
+                ball_var = np.asarray(stored["isotropic_variance_mm2"], np.float64)
+                ball_cal = OnlineCalibration(levels, _iso_start(stored, levels, t), horizons_s, step, frozen)
+        ell, logdet = rec.sets, rec.logdet
+        if ball_cal is None:  # no stored state: the ball starts at the model's own mean variance
+            ball_var = np.trace(ell.covariance, axis1=-2, axis2=-1).mean(axis=(0, 2)) / 3.0
+            ball_cal = OnlineCalibration(levels, np.ones((len(levels), t)), horizons_s, step, frozen)
+        rec_m = _replay(cal, ell, rec.truth, rec.starts, n_in, fps)
+        rec_b = _replay(ball_cal, _ball(rec.mean, ball_var), rec.truth, rec.starts, n_in, fps)
+        future = np.stack([rec.truth[s + n_in : s + n_in + t] for s in rec.starts])  # (W, T, J, 3)
+        _tally(model, rec_m, logdet, own[levels.index(SCALE_LEVEL)], rec.dof, rec.samples, rec.mean, future)
+        ball_logdet = np.broadcast_to(3.0 * np.log(ball_var)[None, :, None], logdet.shape)
+        _tally(ball, rec_b, ball_logdet, np.ones(t), None, None, rec.mean, future, ball_var)
+        cal.forget_pending()
+        ball_cal.forget_pending()
+        count += 1
     return {
         "levels": [float(p) for p in levels],
         "step": step,
         "frozen": frozen,
         "start": "stored calibration" if stored is not None else "own levels (no stored calibration usable)",
         "streams": len(streams),
-        "recordings": sum(len(r) for r in streams.values()),
+        "recordings": count,
         "scale_level": SCALE_LEVEL,
         **model.block(frames),
         "isotropic": ball.block(frames),
@@ -224,14 +280,15 @@ def _replay(cal: OnlineCalibration, sets, truth: np.ndarray, starts: np.ndarray,
             np.concatenate([s.log_factor for s in got]))  # fmt: skip
 
 
-def _tally(out: _Tally, rec, logdet, own, dof, pred, future, ball_var=None) -> None:
+def _tally(out: _Tally, rec, logdet, own, dof, samples, mean, future, ball_var=None) -> None:
     """Add one recording's scored pairs to ``out``: coverage, radius, NLL and energy score.
 
     Args:
         rec: :func:`_replay`'s scored pairs; logdet: ``(W, T, J)`` of the unscaled sets (mm^2 units);
         own: ``(T,)`` the own factors of :data:`SCALE_LEVEL`; dof: ``(T,)`` Student-t, or None;
-        pred: the windows' predictive distribution; future: ``(W, T, J, 3)`` truth, mm;
-        ball_var: the ball's ``(T,)`` variances (None: the model, scored by its samples).
+        samples: ``(K, W, T, J, 3)`` the model's trajectories (None: no energy score); mean: ``(W, T, J,
+        3)`` point forecast; future: ``(W, T, J, 3)`` truth, mm; ball_var: the ball's ``(T,)`` variances
+        (None: the model).
     """
     win, k, d2, log_c = rec
     levels = out.levels
@@ -255,8 +312,6 @@ def _tally(out: _Tally, rec, logdet, own, dof, pred, future, ball_var=None) -> N
     if dof is None:
         nll = 0.5 * (d2s + lds + 3.0 * math.log(2.0 * math.pi))
     else:
-        from scipy.special import gammaln
-
         nu = dof[k][:, None]
         const = gammaln(nu / 2.0) - gammaln((nu + 3.0) / 2.0) + 1.5 * np.log((nu - 2.0) * math.pi)
         nll = const + 0.5 * lds + (nu + 3.0) / 2.0 * np.log1p(d2s / (nu - 2.0))
@@ -265,14 +320,15 @@ def _tally(out: _Tally, rec, logdet, own, dof, pred, future, ball_var=None) -> N
     w_n = len(future)
     scale = np.ones((w_n, out.horizons))
     scale[win, k] = s
-    if ball_var is None:
-        x = pred.samples
+    if ball_var is None and samples is not None:
+        x = samples
         centre = x.mean(axis=0, keepdims=True)
         x = centre + (x - centre) * np.sqrt(scale)[None, :, :, None, None]
         out.energy += energy_score(x, future) * w_n
-    else:
-        out.energy += isotropic_energy_score(pred.mean, future, ball_var[None, :] * scale) * w_n
-    out.windows += w_n
+        out.windows += w_n
+    elif ball_var is not None:
+        out.energy += isotropic_energy_score(mean, future, ball_var[None, :] * scale) * w_n
+        out.windows += w_n
 
 
 
@@ -291,5 +347,6 @@ def format_online(online: dict, horizons_ms: list[int]) -> str:
                     row = " ".join(f"{v:7.3g}" for v in block[key][str(p)])
                     lines.append(f"{name:<9} {key:<24} p={p:<5} {row}")
         for key in ("nll", "energy_score_mm"):
-            lines.append(f"{name:<9} {key:<32} " + " ".join(f"{v:7.2f}" for v in block[key]))
+            if key in block:
+                lines.append(f"{name:<9} {key:<32} " + " ".join(f"{v:7.2f}" for v in block[key]))
     return "\n".join(lines)

@@ -161,7 +161,8 @@ class UncertaintyCollector:
             scale = scales[f]
             if stored is not None:
                 var = np.asarray(stored["isotropic_variance_mm2"])
-                iso_scale = {p: np.asarray(stored["isotropic_scale"][str(p)]) for p in LEVELS}
+                iso_fit_d2, _ = isotropic_scores(mean[fit], target[fit], var)
+                iso_scale = _stored_or(stored["isotropic_scale"], conformal_scale(iso_fit_d2))
             else:
                 var = fit_isotropic_variance(mean[fit], target[fit])
                 iso_fit_d2, _ = isotropic_scores(mean[fit], target[fit], var)
@@ -214,10 +215,17 @@ def fold_scales(
         d2: ``(W, T, J)`` squared Mahalanobis distances.
         fold: ``(W,)`` the fold, 0 or 1, of each window (:meth:`UncertaintyCollector.arrays`).
     """
-    if stored is not None:
-        scale = {p: np.asarray(stored["scale"][str(p)]) for p in levels}
-        return scale, scale
-    return conformal_scale(d2[fold != 0], levels), conformal_scale(d2[fold != 1], levels)
+    folds = conformal_scale(d2[fold != 0], levels), conformal_scale(d2[fold != 1], levels)
+    if stored is None:
+        return folds
+    # a level the stored file lacks (one written before the level existed) is cross-fitted
+    return tuple(_stored_or(stored["scale"], f) for f in folds)
+
+
+def _stored_or(block: dict, fitted: dict[float, np.ndarray]) -> dict[float, np.ndarray]:
+    """``{p: (T,)}`` the stored factors of ``block`` (``{str(p): [...]}``) where it has the level, else
+    ``fitted``'s."""
+    return {p: np.asarray(block[str(p)]) if str(p) in block else v for p, v in fitted.items()}
 
 
 def fold_coverage(d2: np.ndarray, fold: np.ndarray, scales: tuple[dict, dict], p: float) -> np.ndarray:

@@ -1,0 +1,62 @@
+"""Choose the online calibration's step on validation data: every recording replayed once per step.
+
+The forecasts are computed once (no trajectory samples: no energy score) and replayed through
+:func:`detgn.uncertainty.replay.replay` for each step; prints, per step, the long-run coverage range over
+the horizons at p = 0.9 / 0.95 / 0.99, the lowest per-recording 10th percentile at 0.95 and the largest
+ratio of the model's p = 0.95 radius to the isotropic ball's, and writes every block as JSON::
+
+    python scripts/online_step.py MODEL OUT.json DATASET-FLAGS... --steps 0.02 0.05 0.1 0.2
+    e.g. python scripts/online_step.py h36m-10-25 docs/results/online/h36m-S11-steps.json \\
+        --dataset h36m --subjects S11
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from detgn.data.hrc import task_for_model
+from detgn.data.windows import test_windows
+from detgn.fileio import write_json
+from detgn.forecast import make_forecaster
+from detgn.model.shipped import model_calibration
+from detgn.uncertainty.replay import prepare, replay
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("model")
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--dataset", required=True)
+    ap.add_argument("--root", required=True, type=Path)
+    ap.add_argument("--subjects", nargs="+", required=True)
+    ap.add_argument("--steps", nargs="+", type=float, default=[0.02, 0.05, 0.1, 0.2])
+    ap.add_argument("--cold", action="store_true", help="start from the own levels")
+    a = ap.parse_args()
+    forecaster = make_forecaster(a.model, 1, "cpu")
+    task = task_for_model(forecaster.info, "", None, None, None)
+    tw = test_windows(a.dataset, a.root, tuple(a.subjects), "all", 10, 25, None, task, 1)
+    stored = None if a.cold else model_calibration(a.model, a.subjects, 25)
+    recordings = list(prepare(forecaster, tw, keep_samples=False))
+    out = {"model": a.model, "dataset": a.dataset, "subjects": a.subjects, "steps": {}}
+    print(f"{a.model} on {a.dataset} {'/'.join(a.subjects)}: {len(recordings)} recordings, "
+          f"start {'stored' if stored else 'own levels'}")  # fmt: skip
+    for step in a.steps:
+        block = replay(recordings, 10, 25, tw.fps, step, stored)
+        out["steps"][str(step)] = block
+        cov = {p: np.asarray(block["coverage"][p]) for p in ("0.9", "0.95", "0.99")}
+        ratio = np.asarray(block["radius_mm"]["0.95"]) / np.asarray(block["isotropic"]["radius_mm"]["0.95"])
+        print(
+            f"step {step:<5g} coverage "
+            + " ".join(f"{p}: {c.min():.3f}-{c.max():.3f}" for p, c in cov.items())
+            + f" | recording p10 at 0.95 >= {min(block['recording_coverage_p10']['0.95']):.3f}"
+            + f" | radius / ball at 0.95 <= {ratio.max():.3f}"
+        )
+    write_json(a.out, out)
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
