@@ -191,6 +191,21 @@ def run_isolated(case: BenchCase) -> dict:
     return {**row, **load_shares(before, after, own)}
 
 
+def cpu_description() -> dict:
+    """The CPU's model name and the vector and bf16 flags that decide its fast paths (Linux
+    ``/proc/cpuinfo``; empty elsewhere)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return {}
+    fields = dict(
+        (k.strip(), v.strip()) for k, _, v in (line.partition(":") for line in text.splitlines()) if v
+    )
+    flags = set(fields.get("flags", "").split())
+    wanted = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
+    return {"cpu_model": fields.get("model name", ""), "cpu_flags": [f for f in wanted if f in flags]}
+
+
 def machine() -> dict:
     """What the numbers were measured on."""
     import torch
@@ -202,6 +217,7 @@ def machine() -> dict:
     except ImportError:
         ort = None
     return {
+        **cpu_description(),
         "cpu": platform.processor() or platform.machine(),
         "cores": os.cpu_count(),
         "python": platform.python_version(),

@@ -102,6 +102,9 @@ class CalibrateConfig(DeviceOption):
     draws: int = 16
     """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) from its Gaussian,
     for the energy score, APD and tubes (the ellipsoids come from the covariance itself)."""
+    online_step: float | None = None
+    """Also store this step of the online calibration (chosen on validation data with
+    scripts/online_step.py); the Predictor, serve and eval --online then use it by default."""
 
 
 @dataclass(frozen=True)
@@ -377,7 +380,11 @@ def run_calibrate(cfg: CalibrateConfig) -> Path:
     n, t, actions = mc.input_frames, mc.output_frames, cfg.data.actions or None
     task = task_for_model(forecaster.info)
     tw = test_windows(cfg.data.dataset, data.root, data.subjects, data.protocol, n, t, actions, task)
+    if cfg.online_step is not None and not 0.0 < cfg.online_step <= 1.0:
+        raise SystemExit(f"detgn calibrate: error: --online-step {cfg.online_step}: not in (0, 1]")
     fitted = fit_calibration(forecaster, tw, cfg.samples)
+    if cfg.online_step is not None:
+        fitted["online_step"] = cfg.online_step
     write_json(path, fitted)
     print(f"wrote {path}: conformal factors per horizon, p in {fitted['levels']}")
     return path

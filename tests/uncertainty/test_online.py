@@ -168,3 +168,36 @@ def test_predictor_updates_its_factors_from_its_own_stream():
     live.reset(calibration=True)
     np.testing.assert_array_equal(live.online.factors(), start)
     assert T == live.output_frames and J == live.joints
+
+
+def test_the_onnx_backend_gets_the_same_update_outside_its_graph():
+    pytest.importorskip("onnxruntime")
+    model = heads_model(student_t=True)
+    info = {"joints": list(NAMES)}
+    runs = [Predictor(model, info, PredictorConfig(draws=2, online_step=0.2, backend=b)) for b in ("torch", "onnx")]
+    rng = np.random.default_rng(1)
+    for t in grid(N + 2 * T):
+        frame = pose(t) + rng.normal(0.0, 30.0, (J, 3))  # errors the random model's sets partly miss
+        results = [p.step(frame, t) for p in runs]
+    assert all(r.ok for r in results)
+    torch_cal, onnx_cal = (p.online for p in runs)
+    np.testing.assert_array_equal(torch_cal.units, onnx_cal.units)
+    assert not np.allclose(torch_cal.factors(), initial_factors(torch_cal.levels, T, None, runs[0]._dof))
+    np.testing.assert_allclose(onnx_cal.factors(), torch_cal.factors(), rtol=0.02)
+
+
+def test_serve_reports_the_factor_and_running_coverage_and_freezes_on_request():
+    from detgn.config import PredictorConfig as Cfg
+    from detgn.realtime.serve import ServeConfig, calibration_line
+
+    model = heads_model(student_t=True)
+    live = Predictor(model, {"joints": list(NAMES)}, Cfg(draws=0))
+    assert "online, step 0.05" in calibration_line(live) and "80ms x" in calibration_line(live)
+    assert calibration_line(live).count("/-") == 2  # nothing scored yet at either reported horizon
+    for t in grid(N + 4):
+        live.step(pose(t), t)
+    cell = calibration_line(live).split("80ms x")[1].split()[0]  # factor/coverage
+    assert not cell.endswith("/-") and 0.0 <= float(cell.split("/")[1]) <= 1.0
+    frozen = Predictor(model, {"joints": list(NAMES)}, Cfg(draws=0, online=False))
+    assert "calibration (frozen)" in calibration_line(frozen)
+    assert ServeConfig(predictor=Cfg(online=False)).predictor.online is False
