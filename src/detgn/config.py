@@ -302,6 +302,9 @@ class PredictorConfig(DeviceOption):
     """k: a missing joint's last good value is held for up to this many consecutive input frames."""
     max_gap_s: float = 0.12
     """Longest time between two frames bridged by interpolation (s); a longer gap resets the window."""
+    max_jump_s: float = 2.0
+    """A frame more than this after the last accepted one (s) is held until the next frame confirms its
+    clock (a pause) or shows it wild (dropped): detgn.realtime.stream, Status.TIMESTAMP_JUMP."""
     threads: int | None = None
     """``onnx`` backend: the session's intra-op CPU threads (None: onnxruntime's default). The torch
     backends run on torch's process-wide thread pool, set only by the explicit
@@ -332,6 +335,8 @@ class PredictorConfig(DeviceOption):
             raise ValueError(f"online_step must be in [0, 1], got {self.online_step}")
         if not self.max_gap_s > 0.0:
             raise ValueError(f"max_gap_s must be > 0, got {self.max_gap_s}")
+        if not self.max_jump_s > self.max_gap_s:
+            raise ValueError(f"max_jump_s must be > max_gap_s={self.max_gap_s}, got {self.max_jump_s}")
         if self.fps is not None and not self.fps > 0.0:
             raise ValueError(f"fps must be > 0, got {self.fps}")
         if self.threads and self.backend != "onnx":

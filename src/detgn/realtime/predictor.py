@@ -153,6 +153,7 @@ class Predictor:
             segments=info.get("segments", ()),
             max_hold_frames=cfg.max_hold_frames,
             max_gap_s=cfg.max_gap_s,
+            max_jump_s=cfg.max_jump_s,
         )
         self.samples = mc_samples(cfg.samples, mc.covariance_heads)
         # a predictive distribution: the heads' Gaussians, or the spread of M x S >= 2 MC samples

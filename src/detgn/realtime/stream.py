@@ -23,6 +23,11 @@ Behaviour on faulty input (every case is tested):
 - **Duplicate and out-of-order timestamps** (equal to, or earlier than, the last accepted one):
   the frame is rejected (``Status.DUPLICATE_TIMESTAMP``, ``Status.OUT_OF_ORDER``) and the state is
   unchanged; frames are never reordered. A NaN or infinite timestamp is ``Status.INVALID_TIMESTAMP``.
+- **Wild timestamps.** A frame more than ``max_jump_s`` (default 2 s) after the last accepted one is not
+  adopted as the new clock (``Status.TIMESTAMP_JUMP``, no forecast): if the next frame follows it within
+  ``max_gap_s``, the stream really paused and the held frame starts a new window; otherwise (the next
+  frame continues the old clock, or jumps again) it was a wild time and is dropped. One bad timestamp
+  thus costs one frame, never the stream.
 - **Missing joints**: a joint with any non-finite coordinate (mark lost joints with NaN) is
   missing. Its last good value is held for up to ``max_hold_frames`` consecutive input frames
   (forecasts report the held joints in :attr:`~detgn.realtime.predictor.Forecast.held_joints`); one
@@ -71,6 +76,10 @@ class Status(StrEnum):
     """Timestamp earlier than the last accepted frame: rejected, state unchanged."""
     INVALID_TIMESTAMP = "invalid_timestamp"
     """NaN or infinite timestamp: rejected, state unchanged."""
+    TIMESTAMP_JUMP = "timestamp_jump"
+    """Timestamp more than ``max_jump_s`` after the last accepted one: held, not used, until the next frame
+    decides (it follows within ``max_gap_s``: a pause, the held frame starts a new window; otherwise a wild
+    time, dropped, the clock unchanged)."""
     IMPLAUSIBLE_INPUT = "implausible_input"
     """A coordinate beyond float32, or a pose not in mm (median segment length outside 5 mm to 5 m, e.g.
     metres): rejected, state unchanged."""
@@ -115,6 +124,8 @@ class ObservationStream:
             every pair of joints).
         max_hold_frames: a missing joint's last good value is held for up to this many input frames.
         max_gap_s: the longest time between two frames bridged by interpolation (s).
+        max_jump_s: a frame later than this after the last accepted one is held until the next frame
+            confirms its clock (s; ``Status.TIMESTAMP_JUMP``).
     """
 
     def __init__(
@@ -127,11 +138,12 @@ class ObservationStream:
         segments: Sequence[Sequence[int]] = (),
         max_hold_frames: int,
         max_gap_s: float,
+        max_jump_s: float = 2.0,
     ) -> None:
         self.joint_names = tuple(joint_names)
         self.joints, self.context_joints = len(self.joint_names), context_joints
         self.input_frames, self.fps = input_frames, float(fps)
-        self.max_hold_frames, self.max_gap_s = max_hold_frames, max_gap_s
+        self.max_hold_frames, self.max_gap_s, self.max_jump_s = max_hold_frames, max_gap_s, max_jump_s
         self.window_s = (input_frames - 1) / self.fps
         self._offsets = (np.arange(input_frames) - (input_frames - 1)) / self.fps  # (N,) s
         context = [f"context{j}" for j in range(context_joints)]
@@ -150,6 +162,7 @@ class ObservationStream:
         self._held: list[np.ndarray] = []  # (C,) bool: node held from an earlier frame
         self._missing_run = np.zeros(3 * (self.joints + self.context_joints), np.int64)
         self._last_t: float | None = None
+        self._jump: tuple[float, np.ndarray] | None = None  # a frame far ahead, held until confirmed
 
     def clear_window(self) -> None:
         """Drop the stored frames: the window must fill again. The last accepted timestamp and how long
@@ -176,9 +189,32 @@ class ObservationStream:
             return Observation(
                 Status.INVALID_TIMESTAMP, f"timestamp {timestamp!r} not finite: frame rejected"
             )
+        self._settle_jump(t)
         if self._last_t is not None and t <= self._last_t:
             status = Status.DUPLICATE_TIMESTAMP if t == self._last_t else Status.OUT_OF_ORDER
             return Observation(status, f"timestamp {t!r} s <= last accepted {self._last_t!r} s: rejected")
+        if self._last_t is not None and t - self._last_t > self.max_jump_s:
+            self._jump = (t, vec)
+            return Observation(
+                Status.TIMESTAMP_JUMP,
+                f"timestamp {t!r} s jumps {t - self._last_t:.3g} s > max_jump_s={self.max_jump_s:g} s ahead: "
+                f"held; the next frame adopts it only if it follows within max_gap_s={self.max_gap_s:g} s",
+            )
+        return self._accept(vec, t)
+
+    def _settle_jump(self, t: float) -> None:
+        """Decide a held jump (``Status.TIMESTAMP_JUMP``) by the next frame, at ``t``: one that follows it
+        within ``max_gap_s`` confirms the new clock (the held frame is stored and starts a new window); any
+        other shows it was wild, and it is dropped (a later jump is held in its place by :meth:`push`)."""
+        if self._jump is None:
+            return
+        held_t, held_vec = self._jump
+        self._jump = None
+        if held_t < t <= held_t + self.max_gap_s:
+            self._accept(held_vec, held_t)  # a real pause: the clock moved on
+
+    def _accept(self, vec: np.ndarray, t: float) -> Observation:
+        """Store a frame whose timestamp follows the clock (see :meth:`push`)."""
         why = self._implausible(vec)
         if why is not None:
             return Observation(Status.IMPLAUSIBLE_INPUT, f"{why}; frame rejected")

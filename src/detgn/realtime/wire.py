@@ -94,6 +94,17 @@ class BadInput(ValueError):
     """A frame that cannot be read; the message says why in one line."""
 
 
+def _unique_keys(pairs: list[tuple[str, object]]) -> dict:
+    """A JSON object's pairs as a dict; a key given twice is :class:`BadInput` (which one would count is
+    the sender's intent, not ours to guess)."""
+    out: dict = {}
+    for key, value in pairs:
+        if key in out:
+            raise BadInput(f"field {key!r} given twice in one JSON object")
+        out[key] = value
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class PoseFrame:
     """One pose frame as read from the wire.
@@ -148,7 +159,7 @@ class PoseReader:
         if isinstance(payload, bytes) and payload[:2] in (b"\x00\x01", b"\x00\x00"):
             return self._pose_array(payload)
         try:
-            obj = json.loads(payload)
+            obj = json.loads(payload, object_pairs_hook=_unique_keys)
         except (UnicodeDecodeError, json.JSONDecodeError) as err:
             raise BadInput(f"not JSON: {err}") from None
         except RecursionError:
