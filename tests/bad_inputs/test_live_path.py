@@ -43,3 +43,106 @@ def test_serve_refuses_a_json_line_with_a_duplicate_key():
     joints = np.zeros((J, 3)).tolist()
     with pytest.raises(BadInput, match="'t' given twice"):
         reader.read(f'{{"t": 0.48, "t": 100.48, "joints": {joints}}}')
+
+
+@pytest.mark.parametrize(
+    "bad", [np.full((J, 3), "12.5"), np.zeros((J, 3)) + 1j, np.zeros((J, 3), bool)],
+    ids=["str", "complex", "bool"],
+)  # fmt: skip
+def test_the_stream_refuses_coordinates_that_are_not_real_numbers(bad):
+    with pytest.raises(ValueError, match="real numbers"):
+        make().push(bad, 0.0)
+
+
+def test_serve_refuses_strings_for_coordinates_and_duplicate_joint_names():
+    reader = PoseReader(NAMES, 0, Codec())
+    rows = np.zeros((J, 3)).tolist()
+    rows[0][1] = "12.5"
+    with pytest.raises(BadInput, match=r"'12\.5' is not a number"):
+        reader.read(f'{{"t": 0.0, "joints": {rows}}}'.replace("'", '"'))
+    names = [*NAMES, NAMES[0]]
+    joints = np.zeros((len(names), 3)).tolist()
+    with pytest.raises(BadInput, match="more than once"):
+        reader.read(f'{{"t": 0.0, "joints": {joints}, "names": {names}}}'.replace("'", '"'))
+
+
+# ---- garbage that looks like numbers: the shipped CMU model on its own clip -----------------------------
+
+
+@pytest.fixture(scope="module")
+def cmu():
+    from detgn.data.cmu import load_cmu_file
+    from detgn.demo import MODEL_NAME, demo_clip_path
+    from detgn.realtime.predictor import Predictor
+
+    clip = load_cmu_file(demo_clip_path(), use_cache=False)
+    pred = Predictor.from_run(MODEL_NAME, draws=0)
+    idx = [clip.skeleton.joint_names.index(n) for n in pred.joint_names]
+    return pred, clip.positions[:, idx].astype(np.float64), clip.fps
+
+
+def replay(pred, frames, fps, start=0):
+    pred.reset(calibration=True)
+    return [pred.step(f, (start + i) / fps) for i, f in enumerate(frames)]
+
+
+def test_the_real_clip_forecasts_ok(cmu):
+    pred, x, fps = cmu
+    assert all(r.ok for r in replay(pred, x[:40], fps)[9:])
+
+
+def test_one_joint_at_1e12_mm_is_refused_and_the_rest_goes_on(cmu):
+    pred, x, fps = cmu
+    bad = x[:40].copy()
+    bad[20, 3] = 1e12
+    out = replay(pred, bad, fps)
+    assert out[20].status is Status.IMPLAUSIBLE_INPUT and "1e+12" in out[20].message
+    assert all(r.ok for r in out[21:])
+
+
+def test_ten_frames_of_uniform_noise_never_forecast(cmu):
+    pred, _, fps = cmu
+    noise = np.random.default_rng(0).uniform(-1000.0, 1000.0, (10, pred.joints, 3))
+    assert not any(r.ok for r in replay(pred, noise, fps))
+
+
+def test_a_frame_offset_by_1e9_mm_is_refused(cmu):
+    pred, x, fps = cmu
+    bad = x[:40].copy()
+    bad[20] += 1e9
+    out = replay(pred, bad, fps)
+    assert out[20].status is Status.IMPLAUSIBLE_INPUT and all(r.ok for r in out[21:])
+
+
+def test_a_joint_moved_4_m_in_one_frame_is_refused(cmu):
+    pred, x, fps = cmu
+    bad = x[:40].copy()
+    bad[20, 5] += [4000.0, 0.0, 0.0]
+    out = replay(pred, bad, fps)
+    assert out[20].status is Status.IMPLAUSIBLE_INPUT
+    assert not any(r.ok and r.forecast is None for r in out)
+
+
+def test_a_stream_that_stays_where_it_jumped_restarts_after_three_frames(cmu):
+    pred, x, fps = cmu
+    moved = x[:60].copy()
+    moved[20:] += [3000.0, 0.0, 0.0]  # the person is re-tracked 3 m away and stays there
+    out = replay(pred, moved, fps)
+    assert [r.status for r in out[20:22]] == [Status.IMPLAUSIBLE_INPUT] * 2
+    assert out[22].status is Status.GAP_RESET
+    assert all(r.ok for r in out[22 + 9 :])
+
+
+def test_a_forecast_beyond_reach_is_refused():
+    import torch
+    from conftest import tiny_model
+
+    from detgn.config import PredictorConfig
+    from detgn.realtime.predictor import Predictor
+
+    model = tiny_model()
+    with torch.no_grad():
+        model.fc_w.mul_(1e5)  # a broken network: finite, and far off
+    pred = Predictor(model, {"joints": list(NAMES)}, PredictorConfig(samples=0))
+    out = [pred.step(pose(t), t) for t in grid(N + 2)]
+    assert all(r.status is Status.IMPLAUSIBLE_FORECAST and r.forecast is None for r in out[N - 1 :])

@@ -174,7 +174,8 @@ def test_the_onnx_backend_gets_the_same_update_outside_its_graph():
     pytest.importorskip("onnxruntime")
     model = heads_model(student_t=True)
     info = {"joints": list(NAMES)}
-    runs = [Predictor(model, info, PredictorConfig(draws=2, online_step=0.2, backend=b)) for b in ("torch", "onnx")]
+    cfgs = [PredictorConfig(draws=2, online_step=0.2, backend=b) for b in ("torch", "onnx")]
+    runs = [Predictor(model, info, cfg) for cfg in cfgs]
     rng = np.random.default_rng(1)
     for t in grid(N + 2 * T):
         frame = pose(t) + rng.normal(0.0, 30.0, (J, 3))  # errors the random model's sets partly miss

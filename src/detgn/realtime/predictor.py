@@ -33,7 +33,7 @@ from detgn.model.predictive import mc_samples
 from detgn.model.shipped import resolve_model
 from detgn.model.tgn import TGN, TGNConfig
 from detgn.realtime.backends import make_backend
-from detgn.realtime.stream import ObservationStream, Status
+from detgn.realtime.stream import FORECAST_MARGIN_MM, MAX_JOINT_SPEED_MM_S, ObservationStream, Status
 from detgn.uncertainty.boundaries import (
     Predictive,
     joint_boundaries,
@@ -154,6 +154,7 @@ class Predictor:
             max_hold_frames=cfg.max_hold_frames,
             max_gap_s=cfg.max_gap_s,
             max_jump_s=cfg.max_jump_s,
+            bone_range_mm=info.get("bone_range_mm"),
         )
         self.samples = mc_samples(cfg.samples, mc.covariance_heads)
         # a predictive distribution: the heads' Gaussians, or the spread of M x S >= 2 MC samples
@@ -254,6 +255,16 @@ class Predictor:
                 Status.NON_FINITE_FORECAST, "the forecast has NaN or inf values: no forecast; window reset"
             )
         pred, ell = predicted
+        last = seen.window[-1, : 3 * self.joints].reshape(self.joints, 3)
+        moved = np.linalg.norm(pred.mean - last, axis=-1).max(axis=1)  # (T,) mm, the farthest joint
+        reach = MAX_JOINT_SPEED_MM_S * self.horizons_s + FORECAST_MARGIN_MM
+        if np.any(moved > reach):
+            k = int(np.argmax(moved > reach))
+            return StepResult(
+                Status.IMPLAUSIBLE_FORECAST,
+                f"the forecast moves a joint {moved[k]:.4g} mm in {self.horizons_s[k]:.3g} s (more than "
+                f"{reach[k]:.4g} mm): no forecast",
+            )
         factors = tube_factors = None
         if self.online is not None and ell is not None:
             self.online.issue(timestamp, ell.center, ell.rotation, ell.eigenvalues)

@@ -41,9 +41,20 @@ Behaviour on faulty input (every case is tested):
   ``info["segments"]``, else all joint pairs) is outside
   :data:`~detgn.data.motion.PLAUSIBLE_SEGMENT_MM` (5 mm to 5 m), e.g. a pose in metres given as mm;
   the message says which unit it looks like.
+- **Garbage that looks like numbers** (``Status.IMPLAUSIBLE_INPUT``, frame rejected, state unchanged): a
+  coordinate farther than :data:`MAX_COORDINATE_MM` (100 m) from the origin; any bone (the run's
+  ``info["segments"]``) shorter or longer than the training data's range for it (``info["bone_range_mm"]``)
+  by more than :data:`BONE_MARGIN`, else outside :data:`GENERIC_BONE_MM`; a joint faster than
+  :data:`MAX_JOINT_SPEED_MM_S` (30 m/s), or the mean of the person's joints faster than
+  :data:`MAX_BODY_SPEED_MM_S` (15 m/s), from the stored frame before it. When
+  :data:`SPEED_RESTART_FRAMES` frames in a row are too fast, the stored frame was the outlier: the window
+  restarts at the newest (``Status.GAP_RESET``). Coordinates that are not real numbers (strings, complex,
+  booleans) are a ``ValueError``.
 - **Non-finite forecast** (the predictor's check on the network's output, not the stream's): a
   forecast (mean, samples or covariances) with NaN or inf is never returned:
   ``Status.NON_FINITE_FORECAST``, no forecast, the window is reset (:meth:`ObservationStream.clear_window`).
+  A finite forecast that moves a joint farther than the speed limit allows (``Status.IMPLAUSIBLE_FORECAST``)
+  is not returned either.
 
 Units: poses and context in mm, timestamps and horizons in seconds.
 """
@@ -57,6 +68,27 @@ from enum import StrEnum
 import numpy as np
 
 from detgn.data.motion import units_problem
+
+MAX_COORDINATE_MM = 1e5
+"""No coordinate lies farther than this from the origin (100 m): a tracker's or a cell's frame is never that
+large, so such a value is garbage (a joint set to 1e12, a frame offset by 1e9)."""
+MAX_JOINT_SPEED_MM_S = 30_000.0
+"""The fastest a tracked joint moves between two frames, mm/s (30 m/s: above a pitcher's hand at release,
+about 20-25 m/s for most throws; a joint 4 m away one frame later moves 100 m/s at 25 fps)."""
+MAX_BODY_SPEED_MM_S = 15_000.0
+"""The fastest the mean of a person's joints moves between two frames, mm/s (15 m/s: above a sprinter's
+12.4 m/s peak); a whole body re-tracked metres away moves faster."""
+SPEED_RESTART_FRAMES = 3
+"""After this many frames in a row refused for their speed, the stored frame was the outlier: the window
+restarts at the newest one (``Status.GAP_RESET``)."""
+BONE_MARGIN = 1.5
+"""A bone may be up to this factor shorter or longer than the training data's range (another person's
+proportions, tracker noise)."""
+FORECAST_MARGIN_MM = 500.0
+"""How far beyond ``MAX_JOINT_SPEED_MM_S`` times the horizon a forecast joint may lie from its last observed
+place before the forecast is refused (``Status.IMPLAUSIBLE_FORECAST``)."""
+GENERIC_BONE_MM = (5.0, 1500.0)
+"""Each bone's range when the model stores none: no human bone is longer than 1.5 m."""
 
 
 class Status(StrEnum):
@@ -85,6 +117,9 @@ class Status(StrEnum):
     metres): rejected, state unchanged."""
     NON_FINITE_FORECAST = "non_finite_forecast"
     """The network's forecast has NaN or inf values: no forecast, window reset."""
+    IMPLAUSIBLE_FORECAST = "implausible_forecast"
+    """The forecast moves a joint farther from its last observed place than :data:`MAX_JOINT_SPEED_MM_S`
+    allows by that horizon (plus :data:`FORECAST_MARGIN_MM`): no forecast, the window is kept."""
 
     @property
     def accepted(self) -> bool:
@@ -126,6 +161,8 @@ class ObservationStream:
         max_gap_s: the longest time between two frames bridged by interpolation (s).
         max_jump_s: a frame later than this after the last accepted one is held until the next frame
             confirms its clock (s; ``Status.TIMESTAMP_JUMP``).
+        bone_range_mm: ``(S, 2)`` the shortest and longest length of each of ``segments`` in the training
+            data (the model's ``info["bone_range_mm"]``), mm; None: :data:`GENERIC_BONE_MM` for each.
     """
 
     def __init__(
@@ -139,6 +176,7 @@ class ObservationStream:
         max_hold_frames: int,
         max_gap_s: float,
         max_jump_s: float = 2.0,
+        bone_range_mm: Sequence[Sequence[float]] | None = None,
     ) -> None:
         self.joint_names = tuple(joint_names)
         self.joints, self.context_joints = len(self.joint_names), context_joints
@@ -153,6 +191,13 @@ class ObservationStream:
         self._unit_pairs = (
             np.array(bones, np.int64) if bones else np.stack(np.triu_indices(self.joints, 1), 1)
         )
+        self._bones = np.array(bones, np.int64).reshape(-1, 2)
+        ranges = np.asarray(bone_range_mm if bone_range_mm is not None else [GENERIC_BONE_MM] * len(bones))
+        if bone_range_mm is not None and ranges.shape != (len(bones), 2):
+            raise ValueError(f"bone_range_mm has shape {ranges.shape}, segments {len(bones)} bones")
+        self._bone_lo = ranges[:, 0] / BONE_MARGIN if len(bones) else np.zeros(0)
+        self._bone_hi = ranges[:, 1] * BONE_MARGIN if len(bones) else np.zeros(0)
+        self._too_fast = 0
         self.reset()
 
     def reset(self) -> None:
@@ -218,6 +263,14 @@ class ObservationStream:
         why = self._implausible(vec)
         if why is not None:
             return Observation(Status.IMPLAUSIBLE_INPUT, f"{why}; frame rejected")
+        fast = self._too_fast_from_last(vec, t)
+        if fast is not None:
+            self._too_fast += 1
+            if self._too_fast < SPEED_RESTART_FRAMES:
+                return Observation(Status.IMPLAUSIBLE_INPUT, f"{fast}; frame rejected")
+            self.clear_window()  # the frames keep disagreeing with the stored one: it was the outlier
+        restarted = self._too_fast >= SPEED_RESTART_FRAMES
+        self._too_fast = 0
         self._last_t = t
         gap = None
         if self._times and t - self._times[-1] > self.max_gap_s:
@@ -245,6 +298,12 @@ class ObservationStream:
                 Status.GAP_RESET,
                 f"gap of {gap:.3f} s > max_gap_s={self.max_gap_s} s: window restarted at {t} s",
             )
+        if restarted:
+            return Observation(
+                Status.GAP_RESET,
+                f"{SPEED_RESTART_FRAMES} frames in a row too fast from the stored one: window restarted "
+                f"at {t} s",
+            )
         span = t - self._times[0]
         if span < self.window_s - 1e-3 / self.fps:
             return Observation(
@@ -257,6 +316,10 @@ class ObservationStream:
 
     def _node_vector(self, frame: np.ndarray, context: np.ndarray | None) -> np.ndarray:
         """``(C,)`` float64 mm: the frame's joints flattened, then the context; shapes checked."""
+        for name, a in (("frame", frame), ("context", context)):
+            # numpy would read "12.5" as a number and drop an imaginary part with only a warning
+            if a is not None and np.asarray(a).dtype.kind not in "fiu":
+                raise ValueError(f"{name} must hold real numbers (mm), got dtype {np.asarray(a).dtype}")
         frame = np.asarray(frame, np.float64)
         if frame.shape != (self.joints, 3):
             raise ValueError(f"frame must be ({self.joints}, 3) mm, got {frame.shape}")
@@ -283,8 +346,47 @@ class ObservationStream:
         huge = np.abs(vec) > np.finfo(np.float32).max  # NaN compares False: missing, not huge
         if huge.any():
             return f"{', '.join(self._names(huge))}: coordinate {vec[huge][0]:.3g} mm beyond float32's range"
-        problem = units_problem(vec[: 3 * self.joints].reshape(-1, 3), self._unit_pairs, "mm")
-        return None if problem is None else problem[1]
+        human = vec[: 3 * self.joints].reshape(-1, 3)
+        problem = units_problem(human, self._unit_pairs, "mm")
+        if problem is not None:
+            return problem[1]
+        far = np.abs(vec) > MAX_COORDINATE_MM
+        if far.any():
+            names = ", ".join(self._names(far))
+            return f"{names}: coordinate {vec[far][0]:.3g} mm, beyond {MAX_COORDINATE_MM:g} mm"
+        if len(self._bones):
+            length = np.linalg.norm(
+                human[self._bones[:, 0]] - human[self._bones[:, 1]], axis=1
+            )  # (S,) NaN: lost
+            bad = (length < self._bone_lo) | (length > self._bone_hi)
+            if bad.any():
+                i = int(np.argmax(bad))
+                a, b = (self.joint_names[k] for k in self._bones[i])
+                lo, hi = self._bone_lo[i], self._bone_hi[i]
+                return f"bone {a}-{b} {length[i]:.4g} mm, outside {lo:.4g}-{hi:.4g} mm"
+        return None
+
+    def _too_fast_from_last(self, vec: np.ndarray, t: float) -> str | None:
+        """Why the frame moves a joint faster than :data:`MAX_JOINT_SPEED_MM_S` from the stored frame
+        before it (within ``max_gap_s``), or None."""
+        if not self._times or t - self._times[-1] > self.max_gap_s:
+            return None
+        dt = t - self._times[-1]
+        delta = (vec - self._values[-1]).reshape(-1, 3)  # (J + J_ctx, 3) mm, NaN: lost
+        seen = np.isfinite(delta[: self.joints]).all(axis=1)
+        body = np.linalg.norm(delta[: self.joints][seen].mean(axis=0)) / dt if seen.any() else 0.0
+        if body > MAX_BODY_SPEED_MM_S:
+            limit = MAX_BODY_SPEED_MM_S / 1000
+            return f"the body moved {body * dt:.4g} mm in {dt:.3g} s ({body / 1000:.3g} m/s > {limit:g} m/s)"
+        step = np.linalg.norm(delta, axis=1)
+        speed = step / dt
+        fast = speed > MAX_JOINT_SPEED_MM_S
+        if not fast.any():
+            return None
+        k = int(np.argmax(fast))
+        name = self._node_names[3 * k]
+        limit = MAX_JOINT_SPEED_MM_S / 1000
+        return f"{name} moved {step[k]:.4g} mm in {dt:.3g} s ({speed[k] / 1000:.3g} m/s > {limit:g} m/s)"
 
     def _prune(self, t: float) -> None:
         """Drop frames that no window instant can need (keep one at or before the window's start)."""

@@ -129,10 +129,14 @@ def _points(value: object, what: str, rows: int | None) -> np.ndarray:
     """``(R, 3)`` float64 from a JSON list of ``[x, y, z]`` rows (None -> NaN)."""
     if not isinstance(value, list) or not all(isinstance(r, list) and len(r) == 3 for r in value):
         raise BadInput(f"{what!r} must be a list of [x, y, z] rows")
+    for i, r in enumerate(value):
+        for v in r:  # JSON numbers only: a string "12.5" or a boolean is the sender's bug, not a coordinate
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)):
+                raise BadInput(f"{what!r} row {i}: {str(v)[:40]!r} is not a number or null")
     try:
         arr = np.array([[math.nan if v is None else float(v) for v in r] for r in value], np.float64)
-    except (TypeError, ValueError, OverflowError):
-        raise BadInput(f"{what!r} holds a value that is not a number or null") from None
+    except OverflowError:
+        raise BadInput(f"{what!r} holds a number beyond float64's range") from None
     if rows is not None and len(arr) != rows:
         raise BadInput(f"{what!r} has {len(arr)} rows, expected {rows}")
     return arr.reshape(-1, 3)
@@ -193,6 +197,9 @@ class PoseReader:
         else:
             if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
                 raise BadInput("'names' must be a list of joint names")
+            twice = sorted({n for n in names if names.count(n) > 1})
+            if twice:
+                raise BadInput(f"'names' lists joint(s) {', '.join(twice[:5])} more than once")
             rows = _points(obj["joints"], "joints", len(names))
             where = {n: i for i, n in enumerate(names)}
             absent = [n for n in self.joint_names if n not in where]

@@ -334,10 +334,12 @@ def run_info(
     fps: float,
     members: Sequence[int],
     validation: str,
+    bone_range_mm: Sequence[Sequence[float]] | None = None,
 ) -> dict:
     """What ``best.safetensors`` says about a run besides the scores: the dataset, the predicted joints
     and their segments, the frame rate (Hz), the member ids, the unit of positions inside the network,
-    the validation protocol, and where given the node groups and the ensemble the heads were fitted onto."""
+    the validation protocol, and where given each segment's length range in the training data (mm), the
+    node groups and the ensemble the heads were fitted onto."""
     return {
         "dataset": cfg.dataset,
         "joints": list(joint_names),
@@ -346,6 +348,7 @@ def run_info(
         "members": list(members),
         "units_inside": "m",
         "validation": validation,
+        **({"bone_range_mm": [list(r) for r in bone_range_mm]} if bone_range_mm is not None else {}),
         **({"groups": cfg.task.to_dict()} if cfg.grouped else {}),
         **({"heads_from": cfg.heads_from} if cfg.heads_from else {}),
     }

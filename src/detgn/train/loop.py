@@ -146,7 +146,7 @@ def _train(cfg: TrainConfig, procs: distributed.Processes) -> Path:
     )
     augment = Augmentation(cfg, data, ids) if cfg.augment else None
     total_steps = (cfg.samples_per_epoch or len(data.starts)) // cfg.batch_size * cfg.epochs
-    info = run_info(cfg, data.joint_names, data.segments, data.fps, ids, val.protocol)
+    info = run_info(cfg, data.joint_names, data.segments, data.fps, ids, val.protocol, data.bone_range_mm())
     run = RunFolder(out, info, "val_nll" if cfg.heads_from else "val_mpjpe_mm")
     state, best = _start_or_resume(cfg, run, model, train_step.opt, procs, resuming)
     procs.check_same("the steps taken before", state.steps, model.device)

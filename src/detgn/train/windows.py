@@ -84,6 +84,16 @@ class TrainingWindows:
         ]
         self.starts = np.concatenate(starts)
 
+    def bone_range_mm(self, sample: int = 10) -> list[list[float]]:
+        """``(S, 2)`` the 0.1 and 99.9 percentile length of each predicted-skeleton segment over every
+        ``sample``-th training frame, mm: the live path's per-bone plausibility check
+        (:class:`detgn.realtime.stream.ObservationStream`)."""
+        pairs = np.asarray(self.segments, np.int64).reshape(-1, 2)
+        x = np.asarray(self.frames[::sample, : self.joints], np.float64) * 1000.0  # (F, J, 3) mm
+        length = np.linalg.norm(x[:, pairs[:, 0]] - x[:, pairs[:, 1]], axis=-1)  # (F, S)
+        lo, hi = np.nanpercentile(length, [0.1, 99.9], axis=0)
+        return [[round(float(a), 2), round(float(b), 2)] for a, b in zip(lo, hi, strict=True)]
+
     def motion_scale(self, input_frames: int, sample: int = 50) -> float:
         """``1 / std`` of the observation relative to its last frame, over every ``sample``-th window:
         the network's :attr:`TGNConfig.input_scale` (positions in metres)."""
