@@ -278,12 +278,12 @@ def run_online(cfg: EvalConfig, forecaster, tw, data, task) -> dict:
     if tw.protocol != "all":  # every window of every recording, whatever --protocol and --stride say
         tw = test_windows(cfg.data.dataset, data.root, data.subjects, "all", cfg.input_frames,
                           cfg.output_frames, cfg.data.actions or None, task, 1)  # fmt: skip
-    from detgn.uncertainty.calibration import read_calibration
+    from detgn.uncertainty.calibration import has_calibration, read_calibration
     from detgn.uncertainty.online import online_step
 
     stored = model_calibration(cfg.model, data.subjects, cfg.output_frames)
     calib_file = resolve_model(cfg.model)[1]
-    step = online_step(cfg.online_step, read_calibration(calib_file) if calib_file.is_file() else None)
+    step = online_step(cfg.online_step, read_calibration(calib_file) if has_calibration(calib_file) else None)
     return online_report(forecaster, tw, step, stored, cfg.samples)
 
 

@@ -146,3 +146,53 @@ def test_a_forecast_beyond_reach_is_refused():
     pred = Predictor(model, {"joints": list(NAMES)}, PredictorConfig(samples=0))
     out = [pred.step(pose(t), t) for t in grid(N + 2)]
     assert all(r.status is Status.IMPLAUSIBLE_FORECAST and r.forecast is None for r in out[N - 1 :])
+
+
+# ---- calibration files ---------------------------------------------------------------------------------
+
+
+def _run_with_calibration(tmp_path, scale):
+    import json
+
+    from detgn.model.shipped import resolve_model
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "best.safetensors").write_bytes(resolve_model("cmu-demo-10-25")[0].read_bytes())
+    if scale is not None:
+        (run / "calibration.json").write_text(json.dumps({"scale": {"0.95": [scale] * 25}}))
+    return run
+
+
+@pytest.mark.parametrize("factor", [1e308, 1e200, 1e-300])
+def test_extreme_calibration_factors_are_refused_naming_file_and_field(tmp_path, factor):
+    from detgn.data.motion import DataError
+    from detgn.realtime.predictor import Predictor
+
+    run = _run_with_calibration(tmp_path, factor)
+    with pytest.raises(DataError, match=r"calibration\.json: field scale\['0\.95'\]\[0\]: factor .* not in"):
+        Predictor.from_run(run)
+
+
+@pytest.mark.parametrize("kind", ["folder", "loop", "dangling"])
+def test_a_calibration_that_cannot_be_read_is_an_error_not_silence(tmp_path, kind):
+    from detgn.data.motion import DataError
+    from detgn.realtime.predictor import Predictor
+
+    run = _run_with_calibration(tmp_path, None)
+    target = run / "calibration.json"
+    if kind == "folder":
+        target.mkdir()
+    elif kind == "loop":
+        target.symlink_to(target)
+    else:
+        target.symlink_to(tmp_path / "nowhere.json")
+    with pytest.raises(DataError, match=r"calibration\.json: .*not a calibration file|not a readable"):
+        Predictor.from_run(run)
+
+
+def test_serve_refuses_a_negative_report_interval():
+    from detgn.realtime.serve import ServeConfig
+
+    with pytest.raises(ValueError, match="--report-every-s must be >= 0"):
+        ServeConfig(report_every_s=-1.0)

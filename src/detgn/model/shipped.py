@@ -16,7 +16,12 @@ from pathlib import Path
 
 from detgn import fileio
 from detgn.fileio import atomic_write_bytes, read_sum, sha256
-from detgn.uncertainty.calibration import CALIBRATION_FILE, read_calibration, stored_calibration
+from detgn.uncertainty.calibration import (
+    CALIBRATION_FILE,
+    has_calibration,
+    read_calibration,
+    stored_calibration,
+)
 
 
 class ChecksumError(ValueError):
@@ -111,7 +116,8 @@ def ship(run: Path, name: str) -> Path:
     from detgn.model.io import atomic_save, read_safetensors
 
     weights, calibration = resolve_model(run)
-    if calibration.is_file():
+    present = has_calibration(calibration)
+    if present:
         read_calibration(calibration)  # refuse a malformed one before anything is written
     tensors, metadata = read_safetensors(weights)
     half = {k: v.half() if v.is_floating_point() else v for k, v in tensors.items()}
@@ -120,6 +126,6 @@ def ship(run: Path, name: str) -> Path:
     dest = models_dir() / f"{name}.safetensors"
     atomic_save(half, dest, {**metadata, "info": json.dumps(info)})  # writes NAME.safetensors.sha256 too
     dest.chmod(0o644)  # a package file, readable by all
-    if calibration.is_file():
+    if present:
         atomic_write_bytes(shipped_calibration_path(name), calibration.read_bytes())
     return dest

@@ -40,7 +40,7 @@ from detgn.uncertainty.boundaries import (
     recalibration_factor,
     scaled,
 )
-from detgn.uncertainty.calibration import LEVELS, read_calibration
+from detgn.uncertainty.calibration import LEVELS, has_calibration, read_calibration
 from detgn.uncertainty.ellipsoid import Ellipsoids, student_level_factor
 from detgn.uncertainty.online import OnlineCalibration, initial_factors, online_step
 
@@ -217,7 +217,7 @@ class Predictor:
         weights, calib_file = resolve_model(path)
         model, info = load_ensemble(weights)
         calibration = None
-        if cfg.recalibrate and calib_file.is_file():
+        if cfg.recalibrate and has_calibration(calib_file):
             stored = read_calibration(calib_file)
             calibration = _usable_calibration(stored, calib_file, cfg.p, model.cfg.output_frames)
         return cls(model, info, cfg, calibration)

@@ -119,6 +119,7 @@ class ServeConfig:
             ("draw_samples", 0),
             ("max_frames", 0),
             ("draw_hz", 0),
+            ("report_every_s", 0),
         ):
             if getattr(self, name) < low:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(self, name)}")

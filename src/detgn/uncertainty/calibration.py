@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -137,6 +138,22 @@ def read_calibration(path: Path) -> dict:
     return stored
 
 
+def has_calibration(path: Path) -> bool:
+    """Whether a stored recalibration is at ``path``: False when nothing is there; a folder, a dangling
+    link, a link loop or anything else that is not a readable file is a :class:`DataError` (never
+    silently skipped: the forecasts would come out uncalibrated without a word)."""
+    path = Path(path)
+    if not os.path.lexists(path):
+        return False
+    try:
+        if path.is_file():
+            return True
+    except OSError as err:  # a link loop on some Pythons
+        raise DataError(f"{path}: not a readable calibration file: {err.strerror or err}") from None
+    kind = "a folder" if path.is_dir() else "a link to nothing" if path.is_symlink() else "not a file"
+    raise DataError(f"{path}: {kind}, not a calibration file; remove it, or run detgn calibrate")
+
+
 def stored_calibration(path: Path, subjects: tuple[str, ...] | list[str], output_frames: int) -> dict | None:
     """The stored recalibration at ``path`` (:func:`read_calibration`) if it may score ``subjects`` over
     ``output_frames`` horizons, else ``None`` (the caller then cross-fits on the evaluated windows).
@@ -147,7 +164,7 @@ def stored_calibration(path: Path, subjects: tuple[str, ...] | list[str], output
     ``detgn viz`` (the path from :func:`detgn.model.shipped.resolve_model`).
     """
     path = Path(path)
-    if not path.is_file():
+    if not has_calibration(path):
         return None
     stored = read_calibration(path)
     fitted_on = set(stored.get("fitted_on", {}).get("subjects", []))
