@@ -326,7 +326,7 @@ def test_well_formed_calibration_still_loads(tmp_path: Path, model: TGN) -> None
     _run(tmp_path, model, json.dumps(stored))
     assert Predictor.from_run(tmp_path, samples=4, p=0.95).calibration == stored
     for name in shipped_names():  # the shipped recalibrations pass the same checks
-        assert set(shipped_calibration(name)["scale"]) == {"0.5", "0.9", "0.95", "0.99"}
+        assert set(shipped_calibration(name)["scale"]) == {"0.5", "0.9", "0.95", "0.99", "0.995"}
 
 
 def test_invalid_handover_files_are_reported_as_invalid_not_absent(tmp_path: Path) -> None:
