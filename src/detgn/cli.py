@@ -1,12 +1,12 @@
 """Command line: ``detgn eval``, ``train``, ``viz``, ... Parses arguments and calls the library.
 
-Each verb is a config dataclass and a ``run_*`` function (:data:`VERBS`). Configs share nested ones,
-flattened into the verb's flags: :class:`detgn.config.DataConfig` (``--dataset``, ``--root``, ``--subjects``,
-``--protocol``, ``--actions``) and :class:`detgn.viz.options.VizOptions`. The library (and torch) is
+Each verb is a config dataclass and a ``run_*`` function (VERBS). Configs share nested ones,
+flattened into the verb's flags: detgn.config.DataConfig (``--dataset``, ``--root``, ``--subjects``,
+``--protocol``, ``--actions``) and detgn.viz.options.VizOptions. The library (and torch) is
 imported inside the ``run_*`` functions, so ``detgn --help`` and every verb's ``--help`` import neither.
 Data settings left unset (``--root``, ``--subjects``, ``--protocol``) take the dataset's defaults
-(:func:`detgn.data.defaults.resolve_data`). The verbs that run the network take ``--device``
-(:class:`detgn.config.DeviceOption`).
+(detgn.data.defaults.resolve_data). The verbs that run the network take ``--device``
+(detgn.config.DeviceOption).
 """
 
 from __future__ import annotations
@@ -41,7 +41,8 @@ class EvalConfig(DeviceOption):
     samples: int = 0
     """MC-dropout samples per member (paper: 32; covariance-heads models need none)."""
     draws: int = 16
-    """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) from its Gaussian,
+    """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) from its
+    predictive distribution (Student-t or Gaussian),
     for the energy score, APD and tubes (the ellipsoids come from the covariance itself)."""
     uncertainty: bool = False
     """Also report coverage, recalibrated coverage, sharpness, NLL and energy score (paper-mode models
@@ -100,7 +101,8 @@ class CalibrateConfig(DeviceOption):
     samples: int | None = None
     """MC-dropout samples per member (default: 0 with covariance heads, the paper's 32 without)."""
     draws: int = 16
-    """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) from its Gaussian,
+    """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) from its
+    predictive distribution (Student-t or Gaussian),
     for the energy score, APD and tubes (the ellipsoids come from the covariance itself)."""
     online_step: float | None = None
     """Also store this step of the online calibration (chosen on validation data with
@@ -312,7 +314,7 @@ def format_uncertainty(result: dict) -> str:
 
 
 def run_demo(cfg: DemoConfig) -> Path:
-    """Run ``detgn demo`` (:func:`detgn.demo.run_demo`); returns the output folder."""
+    """Run ``detgn demo`` (detgn.demo.run_demo); returns the output folder."""
     from detgn.demo import run_demo as demo
 
     demo(cfg.out, samples=cfg.samples, window=cfg.window, gif=cfg.gif, seed=cfg.seed, device=cfg.device)
@@ -421,7 +423,8 @@ class ExportConfig:
     samples: int | None = None
     """S, MC-dropout samples per member, fixed in the graph (default: 0 with covariance heads, else 32)."""
     draws: int = 16
-    """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) from its Gaussian,
+    """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) from its
+    predictive distribution (Student-t or Gaussian),
     for the energy score, APD and tubes (the ellipsoids come from the covariance itself)."""
     opset: int = 18
     """ONNX opset (>= 17)."""
@@ -500,14 +503,14 @@ def run_bench(cfg: BenchConfig) -> list[dict]:
 
 
 def run_train(cfg: TrainConfig) -> Path:
-    """Run ``detgn train`` (:func:`detgn.train.train`); returns the path of the run's best.safetensors."""
+    """Run ``detgn train`` (detgn.train.train); returns the path of the run's best.safetensors."""
     from detgn.train import train
 
     return train(cfg)
 
 
 def run_convert(cfg: ConvertConfig) -> Path:
-    """Run ``detgn convert`` (:func:`detgn.convert.convert`); returns the written file."""
+    """Run ``detgn convert`` (detgn.convert.convert); returns the written file."""
     from detgn.convert import convert
 
     return convert(cfg)

@@ -1,9 +1,9 @@
 """Configuration dataclasses that need no torch: what ``detgn train`` and the streaming predictor are
-given. :mod:`detgn.cli` builds its ``--help`` from them without importing torch; :mod:`detgn.train` and
-:mod:`detgn.realtime.predictor` re-export them (``from detgn.train import TrainConfig`` keeps working).
+given. detgn.cli builds its ``--help`` from them without importing torch; detgn.train and
+detgn.realtime.predictor re-export them (``from detgn.train import TrainConfig`` keeps working).
 
-Every config that runs the network takes its ``device`` from :class:`DeviceOption`, and
-:func:`resolve_device` is the one place that turns it into a torch device (the rest of the code reads
+Every config that runs the network takes its ``device`` from DeviceOption, and
+resolve_device is the one place that turns it into a torch device (the rest of the code reads
 the device from the tensors)."""
 
 from __future__ import annotations
@@ -19,26 +19,26 @@ if TYPE_CHECKING:
     from detgn.data.hrc import GroupTask
 
 DatasetName = Literal[tuple(BUILTIN)]  # the registry's built-in names, tyro's --dataset choices
-"""A ``--dataset`` value: a dataset of :data:`detgn.data.datasets.BUILTIN`."""
+"""A ``--dataset`` value: a dataset of detgn.data.datasets.BUILTIN."""
 
 Backend = Literal["torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx"]
-"""A :class:`detgn.realtime.predictor.Predictor` backend (see :attr:`PredictorConfig.backend`)."""
+"""A detgn.realtime.predictor.Predictor backend (see PredictorConfig.backend)."""
 BACKENDS: tuple[str, ...] = ("torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx")
 
 ONLINE_STEP = 0.05
-"""The default step of the online calibration's log factors (:mod:`detgn.uncertainty.online`), chosen on
+"""The default step of the online calibration's log factors (detgn.uncertainty.online), chosen on
 validation data (docs/UNCERTAINTY.md, "Online calibration")."""
 
 Device = Literal["auto", "cpu", "cuda"]
-"""A ``--device`` value (:class:`DeviceOption`); :func:`resolve_device` also takes ``cuda:N``."""
+"""A ``--device`` value (DeviceOption); resolve_device also takes ``cuda:N``."""
 
 ProtocolName = Literal["srnn8", "mao256", "all"]
-"""A test protocol of :mod:`detgn.data.windows`: srnn8 (8 windows per action, LTD), mao256 (256 per action,
+"""A test protocol of detgn.data.windows: srnn8 (8 windows per action, LTD), mao256 (256 per action,
 HisRepItself) or all (every window)."""
 
 
 def resolve_device(name: str) -> str:
-    """The torch device that ``name`` (a :data:`Device`, or ``cuda:N``) stands for: ``auto`` is ``cuda``
+    """The torch device that ``name`` (a Device, or ``cuda:N``) stands for: ``auto`` is ``cuda``
     when torch finds a CUDA device, else ``cpu``; the others are returned as given once checked.
 
     Raises:
@@ -62,7 +62,7 @@ def resolve_device(name: str) -> str:
 @dataclass(frozen=True)
 class DeviceOption:
     """The ``device`` setting, shared by the configs of what runs the network (``detgn train``, ``eval``,
-    ``calibrate``, ``viz``, ``bench``, ``demo``; :class:`PredictorConfig`). Keyword-only, so a config
+    ``calibrate``, ``viz``, ``bench``, ``demo``; PredictorConfig). Keyword-only, so a config
     that inherits it may still have required fields."""
 
     device: Device = field(default="auto", kw_only=True)
@@ -74,7 +74,7 @@ class DeviceOption:
 @dataclass(frozen=True)
 class DataConfig:
     """The recordings a verb reads (``detgn eval``, ``detgn calibrate``): each setting left at None takes the
-    dataset's default for what the subjects are for (:meth:`select`)."""
+    dataset's default for what the subjects are for (select)."""
 
     dataset: DatasetName = "h36m"
     """Dataset format of --root (handover, icl, npz: node-group datasets, see detgn.data.hrc; --subjects
@@ -95,7 +95,7 @@ class DataConfig:
 
     def select(self, role: Role) -> DataSelection:
         """The folder, subjects and protocol, the dataset's defaults for ``role`` in place of those left at
-        None, checked (:func:`detgn.data.defaults.select_data`: ``ValueError`` naming ``--root`` or
+        None, checked (detgn.data.defaults.select_data: ``ValueError`` naming ``--root`` or
         ``--subjects``)."""
         from detgn.data.defaults import select_data
 
@@ -232,22 +232,22 @@ class TrainConfig(DeviceOption):
 
     @property
     def grouped(self) -> bool:
-        """Whether ``dataset`` is a node-group dataset (:attr:`detgn.data.datasets.Dataset.grouped`)."""
+        """Whether ``dataset`` is a node-group dataset (detgn.data.datasets.Dataset.grouped)."""
         return get_dataset(self.dataset).grouped
 
     @property
     def task(self) -> GroupTask:
         """Target, context, fps and split seed, with the dataset's default target
-        (:meth:`detgn.data.datasets.Dataset.task`; one-group datasets: their fixed task)."""
+        (detgn.data.datasets.Dataset.task; one-group datasets: their fixed task)."""
         from detgn.data.hrc import GroupTask
 
         return get_dataset(self.dataset).task(GroupTask(self.target, self.context, self.fps, self.split_seed))
 
     def resolved(self) -> TrainConfig:
         """This config with the defaults for the settings left at None: the dataset's
-        (:func:`detgn.data.defaults.resolve_data`) for ``root``, ``train_subjects``, ``val_subjects`` and
+        (detgn.data.defaults.resolve_data) for ``root``, ``train_subjects``, ``val_subjects`` and
         ``val_protocol``, ``runs/DATASET-N-T`` for ``out``; and ``device`` resolved
-        (:func:`resolve_device`: ``auto`` becomes ``cuda`` or ``cpu``). Given values are kept; resolving
+        (resolve_device: ``auto`` becomes ``cuda`` or ``cpu``). Given values are kept; resolving
         twice changes nothing."""
         from detgn.data.defaults import resolve_data
 
@@ -267,11 +267,11 @@ class TrainConfig(DeviceOption):
 
 @dataclass(frozen=True)
 class PredictorConfig(DeviceOption):
-    """How a :class:`detgn.realtime.predictor.Predictor` runs and how it treats faulty input."""
+    """How a detgn.realtime.predictor.Predictor runs and how it treats faulty input."""
 
     backend: Backend = "torch"
     """``torch`` (fp32), ``torch-bf16`` (bf16 autocast: AMX on CPUs that have it), ``onnx``
-    (onnxruntime on the exported sampling graph, :mod:`detgn.export`), or ``torch-compile`` and
+    (onnxruntime on the exported sampling graph, detgn.export), or ``torch-compile`` and
     ``torch-compile-bf16``: the torch backends with the graph compiled by ``torch.compile``
     (inductor fuses the attention's element-wise work; needs a C++ compiler, and compiles for
     15-60 s when the predictor is made). The torch backends run on ``device``; ``onnx`` runs on the
@@ -282,14 +282,14 @@ class PredictorConfig(DeviceOption):
     no ellipsoids."""
     draws: int = 8
     """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) for
-    :attr:`detgn.realtime.predictor.Forecast.samples` and the proximity tubes (0: none; the ellipsoids
+    detgn.realtime.predictor.Forecast.samples and the proximity tubes (0: none; the ellipsoids
     need none)."""
     p: float = 0.95
     """Level of the joint ellipsoids (probability mass inside); with a stored recalibration it must
     be one of its levels (0.5, 0.9, 0.95, 0.99, 0.995)."""
     recalibrate: bool = True
     """Scale the covariances by the stored split-conformal factors (``RUN/calibration.json`` from
-    ``detgn calibrate``) when there are any; :attr:`detgn.realtime.predictor.Forecast.recalibrated`
+    ``detgn calibrate``) when there are any; detgn.realtime.predictor.Forecast.recalibrated
     says whether they were."""
     online: bool = True
     """Adapt the factors to the stream: each horizon's truth, once it arrives, moves its factor by an
@@ -308,7 +308,7 @@ class PredictorConfig(DeviceOption):
     threads: int | None = None
     """``onnx`` backend: the session's intra-op CPU threads (None: onnxruntime's default). The torch
     backends run on torch's process-wide thread pool, set only by the explicit
-    :func:`detgn.realtime.predictor.set_torch_threads`."""
+    detgn.realtime.predictor.set_torch_threads."""
     onnx_path: Path | None = None
     """``onnx`` backend: an exported graph to load (its S must equal ``samples``); None: export the
     model into a temporary file when the predictor is made."""

@@ -1,23 +1,23 @@
-"""``detgn serve``: a streaming :class:`~detgn.realtime.predictor.Predictor` on a live pose stream.
+"""``detgn serve``: a streaming Predictor on a live pose stream.
 
 Poses come in one frame at a time on a Zenoh key (or as JSON lines on stdin), in the formats of
-:mod:`detgn.realtime.wire`. Each frame is stepped through the predictor as it arrives, so the server runs
+detgn.realtime.wire. Each frame is stepped through the predictor as it arrives, so the server runs
 at the input rate, and its outcome goes out at once:
 
 - on Zenoh, CDR-encoded ROS 2 messages: ``detgn_msgs/msg/Forecast`` on ``PREFIX/forecast`` (one per input
   frame: the status, the mean forecast, the ellipsoids' centres and covariances) and
-  ``visualization_msgs/msg/MarkerArray`` on the marker keys (:attr:`detgn.realtime.wire.Keys.markers`);
-- a live Foxglove scene (:class:`detgn.realtime.views.FoxgloveView`);
+  ``visualization_msgs/msg/MarkerArray`` on the marker keys (detgn.realtime.wire.Keys.markers);
+- a live Foxglove scene (detgn.realtime.views.FoxgloveView);
 - optionally one JSON line per frame on stdout.
 
 The pictures are drawn on a thread of their own from the newest forecast whenever it is free, so they
 never hold up the forecasts (a forecast they had no time for is skipped, and counted). Frames that wait
-while the predictor is busy are dropped oldest first beyond :attr:`ServeConfig.queue` (live input only);
-a frame whose forecast is ready later than :attr:`ServeConfig.deadline_ms` after its receipt is late. Both
+while the predictor is busy are dropped oldest first beyond ServeConfig.queue (live input only);
+a frame whose forecast is ready later than ServeConfig.deadline_ms after its receipt is late. Both
 are counted in every ``Forecast`` message and in the report on stderr (every ``report_every_s`` and at
 the end). A frame that cannot be read (not JSON, wrong joint count, a field of the wrong type) gets the
 status ``bad_input`` and a one-line message; faulty values (NaN joints or timestamps, repeated
-timestamps, metres sent as mm) get the predictor's :class:`~detgn.realtime.stream.Status`. No input stops
+timestamps, metres sent as mm) get the predictor's Status. No input stops
 the server.
 
 docs/REALTIME.md ("detgn serve") shows the keys, the messages and how a ROS 2 system connects.
@@ -131,7 +131,7 @@ class ServeConfig:
 
 @dataclass
 class ServeStats:
-    """The running counts of a server (a snapshot is reported; :meth:`Server.run` returns the last)."""
+    """The running counts of a server (a snapshot is reported; Server.run returns the last)."""
 
     received: int = 0
     """Input frames that arrived."""
@@ -233,7 +233,7 @@ class _PictureThread:
 
 
 class Server:
-    """A predictor between a pose input and the outputs of :class:`ServeConfig`; :meth:`run` serves.
+    """A predictor between a pose input and the outputs of ServeConfig; run serves.
 
     Args:
         cfg: the settings.
@@ -485,7 +485,7 @@ def calibration_line(predictor: Predictor) -> str:
 
 def run_serve(cfg: ServeConfig) -> ServeStats:
     """Run ``detgn serve``: set torch's threads, make the predictor and the outputs, freeze the collector
-    (the explicit steps of a serving process, :mod:`detgn.realtime.predictor`), serve; returns the counts."""
+    (the explicit steps of a serving process, detgn.realtime.predictor), serve; returns the counts."""
     from detgn.realtime.predictor import freeze_gc, set_torch_threads
 
     set_torch_threads(cfg.torch_threads)
