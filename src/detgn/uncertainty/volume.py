@@ -56,6 +56,7 @@ def occupied_volume(
     c_mm: float = 0.0,
     k_mm_s: float = ISO_K_MM_S,
     voxel_mm: float = VOXEL_MM,
+    iso: bool = True,
 ) -> OccupiedVolume:
     """The forecast's and ISO 13855's occupied volume of one window, at each horizon of ``frames``.
 
@@ -65,6 +66,7 @@ def occupied_volume(
         last_observed: ``(J, 3)`` mm, the joints at the forecast's start; truth: ``(T, J, 3)`` mm.
         frames: future-frame indices ``k`` of the reported horizons (``(k + 1) / fps`` s ahead).
         c_mm: ISO 13855's intrusion distance ``C``; k_mm_s: its approach speed ``K``.
+        iso: also the ISO 13855 baseline (else its fields are NaN; it does not depend on the level).
     """
     prec = np.linalg.inv(covariance) / np.asarray(chi2)[:, None, None, None]  # (T, J, 3, 3): inside <= 1
     half = np.sqrt(np.einsum("tjii->tji", covariance) * np.asarray(chi2)[:, None, None])  # (T, J, 3) bbox
@@ -92,6 +94,10 @@ def occupied_volume(
     for k in frames:
         inside = (d2[: k + 1, :, : k + 1] <= 1.0).any(axis=(2, 3))  # (k + 1, J)
         coverage.append(inside.mean())
+        if not iso:
+            iso_coverage.append(np.nan)
+            iso_volume.append(np.nan)
+            continue
         radius = k_mm_s * (k + 1) / fps + c_mm
         dist = np.linalg.norm(truth[: k + 1, :, None] - last_observed[None, None], axis=-1).min(axis=2)
         iso_coverage.append((dist <= radius).mean())
@@ -144,18 +150,20 @@ def volume_report(
         observed, future = tw.split(win, forecaster.context_joints)
         dist = forecaster.predictive(observed, tw.output_frames, 0)
         ell = joint_boundaries(dist, 0.5)  # floored covariance, unscaled
-        for p in levels:
+        for i, p in enumerate(levels):
             factor = recalibration_factor(calibration, p, tw.output_frames)
             if factor is None:
                 factor = raw_factor(dist, p, tw.output_frames)
             chi2 = chi2_threshold(p, 3) * (np.ones(tw.output_frames) if factor is None else factor)
             for w in range(len(win)):
                 v = occupied_volume(ell.center[w], ell.covariance[w], chi2, observed[w, -1, : len(pred_idx)],
-                                    future[w][:, pred_idx], frames, tw.fps, c_mm)  # fmt: skip
+                                    future[w][:, pred_idx], frames, tw.fps, c_mm, iso=i == 0)  # fmt: skip
                 sums[p] += np.stack([v.volume_m3, v.coverage, v.iso_volume_m3, v.iso_coverage])
         n += len(win)
     names = ("volume_m3", "coverage", "iso13855_volume_m3", "iso13855_coverage")
     mean = {p: sums[p] / max(n, 1) for p in levels}
+    for p in levels[1:]:  # the ISO baseline does not depend on the level: computed once
+        mean[p][2:] = mean[levels[0]][2:]
     return {
         "windows": n,
         "every": every,
