@@ -113,11 +113,12 @@ class TrainConfig(DeviceOption):
     ../shared/data/handover, ../shared/data/icl_assembly; npz: required)."""
     train_subjects: tuple[str, ...] | None = None
     """Training subjects (default: Human3.6M S1 S6 S7 S8 S9; CMU: split folders, default train; node-group
-    datasets: ignored, the split's train part)."""
+    datasets: split parts, default train; e.g. val to fit heads onto frozen means on errors the means did
+    not train on)."""
     val_subjects: tuple[str, ...] | None = None
     """Validation subjects for early stopping and model selection, never the test subject (default:
-    Human3.6M S11; CMU test, the release's only other split; node-group datasets: ignored, the split's val
-    part)."""
+    Human3.6M S11; CMU test, the release's only other split; node-group datasets: split parts, default
+    val)."""
     val_protocol: ProtocolName | None = None
     """Validation windows (default: Human3.6M mao256, CMU srnn8; CMU: srnn8 or all; node-group datasets:
     always all)."""

@@ -46,8 +46,8 @@ NOT_COMPARED_ON_RESUME = (
 )  # fmt: skip
 """Settings a resumed run may change (a run folder may be moved, to another device or number of
 processes); all others must match the checkpoint's."""
-_IGNORED_BY_GROUPED = ("train_subjects", "val_subjects", "val_protocol")
-"""Settings node-group datasets ignore (their split's parts and every window): not compared on resume."""
+_IGNORED_BY_GROUPED = ("val_protocol",)
+"""Settings node-group datasets ignore (they validate on every window): not compared on resume."""
 _BEFORE_THE_SETTING = {"uncertainty": "paper", "horizon_decay": 0.0, "dof_lr_scale": 1.0, "tails": "gaussian"}
 """Settings whose default changed after they were added: what a checkpoint that lacks them ran with."""
 _ADAM_KEYS = ("step", "exp_avg", "exp_avg_sq")
@@ -285,6 +285,11 @@ def resume_changes(saved: dict, cfg: TrainConfig) -> list[tuple[str, object, obj
     (:data:`_BEFORE_THE_SETTING`); :data:`NOT_COMPARED_ON_RESUME` and, for node-group datasets, the
     settings they ignore are not compared."""
     cfg = cfg.resolved()
+    if cfg.grouped:  # runs from before node-group datasets took parts stored Human3.6M's subjects here
+        parts = {"train", "val", "test"}
+        for key, default in (("train_subjects", ["train"]), ("val_subjects", ["val"])):
+            if not set(saved.get(key) or ()) <= parts:
+                saved = {**saved, key: default}
     skip = NOT_COMPARED_ON_RESUME + (_IGNORED_BY_GROUPED if cfg.grouped else ())
     compared = {k: v for k, v in saved.items() if k not in skip}
     default = TrainConfig(dataset=cfg.dataset, root=cfg.root).resolved()

@@ -94,9 +94,8 @@ def check_config(cfg: TrainConfig) -> None:
     checks.dataset_root("--root", cfg.root)
     fps = None if cfg.fps == TrainConfig.fps else cfg.fps  # its default: not given
     checks.group_flags(cfg.dataset, {"--target": cfg.target, "--context": cfg.context, "--fps": fps})
-    if not cfg.grouped:
-        checks.subjects("--train-subjects", cfg.dataset, cfg.train_subjects, cfg.root)
-        checks.subjects("--val-subjects", cfg.dataset, cfg.val_subjects, cfg.root)
+    checks.subjects("--train-subjects", cfg.dataset, cfg.train_subjects, cfg.root)
+    checks.subjects("--val-subjects", cfg.dataset, cfg.val_subjects, cfg.root)
 
 
 def train(cfg: TrainConfig) -> Path:

@@ -23,7 +23,7 @@ class Validation:
         tw = test_windows(
             cfg.dataset,
             cfg.root,
-            ("val",) if cfg.grouped else cfg.val_subjects,
+            cfg.val_subjects,
             "all" if cfg.grouped else cfg.val_protocol,
             cfg.input_frames,
             cfg.output_frames,

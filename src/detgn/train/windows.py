@@ -37,7 +37,7 @@ class TrainingWindows:
         cfg = cfg.resolved()
         dataset, task = get_dataset(cfg.dataset), cfg.task
         self.length = cfg.input_frames + cfg.output_frames
-        parts = ("train",) if cfg.grouped else cfg.train_subjects
+        parts = cfg.train_subjects  # node-group datasets: split parts, train by default
         actions = cfg.actions or None
 
         def load(part: str) -> tuple[list[GroupedMotion], SkippedFiles]:
