@@ -196,3 +196,13 @@ def test_serve_refuses_a_negative_report_interval():
 
     with pytest.raises(ValueError, match="--report-every-s must be >= 0"):
         ServeConfig(report_every_s=-1.0)
+
+
+def test_frames_1_us_apart_keep_the_stored_frames_bounded():
+    from detgn.realtime.stream import MIN_INTERVAL_S
+
+    stream = make()
+    statuses = {stream.push(pose(1e-6 * i), 1e-6 * i).status for i in range(20_000)}
+    assert Status.DUPLICATE_TIMESTAMP in statuses and len(stream._times) <= 1 + 0.02 / MIN_INTERVAL_S
+    seen = [stream.push(pose(t), t) for t in grid(N, start=1.0)]  # a real stream goes on afterwards
+    assert seen[-1].status is Status.OK

@@ -20,7 +20,8 @@ Behaviour on faulty input (every case is tested):
 - **Dropped frames (gaps).** A gap up to ``max_gap_s`` (default 0.12 s: 3 frame periods at 25 fps)
   is bridged by the interpolation; a longer one resets the window (``Status.GAP_RESET``): the new
   frame starts a new window, which must fill again before the next forecast.
-- **Duplicate and out-of-order timestamps** (equal to, or earlier than, the last accepted one):
+- **Duplicate and out-of-order timestamps** (equal to, or earlier than, the last accepted one, or
+  within :data:`MIN_INTERVAL_S` after it: the stored frames stay bounded whatever the input rate):
   the frame is rejected (``Status.DUPLICATE_TIMESTAMP``, ``Status.OUT_OF_ORDER``) and the state is
   unchanged; frames are never reordered. A NaN or infinite timestamp is ``Status.INVALID_TIMESTAMP``.
 - **Wild timestamps.** A frame more than ``max_jump_s`` (default 2 s) after the last accepted one is not
@@ -69,6 +70,9 @@ import numpy as np
 
 from detgn.data.motion import units_problem
 
+MIN_INTERVAL_S = 5e-4
+"""Frames closer than this to the last accepted one (s) are duplicates: no tracker runs above 2 kHz, and
+the window stores every frame within its span, so this bounds it (at 25 fps: 720 frames)."""
 MAX_COORDINATE_MM = 1e5
 """No coordinate lies farther than this from the origin (100 m): a tracker's or a cell's frame is never that
 large, so such a value is garbage (a joint set to 1e12, a frame offset by 1e9)."""
@@ -238,6 +242,12 @@ class ObservationStream:
         if self._last_t is not None and t <= self._last_t:
             status = Status.DUPLICATE_TIMESTAMP if t == self._last_t else Status.OUT_OF_ORDER
             return Observation(status, f"timestamp {t!r} s <= last accepted {self._last_t!r} s: rejected")
+        if self._last_t is not None and t - self._last_t < MIN_INTERVAL_S:
+            return Observation(
+                Status.DUPLICATE_TIMESTAMP,
+                f"timestamp {t!r} s within {MIN_INTERVAL_S * 1e3:g} ms of the last accepted "
+                f"{self._last_t!r} s (faster than any tracker): rejected",
+            )
         if self._last_t is not None and t - self._last_t > self.max_jump_s:
             self._jump = (t, vec)
             return Observation(
