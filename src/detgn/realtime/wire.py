@@ -136,7 +136,7 @@ def _points(value: object, what: str, rows: int | None) -> np.ndarray:
     try:
         arr = np.array([[math.nan if v is None else float(v) for v in r] for r in value], np.float64)
     except OverflowError:
-        raise BadInput(f"{what!r} holds a number beyond float64's range") from None
+        raise BadInput(f"{what!r} holds a value beyond float64's range: not a number or null") from None
     if rows is not None and len(arr) != rows:
         raise BadInput(f"{what!r} has {len(arr)} rows, expected {rows}")
     return arr.reshape(-1, 3)
