@@ -53,11 +53,15 @@ def test_train_two_steps_then_eval_end_to_end(tmp_path):
     np.testing.assert_allclose(gain, 100 * (np.array(ens) / best - 1), rtol=1e-9)
 
 
-def test_max_minutes_stops_after_the_epoch_that_spends_it_and_a_resume_trains_on(tmp_path):
+def test_max_minutes_stops_after_the_epoch_that_spends_it_and_a_resume_trains_on(tmp_path, capsys):
     root = shared("h36m")
     run = tmp_path / "run"
     train(_cfg(root, run, epochs=3, max_minutes=1e-6))  # any epoch takes longer than 60 microseconds
     assert len((run / "metrics.csv").read_text().splitlines()) == 2  # header + epoch 1
+    summary = capsys.readouterr().out.split("training done: ")[1]
+    assert summary.startswith("1 of 3 epochs") and "time budget reached (--max-minutes" in summary
+    assert "member 0: epoch 1 (" in summary and "member 1: epoch 1 (" in summary
+    assert str(run / "best.safetensors") in summary
     train(_cfg(root, run, epochs=3, resume=True))  # no budget: the other two epochs
     assert len((run / "metrics.csv").read_text().splitlines()) == 4
 

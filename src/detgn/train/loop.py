@@ -190,7 +190,34 @@ def _train(cfg: TrainConfig, procs: distributed.Processes) -> Path:
             _print_epoch(row)
         if cfg.max_steps and state.steps >= cfg.max_steps:
             break
+    if procs.main:
+        print(training_summary(cfg, state, ids, run.selected_on, out))
     return out / "best.safetensors"
+
+
+def training_summary(cfg: TrainConfig, state: TrainState, ids: list[int], selected_on: str, out: Path) -> str:
+    """What a finished (or stopped) run did, in a few lines: the epochs run and why it stopped, each
+    member's kept epoch and its validation score, and the files written."""
+    if state.stale >= cfg.patience:
+        why = f"early stop: no member improved for {cfg.patience} epochs (--patience)"
+    elif _out_of_time(cfg, state):
+        why = f"time budget reached (--max-minutes {cfg.max_minutes:g})"
+    elif cfg.max_steps and state.steps >= cfg.max_steps:
+        why = f"--max-steps {cfg.max_steps} reached"
+    else:
+        why = "every epoch run (--epochs)"
+    unit = "nats (validation NLL)" if selected_on == "val_nll" else "mm (validation MPJPE)"
+    kept = ", ".join(
+        f"member {k}: epoch {e + 1} ({b:.3f})"
+        for k, e, b in zip(ids, state.best_epoch, state.best, strict=True)
+    )
+    files = ", ".join(
+        str(out / f) for f in ("best.safetensors", "last.safetensors", "metrics.csv", "config.json")
+    )
+    return (
+        f"training done: {state.epoch} of {cfg.epochs} epochs, {state.steps} steps; {why}\n"
+        f"kept (best {unit}): {kept}\nwrote {files}"
+    )
 
 
 def _out_of_time(cfg: TrainConfig, state: TrainState) -> bool:
