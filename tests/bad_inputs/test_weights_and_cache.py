@@ -281,3 +281,43 @@ def test_h36m_edited_in_place_is_reconverted(tmp_path):
     got = load_h36m_file(path, use_cache=True).positions
     np.testing.assert_array_equal(got, load_h36m_file(path, use_cache=False).positions)
     assert not np.array_equal(got, first)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("members", -1, "field members: -1 is not an integer"),
+        ("members", "1", "field members: '1' is not an integer"),
+        ("output_frames", -5, "field output_frames: -5"),
+        ("tcn_width", 10_000_000, "field tcn_width: 10000000"),
+        ("input_scale", "abc", "field input_scale: 'abc'"),
+        ("input_scale", 0, "field input_scale: 0 is not a positive"),
+        ("input_scale", float("nan"), "field input_scale: nan"),
+    ],
+)
+def test_bad_config_metadata_is_refused_before_the_model_is_built(tmp_path, field, value, match):
+    import json
+
+    path = tmp_path / "best.safetensors"
+    save_ensemble(_model(), path)
+    tensors, metadata = read_safetensors(path)
+    config = json.loads(metadata["config"])
+    config[field] = value
+    save_file(tensors, str(path), metadata={**metadata, "config": json.dumps(config)})
+    path.with_name("best.safetensors.sha256").unlink(missing_ok=True)
+    with pytest.raises(CheckpointError, match=f"best.safetensors: bad config metadata: {match}"):
+        load_ensemble(path)
+
+
+@pytest.mark.parametrize("fps", [0, -25, "25", float("inf")])
+def test_a_bad_frame_rate_in_the_metadata_is_refused(tmp_path, fps):
+    import json
+
+    path = tmp_path / "best.safetensors"
+    save_ensemble(_model(), path)
+    tensors, metadata = read_safetensors(path)
+    info = {**json.loads(metadata.get("info", "{}")), "fps": fps}
+    save_file(tensors, str(path), metadata={**metadata, "info": json.dumps(info)})
+    path.with_name("best.safetensors.sha256").unlink(missing_ok=True)
+    with pytest.raises(CheckpointError, match="info field fps"):
+        load_ensemble(path)

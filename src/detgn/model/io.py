@@ -104,10 +104,13 @@ def load_ensemble(path: Path) -> tuple[TGN, dict]:
     try:
         cfg = TGNConfig(**json.loads(metadata["config"]))
         info = json.loads(metadata.get("info", "{}"))
-    except (KeyError, TypeError, json.JSONDecodeError) as err:
+    except (KeyError, TypeError, ValueError) as err:  # json.JSONDecodeError is a ValueError
         raise CheckpointError(f"{path}: bad config metadata: {err}") from err
     if not isinstance(info, dict):
         raise CheckpointError(f"{path}: bad info metadata: {type(info).__name__}, not an object")
+    fps = info.get("fps", 25.0)
+    if isinstance(fps, bool) or not isinstance(fps, int | float) or not 0.0 < fps < 10_000.0:
+        raise CheckpointError(f"{path}: info field fps: {fps!r:.40} is not a frame rate in (0, 10000) Hz")
     model = TGN(cfg)
     check_weights(path, tensors, model.state_dict(), info.get("stored_dtype", "float32"))
     try:

@@ -75,10 +75,33 @@ class TGNConfig:
     def __post_init__(self) -> None:
         if isinstance(self.input_scale, list):  # read back from JSON
             object.__setattr__(self, "input_scale", tuple(self.input_scale))
+        self._check_ranges()
         if isinstance(self.input_scale, tuple) and len(self.input_scale) != self.members:
             raise ValueError(
                 f"input_scale has {len(self.input_scale)} values per member for {self.members} members"
             )
+
+    def _check_ranges(self) -> None:
+        """Refuse a config no network can be built from (e.g. read from a damaged file) before anything
+        is allocated: ``ValueError`` naming the field."""
+        sizes = {  # field: (lowest, highest); the highest keep one layer far below a gigabyte
+            "input_frames": (1, 1000), "output_frames": (1, 1000), "human_nodes": (3, 3000),
+            "context_nodes": (0, 3000), "members": (1, 64), "dct_coefficients": (0, 2000),
+            "gat_blocks": (0, 16), "gat_heads": (1, 64), "gat_attention_features": (1, 4096),
+            "tcn_width": (1, 4096), "tcn_blocks": (0, 32), "kernel_size": (1, 31),
+        }  # fmt: skip
+        for name, (low, high) in sizes.items():
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not low <= v <= high:
+                raise ValueError(f"field {name}: {v!r:.40} is not an integer in [{low}, {high}]")
+        for name in ("dropout", "spatial_dropout"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 <= v < 1.0:
+                raise ValueError(f"field {name}: {v!r:.40} is not a number in [0, 1)")
+        scales = self.input_scale if isinstance(self.input_scale, tuple) else (self.input_scale,)
+        for v in scales:
+            if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 < v < float("inf"):
+                raise ValueError(f"field input_scale: {v!r:.40} is not a positive finite number")
 
     def member_scales(self) -> tuple[float, ...]:
         """``(M,)`` the input scale of every member."""
