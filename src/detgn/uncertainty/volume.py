@@ -107,8 +107,8 @@ def occupied_volume(
 
 def _balls_volume_m3(centres: np.ndarray, radius: float, voxel_mm: float) -> float:
     """Volume of the union of balls of ``radius`` mm around ``(J, 3)`` mm centres, on the voxel grid (coarser
-    for large balls: 25 voxels a radius at most)."""
-    voxel_mm = max(voxel_mm, radius / 25.0)
+    for large balls: 12 voxels a radius at most, a count within about 2 % of the closed form)."""
+    voxel_mm = max(voxel_mm, radius / 12.0)
     lo, hi = centres.min(0) - radius, centres.max(0) + radius
     axes = [np.arange(lo[i], hi[i] + voxel_mm, voxel_mm) for i in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)  # (V, 3)
