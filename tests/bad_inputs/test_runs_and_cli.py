@@ -138,3 +138,32 @@ def test_bad_arguments_are_one_line_naming_the_flag(argv, flag, tmp_path, capsys
     err = _one_line_error(capsys, [*argv, *root, *(["--out", "run"] if argv[0] == "train" else [])])
     assert flag in err
     assert not any(tmp_path.iterdir())
+
+
+def test_a_second_training_into_the_same_run_folder_is_refused_naming_the_first(tmp_path):
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    from detgn.train.checkpoint import LOCK_FILE, run_lock
+
+    out = tmp_path / "run"
+    holder = textwrap.dedent(f"""
+        import sys, time
+        from detgn.train.checkpoint import run_lock
+        with run_lock({str(out)!r}):
+            print("locked", flush=True)
+            time.sleep(30)
+    """)
+    first = subprocess.Popen([sys.executable, "-c", holder], stdout=subprocess.PIPE, text=True)
+    try:
+        assert first.stdout.readline().strip() == "locked"
+        refused = rf"another training writes this run folder \(process {first.pid}\)"
+        with pytest.raises(ValueError, match=refused), run_lock(out):
+            pass
+    finally:
+        first.kill()
+        first.wait()
+    with run_lock(out):  # the kernel dropped the killed holder's lock
+        assert (out / LOCK_FILE).read_text().strip() == str(os.getpid())

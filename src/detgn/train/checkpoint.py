@@ -24,10 +24,12 @@ between the three files loses nothing.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
-from collections.abc import Sequence
+import os
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -303,6 +305,36 @@ def jsonable(cfg: TrainConfig, exclude: tuple[str, ...] = ()) -> dict:
     """The config as it reads back from JSON (paths as strings, tuples as lists)."""
     out = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items() if k not in exclude}
     return json.loads(json.dumps(out))
+
+
+LOCK_FILE = ".lock"
+"""The run folder's writer lock (``fcntl.flock``), holding the writer's process id."""
+
+
+@contextlib.contextmanager
+def run_lock(out: Path) -> Iterator[None]:
+    """Hold the run folder ``out``'s writer lock while the body runs (the folder is made if needed); a second
+    writer is refused with a ``ValueError`` naming the process that holds it. The kernel drops the lock
+    with its holder, so a killed run leaves no stale lock."""
+    import fcntl
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / LOCK_FILE, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "another process"
+            raise ValueError(
+                f"--out {out}: another training writes this run folder (process {holder}); wait for it, "
+                "or choose another --out"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def check_run_folder(cfg: TrainConfig) -> None:

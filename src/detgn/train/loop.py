@@ -31,6 +31,7 @@ run folder and prints. One process runs exactly the code path it ran before (no 
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -55,6 +56,7 @@ from detgn.train.checkpoint import (
     remove_orphans,
     resumes,
     run_info,
+    run_lock,
 )
 from detgn.train.losses import MM3_PER_M3_NATS
 from detgn.train.members import (
@@ -106,14 +108,16 @@ def train(cfg: TrainConfig) -> Path:
     (:func:`detgn.train.distributed.launch`); inside one of several, trains its share."""
     cfg = cfg.resolved()
     check_config(cfg)
-    check_run_folder(cfg)
-    if cfg.nproc > 1 and not distributed.launched():
-        return distributed.launch(cfg)
-    cfg, procs = distributed.start(cfg)
-    try:
-        return _train(cfg, procs)
-    finally:
-        distributed.stop(procs)
+    # one writer per run folder: this process, or the launcher of its ranks (which are one writer)
+    with contextlib.nullcontext() if distributed.launched() else run_lock(cfg.out):
+        check_run_folder(cfg)
+        if cfg.nproc > 1 and not distributed.launched():
+            return distributed.launch(cfg)
+        cfg, procs = distributed.start(cfg)
+        try:
+            return _train(cfg, procs)
+        finally:
+            distributed.stop(procs)
 
 
 def _train(cfg: TrainConfig, procs: distributed.Processes) -> Path:
