@@ -45,7 +45,7 @@ if [[ $stage == ship || $stage == all ]]; then
       "$detgn" calibrate --model "$run" "${data[@]:0:4}" --subjects val --protocol all --online-step 0.2
     for part in val test; do
       "$detgn" eval --model "$run" "${data[@]}" --subjects "$part" --protocol all --uncertainty \
-        $([[ $part == test ]] && echo --online) --json "$out/heads-$fit-$part.json" > /dev/null
+        $([[ $part == test ]] && echo --online --volume) --json "$out/heads-$fit-$part.json" > /dev/null
     done
   done
   for baseline in zero-velocity constant-velocity; do

@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from tqdm import tqdm
 
 ISO_K_MM_S = 1600.0
 """ISO 13855's approach speed of the human body, mm/s."""
@@ -143,6 +144,8 @@ def volume_report(
     pred_idx = list(tw.eval_joints.predicted)
     sums = {p: np.zeros((4, len(frames))) for p in levels}
     n = 0
+    total = sum(len(range(0, c, every)) for c in tw.counts().values())
+    bar = tqdm(total=total, unit="window", desc="occupied volume", leave=False)
     for action in tw.starts:
         win = tw.windows(action)[::every]
         if not len(win):
@@ -160,6 +163,8 @@ def volume_report(
                                     future[w][:, pred_idx], frames, tw.fps, c_mm, iso=i == 0)  # fmt: skip
                 sums[p] += np.stack([v.volume_m3, v.coverage, v.iso_volume_m3, v.iso_coverage])
         n += len(win)
+        bar.update(len(win))
+    bar.close()
     names = ("volume_m3", "coverage", "iso13855_volume_m3", "iso13855_coverage")
     mean = {p: sums[p] / max(n, 1) for p in levels}
     for p in levels[1:]:  # the ISO baseline does not depend on the level: computed once
