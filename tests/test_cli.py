@@ -107,6 +107,7 @@ def test_viz_flags_fill_its_viz_options():
     assert viz.draw == VizOptions(p=0.9, gif=False, samples=4, elev=30.0)
 
 
+@pytest.mark.slow  # torch.compile, several processes or a whole demo: minutes on some CPUs
 def test_demo_on_the_shipped_clip(tmp_path):
     out = run_demo(DemoConfig(out=tmp_path, samples=4, gif=False))
     zv = json.loads((out / "zero-velocity.json").read_text())

@@ -165,5 +165,6 @@ def test_a_second_training_into_the_same_run_folder_is_refused_naming_the_first(
     finally:
         first.kill()
         first.wait()
+        first.stdout.close()
     with run_lock(out):  # the kernel dropped the killed holder's lock
         assert (out / LOCK_FILE).read_text().strip() == str(os.getpid())

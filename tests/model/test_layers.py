@@ -17,6 +17,7 @@ def test_causal_convolution():
     assert not torch.allclose(y[:, :, 12:], y2[:, :, 12:])
 
 
+@pytest.mark.slow  # torch.compile, several processes or a whole demo: minutes on some CPUs
 @pytest.mark.parametrize("dilation", [1, 4, 8])
 def test_compiled_convolution_shifts_outputs_like_eager_stacks_inputs(dilation):
     """Under ``torch.compile`` the convolution shifts its taps' outputs instead of stacking shifted

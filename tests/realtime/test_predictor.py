@@ -221,6 +221,7 @@ def test_bf16_backend_is_close_to_fp32(model):
     assert np.abs(fa.mean - fb.mean).max() <= 0.05 * displacement + 0.5  # bf16: ~3 significant digits
 
 
+@pytest.mark.slow  # torch.compile, several processes or a whole demo: minutes on some CPUs
 def test_compiled_backend_matches_eager(model):
     """torch.compile (inductor) computes the same graph: the deterministic mean to float rounding,
     and MC samples that still differ from each other."""
@@ -239,6 +240,7 @@ def on_backend(request, model) -> Predictor:
     return make(model, samples=3, backend=request.param)
 
 
+@pytest.mark.slow  # torch.compile, several processes or a whole demo: minutes on some CPUs
 def test_every_backend_fills_the_window_then_forecasts_finite_samples(on_backend, oracle):
     """What does not depend on the backend: the statuses, the shapes, finite values, MC samples that
     differ, and a mean within bf16's rounding of the offline model's."""
@@ -255,6 +257,7 @@ def test_every_backend_fills_the_window_then_forecasts_finite_samples(on_backend
     assert np.abs(f.mean - offline_mean(oracle, f.timestamp)).max() <= 0.05 * displacement + 0.5
 
 
+@pytest.mark.slow  # torch.compile, several processes or a whole demo: minutes on some CPUs
 def test_every_backend_refuses_faulty_frames_without_a_forecast(on_backend):
     """The fault contract is the stream's, whatever runs the network: bad timestamps, a missing joint
     before any good value and a long gap give their status and no forecast; a joint missing for one

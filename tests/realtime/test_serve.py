@@ -264,6 +264,7 @@ REPLAY_FRAMES = 40
 """Frames of the shipped CMU clip replayed (1.6 s at 25 Hz: 31 forecasts of the 10-frame model)."""
 
 
+@pytest.mark.slow  # torch.compile, several processes or a whole demo: minutes on some CPUs
 def test_replay_over_zenoh_matches_the_offline_predictor_and_foxglove_receives_the_scene():
     pytest.importorskip("zenoh", reason="the live extra: eclipse-zenoh")
     pytest.importorskip("foxglove", reason="the live extra: foxglove-sdk")

@@ -16,6 +16,7 @@ from detgn.train import check_config, epoch_order, train
 from detgn.train.distributed import Processes, launched, rank_seed
 
 
+@pytest.mark.slow  # torch.compile, several processes or a whole demo: minutes on some CPUs
 def test_two_gloo_processes_train_what_one_process_does(tmp_path):
     # dropout 0: the masks are the one thing each rank draws for itself (for its own windows)
     root, over = shared("h36m"), {"dropout": 0.0, "threads": 1, "device": "cpu"}

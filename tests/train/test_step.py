@@ -11,6 +11,7 @@ from detgn.model.tgn import TGN
 from detgn.train import TrainConfig, TrainStep, learning_rate
 
 
+@pytest.mark.slow  # torch.compile, several processes or a whole demo: minutes on some CPUs
 def test_compiled_train_step_matches_eager_and_drops_at_the_rate():
     """``TrainStep(compile=True)`` (``detgn train --compile``): without dropout it takes the eager
     step's step (same weights after two steps); with dropout its hashed masks drop at the rate."""
