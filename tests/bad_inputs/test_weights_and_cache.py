@@ -321,3 +321,23 @@ def test_a_bad_frame_rate_in_the_metadata_is_refused(tmp_path, fps):
     path.with_name("best.safetensors.sha256").unlink(missing_ok=True)
     with pytest.raises(CheckpointError, match="info field fps"):
         load_ensemble(path)
+
+
+def test_weights_are_read_into_memory_so_a_replaced_file_cannot_crash_the_process(tmp_path):
+    """A memory-mapped checkpoint dies with SIGBUS (exit -7) when its file is truncated under it; read into
+    memory, the tensors stay valid. In a child process, which a SIGBUS would kill."""
+    import subprocess
+    import sys
+    import textwrap
+
+    path = tmp_path / "best.safetensors"
+    save_ensemble(_model(), path)
+    child = textwrap.dedent(f"""
+        import os
+        from detgn.model.io import read_safetensors
+        tensors, _ = read_safetensors({str(path)!r})
+        os.truncate({str(path)!r}, 0)  # replaced in place while the tensors are alive
+        print(sum(float(t.float().abs().sum()) for t in tensors.values()) > 0)
+    """)
+    done = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == "True", (done.returncode, done.stderr[-300:])

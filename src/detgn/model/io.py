@@ -8,6 +8,7 @@ dtype is not the stored one (``info["stored_dtype"]``, default float32) or that 
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import replace
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, safe_open, save_file
+from safetensors.torch import load, save_file
 
 from detgn.fileio import atomic_path, read_sum, sha256, sum_file, sum_line
 from detgn.model.tgn import TGN, TGNConfig
@@ -48,15 +49,15 @@ def atomic_save(tensors: dict[str, torch.Tensor], path: Path, metadata: dict[str
         sums.unlink(missing_ok=True)
 
 
-def verify_sum(path: Path) -> None:
-    """Raise a :class:`CheckpointError` if ``path`` has a ``.sha256`` sidecar with another SHA-256
-    (no sidecar: nothing to check)."""
+def verify_sum(path: Path, data: bytes | None = None) -> None:
+    """Raise a :class:`CheckpointError` if ``path`` has a ``.sha256`` sidecar with another SHA-256 than
+    its content (``data``: the bytes already read from it; no sidecar: nothing to check)."""
     sums = sum_file(path)
     try:
         expected = read_sum(sums)
     except FileNotFoundError:
         return
-    got = sha256(path)
+    got = sha256(path) if data is None else hashlib.sha256(data).hexdigest()
     if got != expected:
         raise CheckpointError(
             f"{path}: SHA-256 {got} does not match {expected or '(empty)'} in {sums.name}: the file changed "
@@ -66,15 +67,22 @@ def verify_sum(path: Path) -> None:
 
 def read_safetensors(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
     """Tensors and metadata of a safetensors file, after the SHA-256 check (:func:`verify_sum`); a
-    corrupt or truncated file, or one whose sum differs, is a CheckpointError."""
+    corrupt or truncated file, or one whose sum differs, is a CheckpointError.
+
+    The file is read into memory once, checked and parsed from those bytes: never memory-mapped, so a file
+    replaced or truncated while a process runs cannot crash it (SIGBUS), and what is checked is what loads."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such checkpoint")
-    verify_sum(path)
+    data = path.read_bytes()
+    verify_sum(path, data)
     try:
-        with safe_open(str(path), framework="pt") as f:
-            metadata = f.metadata() or {}
-        return load_file(str(path)), metadata
+        size = int.from_bytes(data[:8], "little")
+        header = json.loads(data[8 : 8 + size]) if 8 + size <= len(data) else None
+        if not isinstance(header, dict):
+            raise ValueError(f"a header of {size} bytes in a file of {len(data)}")
+        metadata = header.get("__metadata__") or {}
+        return load(data), metadata
     except (SafetensorError, OSError, ValueError, RuntimeError) as err:
         raise CheckpointError(
             f"{path}: not a readable safetensors checkpoint (truncated or corrupt?): {err}"
