@@ -555,12 +555,31 @@ def main(argv: list[str] | None = None) -> None:
     except BrokenPipeError:  # the reader left (`detgn ... | head`): end quietly, as SIGPIPE would
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit's flush
         raise SystemExit(141) from None
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print(f"{_verb(args)}: interrupted{_kept(args)}", file=sys.stderr)
+        raise SystemExit(130) from None
     except USER_ERRORS as err:
         if debug:
             raise
-        verb = next((f"detgn {a}" for a in args if not a.startswith("-")), "detgn")
-        print(f"{verb}: error: {err} (--debug shows the traceback)", file=sys.stderr)
+        print(f"{_verb(args)}: error: {err}{_kept(args) if isinstance(err, OSError) else ''} (--debug shows "
+              "the traceback)", file=sys.stderr)  # fmt: skip
         raise SystemExit(2) from None
+
+
+def _verb(args: list[str]) -> str:
+    return next((f"detgn {a}" for a in args if not a.startswith("-")), "detgn")
+
+
+def _kept(args: list[str]) -> str:
+    """What a stopped ``train`` leaves and how it goes on (every finished epoch is in its checkpoint)."""
+    if "train" not in args:
+        return ""
+    return (
+        "; every finished epoch is kept in --out's last.safetensors: the same command with --resume "
+        "continues"
+    )
 
 
 def _dispatch(args: list[str]) -> None:

@@ -168,3 +168,58 @@ def test_a_second_training_into_the_same_run_folder_is_refused_naming_the_first(
         first.stdout.close()
     with run_lock(out):  # the kernel dropped the killed holder's lock
         assert (out / LOCK_FILE).read_text().strip() == str(os.getpid())
+
+
+# ---- signals and a full disk: one line, a non-zero exit, resumable state ------------------------------
+
+TRAIN_ARGS = (
+    "train --train-subjects S1 --val-subjects S11 --actions walking --val-protocol srnn8 --input-frames 10 "
+    "--output-frames 10 --members 2 --batch-size 8 --threads 1"
+)
+
+
+def test_ctrl_c_during_train_is_one_line_and_the_run_resumes(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    root, out = shared("h36m"), tmp_path / "run"
+    args = f"{TRAIN_ARGS} --root {root} --samples-per-epoch 32 --epochs 1000 --out {out}".split()
+    proc = subprocess.Popen([sys.executable, "-m", "detgn", *args], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / "last.safetensors").exists() and time.monotonic() < deadline:
+        time.sleep(0.2)  # an epoch finished: there is something to keep
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-500:]
+    last = [line for line in err.splitlines() if line.strip()][-1]
+    assert last.startswith("detgn train: interrupted; every finished epoch is kept") and "--resume" in last
+    assert "Traceback" not in err
+    main([*f"{TRAIN_ARGS} --root {root} --samples-per-epoch 32 --epochs 3 --out {out} --resume".split()])
+
+
+def test_a_full_disk_during_train_is_one_line_and_the_run_resumes(tmp_path, capsys):
+    import subprocess
+
+    root, disk = shared("h36m"), tmp_path / "disk"
+    disk.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(disk)], capture_output=True)
+    if mounted.returncode:
+        pytest.skip(f"cannot mount a small tmpfs here: {mounted.stderr.decode().strip()[:80]}")
+    try:
+        out = disk / "run"
+        args = f"{TRAIN_ARGS} --root {root} --samples-per-epoch 32 --epochs 50 --out {out}".split()
+        with pytest.raises(SystemExit) as exit_info:
+            main(args)  # each epoch's checkpoint is about 300 kB: the disk fills within a few epochs
+        assert exit_info.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert err.startswith("detgn train: error: ") and "--resume" in err and "Traceback" not in err
+        assert "disk full" in err or "No space left" in err
+        (disk / "filler").unlink(missing_ok=True)
+        shutil.copytree(out, tmp_path / "moved")  # room again: the kept state resumes elsewhere
+    finally:
+        subprocess.run(["umount", str(disk)], capture_output=True)
+    moved = tmp_path / "moved"
+    main([*f"{TRAIN_ARGS} --root {root} --samples-per-epoch 32 --epochs 2 --out {moved} --resume".split()])
+    assert (moved / "best.safetensors").is_file()

@@ -44,7 +44,11 @@ def atomic_save(tensors: dict[str, torch.Tensor], path: Path, metadata: dict[str
     path = Path(path)
     sums = sum_file(path)
     with atomic_path(sums) as sums_tmp, atomic_path(path) as tmp:  # renamed in reverse: weights, then sum
-        save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp), metadata=metadata)
+        try:
+            flat = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
+            save_file(flat, str(tmp), metadata=metadata)
+        except SafetensorError as err:  # safetensors' own error for a failed write (a full disk among them)
+            raise OSError(f"{path}: could not write the checkpoint (disk full?): {err}") from None
         sums_tmp.write_text(sum_line(sha256(tmp), path.name))
         sums.unlink(missing_ok=True)
 
