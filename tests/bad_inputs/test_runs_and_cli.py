@@ -204,7 +204,8 @@ def test_a_full_disk_during_train_is_one_line_and_the_run_resumes(tmp_path, caps
 
     root, disk = shared("h36m"), tmp_path / "disk"
     disk.mkdir()
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(disk)], capture_output=True)
+    mount = ["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(disk)]
+    mounted = subprocess.run(mount, capture_output=True)
     if mounted.returncode:
         pytest.skip(f"cannot mount a small tmpfs here: {mounted.stderr.decode().strip()[:80]}")
     try:
@@ -216,7 +217,6 @@ def test_a_full_disk_during_train_is_one_line_and_the_run_resumes(tmp_path, caps
         err = capsys.readouterr().err.strip().splitlines()[-1]
         assert err.startswith("detgn train: error: ") and "--resume" in err and "Traceback" not in err
         assert "disk full" in err or "No space left" in err
-        (disk / "filler").unlink(missing_ok=True)
         shutil.copytree(out, tmp_path / "moved")  # room again: the kept state resumes elsewhere
     finally:
         subprocess.run(["umount", str(disk)], capture_output=True)
