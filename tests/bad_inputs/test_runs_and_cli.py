@@ -204,6 +204,8 @@ def test_a_full_disk_during_train_is_one_line_and_the_run_resumes(tmp_path, caps
 
     root, disk = shared("h36m"), tmp_path / "disk"
     disk.mkdir()
+    if shutil.which("mount") is None:
+        pytest.skip("no mount command to make a small tmpfs")
     mount = ["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(disk)]
     mounted = subprocess.run(mount, capture_output=True)
     if mounted.returncode:
