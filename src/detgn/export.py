@@ -202,7 +202,15 @@ class OnnxSampler:
         if threads:
             options.intra_op_num_threads = threads
             options.inter_op_num_threads = 1
-        self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such ONNX graph (detgn export writes one)")
+        try:
+            providers = ["CPUExecutionProvider"]
+            self.session = ort.InferenceSession(str(path), options, providers=providers)
+        except Exception as err:  # onnxruntime's own types (InvalidProtobuf, Fail, ...) for a bad file
+            why = str(err).strip().splitlines()[-1][:200] if str(err).strip() else type(err).__name__
+            raise ValueError(f"{path}: not a readable ONNX graph: {why}") from None
         meta = self.session.get_modelmeta().custom_metadata_map
         if meta.get("format") != FORMAT:
             raise ValueError(f"{path}: not a detgn sampling graph (format {meta.get('format')!r})")

@@ -350,3 +350,62 @@ def test_invalid_handover_files_are_reported_as_invalid_not_absent(tmp_path: Pat
             parts[part] = get_dataset("handover").load(tmp_path, part, GroupTask(fps=0))[1]
     assert [p for s in parts.values() for p in s.invalid] == [in_mm]
     assert [p for s in parts.values() for p in s.absent] == [tmp_path / "motion_normal_2.npz"]
+
+
+# ---- sizes claimed by a file, and bad graphs: refused before any large allocation ----------------------
+
+
+def test_an_npz_header_claiming_a_huge_array_is_refused_before_allocating(tmp_path):
+    import io
+    import zipfile
+
+    from detgn.data.motion import DataError, open_npz
+
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, {"descr": "<f4", "fortran_order": False,
+                                                  "shape": (100_000_000_000, 3, 3)})  # fmt: skip
+    path = tmp_path / "take.npz"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("positions.npy", b"\x93NUMPY\x01\x00" + header.getvalue()[8:] + b"\x00" * 64)
+    with pytest.raises(DataError, match=r"take\.npz: field positions: claims shape \(100000000000, 3, 3\)"):
+        open_npz(path, "a recording")
+
+
+def test_complex_positions_in_an_npz_are_refused(tmp_path):
+    from detgn.data.motion import DataError, open_npz
+
+    path = tmp_path / "take.npz"
+    np.savez(path, positions=np.zeros((4, 3, 3), np.complex64))
+    with pytest.raises(DataError, match="field positions: complex values"):
+        open_npz(path, "a recording")
+
+
+def test_a_gzip_bomb_stops_at_the_text_limit(tmp_path, monkeypatch):
+    import gzip
+
+    from detgn.data import textio
+    from detgn.data.motion import DataError
+
+    monkeypatch.setattr(textio, "MAX_TEXT_BYTES", 1 << 20)  # the same rule, at 1 MiB: a fast test
+    path = tmp_path / "walking_1.txt.gz"
+    path.write_bytes(gzip.compress(b"0" * (8 << 20)))  # 8 MiB of zeros, 8 kB compressed
+    with pytest.raises(DataError, match=r"walking_1\.txt\.gz: over 1 MiB of text"):
+        textio.read_text(path)
+
+
+@pytest.mark.parametrize("content", [b"", b"\x00\x01 random bytes, not a protobuf \xff" * 40, None])
+def test_serve_with_a_bad_onnx_file_is_one_line(tmp_path, capsys, content):
+    pytest.importorskip("onnxruntime")
+    from detgn.cli import main
+
+    onnx = tmp_path / "model.onnx"
+    if content is not None:
+        onnx.write_bytes(content)
+    args = f"serve --model cmu-demo-10-25 --backend onnx --onnx-path {onnx} --input stdin --no-zenoh"
+    args += " --no-foxglove"
+    with pytest.raises(SystemExit) as exit_info:
+        main(args.split())
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err and "\n" not in err and str(onnx) in err
+    assert ("no such ONNX graph" if content is None else "not a readable ONNX graph") in err

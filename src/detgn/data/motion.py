@@ -8,6 +8,7 @@ the files it left out, a :class:`SkippedFiles`.
 
 from __future__ import annotations
 
+import math
 import warnings
 import zipfile
 from collections.abc import Iterable, Mapping, Sequence
@@ -141,6 +142,10 @@ class Motion:
         return self.skeleton.joint_names
 
 
+MAX_ARRAY_BYTES = 4 << 30
+"""The largest array an .npz recording may claim in its header, bytes (refused before allocating)."""
+
+
 def open_npz(path: Path, expected: str) -> np.lib.npyio.NpzFile:
     """``np.load(path, allow_pickle=False)`` as an archive; an unreadable file or a single ``.npy``
     array is a :class:`DataError` naming the file (``expected`` says what the archive should hold)."""
@@ -152,6 +157,23 @@ def open_npz(path: Path, expected: str) -> np.lib.npyio.NpzFile:
         raise DataError(f"{path}: not a readable .npz file (truncated or corrupt?): {err}") from err
     if not isinstance(data, np.lib.npyio.NpzFile):
         raise DataError(f"{path}: a single .npy array, expected an .npz archive of {expected}")
+    for name in data.files:  # the headers' claims, checked before any array is allocated
+        try:
+            with data.zip.open(f"{name}.npy") as member:
+                major, _ = np.lib.format.read_magic(member)
+                fmt = np.lib.format
+                read_header = fmt.read_array_header_1_0 if major == 1 else fmt.read_array_header_2_0
+                shape, _, dtype = read_header(member)
+        except (KeyError, ValueError, OSError, zipfile.BadZipFile) as err:
+            raise DataError(f"{path}: field {name}: unreadable array header: {err}") from err
+        size = math.prod(shape) * dtype.itemsize
+        if size > MAX_ARRAY_BYTES:
+            raise DataError(
+                f"{path}: field {name}: claims shape {shape} ({size / 2**30:.3g} GiB), over the "
+                f"{MAX_ARRAY_BYTES >> 30} GiB a recording may hold"
+            )
+        if dtype.kind == "c":
+            raise DataError(f"{path}: field {name}: complex values ({dtype}); positions are real numbers")
     return data
 
 

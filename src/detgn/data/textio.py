@@ -19,6 +19,11 @@ TEXT_SUFFIXES = (".txt.gz", ".txt")
 """The suffixes of a text recording, the preferred first."""
 
 
+MAX_TEXT_BYTES = 512 << 20
+"""The largest text table read (decompressed), bytes: the largest recording of these datasets is a few tens
+of MiB of text; more is a damaged or hostile file, refused before it is held in memory."""
+
+
 def text_file(stem: Path) -> Path | None:
     """``stem.txt.gz`` if that file exists, else ``stem.txt``, else None (``stem`` without suffix)."""
     stem = Path(stem)
@@ -35,11 +40,15 @@ def read_text(path: Path, encoding: str = "ascii") -> str:
     and NUL bytes (a binary file) are a DataError naming the file and the byte."""
     path = Path(path)
     try:
-        raw = path.read_bytes()
         if path.suffix == ".gz":
-            raw = gzip.decompress(raw)
+            with gzip.open(path, "rb") as f:  # read in bounded steps: a gzip bomb stops at the limit
+                raw = f.read(MAX_TEXT_BYTES + 1)
+        else:
+            raw = path.read_bytes()
     except (EOFError, gzip.BadGzipFile, zlib.error) as err:
         raise DataError(f"{path}: truncated or corrupt gzip file ({err})") from err
+    if len(raw) > MAX_TEXT_BYTES:
+        raise DataError(f"{path}: over {MAX_TEXT_BYTES >> 20} MiB of text (decompressed): not a recording")
     name = "ASCII" if encoding == "ascii" else encoding.upper().removesuffix("-SIG")
     try:
         text = raw.decode(encoding)
