@@ -157,7 +157,18 @@ def open_npz(path: Path, expected: str) -> np.lib.npyio.NpzFile:
         raise DataError(f"{path}: not a readable .npz file (truncated or corrupt?): {err}") from err
     if not isinstance(data, np.lib.npyio.NpzFile):
         raise DataError(f"{path}: a single .npy array, expected an .npz archive of {expected}")
-    for name in data.files:  # the headers' claims, checked before any array is allocated
+    try:
+        _check_headers(path, data)
+    except DataError:
+        data.close()
+        raise
+    return data
+
+
+def _check_headers(path: Path, data: np.lib.npyio.NpzFile) -> None:
+    """Refuse an archive whose arrays claim over :data:`MAX_ARRAY_BYTES` or hold complex values, from their
+    headers alone (nothing is allocated)."""
+    for name in data.files:
         try:
             with data.zip.open(f"{name}.npy") as member:
                 major, _ = np.lib.format.read_magic(member)
@@ -174,7 +185,6 @@ def open_npz(path: Path, expected: str) -> np.lib.npyio.NpzFile:
             )
         if dtype.kind == "c":
             raise DataError(f"{path}: field {name}: complex values ({dtype}); positions are real numbers")
-    return data
 
 
 def skip_invalid_file(
