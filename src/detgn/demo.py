@@ -83,6 +83,25 @@ def summary(res: object) -> str:
     return "\n".join(lines)
 
 
+def calibration_note(forecaster, tw, horizons_ms: list[int]) -> str:
+    """Why the clip's recalibrated coverage is off, in one line, and the streaming Predictor's online
+    calibration over the same clip (started from the stored factors) beside it."""
+    from detgn.uncertainty.online import online_step
+    from detgn.uncertainty.replay import online_report
+
+    stored = shipped_calibration()
+    online = online_report(forecaster, tw, online_step(None, stored), stored)
+    cov = online["coverage"]["0.95"]
+    return (
+        "\nWhy the recalibrated rows miss p: the stored factors were fitted on six other CMU actions, and "
+        "walking moves unlike them (a shift).\n"
+        + _row("p = 0.95  online (Predictor)", cov, "7.3f")
+        + f"\n  (the streaming Predictor's online update, from the stored factors, over this one "
+        f"{tw.counts()['walking'] + tw.input_frames + tw.output_frames - 1}-frame clip; long-run "
+        f"coverage = p: docs/UNCERTAINTY.md)"
+    )
+
+
 def run_demo(
     out: Path | None = None,
     samples: int | None = None,
@@ -134,6 +153,7 @@ def run_demo(
     title = f"CMU {name} (held out from training), window {window}"
     res = render(forecaster, tw, "walking", window, out, options, shipped_calibration(), title)
     print(summary(res))
+    print(calibration_note(forecaster, tw, res.model["horizons_ms"]))
     print(f"\ndrawn: {res.drawn.label}")
     print(f"pictures and JSON in {out}/:\n{res.listing()}")
     return res
