@@ -108,8 +108,12 @@ def test_viz_flags_fill_its_viz_options():
 
 
 @pytest.mark.slow  # torch.compile, several processes or a whole demo: minutes on some CPUs
-def test_demo_on_the_shipped_clip(tmp_path):
+def test_demo_on_the_shipped_clip(tmp_path, capsys):
     out = run_demo(DemoConfig(out=tmp_path, samples=4, gif=False))
+    printed = capsys.readouterr().out
+    assert "Why the recalibrated rows miss p" in printed
+    online = next(line for line in printed.splitlines() if line.startswith("p = 0.95  online (Predictor)"))
+    assert all(0.9 <= float(v) <= 1.0 for v in online.split(")")[-1].split())
     zv = json.loads((out / "zero-velocity.json").read_text())
     cv = json.loads((out / "constant-velocity.json").read_text())
     assert zv["dataset"] == "cmu" and set(zv["mpjpe_mm"]) == {"25", "38"} and zv["windows"]["walking"] > 100
