@@ -558,7 +558,7 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         if debug:
             raise
-        print(f"{_verb(args)}: interrupted{_kept(args)}", file=sys.stderr)
+        print(f"\n{_verb(args)}: interrupted{_kept(args)}", file=sys.stderr)  # after a progress bar's line
         raise SystemExit(130) from None
     except USER_ERRORS as err:
         if debug:

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from detgn.fileio import atomic_named_path
 from detgn.model.sampling import SamplingGraph
 from detgn.model.tgn import TGN, TGNConfig
 
@@ -131,12 +132,11 @@ def export_onnx(
     Returns:
         ``path``.
     """
-    import onnx  # the optional ``onnx`` extra
+    import onnx  # noqa: F401  the optional ``onnx`` extra: missing, an ImportError before any work
 
     if opset < 17:
         raise ValueError(f"opset must be >= 17 (LayerNormalization), got {opset}")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     graph = SamplingGraph(model, samples, draws, exact_mixing=False)  # ONNX has no gamma sampler
     cfg = model.cfg
     # batch: two windows, so SamplingGraph's batch path is traced (its one-window path broadcasts one row)
@@ -149,6 +149,13 @@ def export_onnx(
         dynamic = {"dynamic_axes": {name: {0: BATCH} for name in (INPUT_NAME, *OUTPUT_NAMES)}}
     # no_grad: the inference form of the graph (MemberConv1d picks its compiled-training form when
     # traced by the dynamo exporter with gradients on)
+    with atomic_named_path(path) as tmp:  # a killed or failed export leaves the old file; a link is replaced
+        _export(graph, example, tmp, opset, exporter, dynamic)
+        _add_metadata(tmp, model, graph, info, samples, fps, batch)
+    return path
+
+
+def _export(graph, example, path: Path, opset: int, exporter: str, dynamic: dict) -> None:
     with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")  # tracer and exporter chatter about constant shapes
         torch.onnx.export(
@@ -163,6 +170,13 @@ def export_onnx(
             verbose=False,
             **dynamic,
         )
+
+
+def _add_metadata(path: Path, model, graph, info: dict | None, samples: int, fps: float, batch: bool) -> None:
+    """Declare the graph's input and output shapes and store detgn's metadata in the ONNX file at ``path``."""
+    import onnx
+
+    cfg = model.cfg
     proto = onnx.load(str(path))
     io = graph_io(cfg, graph.sample_count, (info or {}).get("joints"), batch)
     values = {v.name: v for v in (*proto.graph.input, *proto.graph.output)}
@@ -182,7 +196,6 @@ def export_onnx(
     for key, value in meta.items():
         proto.metadata_props.add(key=key, value=value)
     onnx.save(proto, str(path))
-    return path
 
 
 class OnnxSampler:

@@ -62,6 +62,25 @@ def atomic_path(path: Path) -> Iterator[Path]:
     os.replace(tmp, path)
 
 
+@contextmanager
+def atomic_named_path(path: Path) -> Iterator[Path]:
+    """As :func:`atomic_path`, for writers that read the format from the file's name (matplotlib, Pillow,
+    onnx): yield ``path``'s name inside a temporary folder ``.NAME.PID.tmpdir`` beside it, then rename the
+    file onto ``path`` (replacing a symlink there, never writing through it) and remove the folder."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    folder = path.with_name(f".{path.name}.{os.getpid()}.tmpdir")
+    folder.mkdir(exist_ok=True)
+    tmp = folder / path.name
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        for leftover in folder.iterdir():
+            leftover.unlink()
+        folder.rmdir()
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically (:func:`atomic_path`). Returns ``path``."""
     with atomic_path(path) as tmp:

@@ -409,3 +409,44 @@ def test_serve_with_a_bad_onnx_file_is_one_line(tmp_path, capsys, content):
     err = capsys.readouterr().err.strip()
     assert "Traceback" not in err and "\n" not in err and str(onnx) in err
     assert ("no such ONNX graph" if content is None else "not a readable ONNX graph") in err
+
+
+# ---- outputs: written atomically, never through a symlink -----------------------------------------------
+
+
+def test_export_replaces_a_symlinked_target_and_a_failed_export_leaves_the_old_file(tmp_path, monkeypatch):
+    pytest.importorskip("onnx")
+    import onnx
+    from conftest import tiny_model
+
+    from detgn.export import export_onnx
+
+    victim = tmp_path / "victim.bin"
+    victim.write_bytes(b"not yours to overwrite")
+    target = tmp_path / "model.onnx"
+    target.symlink_to(victim)
+    export_onnx(tiny_model(), target, samples=0)
+    assert victim.read_bytes() == b"not yours to overwrite"  # the link was replaced, not followed
+    assert not target.is_symlink() and target.stat().st_size > 1000
+    before = target.read_bytes()
+
+    def fail(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(onnx, "save", fail)
+    with pytest.raises(OSError, match="No space left"):
+        export_onnx(tiny_model(), target, samples=0)
+    assert target.read_bytes() == before  # the old graph, whole
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.onnx", "victim.bin"]  # no leftovers
+
+
+def test_a_png_written_into_a_symlink_replaces_the_link(tmp_path):
+    from detgn.viz.figures import error_vs_horizon
+
+    victim = tmp_path / "victim.png"
+    victim.write_bytes(b"keep me")
+    link = tmp_path / "errors.png"
+    link.symlink_to(victim)
+    error_vs_horizon([80.0, 400.0], {"model": [10.0, 50.0]}, link, "title")
+    assert victim.read_bytes() == b"keep me" and not link.is_symlink()
+    assert link.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

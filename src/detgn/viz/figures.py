@@ -25,6 +25,7 @@ from matplotlib.ticker import MaxNLocator
 from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 from tqdm import tqdm
 
+from detgn.fileio import atomic_named_path
 from detgn.uncertainty.ellipsoid import surface_mesh
 from detgn.viz import scene as sc
 from detgn.viz.scene import Boundaries, ForecastScene, link_ends, tube_mesh, with_alpha
@@ -229,10 +230,9 @@ def forecast_grid(
 ) -> Path:
     """Write :func:`grid_figure` as a PNG to ``path``; returns ``path``."""
     fig = grid_figure(scene, bounds, frames, elev=elev, azim=azim, dpi=dpi, label=label)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
-    return path
+    with atomic_named_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi)
+    return Path(path)
 
 
 def grid_figure(
@@ -354,7 +354,6 @@ def forecast_gif(
     ]
     writer = PillowWriter(fps=scene.fps * playback)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     n, t = scene.input_frames, scene.output_frames
     pred = list(scene.predicted)
     title = fig.suptitle("", fontsize=11)
@@ -363,7 +362,7 @@ def forecast_gif(
         _draw_ground(ax, view)
         ax.set_title(names[k], fontsize=10)
     static = [len(ax.collections) for ax in axes]  # the ground stays; the rest is redrawn per frame
-    with writer.saving(fig, str(path), dpi):
+    with atomic_named_path(path) as tmp, writer.saving(fig, str(tmp), dpi):
         for i in tqdm(range(n + t), desc=f"animation {path.name}", unit="frame", leave=False):
             f = i - n  # future frame index, negative while observing
             for k, ax in enumerate(axes):
@@ -406,10 +405,9 @@ def error_vs_horizon(
 ) -> Path:
     """Write :func:`error_figure` as a PNG to ``path``; returns ``path``."""
     fig = error_figure(horizons_ms, curves, title, thin=thin)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    with atomic_named_path(path) as tmp:
+        fig.savefig(tmp)
+    return Path(path)
 
 
 def error_figure(
@@ -517,7 +515,6 @@ def reliability(
     ax.text(0.97, 0.03, "below the diagonal: overconfident\nabove: too cautious", fontsize=8,
             ha="right", va="bottom", transform=ax.transAxes, color="#555555")  # fmt: skip
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    with atomic_named_path(path) as tmp:
+        fig.savefig(tmp)
+    return Path(path)
