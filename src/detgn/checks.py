@@ -38,3 +38,16 @@ def group_flags(dataset: str, given: dict[str, object]) -> None:
     for flag, value in given.items():
         if value not in (None, "", ()):
             raise ValueError(f"{flag} {value}: applies to node-group datasets only, not --dataset {dataset}")
+
+
+def output_file(flag: str, path: Path | None) -> None:
+    """Refuse an output file path that cannot be written, before any work: a folder, or a file inside a
+    path that is not a folder (``ValueError`` naming ``flag``). None and ``-`` (stdout) pass."""
+    if path is None or str(path) == "-":
+        return
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{flag} {path}: a folder; give a file name")
+    parent = next((p for p in path.parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise ValueError(f"{flag} {path}: {parent} is a file, not a folder")

@@ -202,6 +202,7 @@ def run_eval(cfg: EvalConfig) -> dict:
     ):  # fmt: skip
         checks.at_least(flag, value, low)
     checks.group_flags(cfg.data.dataset, {"--target": cfg.target, "--context": cfg.context, "--fps": cfg.fps})
+    checks.output_file("--json", cfg.json)
     data = cfg.data.select("eval")
     forecaster = make_forecaster(cfg.model, cfg.draws, cfg.device)
     info = forecaster.info if isinstance(forecaster, SamplingForecaster) else None  # baselines: none
@@ -468,6 +469,7 @@ def run_export(cfg: ExportConfig) -> Path:
 
     checks.at_least("--samples", cfg.samples, 0)
     checks.at_least("--draws", cfg.draws, 1)
+    checks.output_file("--onnx", cfg.onnx)
     model, info = load_ensemble(resolve_model(cfg.model)[0])
     mc = model.cfg
     samples = mc_samples(cfg.samples, mc.covariance_heads)
@@ -511,8 +513,10 @@ def run_train(cfg: TrainConfig) -> Path:
 
 def run_convert(cfg: ConvertConfig) -> Path:
     """Run ``detgn convert`` (detgn.convert.convert); returns the written file."""
+    from detgn import checks
     from detgn.convert import convert
 
+    checks.output_file("--out", cfg.out)
     return convert(cfg)
 
 

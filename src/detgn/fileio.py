@@ -56,10 +56,10 @@ def atomic_path(path: Path) -> Iterator[Path]:
     tmp = temporary_path(path)
     try:
         yield tmp
-    except BaseException:
+        os.replace(tmp, path)
+    except BaseException:  # the writer failed, or the rename did (e.g. ``path`` is a folder): no leftovers
         tmp.unlink(missing_ok=True)
         raise
-    os.replace(tmp, path)
 
 
 @contextmanager

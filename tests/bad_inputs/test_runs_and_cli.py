@@ -225,3 +225,25 @@ def test_a_full_disk_during_train_is_one_line_and_the_run_resumes(tmp_path, caps
     moved = tmp_path / "moved"
     main([*f"{TRAIN_ARGS} --root {root} --samples-per-epoch 32 --epochs 2 --out {moved} --resume".split()])
     assert (moved / "best.safetensors").is_file()
+
+
+def test_an_output_that_is_a_folder_is_refused_before_the_work(tmp_path, capsys):
+    folder = tmp_path / "results"
+    folder.mkdir()
+    err = _one_line_error(capsys, ["eval", "--model", "zero-velocity", "--json", str(folder)])
+    assert "--json" in err and "a folder; give a file name" in err
+    take = tmp_path / "take.csv"
+    take.write_text("t,a_x,a_y,a_z\n0,1,2,3\n0.01,1,2,3\n")
+    err = _one_line_error(capsys, ["convert", str(take), "--out", str(folder), "--units", "mm"])
+    assert "--out" in err and "a folder" in err
+    assert list(folder.iterdir()) == [] and not list(tmp_path.glob(".*.tmp"))  # nothing left behind
+
+
+def test_a_failed_rename_leaves_no_temporary_file(tmp_path):
+    from detgn.fileio import write_json
+
+    folder = tmp_path / "out.json"
+    folder.mkdir()
+    with pytest.raises(OSError):
+        write_json(folder, {"a": 1})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json"]
