@@ -105,11 +105,14 @@ def test_a_killed_metrics_write_leaves_an_orphan_that_remove_orphans_deletes(tmp
     _metrics(tmp_path / "metrics.csv")
     before = (tmp_path / "metrics.csv").read_text()
     monkeypatch.setattr(fileio.os, "replace", die)
-    with pytest.raises(Killed):
+    with pytest.raises(Killed):  # a failed rename cleans up after itself ...
         _metrics(tmp_path / "metrics.csv")
     monkeypatch.undo()
     assert (tmp_path / "metrics.csv").read_text() == before
-    assert remove_orphans(tmp_path) == [fileio.temporary_path(tmp_path / "metrics.csv")]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.csv"]
+    orphan = fileio.temporary_path(tmp_path / "metrics.csv")
+    orphan.write_text("half a file")  # ... a process killed before its rename cannot: the next run can
+    assert remove_orphans(tmp_path) == [orphan]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.csv"]
 
 
