@@ -206,3 +206,20 @@ def test_frames_1_us_apart_keep_the_stored_frames_bounded():
     assert Status.DUPLICATE_TIMESTAMP in statuses and len(stream._times) <= 1 + 0.02 / MIN_INTERVAL_S
     seen = [stream.push(pose(t), t) for t in grid(N, start=1.0)]  # a real stream goes on afterwards
     assert seen[-1].status is Status.OK
+
+
+def test_an_endless_stdin_line_is_skipped_in_bounded_chunks_and_refused(monkeypatch):
+    import io
+
+    from detgn.realtime import transport
+
+    monkeypatch.setattr(transport, "MAX_LINE_CHARS", 1000)
+    good = '{"t": 0.0, "joints": ' + str(np.zeros((J, 3)).tolist()) + "}\n"
+    stream = io.StringIO("x" * 50_000 + "\n" + good)
+    inbox = transport.Inbox(10)
+    transport.read_lines(stream, inbox).join(5)
+    first, second = inbox.get(1.0).payload, inbox.get(1.0).payload
+    assert isinstance(first, transport.TooLongLine) and int(first) == 50_001
+    assert second == good
+    with pytest.raises(BadInput, match="a message of 50001 characters"):
+        PoseReader(NAMES, 0, Codec()).read(first)

@@ -91,14 +91,30 @@ class Inbox:
             return self.closed and not self._items
 
 
+MAX_LINE_CHARS = 1 << 20
+"""The longest pose message read, characters (a 100-joint frame with context is under 20 kB): a longer
+stdin line is skipped unread and a longer Zenoh payload refused before it is parsed."""
+
+
+class TooLongLine(str):
+    """What the inbox receives for a stdin line over :data:`MAX_LINE_CHARS`: its length as text (the line
+    itself was skipped); the reader refuses it."""
+
+
 def read_lines(stream: TextIO, inbox: Inbox) -> threading.Thread:
     """Start a daemon thread putting each non-empty line of ``stream`` into ``inbox`` (waiting for room),
-    closing it at the end of the stream."""
+    closing it at the end of the stream; a line over :data:`MAX_LINE_CHARS` is read past in bounded chunks
+    and put as a :class:`TooLongLine`."""
 
     def run() -> None:
         try:
-            for line in stream:
-                if line.strip():
+            while line := stream.readline(MAX_LINE_CHARS + 1):
+                if len(line) > MAX_LINE_CHARS and not line.endswith("\n"):
+                    size = len(line)
+                    while (rest := stream.readline(MAX_LINE_CHARS + 1)) and not rest.endswith("\n"):
+                        size += len(rest)
+                    inbox.put(TooLongLine(size + len(rest)), wait=True)
+                elif line.strip():
                     inbox.put(line, wait=True)
         finally:
             inbox.close()

@@ -33,6 +33,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from detgn.realtime.transport import MAX_LINE_CHARS, TooLongLine
+
 if TYPE_CHECKING:
     from detgn.realtime.predictor import Forecast
 
@@ -160,6 +162,9 @@ class PoseReader:
 
     def read(self, payload: bytes | str) -> PoseFrame:
         """One frame from a JSON text or a CDR ``PoseArray``. Raises :class:`BadInput`."""
+        if isinstance(payload, TooLongLine) or len(payload) > MAX_LINE_CHARS:
+            size = int(payload) if isinstance(payload, TooLongLine) else len(payload)
+            raise BadInput(f"a message of {size} characters, over the {MAX_LINE_CHARS} read: skipped")
         if isinstance(payload, bytes) and payload[:2] in (b"\x00\x01", b"\x00\x00"):
             return self._pose_array(payload)
         try:
