@@ -450,3 +450,24 @@ def test_a_png_written_into_a_symlink_replaces_the_link(tmp_path):
     error_vs_horizon([80.0, 400.0], {"model": [10.0, 50.0]}, link, "title")
     assert victim.read_bytes() == b"keep me" and not link.is_symlink()
     assert link.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_bag_written_over_a_symlink_replaces_the_link(tmp_path, monkeypatch):
+    pytest.importorskip("rosbags")
+    from detgn.viz import ros_bag
+
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (victim / "keep.txt").write_text("keep me")
+    link = tmp_path / "forecast_bag"
+    link.symlink_to(victim, target_is_directory=True)
+
+    def fake(scene, bounds, path, max_samples):  # the messages are not the point here: the rename is
+        path.mkdir()
+        (path / "metadata.yaml").write_text("rosbag2")
+
+    monkeypatch.setattr(ros_bag, "_write_bag", fake)
+    ros_bag.write_bag(None, None, link)
+    assert sorted(p.name for p in victim.iterdir()) == ["keep.txt"]  # the link's target untouched
+    assert not link.is_symlink() and (link / "metadata.yaml").read_text() == "rosbag2"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["forecast_bag", "victim"]  # no staging left

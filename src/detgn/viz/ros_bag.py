@@ -25,6 +25,7 @@ Marker ids are stable from frame to frame, so each message replaces the previous
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -61,17 +62,36 @@ def write_bag(
         ``path``.
     """
     try:
-        from rosbags.rosbag2 import Writer
-        from rosbags.typesys import Stores, get_typestore
+        import rosbags  # noqa: F401  the optional extra: missing, said before any work
     except ImportError as err:
         raise ImportError('writing ROS 2 bags needs rosbags: pip install "detgn[ros]"') from err
 
     path = Path(path)
-    if path.exists():
-        if not overwrite:
-            raise FileExistsError(f"{path} exists")
-        shutil.rmtree(path)
+    if (path.exists() or path.is_symlink()) and not overwrite:
+        raise FileExistsError(f"{path} exists")
     path.parent.mkdir(parents=True, exist_ok=True)
+    # the bag is written into a folder beside it and moved into place when whole: a failed or killed
+    # write leaves the old bag, and a symlink at ``path`` is replaced, never written through
+    staging = path.with_name(f".{path.name}.{os.getpid()}.tmpdir")
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir()
+    try:
+        _write_bag(scene, bounds, staging / path.name, max_samples)
+        if path.is_symlink() or path.is_file():
+            path.unlink()
+        elif path.exists():
+            shutil.rmtree(path)
+        os.replace(staging / path.name, path)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return path
+
+
+def _write_bag(scene: ForecastScene, bounds: Boundaries, path: Path, max_samples: int) -> None:
+    """The bag's messages into a new rosbag2 folder at ``path`` (see :func:`write_bag`)."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
     ts = get_typestore(Stores.ROS2_HUMBLE)
     msgs = MarkerMessages(ts)
     up = scene.up
@@ -135,7 +155,6 @@ def write_bag(
                 ]
             for topic, markers in out.items():
                 writer.write(conns[topic], stamp_ns, ts.serialize_cdr(msgs.array(markers), msgs.ARRAY))
-    return path
 
 
 def bone_points(pose: np.ndarray, segments: tuple[tuple[int, int], ...], up: str) -> np.ndarray:
