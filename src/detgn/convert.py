@@ -24,6 +24,7 @@ import csv
 import io
 import json
 import re
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -96,6 +97,29 @@ def _gaps(values: np.ndarray, names: list[str], source: Path, drop: bool) -> np.
     return keep
 
 
+def _declared_frames(path: Path) -> int | None:
+    """The frame count in a C3D file's own header (words 4 and 5: first and last frame), read from its
+    bytes (ezc3d rewrites its parsed header to what it could read, so a truncated file looks whole there);
+    None for a non-Intel file (other byte orders) or a header that says nothing."""
+    with open(path, "rb") as f:
+        head = f.read(512)
+        if len(head) < 10 or head[0] < 1:
+            return None
+        f.seek((head[0] - 1) * 512)
+        params = f.read(4)
+    if len(params) < 4 or params[3] != 84:  # processor type 84: Intel, little-endian
+        return None
+    first, last = struct.unpack("<HH", head[6:10])
+    return last - first + 1 if last >= first else None
+
+
+def _first(group: dict, name: str, default: object) -> object:
+    """The first value of a C3D parameter (``group[name]["value"][0]``), or ``default`` when the
+    parameter is absent or empty."""
+    values = group.get(name, {}).get("value", [])
+    return values[0] if len(values) else default
+
+
 def c3d_to_recording(
     path: Path,
     groups: dict[str, str] | None = None,
@@ -125,13 +149,21 @@ def c3d_to_recording(
         raise DataError(f"{path}: not a readable C3D file: {err}") from err
     point = c["parameters"]["POINT"]
     labels = [str(s).strip() for s in point["LABELS"]["value"]]
-    units = str(point["UNITS"]["value"][0]).strip().lower() if "UNITS" in point else ""
+    units = str(_first(point, "UNITS", "")).strip().lower()
     if units not in ("mm", "m"):
         raise DataError(f"{path}: parameter POINT:UNITS: unknown units {units!r}; expected mm or m")
-    fps = float(point["RATE"]["value"][0]) if "RATE" in point else float(c["header"]["points"]["frame_rate"])
+    try:
+        fps = float(_first(point, "RATE", c["header"]["points"]["frame_rate"]))
+    except (TypeError, ValueError) as err:
+        raise DataError(f"{path}: parameter POINT:RATE: not a number ({err})") from None
+    if not 0.1 <= fps <= 100_000.0:  # NaN fails too
+        raise DataError(f"{path}: parameter POINT:RATE: {fps:g} Hz is not a frame rate (0.1 Hz to 100 kHz)")
     data = np.asarray(c["data"]["points"], dtype=np.float64)  # (4, P, T) homogeneous
     if data.shape[1] == 0 or data.shape[2] == 0:
         raise DataError(f"{path}: no points or no frames")
+    declared = _declared_frames(path)
+    if declared is not None and data.shape[2] < declared:
+        raise DataError(f"{path}: truncated: {data.shape[2]} of the {declared} frames its header declares")
     values = data[:3].transpose(2, 1, 0)  # (T, P, 3)
     residuals = c["data"]["meta_points"]["residuals"] if "meta_points" in c["data"] else None
     if residuals is not None and np.size(residuals) == values.shape[0] * values.shape[1]:

@@ -471,3 +471,50 @@ def test_a_bag_written_over_a_symlink_replaces_the_link(tmp_path, monkeypatch):
     assert sorted(p.name for p in victim.iterdir()) == ["keep.txt"]  # the link's target untouched
     assert not link.is_symlink() and (link / "metadata.yaml").read_text() == "rosbag2"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["forecast_bag", "victim"]  # no staging left
+
+
+# ---- C3D: bad parameters and truncation ---------------------------------------------------------------
+
+
+def _c3d(path, units=("mm",), rate=(100.0,), frames=50):
+    ezc3d = pytest.importorskip("ezc3d")
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = list(rate)
+    c["parameters"]["POINT"]["LABELS"]["value"] = ("P1:RSHO", "P1:RELB")
+    c["parameters"]["POINT"]["UNITS"]["value"] = list(units)
+    points = np.ones((4, 2, frames))
+    points[:3] = np.random.default_rng(1).normal(size=(3, 2, frames)) * 500
+    c["data"]["points"] = points
+    c.write(str(path))
+    return path
+
+
+def test_c3d_with_empty_units_is_one_line_not_an_index_error(tmp_path):
+    from detgn.convert import c3d_to_recording
+    from detgn.data.motion import DataError
+
+    with pytest.raises(DataError, match=r"POINT:UNITS: unknown units ''"):
+        c3d_to_recording(_c3d(tmp_path / "take.c3d", units=()))
+
+
+@pytest.mark.parametrize("rate", [-100.0, float("inf"), 1e-30])
+def test_c3d_with_an_impossible_rate_is_refused(tmp_path, rate):
+    from detgn.convert import c3d_to_recording
+    from detgn.data.motion import DataError
+
+    with pytest.raises(DataError, match=r"POINT:RATE: .* is not a frame rate"):
+        c3d_to_recording(_c3d(tmp_path / "take.c3d", rate=(rate,)))
+
+
+def test_a_truncated_c3d_is_refused_naming_the_frames(tmp_path):
+    from detgn.convert import c3d_to_recording
+    from detgn.data.motion import DataError
+
+    path = _c3d(tmp_path / "take.c3d")
+    data = path.read_bytes()
+    path.write_bytes(data[:2048])  # cut inside the frames: ezc3d reads the 16 that are whole
+    with pytest.raises(DataError, match=r"take\.c3d: truncated: 16 of the 50 frames its header declares"):
+        c3d_to_recording(path)
+    path.write_bytes(data[: len(data) // 3])  # cut before the first frame
+    with pytest.raises(DataError, match=r"take\.c3d: not a readable C3D file"):
+        c3d_to_recording(path)
