@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from detgn.fileio import atomic_named_path
 from detgn.viz.scene import PARTNER_COLOUR, Boundaries, ForecastScene, link_ends, rgba, tube_mesh, with_alpha
 
 M_PER_MM = 1e-3
@@ -48,9 +49,17 @@ def write_rrd(scene: ForecastScene, bounds: Boundaries, path: Path, application_
         raise ImportError('writing .rrd files needs rerun-sdk: pip install "detgn[rerun]"') from err
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    rec = rr.RecordingStream(application_id)
-    rec.save(str(path))
+    with atomic_named_path(path) as tmp:  # a failed write keeps the old file; a symlink is replaced
+        rec = rr.RecordingStream(application_id)
+        rec.save(str(tmp))
+        _record(rec, rr, scene, bounds)
+        rec.flush()
+        rec.disconnect()
+    return path
+
+
+def _record(rec: object, rr: object, scene: ForecastScene, bounds: Boundaries) -> None:
+    """Log the scene and its boundaries into the recording ``rec`` (see :func:`write_rrd`)."""
     segs = scene.skeleton.segments
     pred = list(scene.predicted)
     bone_col, sample_col = _u8(scene.bone_colours), _u8(with_alpha(scene.bone_colours, 0.15))
@@ -107,9 +116,6 @@ def write_rrd(scene: ForecastScene, bounds: Boundaries, path: Path, application_
                 vertex_positions=verts * M_PER_MM, triangle_indices=tris, vertex_colors=tube_col[seg_of]
             ),
         )
-    rec.flush()
-    rec.disconnect()
-    return path
 
 
 def _log_ground(rec: object, rr: object, scene: ForecastScene) -> None:
