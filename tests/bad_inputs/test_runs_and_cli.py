@@ -247,3 +247,20 @@ def test_a_failed_rename_leaves_no_temporary_file(tmp_path):
     with pytest.raises(OSError):
         write_json(folder, {"a": 1})
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json"]
+
+
+def test_ctrl_c_during_eval_is_one_line(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    args = ["eval", "--model", "h36m-10-25", "--root", str(shared("h36m")), "--subjects", "S11",
+            "--protocol", "all", "--uncertainty"]  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-m", "detgn", *args], stderr=subprocess.PIPE, text=True)
+    time.sleep(6)  # loading, then the windows' forecasts
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-500:]
+    lines = [line.strip() for line in err.replace("\r", "\n").splitlines() if line.strip()]
+    assert lines[-1] == "detgn eval: interrupted" and "Traceback" not in err

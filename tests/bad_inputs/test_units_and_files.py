@@ -518,3 +518,31 @@ def test_a_truncated_c3d_is_refused_naming_the_frames(tmp_path):
     path.write_bytes(data[: len(data) // 3])  # cut before the first frame
     with pytest.raises(DataError, match=r"take\.c3d: not a readable C3D file"):
         c3d_to_recording(path)
+
+
+def test_gif_and_rrd_writers_replace_a_symlink_instead_of_writing_through_it(tmp_path):
+    from viz.conftest import CMU_EVAL, N, NoisyZeroVelocity, T, demo_clip_path, load_cmu_file, motion_windows
+
+    from detgn.viz.figures import forecast_gif
+    from detgn.viz.scene import boundaries, forecast_scene
+
+    tw = motion_windows(load_cmu_file(demo_clip_path(), use_cache=False), CMU_EVAL, N, T, "walking")
+    scene = forecast_scene(NoisyZeroVelocity(), tw.windows("walking")[40], CMU_EVAL, N, 6, "test scene")
+    bounds = boundaries(scene, 0.95)
+    writers = [("forecast.gif", lambda p: forecast_gif(scene, bounds, p))]
+    try:
+        import rerun  # noqa: F401
+
+        from detgn.viz.rerun_rrd import write_rrd
+
+        writers.append(("forecast.rrd", lambda p: write_rrd(scene, bounds, p)))
+    except ImportError:
+        pass
+    for name, write in writers:
+        victim = tmp_path / f"victim-{name}"
+        victim.write_bytes(b"keep me")
+        link = tmp_path / name
+        link.symlink_to(victim)
+        write(link)
+        assert victim.read_bytes() == b"keep me" and not link.is_symlink() and link.stat().st_size > 100, name
+    assert not list(tmp_path.glob(".*"))  # no staging folders left
