@@ -38,6 +38,24 @@ def test_baselines_on_linear_motion_have_known_errors():
     # 32-joint average: the 4 ground-truth joints are exact, the 6 copies are as wrong as their source
     np.testing.assert_allclose(zv["mpjpe_mm"]["32"]["walking"], (frames + 1) * 2.0 * 28 / 32, rtol=1e-5)
     assert zv["mpjpe_mm"]["22"]["average"] == zv["mpjpe_mm"]["22"]["walking"]
+    # ADE: (k + 1) * 2 mm averaged over the 25 future frames; FDE: the last frame's 50 mm
+    assert zv["trajectory_joints"] == 22 and "min_ade_mm" not in zv  # a baseline draws no samples
+    np.testing.assert_allclose(zv["ade_mm"]["walking"], 2.0 * np.arange(1, 26).mean(), rtol=1e-5)
+    np.testing.assert_allclose(zv["fde_mm"]["walking"], 50.0, rtol=1e-5)
+    np.testing.assert_allclose(cv["ade_mm"]["average"], 0.0, atol=1e-3)
+
+
+def test_best_of_n_takes_each_windows_best_sample():
+    from detgn.metrics import ade_fde_sums, best_of_n_sums
+
+    target = np.zeros((2, 3, 1, 3))
+    samples = np.zeros((3, 2, 3, 1, 3))
+    samples[0, 0, :, 0, 0] = 1.0  # window 0: sample 0 is 1 mm off, samples 1 and 2 are 3 and 5 mm off
+    samples[1, 0, :, 0, 0] = 3.0
+    samples[2, 0, :, 0, 0] = 5.0
+    samples[:, 1, -1, 0, 1] = [4.0, 2.0, 6.0]  # window 1: only the last frame is off
+    np.testing.assert_allclose(best_of_n_sums(samples, target), [1.0 + 2.0 / 3.0, 1.0 + 2.0])
+    np.testing.assert_allclose(ade_fde_sums(samples[2], target), [5.0 + 2.0, 5.0 + 6.0])
 
 
 def test_cli_eval_on_real_validation_subject(tmp_path, capsys):

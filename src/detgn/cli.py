@@ -240,6 +240,10 @@ def run_eval(cfg: EvalConfig) -> dict:
             + " ".join(f"{v:+.1f}" for v in gain)
             + f": {beats} every member at every horizon"
         )
+    best = (f"; best of {result['best_of_n']} samples {result['min_ade_mm']['average']:.2f} / "
+            f"{result['min_fde_mm']['average']:.2f}") if "min_ade_mm" in result else ""  # fmt: skip
+    print(f"ADE / FDE (mm, {result['trajectory_joints']} joints, average over actions): "
+          f"{result['ade_mm']['average']:.2f} / {result['fde_mm']['average']:.2f}{best}")  # fmt: skip
     if "apd_mm" in result:
         members = " ".join(f"{m['average']:.2f}" for m in result["apd_members_mm"])
         ens = result["apd_mm"]["average"]

@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from detgn.data.windows import EvalWindows
 from detgn.forecast import Forecaster, SamplingForecaster
-from detgn.metrics import apd, mpjpe_at_frame
+from detgn.metrics import ade_fde_sums, apd, best_of_n_sums, mpjpe_at_frame
 from detgn.skeleton import EvalJoints
 
 STANDARD_HORIZONS_MS = (80, 160, 320, 400, 560, 720, 880, 1000, 2000)
@@ -96,11 +96,13 @@ def evaluate(
 
         collector = UncertaintyCollector()
     bar = tqdm(total=sum(tw.counts().values()), unit="window", desc=f"eval {forecaster.name}", leave=False)
+    traj, traj_best = {}, {}  # {action: (ADE, FDE)} of the point forecast and best of the samples
     for action in tw.starts:
         win = tw.windows(action)  # (W, N + T, J_full, 3)
         folds = tw.folds(action)
         sums = [None] * len(tables)
         apd_sum, apd_member_sum = 0.0, np.zeros(n_members)
+        traj_sum, best_sum, best_n = np.zeros(2), np.zeros(2), 0
         for b in range(0, len(win), batch_size):
             chunk = win[b : b + batch_size]
             observed, future = tw.split(chunk, context)  # (B, N, J_pred [+ context], 3), (B, T, J_full, 3)
@@ -114,12 +116,15 @@ def evaluate(
                     raise ValueError(f"{forecaster.name} returned shape {pred.shape}")
                 part = _table_sums(pred, future, ej)
                 sums[i] = part if sums[i] is None else {k: sums[i][k] + v for k, v in part.items()}
+            traj_sum += ade_fde_sums(preds[0], future[:, :, pred_idx])
             if stochastic:
                 dist = sampling.predictive(observed, tw.output_frames, samples)
                 s, source = dist.samples, dist.source  # (K, B, T, J, 3) trajectories, component major
                 per_member = len(s) // max(n_members, 1)
                 if len(s) >= 2:
                     apd_sum += float(apd(s).sum())
+                    best_sum += best_of_n_sums(s, future[:, :, pred_idx])
+                    best_n = len(s)
                 if collector is not None:
                     collector.add(dist, future[:, :, pred_idx], folds[b : b + batch_size])
                 for m in range(n_members):
@@ -129,6 +134,9 @@ def evaluate(
         for table, total in zip(tables, sums, strict=True):
             for key, value in total.items():
                 table.setdefault(key, {})[action] = [float(v) for v in (value / len(win))[frames]]
+        traj[action] = traj_sum / len(win)
+        if best_n:
+            traj_best[action] = best_sum / len(win)
         if stochastic:
             apd_all[action] = apd_sum / len(win)
             for m in range(n_members):
@@ -155,6 +163,7 @@ def evaluate(
         extra.update(predictive=source)  # docs/UNCERTAINTY.md: the two predictive distributions
         if source == "heads":
             extra.update(draws_per_component=sampling.draws)
+    extra.update(trajectory_block(traj, traj_best, best_n, len(pred_idx)))
     if collector is not None:
         extra.update(collector.report(frames, calibration))
     return {
@@ -174,6 +183,21 @@ def evaluate(
         **({"input_groups": list(tw.input_groups)} if tw.input_groups else {}),
         **extra,
     }
+
+
+def trajectory_block(traj: dict, best: dict, n: int, joints: int) -> dict:
+    """The JSON of the trajectory metrics: ``ade_mm`` and ``fde_mm`` (``{action: value, "average": ...}``,
+    the point forecast's, on the ``joints`` predicted joints) and, with trajectory samples, ``min_ade_mm``
+    and ``min_fde_mm`` (best of ``best_of_n`` samples)."""
+
+    def table(rows: dict, k: int) -> dict:
+        out = {a: float(v[k]) for a, v in rows.items()}
+        return {**out, "average": float(np.mean(list(out.values())))}
+
+    out = {"trajectory_joints": joints, "ade_mm": table(traj, 0), "fde_mm": table(traj, 1)}
+    if best:
+        out.update(best_of_n=n, min_ade_mm=table(best, 0), min_fde_mm=table(best, 1))
+    return out
 
 
 def format_table(result: dict, joints: str) -> str:

@@ -30,6 +30,26 @@ def mpjpe_at_frame(prediction: np.ndarray, target: np.ndarray) -> np.ndarray:
     return joint_errors(prediction, target).mean(axis=(0, 2))
 
 
+def ade_fde_sums(prediction: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``(2,)`` the sums over windows of ADE and FDE: per window, the per-joint L2 error averaged over the
+    joints and all ``T`` future frames (ADE), and over the joints at the last frame (FDE), as the
+    trajectory-forecasting literature defines them on joint positions (same units as the inputs).
+
+    Args:
+        prediction, target: ``(W, T, J, 3)``.
+    """
+    err = joint_errors(prediction, target).mean(axis=2)  # (W, T)
+    return np.array([err.mean(axis=1).sum(), err[:, -1].sum()])
+
+
+def best_of_n_sums(samples: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``(2,)`` the sums over windows of the best-of-N ADE and FDE of ``samples`` ``(K, W, T, J, 3)``: per
+    window the smallest ADE (and, separately, the smallest FDE) over its ``K`` sampled trajectories (the
+    stochastic-forecasting protocol's minADE / minFDE with N = K)."""
+    err = np.linalg.norm(samples - target[None], axis=-1).mean(axis=3)  # (K, W, T)
+    return np.array([err.mean(axis=2).min(axis=0).sum(), err[:, :, -1].min(axis=0).sum()])
+
+
 def mpjpe_up_to_frame(prediction: np.ndarray, target: np.ndarray) -> np.ndarray:
     """The STS-GCN / GAGCN variant: entry ``t`` is the mean of :func:`mpjpe_at_frame` over frames ``0..t``.
 
