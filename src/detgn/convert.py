@@ -233,12 +233,12 @@ def csv_to_recording(
     values = number_rows(path, list(enumerate(rows[1:], start=2)), len(header))
     if fps is None:
         if time_column is None or time_column not in header:
-            raise DataError(f"{path}: no frame rate: give fps, or time_column naming a column of seconds")
+            raise DataError(f"{path}: no frame rate: give --fps, or --time-column naming a column of seconds")
         times = values[:, header.index(time_column)]
         if len(times) < 2:
             raise DataError(
                 f"{path}: column {time_column}: {len(times)} frame(s); a frame rate needs at least two "
-                "timestamps: give fps"
+                "timestamps: give --fps"
             )
         if not np.isfinite(times).all():
             row = int(np.argmin(np.isfinite(times)))
@@ -249,7 +249,7 @@ def csv_to_recording(
         if step <= 0 or np.abs(steps - step).max() > 0.01 * step:
             raise DataError(
                 f"{path}: column {time_column}: timestamps are not uniform (median step {step:g} s, range "
-                f"{steps.min():g} to {steps.max():g} s); resample first or give fps"
+                f"{steps.min():g} to {steps.max():g} s); resample first or give --fps"
             )
         fps = 1.0 / step
     positions = values[:, np.asarray(cols)]  # (T, P, 3)
