@@ -121,6 +121,7 @@ class OnlineCalibration:
         self._tol = 1e-6 + 1e-3 * (self.horizons_s[0] if len(self.horizons_s) else 0.0)
         self.capacity = capacity or 4 * len(self.horizons_s) + 4
         self._next_id = 0
+        self._center: np.ndarray | None = None  # the ring of pending forecasts, made at the first issue
         self.reset()
 
     def reset(self) -> None:
@@ -166,7 +167,7 @@ class OnlineCalibration:
             The forecast's id (:attr:`Scored.forecast`).
         """
         center = np.asarray(center, np.float64)
-        if not hasattr(self, "_center") or self._center.shape[2] != center.shape[1]:
+        if self._center is None or self._center.shape[2] != center.shape[1]:
             p, (t, j) = self.capacity, center.shape[:2]
             self._center, self._vecs = np.zeros((p, t, j, 3)), np.zeros((p, t, j, 3, 3))
             self._inv = np.zeros((p, t, j, 3))

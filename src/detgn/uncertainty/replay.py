@@ -28,6 +28,8 @@ import numpy as np
 from scipy.special import gammaln
 from tqdm import tqdm
 
+from detgn.data.windows import gather_windows
+from detgn.evaluate import horizons
 from detgn.forecast import SamplingForecaster
 from detgn.uncertainty.boundaries import Predictive, joint_boundaries
 from detgn.uncertainty.calibration import LEVELS, energy_score, isotropic_energy_score
@@ -160,7 +162,7 @@ def replay(
     :func:`online_report`."""
     t, n_in = output_frames, input_frames
     horizons_s = np.arange(1, t + 1) / fps
-    frames = [k for ms, k in _horizons(t, fps)]
+    frames = [k for _, k in horizons(t, fps)]
     levels = LEVELS
     model, ball = _Tally(levels, t), _Tally(levels, t)
     streams, count, current = set(), 0, None
@@ -202,12 +204,6 @@ def replay(
     }
 
 
-def _horizons(t: int, fps: float) -> list[tuple[int, int]]:
-    from detgn.evaluate import horizons
-
-    return horizons(t, fps)
-
-
 def _own(p: float, dof: np.ndarray | None, t: int) -> np.ndarray:
     return np.ones(t) if dof is None else np.broadcast_to(student_level_factor(p, dof), (t,))
 
@@ -230,8 +226,6 @@ def _streams(tw) -> dict[str, list]:
 
 def _forecasts(forecaster, tw, motion, starts, samples: int, batch_size: int) -> Predictive:
     """The predictive distribution of every window of one recording, batch ``(W, T, J)``."""
-    from detgn.data.windows import gather_windows
-
     length = tw.input_frames + tw.output_frames
     parts = []
     for b in range(0, len(starts), batch_size):

@@ -22,6 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
+from detgn.evaluate import horizons
+from detgn.uncertainty.boundaries import joint_boundaries, raw_factor, recalibration_factor
+from detgn.uncertainty.ellipsoid import chi2_threshold
+
 ISO_K_MM_S = 1600.0
 """ISO 13855's approach speed of the human body, mm/s."""
 VOXEL_MM = 20.0
@@ -135,10 +139,6 @@ def volume_report(
         forecaster: a :class:`~detgn.forecast.SamplingForecaster`; tw: its
             :class:`~detgn.data.windows.EvalWindows`.
     """
-    from detgn.evaluate import horizons
-    from detgn.uncertainty.boundaries import joint_boundaries, raw_factor, recalibration_factor
-    from detgn.uncertainty.ellipsoid import chi2_threshold
-
     hz = horizons(tw.output_frames, tw.fps)
     frames = [k for _, k in hz]
     pred_idx = list(tw.eval_joints.predicted)
