@@ -221,7 +221,8 @@ def run_eval(cfg: EvalConfig) -> dict:
     if not tw.starts:
         missing = tw.missing
         raise SystemExit(f"no windows to evaluate under {data.root} for {data.subjects}; missing: {missing}")
-    calibration = model_calibration(cfg.model, data.subjects, cfg.output_frames) if cfg.uncertainty else None
+    wanted = cfg.uncertainty or cfg.volume or cfg.online  # the stored calibration, read once for all three
+    calibration = model_calibration(cfg.model, data.subjects, cfg.output_frames) if wanted else None
     result = evaluate(
         forecaster, tw, samples=cfg.samples, uncertainty=cfg.uncertainty, calibration=calibration
     )
@@ -253,13 +254,13 @@ def run_eval(cfg: EvalConfig) -> dict:
     if cfg.volume:
         from detgn.uncertainty.volume import format_volume, volume_report
 
-        stored = model_calibration(cfg.model, data.subjects, cfg.output_frames)
-        result["occupied_volume"] = volume_report(forecaster, tw, calibration=stored, every=cfg.volume_every)
+        volume = volume_report(forecaster, tw, calibration=calibration, every=cfg.volume_every)
+        result["occupied_volume"] = volume
         print(format_volume(result["occupied_volume"], result["horizons_ms"]))
     if cfg.online:
         from detgn.uncertainty.replay import format_online
 
-        result["online"] = run_online(cfg, forecaster, tw, data, task)
+        result["online"] = run_online(cfg, forecaster, tw, data, task, calibration)
         print(format_online(result["online"], result["horizons_ms"]))
     if tw.missing_files:
         absent = (
@@ -273,11 +274,14 @@ def run_eval(cfg: EvalConfig) -> dict:
     return result
 
 
-def run_online(cfg: EvalConfig, forecaster, tw, data, task) -> dict:
-    """``detgn eval --online``'s replay on every window of ``data``'s recordings (protocol all, stride 1)."""
+def run_online(cfg: EvalConfig, forecaster, tw, data, task, stored: dict | None) -> dict:
+    """``detgn eval --online``'s replay on every window of ``data``'s recordings (protocol all, stride 1),
+    started from ``stored`` (the calibration usable on these subjects, or None)."""
     from detgn.data.windows import test_windows
     from detgn.forecast import SamplingForecaster
-    from detgn.model.shipped import model_calibration, resolve_model
+    from detgn.model.shipped import resolve_model
+    from detgn.uncertainty.calibration import has_calibration, read_calibration
+    from detgn.uncertainty.online import online_step
     from detgn.uncertainty.replay import online_report
 
     if not isinstance(forecaster, SamplingForecaster):
@@ -285,10 +289,8 @@ def run_online(cfg: EvalConfig, forecaster, tw, data, task) -> dict:
     if tw.protocol != "all":  # every window of every recording, whatever --protocol and --stride say
         tw = test_windows(cfg.data.dataset, data.root, data.subjects, "all", cfg.input_frames,
                           cfg.output_frames, cfg.data.actions or None, task, 1)  # fmt: skip
-    from detgn.uncertainty.calibration import has_calibration, read_calibration
-    from detgn.uncertainty.online import online_step
-
-    stored = model_calibration(cfg.model, data.subjects, cfg.output_frames)
+    # the step is a hyperparameter of the model, stored with its calibration even where that calibration
+    # may not score these subjects
     calib_file = resolve_model(cfg.model)[1]
     step = online_step(cfg.online_step, read_calibration(calib_file) if has_calibration(calib_file) else None)
     return online_report(forecaster, tw, step, stored, cfg.samples)
