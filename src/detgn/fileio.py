@@ -19,6 +19,7 @@ import hashlib
 import json
 import math
 import os
+import shutil
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager, redirect_stdout
@@ -65,20 +66,25 @@ def atomic_path(path: Path) -> Iterator[Path]:
 @contextmanager
 def atomic_named_path(path: Path) -> Iterator[Path]:
     """As :func:`atomic_path`, for writers that read the format from the file's name (matplotlib, Pillow,
-    onnx): yield ``path``'s name inside a temporary folder ``.NAME.PID.tmpdir`` beside it, then rename the
-    file onto ``path`` (replacing a symlink there, never writing through it) and remove the folder."""
+    onnx, rerun) or write a folder (a rosbag2): yield ``path``'s name inside a temporary folder
+    ``.NAME.PID.tmpdir`` beside it, then move what was written onto ``path`` (replacing a symlink there,
+    never writing through it; a folder replaces what was at ``path``) and remove the temporary folder."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     folder = path.with_name(f".{path.name}.{os.getpid()}.tmpdir")
-    folder.mkdir(exist_ok=True)
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir()
     tmp = folder / path.name
     try:
         yield tmp
+        if tmp.is_dir() and (path.exists() or path.is_symlink()):  # rename cannot put a folder over it
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path)
+            else:
+                path.unlink()
         os.replace(tmp, path)
     finally:
-        for leftover in folder.iterdir():
-            leftover.unlink()
-        folder.rmdir()
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> Path:

@@ -25,12 +25,11 @@ Marker ids are stable from frame to frame, so each message replaces the previous
 
 from __future__ import annotations
 
-import os
-import shutil
 from pathlib import Path
 
 import numpy as np
 
+from detgn.fileio import atomic_named_path
 from detgn.uncertainty.ellipsoid import rotation_to_quaternion_xyzw
 from detgn.viz import scene as sc
 from detgn.viz.scene import Boundaries, ForecastScene, link_ends, to_z_up, tube_mesh, with_alpha
@@ -69,21 +68,9 @@ def write_bag(
     path = Path(path)
     if (path.exists() or path.is_symlink()) and not overwrite:
         raise FileExistsError(f"{path} exists")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # the bag is written into a folder beside it and moved into place when whole: a failed or killed
-    # write leaves the old bag, and a symlink at ``path`` is replaced, never written through
-    staging = path.with_name(f".{path.name}.{os.getpid()}.tmpdir")
-    shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir()
-    try:
-        _write_bag(scene, bounds, staging / path.name, max_samples)
-        if path.is_symlink() or path.is_file():
-            path.unlink()
-        elif path.exists():
-            shutil.rmtree(path)
-        os.replace(staging / path.name, path)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    # moved into place when whole: a failed write keeps the old bag, a symlink is replaced, never followed
+    with atomic_named_path(path) as tmp:
+        _write_bag(scene, bounds, tmp, max_samples)
     return path
 
 
