@@ -274,12 +274,12 @@ class ObservationStream:
         if why is not None:
             return Observation(Status.IMPLAUSIBLE_INPUT, f"{why}; frame rejected")
         fast = self._too_fast_from_last(vec, t)
-        if fast is not None:
+        restarted = fast is not None  # past here only when SPEED_RESTART_FRAMES in a row were too fast
+        if restarted:
             self._too_fast += 1
             if self._too_fast < SPEED_RESTART_FRAMES:
                 return Observation(Status.IMPLAUSIBLE_INPUT, f"{fast}; frame rejected")
             self.clear_window()  # the frames keep disagreeing with the stored one: it was the outlier
-        restarted = self._too_fast >= SPEED_RESTART_FRAMES
         self._too_fast = 0
         self._last_t = t
         gap = None
