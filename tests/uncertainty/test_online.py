@@ -202,3 +202,31 @@ def test_serve_reports_the_factor_and_running_coverage_and_freezes_on_request():
     frozen = Predictor(model, {"joints": list(NAMES)}, Cfg(draws=0, online=False))
     assert "calibration (frozen)" in calibration_line(frozen)
     assert ServeConfig(predictor=Cfg(online=False)).predictor.online is False
+
+
+def test_eval_online_block_has_the_documented_keys_and_sane_values():
+    """``detgn eval --online``'s replay (detgn.uncertainty.replay) on the shipped CMU model and its clip."""
+    from detgn.data.cmu import load_cmu_file
+    from detgn.demo import demo_clip_path
+    from detgn.model.ensemble import EnsembleForecaster
+    from detgn.model.shipped import shipped_calibration, shipped_model_path
+    from detgn.skeleton import CMU_EVAL
+    from detgn.uncertainty.replay import online_report
+    from detgn.viz.render import motion_windows
+
+    forecaster = EnsembleForecaster.from_path(shipped_model_path("cmu-demo-10-25"), device="cpu", draws=2)
+    tw = motion_windows(load_cmu_file(demo_clip_path(), use_cache=False), CMU_EVAL, 10, 25, "walking")
+    stored = shipped_calibration("cmu-demo-10-25")
+    block = online_report(forecaster, tw, 0.3, stored)
+    assert block["recordings"] == 1 and block["streams"] == 1 and block["start"] == "stored calibration"
+    levels = {"0.5", "0.9", "0.95", "0.99", "0.995"}
+    for b in (block, block["isotropic"]):
+        for key in ("coverage", "radius_mm", "recording_coverage_p10"):
+            assert set(b[key]) == levels and all(len(v) == 8 for v in b[key].values()), key
+        assert all(0.0 <= c <= 1.0 for v in b["coverage"].values() for c in v)
+        assert len(b["nll"]) == 8 and len(b["energy_score_mm"]) == 8
+    # one recording: its coverage is the long-run coverage; higher levels give wider sets
+    assert block["recording_coverage_p10"]["0.95"] == pytest.approx(block["coverage"]["0.95"])
+    assert all(a < b for a, b in zip(block["radius_mm"]["0.9"], block["radius_mm"]["0.99"], strict=True))
+    frozen = online_report(forecaster, tw, 0.3, stored, frozen=True)
+    assert frozen["coverage"]["0.95"] != block["coverage"]["0.95"]  # the update moved the sets

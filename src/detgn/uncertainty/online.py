@@ -42,19 +42,25 @@ def online_step(requested: float | None, calibration: dict | None) -> float:
     return float((calibration or {}).get("online_step", ONLINE_STEP))
 
 
+def own_factors(levels: Sequence[float], output_frames: int, dof: np.ndarray | None) -> np.ndarray:
+    """``(L, T)`` the distribution's own level-``p`` factors on ``chi2_3(p)`` (Student-t:
+    :func:`~detgn.uncertainty.ellipsoid.student_level_factor` at ``dof`` ``(T,)``; Gaussian: 1)."""
+    if dof is None:
+        return np.ones((len(levels), output_frames))
+    return np.stack([np.broadcast_to(student_level_factor(p, dof), (output_frames,)) for p in levels])
+
+
 def initial_factors(
     levels: Sequence[float], output_frames: int, calibration: dict | None, dof: np.ndarray | None
 ) -> np.ndarray:
     """``(L, T)`` where the online update starts: per level the stored conformal factors
-    (``calibration["scale"]``) where they are finite, else the distribution's own level (Student-t:
-    :func:`~detgn.uncertainty.ellipsoid.student_level_factor` at ``dof`` ``(T,)``; Gaussian: 1)."""
-    out = np.ones((len(levels), output_frames))
+    (``calibration["scale"]``) where they are finite, else the distribution's own level
+    (:func:`own_factors`)."""
+    out = own_factors(levels, output_frames, dof).copy()
     for i, p in enumerate(levels):
         stored = None if calibration is None else calibration.get("scale", {}).get(str(p))
         if stored is not None and len(stored) == output_frames and np.all(np.isfinite(stored)):
             out[i] = stored
-        elif dof is not None:
-            out[i] = np.broadcast_to(student_level_factor(p, dof), (output_frames,))
     return np.clip(out, *PLAUSIBLE_FACTOR)
 
 

@@ -33,8 +33,8 @@ from detgn.evaluate import horizons
 from detgn.forecast import SamplingForecaster
 from detgn.uncertainty.boundaries import Predictive, joint_boundaries
 from detgn.uncertainty.calibration import LEVELS, energy_score, isotropic_energy_score
-from detgn.uncertainty.ellipsoid import Ellipsoids, chi2_threshold, student_level_factor
-from detgn.uncertainty.online import OnlineCalibration, initial_factors
+from detgn.uncertainty.ellipsoid import Ellipsoids, chi2_threshold
+from detgn.uncertainty.online import OnlineCalibration, initial_factors, own_factors
 
 SCALE_LEVEL = 0.95
 """The level whose online factor scales the distribution for the NLL and the energy score."""
@@ -168,8 +168,8 @@ def replay(
     streams, count, current = set(), 0, None
     cal = ball_cal = ball_var = None
     for rec in recordings:
-        own = np.array([_own(p, rec.dof, t) for p in levels])  # (L, T) the distribution's own levels
         if rec.stream != current:  # a new stream: both start again
+            own = own_factors(levels, t, rec.dof)  # (L, T) the distribution's own levels
             current = rec.stream
             streams.add(current)
             start = initial_factors(levels, t, stored, rec.dof)
@@ -202,10 +202,6 @@ def replay(
         **model.block(frames),
         "isotropic": ball.block(frames),
     }
-
-
-def _own(p: float, dof: np.ndarray | None, t: int) -> np.ndarray:
-    return np.ones(t) if dof is None else np.broadcast_to(student_level_factor(p, dof), (t,))
 
 
 def _iso_start(stored: dict, levels: tuple[float, ...], t: int) -> np.ndarray:
