@@ -142,7 +142,7 @@ class TrainConfig(DeviceOption):
     """heads: weight of the NLL (nats per joint and frame) against the MPJPE (metres)."""
     tails: Literal["gaussian", "student"] = "student"
     """heads: each member's error distribution: Student-t with learned degrees of freedom (heavy tails,
-    TGNConfig.student_t; the default since it met issue 16's calibration targets, docs/RESULTS.md), or
+    TGNConfig.student_t; the default since it met the calibration targets, docs/RESULTS.md), or
     Gaussian (runs before 2026-12-16)."""
     dof_lr_scale: float = 30.0
     """Student-t heads: the learning rate of the degrees of freedom, as a multiple of --lr. Adam moves a
