@@ -6,7 +6,7 @@
 #   scripts/ship_retrained.sh h36m|cmu [members|heads|ship|all]      (default: all)
 # members: trains members $MEMBERS (default "0 1 2") one after another with scripts/size_sweep.sh (RECIPE:
 #   their train flags, default the dataset's recipe below; resumed where they stopped, restored from
-#   carried/ on a new machine); two cores: run MEMBERS=0 and MEMBERS=1 side by side, then MEMBERS=2. Human3.6M: runs/size-cpu-mK, the size sweep's own runs (member 0 is its
+#   experiments/carried/ on a new machine); two cores: run MEMBERS=0 and MEMBERS=1 side by side, then MEMBERS=2. Human3.6M: runs/size-cpu-mK, the size sweep's own runs (member 0 is its
 #   cpu curve); CMU: runs/cmu-cpu-mK on runs/cmu-split (scripts/cmu_split.py; val = each action's
 #   highest-numbered file, the demo clip among them).
 # heads: assembles the means (runs/ship-D-paper) and fits member K's heads (runs/ship-D-student-mK) for K in

@@ -9,7 +9,7 @@
 #   scripts/size_sweep.sh PRESET MINUTES [MEMBER]      e.g. realtime 30, cpu 180, paper 180
 # then: python scripts/size_plot.py docs/compute_optimal.png realtime=runs/size-realtime-m0 cpu=...
 # RECIPE: other train flags (default: --uncertainty paper --dropout 0). A run folder does not survive a
-# new machine: an unfinished run's last.safetensors (and .sha256) is committed under carried/ at the end
+# new machine: an unfinished run's last.safetensors (and .sha256) is committed under experiments/carried/ at the end
 # of a session, and a call without the run folder restores it from there (docs/TRAINING.md).
 # DATA: the dataset flags (default: Human3.6M, S11 validation); PREFIX: the run's name, runs/PREFIX-PRESET-mK
 # (default: size). The CMU members of scripts/ship_retrained.sh are PREFIX=cmu with the CMU split's flags.
@@ -20,7 +20,7 @@ minutes=${2:?minutes}
 member=${3:-0}
 prefix=${PREFIX:-size}
 out=runs/$prefix-$preset-m$member
-carried=carried/$prefix-$preset-m$member  # a committed checkpoint of an unfinished run (lost machines)
+carried=experiments/carried/$prefix-$preset-m$member  # a committed checkpoint of an unfinished run (lost machines)
 if [[ ! -f $out/last.safetensors && -f $carried/last.safetensors ]]; then
   mkdir -p "$out" && cp "$carried"/last.safetensors "$carried"/last.safetensors.sha256 "$out"/
 fi
