@@ -14,6 +14,7 @@ narrowest folder above them all: here (``from conftest import tiny_model``) or i
 
 from __future__ import annotations
 
+import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -27,11 +28,13 @@ from detgn.data.windows import EvalWindows
 from detgn.model.tgn import TGN, TGNConfig, preset
 from detgn.skeleton import H36M_EVAL
 
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+SHARED_DATA = Path(os.environ.get("DETGN_DATA") or Path(__file__).resolve().parents[2] / "shared" / "data")
+"""The real data: ``$DETGN_DATA`` (CI sets it), else ``../shared/data`` beside the clone."""
+os.environ.setdefault("DETGN_DATA", str(SHARED_DATA))  # the dataset defaults find it, from any folder
 
 
 def shared(subdir: str) -> Path:
-    """``../shared/data/<subdir>``, or skip the test with the reason."""
+    """``<SHARED_DATA>/<subdir>``, or skip the test with the reason."""
     path = SHARED_DATA / subdir
     if not path.is_dir():
         pytest.skip(f"real data not available: {path} is absent (it is present in CI)")

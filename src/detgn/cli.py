@@ -164,7 +164,7 @@ class VizConfig(DeviceOption):
     dataset: Literal["h36m", "cmu"] = "h36m"
     """Dataset format of --root or --file."""
     root: Path | None = None
-    """Dataset folder (default: ../shared/data/h36m, ../shared/data/cmu)."""
+    """Dataset folder (default: the h36m or cmu subfolder of $DETGN_DATA, else of ./data; docs/DATA.md)."""
     subject: str | None = None
     """Human3.6M subject or CMU split folder of the window (default: S11, test)."""
     action: str = "walking"

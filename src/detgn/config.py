@@ -81,8 +81,8 @@ class DataConfig:
     then names split parts: train, val, test)."""
     root: Path | None = None
     """Dataset folder (Human3.6M: holds S1, S5, ...; CMU: holds train/, test/); default: the dataset's
-    (../shared/data/h36m, ../shared/data/cmu, ../shared/data/handover, ../shared/data/icl_assembly; npz:
-    required)."""
+    subfolder (h36m, cmu, handover, icl_assembly) of $DETGN_DATA, else of ./data (docs/DATA.md); npz:
+    required."""
     subjects: tuple[str, ...] | None = None
     """Human3.6M subjects (S11 is validation; S5 is the test subject), CMU split folders or split parts;
     default: Human3.6M S11, CMU test, node-group datasets test for eval and val for calibrate (fit on
@@ -109,8 +109,8 @@ class TrainConfig(DeviceOption):
     dataset: DatasetName = "h36m"
     """Dataset format of --root (handover, icl, npz: node-group datasets, see detgn.data.hrc)."""
     root: Path | None = None
-    """Dataset folder (default: the dataset's, detgn.data.defaults: ../shared/data/h36m, ../shared/data/cmu,
-    ../shared/data/handover, ../shared/data/icl_assembly; npz: required)."""
+    """Dataset folder (default: the dataset's subfolder, h36m, cmu, handover or icl_assembly, of
+    $DETGN_DATA, else of ./data: detgn.data.defaults, docs/DATA.md; npz: required)."""
     train_subjects: tuple[str, ...] | None = None
     """Training subjects (default: Human3.6M S1 S6 S7 S8 S9; CMU: split folders, default train; node-group
     datasets: split parts, default train; e.g. val to fit heads onto frozen means on errors the means did

@@ -14,15 +14,28 @@ from detgn.data.defaults import resolve_data, select_data
 from detgn.train import TrainConfig, check_config
 
 
-def test_defaults_follow_the_dataset():
+@pytest.fixture
+def data_home(tmp_path, monkeypatch) -> Path:
+    """``$DETGN_DATA``: a folder with the default subfolders (CMU's with its split folders), and a working
+    directory elsewhere."""
+    home = tmp_path / "datasets"
+    for folder in ("h36m", "handover", "icl_assembly", "cmu/train", "cmu/test"):
+        (home / folder).mkdir(parents=True)
+    (tmp_path / "work").mkdir()
+    monkeypatch.chdir(tmp_path / "work")
+    monkeypatch.setenv("DETGN_DATA", str(home))
+    return home
+
+
+def test_defaults_follow_the_dataset(data_home):
     h36m, cmu = resolve_data("h36m"), resolve_data("cmu")
-    assert (h36m.root, h36m.subjects, h36m.protocol) == (Path("../shared/data/h36m"), ("S11",), "mao256")
-    assert (cmu.root, cmu.subjects, cmu.protocol) == (Path("../shared/data/cmu"), ("test",), "srnn8")
+    assert (h36m.root, h36m.subjects, h36m.protocol) == (data_home / "h36m", ("S11",), "mao256")
+    assert (cmu.root, cmu.subjects, cmu.protocol) == (data_home / "cmu", ("test",), "srnn8")
     assert resolve_data("cmu", role="train").subjects == ("train",)
     assert resolve_data("h36m", role="train").subjects == ("S1", "S6", "S7", "S8", "S9")
     hand = resolve_data("handover", role="val")
-    assert (hand.root, hand.subjects, hand.protocol) == (Path("../shared/data/handover"), ("val",), "all")
-    assert resolve_data("icl").root == Path("../shared/data/icl_assembly")
+    assert (hand.root, hand.subjects, hand.protocol) == (data_home / "handover", ("val",), "all")
+    assert resolve_data("icl").root == data_home / "icl_assembly"
     with pytest.raises(ValueError, match="--root: the npz dataset has no default folder"):
         resolve_data("npz")
     given = resolve_data("cmu", Path("x"), ("val",), "all")  # explicit values are kept
@@ -31,29 +44,41 @@ def test_defaults_follow_the_dataset():
     assert set(dataset_names()) == {"h36m", "cmu", "handover", "icl", "npz"}
 
 
-@pytest.fixture
-def workspace(tmp_path, monkeypatch) -> Path:
-    """A working directory whose ``../shared/data/cmu`` has the split folders ``train/`` and ``test/``."""
-    for split in ("train", "test"):
-        (tmp_path / "shared" / "data" / "cmu" / split).mkdir(parents=True)
-    (tmp_path / "work").mkdir()
-    monkeypatch.chdir(tmp_path / "work")
-    return tmp_path
+def test_without_detgn_data_the_default_is_dot_data(tmp_path, monkeypatch):
+    monkeypatch.delenv("DETGN_DATA", raising=False)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match=r"no h36m data found: DETGN_DATA is not set .*docs/DATA\.md") as err:
+        resolve_data("h36m")
+    assert "\n" not in str(err.value) and "--root" in str(err.value)
+    (tmp_path / "data" / "h36m").mkdir(parents=True)
+    assert resolve_data("h36m").root == Path("data/h36m")
+    monkeypatch.setenv("DETGN_DATA", str(tmp_path / "elsewhere"))  # the variable wins over ./data
+    with pytest.raises(ValueError, match=r"DETGN_DATA=.*elsewhere has no h36m/ folder .*docs/DATA\.md"):
+        resolve_data("h36m")
 
 
-def test_cmu_defaults_reach_eval_calibrate_and_train(workspace):
+def test_cmu_defaults_reach_eval_calibrate_and_train(data_home):
     data = select_data("cmu", role="eval")
-    assert (data.root, data.subjects, data.protocol) == (Path("../shared/data/cmu"), ("test",), "srnn8")
+    assert (data.root, data.subjects, data.protocol) == (data_home / "cmu", ("test",), "srnn8")
     assert tyro.cli(CalibrateConfig, args=["--model", "m", "--dataset", "cmu"]).data.select("val") == data
     cfg = TrainConfig(dataset="cmu").resolved()
-    assert (cfg.root, cfg.train_subjects, cfg.val_subjects) == (
-        Path("../shared/data/cmu"),
-        ("train",),
-        ("test",),
-    )
+    assert (cfg.root, cfg.train_subjects, cfg.val_subjects) == (data_home / "cmu", ("train",), ("test",))
     assert cfg.val_protocol == "srnn8" and cfg.resolved() == cfg
     check_config(TrainConfig(dataset="cmu"))  # no Human3.6M subjects asked of CMU
     with pytest.raises(ValueError, match="--subjects S11: no such split folder"):
         select_data("cmu", None, ("S11",), None, "eval")
-    with pytest.raises(ValueError, match=r"--root \.\./shared/data/h36m: no such folder"):
+    (data_home / "h36m").rmdir()
+    with pytest.raises(ValueError, match=r"no h36m data found: DETGN_DATA=.* has no h36m/ folder"):
         check_config(TrainConfig())
+
+
+def test_eval_runs_from_any_folder_with_detgn_data(tmp_path, monkeypatch, capsys):
+    from conftest import shared
+
+    from detgn.cli import main
+
+    monkeypatch.setenv("DETGN_DATA", str(shared("h36m").parent))
+    monkeypatch.chdir(tmp_path)
+    args = ["--actions", "walking", "--protocol", "srnn8", "--output-frames", "10", "--json", "out.json"]
+    main(["eval", "--model", "zero-velocity", *args])
+    assert "walking" in capsys.readouterr().out and (tmp_path / "out.json").is_file()

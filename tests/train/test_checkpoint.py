@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import torch
 
@@ -117,9 +116,12 @@ def test_a_row_without_the_zero_velocity_column_writes_nan(tmp_path):
     assert "nll" not in head and line.split(",")[8] == "nan"
 
 
-def test_resume_compares_resolved_settings():
+def test_resume_compares_resolved_settings(tmp_path, monkeypatch):
+    for folder in ("h36m", "handover"):  # the default folders, under $DETGN_DATA
+        (tmp_path / folder).mkdir()
+    monkeypatch.setenv("DETGN_DATA", str(tmp_path))
     explicit = TrainConfig(
-        root=Path("../shared/data/h36m"),
+        root=tmp_path / "h36m",
         train_subjects=("S1", "S6", "S7", "S8", "S9"),
         val_subjects=("S11",),
         val_protocol="mao256",

@@ -111,7 +111,7 @@ class CMUMocap(ExpmapRelease):
     (:data:`~detgn.skeleton.CMU_EVAL`)."""
 
     name = "cmu"
-    defaults = DatasetDefaults(Path("../shared/data/cmu"), ("train",), ("test",), ("test",), "srnn8")
+    defaults = DatasetDefaults("cmu", ("train",), ("test",), ("test",), "srnn8")
     actions = CMU_ACTIONS
     joints = CMU_EVAL
     fps = FPS

@@ -50,15 +50,15 @@ class DatasetDefaults:
     """What a dataset's data settings default to (:func:`detgn.data.defaults.resolve_data`).
 
     Attributes:
-        root: the dataset folder, relative to the working directory as ``--root`` is (None: none, the
-            folder must be given).
+        folder: the dataset's subfolder of the data folder (:func:`detgn.data.defaults.data_home`:
+            ``$DETGN_DATA``, else ``./data``), e.g. ``"h36m"``; None: none, the folder must be given.
         train: training parts: subjects (Human3.6M), split folders (CMU) or split parts.
         val: validation parts (early stopping, model selection, ``detgn calibrate``).
         eval: what ``detgn eval`` evaluates on.
         protocol: the windows of validation and evaluation (:mod:`detgn.data.windows`).
     """
 
-    root: Path | None
+    folder: str | None
     train: tuple[str, ...]
     val: tuple[str, ...]
     eval: tuple[str, ...]

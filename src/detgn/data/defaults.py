@@ -7,11 +7,16 @@ dataset's default"; :func:`resolve_data` fills them from the registered dataset'
 :class:`detgn.data.h36m.Human36M`), and :func:`select_data` also checks them. Given values are kept as
 they are.
 
-Relative folders are relative to the working directory, as ``--root`` is.
+The default folder of a dataset is its subfolder (:attr:`~detgn.data.datasets.DatasetDefaults.folder`:
+``h36m``, ``cmu``, ``handover``, ``icl_assembly``) of the data folder :func:`data_home`: the folder named
+by the environment variable ``DETGN_DATA``, else ``./data`` in the working directory. With neither, a
+verb that needs the default stops with one line naming ``DETGN_DATA`` and docs/DATA.md. Relative folders
+(``--root``, ``DETGN_DATA``) are relative to the working directory.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -32,6 +37,49 @@ class DataSelection:
     protocol: str
 
 
+DATA_ENV = "DETGN_DATA"
+"""The environment variable naming the data folder: one subfolder per dataset (``h36m``, ``cmu``, ...)."""
+
+LOCAL_DATA = Path("data")
+"""The data folder when ``DETGN_DATA`` is unset, relative to the working directory."""
+
+DATA_DOC = "docs/DATA.md"
+"""Where the user reads how to obtain each dataset and how to lay it out."""
+
+
+def data_home() -> Path | None:
+    """The data folder: ``$DETGN_DATA`` when set (whether or not it exists; ``~`` expanded), else
+    ``./data`` when it is a folder, else None."""
+    named = os.environ.get(DATA_ENV, "").strip()
+    if named:
+        return Path(named).expanduser()
+    return LOCAL_DATA if LOCAL_DATA.is_dir() else None
+
+
+def default_root(dataset: str) -> Path:
+    """The default folder of ``dataset``: its subfolder of :func:`data_home`.
+
+    Raises:
+        ValueError: ``dataset`` has no default folder (``npz``), no data folder is found, or it lacks the
+            dataset's subfolder (one line naming ``DETGN_DATA``, ``--root`` and docs/DATA.md).
+    """
+    folder = dataset_defaults(dataset).folder
+    if folder is None:
+        raise ValueError(f"--root: the {dataset} dataset has no default folder; give one")
+    home = data_home()
+    how = f"(or give --root); {DATA_DOC} says where to get each dataset and how to lay it out"
+    if home is None:
+        raise ValueError(
+            f"--root: no {dataset} data found: {DATA_ENV} is not set and there is no ./{LOCAL_DATA} folder; "
+            f"set {DATA_ENV} to the folder that holds {folder}/ {how}"
+        )
+    root = home / folder
+    if not root.is_dir():
+        source = f"{DATA_ENV}={home}" if os.environ.get(DATA_ENV, "").strip() else f"./{LOCAL_DATA}"
+        raise ValueError(f"--root: no {dataset} data found: {source} has no {folder}/ folder {how}")
+    return root
+
+
 def dataset_defaults(dataset: str) -> DatasetDefaults:
     """The defaults of ``dataset`` (``ValueError`` for an unknown one)."""
     return get_dataset(dataset).defaults
@@ -48,15 +96,13 @@ def resolve_data(
     ``role`` (a single subject string becomes a 1-tuple); given values are kept.
 
     Raises:
-        ValueError: an unknown dataset, or no ``root`` for a dataset without a default folder (``npz``).
+        ValueError: an unknown dataset, or no ``root`` and no default folder (:func:`default_root`).
     """
     d = dataset_defaults(dataset)
-    if root is None and d.root is None:
-        raise ValueError(f"--root: the {dataset} dataset has no default folder; give one")
     if isinstance(subjects, str):
         subjects = (subjects,)
     return DataSelection(
-        Path(d.root if root is None else root),
+        default_root(dataset) if root is None else Path(root),
         tuple(getattr(d, role) if subjects is None else subjects),
         d.protocol if protocol is None else protocol,
     )

@@ -107,12 +107,12 @@ def load_h36m(
 
 class Human36M(ExpmapRelease):
     """Human3.6M (``h36m``): a part is a subject; train S1 S6 S7 S8 S9, validate and evaluate on S11 (S5,
-    the test subject, is not in the shared copy), protocol ``mao256``; 22 predicted joints
+    the test subject, only when asked for: ``--subjects S5``), protocol ``mao256``; 22 predicted joints
     (:data:`~detgn.skeleton.H36M_EVAL`)."""
 
     name = "h36m"
     defaults = DatasetDefaults(
-        Path("../shared/data/h36m"),
+        "h36m",
         H36M_TRAIN_SUBJECTS,
         H36M_VALIDATION_SUBJECTS,
         H36M_VALIDATION_SUBJECTS,

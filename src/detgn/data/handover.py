@@ -279,7 +279,7 @@ class Handover(NodeGroupDataset):
     release: 720/90/90); absent and invalid files are skipped and listed."""
 
     name = "handover"
-    defaults = split_defaults(Path("../shared/data/handover"))
+    defaults = split_defaults("handover")
     default_target = "receiver"
     split_fractions = (0.8, 0.1, 0.1)
     vertical_axis = 2

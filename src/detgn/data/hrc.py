@@ -95,10 +95,10 @@ def split_keys(keys: Sequence[Hashable], fractions: Sequence[float], seed: int) 
     return out
 
 
-def split_defaults(root: Path | None) -> DatasetDefaults:
-    """A node-group dataset's defaults: folder ``root``; train on ``train``, validate on ``val``, evaluate
-    on ``test``; every window (``all``)."""
-    return DatasetDefaults(root, ("train",), ("val",), ("test",), "all")
+def split_defaults(folder: str | None) -> DatasetDefaults:
+    """A node-group dataset's defaults: subfolder ``folder`` of the data folder (None: no default);
+    train on ``train``, validate on ``val``, evaluate on ``test``; every window (``all``)."""
+    return DatasetDefaults(folder, ("train",), ("val",), ("test",), "all")
 
 
 class NodeGroupDataset:

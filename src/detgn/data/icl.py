@@ -212,7 +212,7 @@ class ICLAssembly(NodeGroupDataset):
     (:data:`~detgn.skeleton.ARM6_EVAL`); the table rows are the tasks (``task1`` ...)."""
 
     name = "icl"
-    defaults = split_defaults(Path("../shared/data/icl_assembly"))
+    defaults = split_defaults("icl_assembly")
     default_target = "human"
     split_fractions = (0.75, 0.125, 0.125)
     vertical_axis = 1
