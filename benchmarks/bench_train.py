@@ -15,9 +15,10 @@ Every configuration runs :class:`detgn.train.TrainStep`, the step ``detgn train`
 
 The configurations are measured round-robin over several rounds and the median is reported, so
 slow phases of a noisy machine hit all of them alike; the speed-ups are given as the ratio of the
-medians and as the median of the ratios within each round. Target (issue 3): batched bf16 >= 3x
-the loop, by both.
-The compile time is printed, not counted.
+medians and as the median of the ratios within each round. Target: batched bf16 >= 3x the loop, by
+both. The compile time is printed, not counted. The last line recommends the fastest batched
+configuration measured on this machine (what ``detgn train`` runs: fp32, ``--bf16``, ``--bf16
+--compile``), with the CPU and whether its bf16 is native.
 
     python benchmarks/bench_train.py [--preset paper] [--rounds 5] [--steps 4]
 """
@@ -26,13 +27,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import time
 
 import torch
 
 from detgn.bench import cpu_times, load_shares
+from detgn.cpu import cpu_features
 from detgn.model.tgn import TGN, preset
 from detgn.train import TrainStep
 
@@ -86,9 +87,9 @@ def main() -> None:
                 run(steps, data)
             rates[name].append(args.steps * b * members / (time.perf_counter() - t0))
     load = load_shares(before, cpu_times(), time.process_time() - own0)
-    cpu = platform.processor() or platform.machine()
     print(
-        f"machine: {cpu}, {os.cpu_count()} CPUs, torch {torch.__version__}, {torch.get_num_threads()} threads"
+        f"machine: {cpu_features().name}, {os.cpu_count()} CPUs, torch {torch.__version__}, "
+        f"{torch.get_num_threads()} threads"
     )
     params = batched.parameters_per_member()
     shape = f"{n} -> {t} frames, {c // 3} joints, batch {b}"
@@ -115,6 +116,28 @@ def main() -> None:
         verdict = "met" if min(ratio, paired[name]) >= 3 else "NOT met"
         both = f"{ratio:.2f}x of medians, {paired[name]:.2f}x per round"
         print(f"target {name} >= 3x loop fp32: {verdict} ({both})")
+    print(recommendation(rates))
+
+
+TRAIN_FLAGS = {
+    "3 members, batched, fp32": "no flags (fp32)",
+    "3 members, batched, bf16": "--bf16",
+    "3 members, batched, bf16, compiled": "--bf16 --compile",
+}
+"""The measured configurations ``detgn train`` can run, and the flags that run them."""
+
+
+def recommendation(rates: dict[str, list[float]]) -> str:
+    """One line: the fastest of :data:`TRAIN_FLAGS` by median member-samples/s, on this CPU."""
+    median = {name: statistics.median(rates[name]) for name in TRAIN_FLAGS}
+    best = max(median, key=median.__getitem__)
+    fp32 = median["3 members, batched, fp32"]
+    f = cpu_features()
+    native = "native bf16" if f.native_bf16 else "bf16 emulated (no AVX512_BF16/AMX)"
+    return (
+        f"recommended on {f.model or 'this CPU'} ({native}): detgn train {TRAIN_FLAGS[best]}, "
+        f"{median[best]:.1f} member-samples/s, {median[best] / fp32:.2f}x batched fp32"
+    )
 
 
 if __name__ == "__main__":

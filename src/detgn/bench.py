@@ -35,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+from detgn.cpu import cpu_description  # re-exported: benchmarks name the CPU through detgn.bench
+
 ENSEMBLES: tuple[tuple[int, int], ...] = ((1, 1), (3, 1), (3, 32))
 """(M, S) pairs of the benchmark: one model, the ensemble, the ensemble with paper-size MC sampling."""
 
@@ -46,7 +48,7 @@ class BenchCase:
     model: str
     """A preset name (``paper``, ``cpu``; random weights), a run folder or a shipped model name."""
     backend: str
-    """Predictor backend (``torch``, ``torch-bf16``, ``onnx``)."""
+    """Predictor backend (``auto``, ``torch``, ``torch-bf16``, ``onnx``, ...)."""
     members: int
     """M (a run folder's ensemble must have at least M members; the first M are used)."""
     samples: int
@@ -85,6 +87,9 @@ def _model(case: BenchCase):
                 model.fc_cov_w.normal_(0.0, 0.02)
         return model.eval(), {}
     model, info = load_ensemble(resolve_model(case.model)[0])
+    # the synthetic poses are not this person's: the stream's bone checks would refuse every frame, and
+    # the cost of a step does not depend on them
+    info = {k: v for k, v in info.items() if k not in ("segments", "bone_range_mm")}
     if model.cfg.members < case.members:
         raise ValueError(f"{case.model}: {model.cfg.members} members, the case needs {case.members}")
     first = list(range(case.members))
@@ -127,7 +132,8 @@ def run_case(case: BenchCase) -> dict:
     params = sum(p.numel() for p in model.parameters()) // model.cfg.members
     return {
         **asdict(case),
-        "device": "onnxruntime CPU" if case.backend == "onnx" else resolve_device(case.device),
+        "backend": predictor.config.backend,  # "auto" resolved
+        "device": "onnxruntime CPU" if predictor.config.backend == "onnx" else resolve_device(case.device),
         "heads": model.cfg.covariance_heads,
         "params_per_member": params,
         "joints": joints,
@@ -189,21 +195,6 @@ def run_isolated(case: BenchCase) -> dict:
         raise RuntimeError(f"bench case {case}: {row['error']}")
     own = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
     return {**row, **load_shares(before, after, own)}
-
-
-def cpu_description() -> dict:
-    """The CPU's model name and the vector and bf16 flags that decide its fast paths (Linux
-    ``/proc/cpuinfo``; empty elsewhere)."""
-    try:
-        text = Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace")
-    except OSError:
-        return {}
-    fields = dict(
-        (k.strip(), v.strip()) for k, _, v in (line.partition(":") for line in text.splitlines()) if v
-    )
-    flags = set(fields.get("flags", "").split())
-    wanted = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
-    return {"cpu_model": fields.get("model name", ""), "cpu_flags": [f for f in wanted if f in flags]}
 
 
 def machine() -> dict:
@@ -279,4 +270,22 @@ def benchmark(
                 row = run_isolated(c) if isolate else run_case(c)
                 rows.append(row)
                 print(format_rows([row]).splitlines()[1], flush=True)
+    print(recommendation(rows, str(case.get("device", "auto"))))
     return rows
+
+
+def recommendation(rows: list[dict], device: str = "auto") -> str:
+    """One line: the backend ``auto`` picks on this machine and why (:func:`detgn.cpu.choose_backend`),
+    and the backend with the lowest p99 among ``rows`` where they time more than one."""
+    from detgn.config import resolve_device
+    from detgn.cpu import choose_backend
+
+    line = f"recommended: {choose_backend(resolve_device(device)).line()}"
+    timed = [r for r in rows if r.get("forecasts")]
+    if len({r["backend"] for r in timed}) > 1:
+        best = min(timed, key=lambda r: r["p99_ms"])
+        line += (
+            f"; lowest p99 measured here: {best['backend']} ({best['p99_ms']:.2f} ms, "
+            f"{Path(best['model']).name}, M={best['members']}, S={best['samples']})"
+        )
+    return line

@@ -512,8 +512,13 @@ def run_bench(cfg: BenchConfig) -> list[dict]:
 
 def run_train(cfg: TrainConfig) -> Path:
     """Run ``detgn train`` (detgn.train.train); returns the path of the run's best.safetensors."""
+    from detgn.config import resolve_device
+    from detgn.cpu import train_speed_warning
     from detgn.train import train
 
+    warning = train_speed_warning(cfg.bf16, cfg.compile, resolve_device(cfg.device))
+    if warning:
+        print(f"detgn train: {warning}", file=sys.stderr)
     return train(cfg)
 
 

@@ -21,9 +21,9 @@ if TYPE_CHECKING:
 DatasetName = Literal[tuple(BUILTIN)]  # the registry's built-in names, tyro's --dataset choices
 """A ``--dataset`` value: a dataset of detgn.data.datasets.BUILTIN."""
 
-Backend = Literal["torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx"]
+Backend = Literal["auto", "torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx"]
 """A detgn.realtime.predictor.Predictor backend (see PredictorConfig.backend)."""
-BACKENDS: tuple[str, ...] = ("torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx")
+BACKENDS: tuple[str, ...] = ("auto", "torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx")
 
 ONLINE_STEP = 0.05
 """The default step of the online calibration's log factors (detgn.uncertainty.online), chosen on
@@ -128,8 +128,9 @@ class TrainConfig(DeviceOption):
     """N, observed frames (25 fps)."""
     output_frames: int = 25
     """T, forecast frames (25 fps)."""
-    preset: Literal["paper", "cpu", "realtime"] = "cpu"
-    """Architecture preset (see detgn.model.tgn.PRESETS)."""
+    preset: Literal["paper", "cpu", "realtime", "mlp"] = "cpu"
+    """Architecture preset (see detgn.model.tgn.PRESETS): paper, cpu and realtime are TGNs; mlp is the
+    siMLPe-style backbone."""
     members: int = 3
     """M, ensemble members trained together."""
     member: int | None = None
@@ -270,8 +271,10 @@ class TrainConfig(DeviceOption):
 class PredictorConfig(DeviceOption):
     """How a detgn.realtime.predictor.Predictor runs and how it treats faulty input."""
 
-    backend: Backend = "torch"
-    """``torch`` (fp32), ``torch-bf16`` (bf16 autocast: AMX on CPUs that have it), ``onnx``
+    backend: Backend = "auto"
+    """``auto`` (the fastest expected on this machine, chosen by detgn.cpu.choose_backend and printed:
+    fp32 ``torch`` on the CPUs measured, bf16 only where the CPU has it natively and it was faster),
+    ``torch`` (fp32), ``torch-bf16`` (bf16 autocast: AMX on CPUs that have it), ``onnx``
     (onnxruntime on the exported sampling graph, detgn.export), or ``torch-compile`` and
     ``torch-compile-bf16``: the torch backends with the graph compiled by ``torch.compile``
     (inductor fuses the attention's element-wise work; needs a C++ compiler, and compiles for
@@ -340,6 +343,8 @@ class PredictorConfig(DeviceOption):
             raise ValueError(f"max_jump_s must be > max_gap_s={self.max_gap_s}, got {self.max_jump_s}")
         if self.fps is not None and not self.fps > 0.0:
             raise ValueError(f"fps must be > 0, got {self.fps}")
+        if self.threads and self.backend == "auto":
+            raise ValueError(f"threads={self.threads} sets the onnx session's threads: name backend onnx")
         if self.threads and self.backend != "onnx":
             raise ValueError(
                 f"threads={self.threads} sets the onnx session's threads; the {self.backend} backend runs "

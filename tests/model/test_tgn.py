@@ -86,3 +86,32 @@ def test_heads_shapes_and_a_valid_cholesky_factor():
     torch.testing.assert_close(tril0[0, 0, 0, 0], torch.eye(3) * (SIGMA_AT_INIT / 20.0 + 1e-4))
     # the paper's mode has no head parameters: its checkpoints are unchanged
     assert not any("cov" in k or "time" in k for k in tiny_model().state_dict())
+
+
+def test_configs_saved_before_the_backbone_field_load_as_the_paper_trunk():
+    stored = preset("cpu").to_dict()
+    del stored["backbone"], stored["mlp_blocks"]
+    model = TGN(type(preset("cpu"))(**stored))
+    assert model.cfg.backbone == "tgn" and hasattr(model, "gat") and not hasattr(model, "mlp")
+
+
+def test_unknown_backbone_is_refused_naming_the_field():
+    with pytest.raises(ValueError, match="field backbone"):
+        preset("cpu", backbone="transformer")
+
+
+def test_mlp_backbone_learns_a_linear_motion_that_zero_velocity_cannot():
+    torch.manual_seed(0)
+    model = TGN(preset("mlp", human_nodes=6, members=1, tcn_width=16, mlp_blocks=4, output_frames=5))
+    t = torch.arange(15.0)[None, :, None]
+    v = torch.randn(64, 1, 6)
+    x = t * v  # constant velocity per node
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = None
+    for _ in range(150):
+        loss = (model(x[:, :10])[:, 0] - x[:, 10:]).pow(2).mean()
+        first = first if first is not None else loss.item()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.05 * first

@@ -9,18 +9,27 @@ from __future__ import annotations
 import math
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
+from typing import Literal
 
 import torch
 from torch import nn
 
 from detgn.model.dct import dct_pair
 from detgn.model.layers import MemberConv1d, MemberDropout, MemberGATLayer, MemberLayerNorm
+from detgn.model.mlp import MLPTrunk
+
+BACKBONES = ("tgn", "mlp")
+"""Registered trunks (:attr:`TGNConfig.backbone`)."""
 
 
 @dataclass(frozen=True)
 class TGNConfig:
     """Architecture of one TGN and the size of its ensemble. Positions are in metres inside the net."""
 
+    backbone: Literal["tgn", "mlp"] = "tgn"
+    """The trunk that turns the observation into features (BACKBONES): ``tgn``, the paper's GAT-Res
+    blocks and TCN; ``mlp``, siMLPe-style FCs over the DCT coefficients (:mod:`detgn.model.mlp`). The
+    output stage and the covariance heads are the same for both."""
     input_frames: int = 10
     """N, observed frames."""
     output_frames: int = 25
@@ -45,6 +54,8 @@ class TGNConfig:
     """TCN blocks per stack (encoder and decoder), dilations 1, 2, 4, 8 (paper: 4)."""
     kernel_size: int = 3
     """TCN kernel (paper: 3)."""
+    mlp_blocks: int = 48
+    """``mlp`` backbone: temporal blocks (siMLPe: 48); its width is ``tcn_width``."""
     dropout: float = 0.1
     """Element-wise dropout after each GAT layer; also the MC-dropout rate there. Not stated."""
     spatial_dropout: float = 0.1
@@ -88,7 +99,7 @@ class TGNConfig:
             "input_frames": (1, 1000), "output_frames": (1, 1000), "human_nodes": (3, 3000),
             "context_nodes": (0, 3000), "members": (1, 64), "dct_coefficients": (0, 2000),
             "gat_blocks": (0, 16), "gat_heads": (1, 64), "gat_attention_features": (1, 4096),
-            "tcn_width": (1, 4096), "tcn_blocks": (0, 32), "kernel_size": (1, 31),
+            "tcn_width": (1, 4096), "tcn_blocks": (0, 32), "kernel_size": (1, 31), "mlp_blocks": (0, 256),
         }  # fmt: skip
         for name, (low, high) in sizes.items():
             v = getattr(self, name)
@@ -98,6 +109,8 @@ class TGNConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 <= v < 1.0:
                 raise ValueError(f"field {name}: {v!r:.40} is not a number in [0, 1)")
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"field backbone: {self.backbone!r:.40} is not one of {', '.join(BACKBONES)}")
         scales = self.input_scale if isinstance(self.input_scale, tuple) else (self.input_scale,)
         for v in scales:
             if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 < v < float("inf"):
@@ -136,10 +149,12 @@ PRESETS = {
     "paper": TGNConfig(),
     "cpu": TGNConfig(tcn_width=64, gat_attention_features=16),
     "realtime": TGNConfig(tcn_width=32, gat_attention_features=16, gat_heads=1, gat_blocks=1),
+    "mlp": TGNConfig(backbone="mlp", tcn_width=96, mlp_blocks=48),
 }
 """``paper``: 3.2 M parameters per member for 22 joints, 10 -> 25 (in the paper's 2.99-3.68 M);
 ``cpu``: 0.24 M, sized to train on a 2-core CPU; ``realtime``: 0.07 M, one GAT-Res block with one
-head and a 32-wide TCN, sized for the streaming predictor's latency target (docs/REALTIME.md)."""
+head and a 32-wide TCN, sized for the streaming predictor's latency target (docs/REALTIME.md); ``mlp``:
+the siMLPe-style trunk, 48 blocks 96 features wide."""
 
 
 SIGMA_AT_INIT = 0.3
@@ -225,11 +240,14 @@ class TGN(nn.Module):
         per_member = isinstance(cfg.input_scale, tuple)
         scale = torch.tensor(cfg.member_scales()).view(m, 1, 1, 1) if per_member else torch.ones(0)
         self.register_buffer("member_scale", scale, persistent=False)
-        self.gat = nn.Sequential(*[GATResBlock(cfg, features) for _ in range(cfg.gat_blocks)])
-        self.tcn_in = MemberConv1d(m, cfg.nodes, cfg.tcn_width)  # 1x1: nodes -> channels
-        dilations = [2**i for i in range(cfg.tcn_blocks)]
-        self.encoder = nn.Sequential(*[TCNBlock(cfg, d) for d in dilations])
-        self.decoder = nn.Sequential(*[TCNBlock(cfg, d) for d in dilations])
+        if cfg.backbone == "mlp":
+            self.mlp = MLPTrunk(m, features, cfg.nodes, cfg.tcn_width, cfg.mlp_blocks)
+        else:  # the paper's; its modules stay attributes of TGN, the names its weights are saved under
+            self.gat = nn.Sequential(*[GATResBlock(cfg, features) for _ in range(cfg.gat_blocks)])
+            self.tcn_in = MemberConv1d(m, cfg.nodes, cfg.tcn_width)  # 1x1: nodes -> channels
+            dilations = [2**i for i in range(cfg.tcn_blocks)]
+            self.encoder = nn.Sequential(*[TCNBlock(cfg, d) for d in dilations])
+            self.decoder = nn.Sequential(*[TCNBlock(cfg, d) for d in dilations])
         self.tcn_out = MemberConv1d(m, cfg.tcn_width, cfg.human_nodes)  # 1x1: channels -> human nodes
         # over time: L steps -> T steps. Zero-initialised, so an untrained member forecasts the last
         # observed pose (zero velocity) instead of metres of noise, and training starts from there.
@@ -279,11 +297,7 @@ class TGN(nn.Module):
         scale = self.member_scale if isinstance(cfg.input_scale, tuple) else cfg.input_scale
         observed = observed * scale
         padded = torch.cat([observed, observed[:, :, -1:].expand(-1, -1, cfg.output_frames, -1)], dim=2)
-        h = (self.dct @ padded).transpose(-1, -2)  # (M, B, C, F) trajectory coefficients per node
-        with torch.autocast(h.device.type, enabled=False):  # small GAT products: fp32 was faster here
-            h = self.gat(h.float())
-        x = self.idct @ h.transpose(-1, -2)  # (M, B, L, C) back to time, nodes as channels
-        feats = self.decoder(self.encoder(self.tcn_in(x)))  # (M, B, L, W)
+        feats = self.features(padded)  # (M, B, L, W)
         x = self.tcn_out(feats)  # (M, B, L, C_x)
         y = x.transpose(-1, -2) @ self.fc_w.unsqueeze(1) + self.fc_b.unsqueeze(1)  # (M, B, C_x, T)
         y = y.transpose(-1, -2) / scale  # (M, B, T, C_x) displacement, input units
@@ -302,6 +316,16 @@ class TGN(nn.Module):
                             off[..., 1], off[..., 2], diag[..., 2]], dim=-1)  # fmt: skip
         tril = tril.view(*r.shape[:4], 3, 3)  # (M, B, T, J, 3, 3) metres
         return y.transpose(0, 1), tril.transpose(0, 1)
+
+    def features(self, padded: torch.Tensor) -> torch.Tensor:
+        """``(M, B, L, C) -> (M, B, L, W)``: the backbone's features of the padded, scaled trajectory."""
+        if self.cfg.backbone == "mlp":
+            return self.idct @ self.mlp(self.dct @ padded)
+        h = (self.dct @ padded).transpose(-1, -2)  # (M, B, C, F) trajectory coefficients per node
+        with torch.autocast(h.device.type, enabled=False):  # small GAT products: fp32 was faster here
+            h = self.gat(h.float())
+        x = self.idct @ h.transpose(-1, -2)  # (M, B, L, C) back to time, nodes as channels
+        return self.decoder(self.encoder(self.tcn_in(x)))
 
     @torch.no_grad()
     def set_sigma_at_init(self, sigma: torch.Tensor) -> None:

@@ -9,7 +9,9 @@ covariance heads the mixture's moments and ``draws`` trajectories per member):
 - ``torch-compile`` and ``torch-compile-bf16``: the same, compiled by ``torch.compile`` on the first
   run (the predictor's warm-up);
 - ``onnx``: the exported graph in onnxruntime (:class:`detgn.export.OnnxSampler`, the optional
-  ``onnx`` extra).
+  ``onnx`` extra);
+- ``auto`` (the default): one of the above, the fastest expected on this machine
+  (:func:`resolve_backend`, :func:`detgn.cpu.choose_backend`).
 
 The torch backends run on :attr:`detgn.config.PredictorConfig.device` (the window goes there, the
 outputs come back to the CPU). The ``onnx`` backend always runs on the CPU: its session has
@@ -23,6 +25,7 @@ The torch backends run on torch's thread pool, which is process-wide: it is set 
 from __future__ import annotations
 
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
@@ -30,6 +33,7 @@ import numpy as np
 import torch
 
 from detgn.config import PredictorConfig, resolve_device
+from detgn.cpu import BackendChoice, choose_backend
 from detgn.model.sampling import SamplingGraph
 from detgn.model.tgn import TGN
 
@@ -90,9 +94,19 @@ def onnx_backend(model: TGN, info: dict, cfg: PredictorConfig, samples: int, fps
     return sampler
 
 
+def resolve_backend(cfg: PredictorConfig) -> tuple[PredictorConfig, BackendChoice | None]:
+    """``cfg`` with ``backend="auto"`` replaced by the backend it stands for on ``cfg.device`` and this
+    CPU, and that choice (None: the backend was named)."""
+    if cfg.backend != "auto":
+        return cfg, None
+    choice = choose_backend(resolve_device(cfg.device))
+    return replace(cfg, backend=choice.backend), choice
+
+
 def make_backend(model: TGN, info: dict, cfg: PredictorConfig, samples: int, fps: float) -> NetworkBackend:
-    """The backend ``cfg.backend`` running ``model``'s sampling graph with ``S = samples`` MC samples per
-    member (``info`` and ``fps`` go into an ONNX export's metadata)."""
+    """The backend ``cfg.backend`` (``auto``: :func:`resolve_backend`) running ``model``'s sampling graph
+    with ``S = samples`` MC samples per member (``info`` and ``fps`` go into an ONNX export's metadata)."""
+    cfg = resolve_backend(cfg)[0]
     if cfg.backend == "onnx":
         return onnx_backend(model, info, cfg, samples, fps)
     b = cfg.backend

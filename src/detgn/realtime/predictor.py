@@ -32,7 +32,7 @@ from detgn.model.io import load_ensemble
 from detgn.model.predictive import mc_samples
 from detgn.model.shipped import resolve_model
 from detgn.model.tgn import TGN, TGNConfig
-from detgn.realtime.backends import make_backend
+from detgn.realtime.backends import make_backend, resolve_backend
 from detgn.realtime.stream import FORECAST_MARGIN_MM, MAX_JOINT_SPEED_MM_S, ObservationStream, Status
 from detgn.uncertainty.boundaries import (
     Predictive,
@@ -120,8 +120,9 @@ class Predictor:
         model: the ensemble (``M`` members); ``human_nodes / 3`` joints, ``context_nodes`` extra.
         info: the run's info (``"joints"``: joint names; ``"fps"``: the model's rate; ``"segments"``:
             the bones, for the unit check and the proximity tubes).
-        config: backend, device, samples, level and the fault handling (``model`` itself stays where it
-            is: the backend runs a copy on ``config.device``).
+        config: backend (``auto``: the fastest expected here, :func:`detgn.cpu.choose_backend`), device,
+            samples, level and the fault handling (``model`` itself stays where it is: the backend runs
+            a copy on ``config.device``).
         calibration: a stored recalibration (the dict of ``calibration.json``), or None.
     """
 
@@ -132,7 +133,10 @@ class Predictor:
         config: PredictorConfig | None = None,
         calibration: dict | None = None,
     ) -> None:
-        self.config = cfg = config or PredictorConfig()
+        # "auto" is resolved here, once: config.backend is the backend that runs
+        cfg, self.backend_choice = resolve_backend(config or PredictorConfig())
+        self.config = cfg
+        """The settings, ``backend`` resolved (``backend_choice``: what ``auto`` chose and why, or None)."""
         self.info = info = info or {}
         mc = model.cfg
         if mc.human_nodes % 3 or mc.context_nodes % 3:
