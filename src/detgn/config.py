@@ -343,8 +343,6 @@ class PredictorConfig(DeviceOption):
             raise ValueError(f"max_jump_s must be > max_gap_s={self.max_gap_s}, got {self.max_jump_s}")
         if self.fps is not None and not self.fps > 0.0:
             raise ValueError(f"fps must be > 0, got {self.fps}")
-        if self.threads and self.backend == "auto":
-            raise ValueError(f"threads={self.threads} sets the onnx session's threads: name backend onnx")
         if self.threads and self.backend != "onnx":
             raise ValueError(
                 f"threads={self.threads} sets the onnx session's threads; the {self.backend} backend runs "
