@@ -84,22 +84,26 @@ N, T, J, FPS = 6, 5, 4, 25.0
 NAMES = ("hip", "knee", "ankle", "toe")
 
 
-def tiny_model(context_joints: int = 0, members: int = 2, seed: int = 0) -> TGN:
-    """A small random TGN whose head is not zero (an untrained head forecasts zero velocity)."""
+def tiny_model(context_joints: int = 0, members: int = 2, seed: int = 0, backbone: str = "tgn") -> TGN:
+    """A small random TGN whose head is not zero (an untrained head forecasts zero velocity); with the
+    ``mlp`` backbone its blocks are not the identity either."""
     cfg = TGNConfig(
         input_frames=N, output_frames=T, human_nodes=3 * J, context_nodes=3 * context_joints, members=members,
         gat_heads=2, gat_attention_features=8, tcn_width=16, tcn_blocks=2, dropout=0.2, spatial_dropout=0.2,
+        backbone=backbone, mlp_blocks=3,
     )  # fmt: skip
     torch.manual_seed(seed)
     model = TGN(cfg)
     with torch.no_grad():
         model.fc_w.normal_(0.0, 0.05)
+        for block in model.mlp.blocks if backbone == "mlp" else ():
+            block.weight.normal_(0.0, 0.2)
     return model.eval()
 
 
-def heads_model(members: int = 2, seed: int = 0, student_t: bool = False) -> TGN:
+def heads_model(members: int = 2, seed: int = 0, student_t: bool = False, backbone: str = "tgn") -> TGN:
     """A small random covariance-heads TGN with non-zero mean and covariance heads."""
-    base = tiny_model(members=members, seed=seed)
+    base = tiny_model(members=members, seed=seed, backbone=backbone)
     torch.manual_seed(seed)
     model = TGN(replace(base.cfg, covariance_heads=True, student_t=student_t))
     model.load_state_dict(base.state_dict(), strict=False)

@@ -17,6 +17,7 @@ from detgn.export import OnnxSampler, export_onnx
 from detgn.model.io import load_ensemble, save_ensemble
 from detgn.model.layers import hash_bits
 from detgn.model.sampling import RowDropout, SamplingGraph
+from detgn.model.tgn import BACKBONES
 from detgn.realtime.predictor import Predictor
 
 S = 64
@@ -279,12 +280,13 @@ def test_cli_export_of_a_shipped_name(tmp_path):
     assert samples.shape[1:] == mean.shape and np.isfinite(samples).all()
 
 
+@pytest.mark.parametrize("backbone", BACKBONES)
 @pytest.mark.parametrize("student_t", [False, True], ids=["gaussian", "student-t"])
-def test_onnx_graph_of_a_heads_model_matches_torch(tmp_path, student_t):
+def test_onnx_graph_of_a_heads_model_matches_torch(tmp_path, student_t, backbone):
     pytest.importorskip("onnxruntime")
     from detgn.export import OnnxSampler, export_onnx
 
-    model = heads_model(student_t=student_t)
+    model = heads_model(student_t=student_t, backbone=backbone)
     path = export_onnx(model, tmp_path / "h.onnx", 0, {"joints": list(NAMES)}, draws=6)
     sampler = OnnxSampler(path)
     assert sampler.draws == 6 and sampler.cfg.covariance_heads and sampler.cfg.student_t == student_t
