@@ -37,7 +37,10 @@ def test_load_model_shipped_run_folder_and_file(tmp_path):
     by_name = detgn.load_model("cmu-demo-10-25")
     assert isinstance(by_name, detgn.EnsembleForecaster) and by_name.info["joints"]
     shutil.copy(shipped.resolve_model("cmu-demo-10-25")[0], tmp_path / "best.safetensors")
-    obs = np.full((1, by_name.model.cfg.input_frames, by_name.model.cfg.human_nodes // 3, 3), 100.0)
+    from detgn.skeleton import CMU_EVAL
+
+    rest = CMU_EVAL.skeleton.rest_positions_mm()[list(CMU_EVAL.predicted)]  # a body in mm, held still
+    obs = np.broadcast_to(rest, (1, by_name.model.cfg.input_frames, *rest.shape))
     for where in (tmp_path, tmp_path / "best.safetensors"):
         np.testing.assert_allclose(detgn.load_model(where).forecast(obs, 25), by_name.forecast(obs, 25))
     with pytest.raises(FileNotFoundError, match="cmu-demo-10-25"):

@@ -61,3 +61,53 @@ def test_one_window_is_the_batch_s_window_0():
     np.testing.assert_array_equal(drawn, f.sample(obs[None], t, samples=2)[:, 0])
     with pytest.raises(ValueError, match=r"\(N, J, 3\) or \(B, N, J, 3\)"):
         f.forecast(obs[..., :2], t)
+
+
+def _h36m_forecaster() -> EnsembleForecaster:
+    """A small random model of Human3.6M's 22 predicted joints, its info as a trained run's."""
+    from detgn.skeleton import H36M_EVAL
+
+    ej = H36M_EVAL
+    names = [ej.skeleton.joint_names[i] for i in ej.predicted]
+    torch.manual_seed(0)
+    model = TGN(tiny_config(human_nodes=3 * len(names), output_frames=10))
+    return EnsembleForecaster(model, info={"dataset": "h36m", "joints": names}, device="cpu")
+
+
+def _h36m_window(frames: int = 10) -> np.ndarray:
+    """``(frames, 32, 3)`` mm: Human3.6M's rest pose moving along x."""
+    from detgn.skeleton import H36M_EVAL
+
+    rest = H36M_EVAL.skeleton.rest_positions_mm()
+    return (rest[None] + np.arange(frames)[:, None, None] * np.array([5.0, 0.0, 0.0])).astype(np.float32)
+
+
+def test_the_full_skeleton_is_cut_to_the_predicted_joints():
+    from detgn.skeleton import H36M_EVAL
+
+    f = _h36m_forecaster()
+    full = _h36m_window()
+    picked = full[:, list(H36M_EVAL.predicted)]  # the 22 joints, the shape that always worked
+    assert f.full_skeleton_joints(32) == H36M_EVAL.predicted and f.full_skeleton_joints(22) is None
+    np.testing.assert_array_equal(f.forecast(full, 10), f.forecast(picked, 10))
+    assert f.forecast(full[None].repeat(3, 0), 10).shape == (3, 10, 22, 3)
+    with pytest.raises(ValueError, match="asked 10 -> 10 frames of 31 joints"):
+        f.forecast(full[:, :31], 10)
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf])
+def test_forecast_refuses_nan_and_inf(value):
+    f = _h36m_forecaster()
+    obs = _h36m_window()[None].repeat(2, 0)
+    obs[1, 4, 14] = value  # full skeleton's joint 14 is the predicted Head (index 10)
+    for call in (lambda: f.forecast(obs, 10), lambda: f.predictive(obs, 10, 0)):
+        with pytest.raises(ValueError, match=r"^observed poses: window 1, frame 4, joint Head: NaN or inf"):
+            call()
+
+
+def test_forecast_refuses_metres_given_as_mm():
+    f = _h36m_forecaster()
+    with pytest.raises(ValueError, match=r"window 0, frame 0: median segment length .* look like metres, not mm"):
+        f.forecast(_h36m_window() / 1000.0, 10)
+    with pytest.raises(ValueError, match="must hold real numbers"):
+        f.forecast(_h36m_window().astype(complex), 10)

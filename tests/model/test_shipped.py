@@ -12,13 +12,15 @@ from detgn.forecast import make_forecaster
 from detgn.model import shipped
 from detgn.model.io import load_ensemble
 from detgn.model.shipped import ChecksumError, sha256, verify
+from detgn.skeleton import CMU_EVAL
 
 
 def test_shipped_model_by_name_forecasts_without_data():
     assert "cmu-demo-10-25" in shipped.shipped_names()
     f = make_forecaster("cmu-demo-10-25")
     cfg = f.model.cfg
-    obs = np.zeros((2, cfg.input_frames, cfg.human_nodes // 3, 3), np.float32) + 100.0
+    rest = CMU_EVAL.skeleton.rest_positions_mm()[list(CMU_EVAL.predicted)]  # a body in mm, held still
+    obs = np.broadcast_to(rest, (2, cfg.input_frames, *rest.shape)).astype(np.float32)
     out = f.forecast(obs, cfg.output_frames)
     assert out.shape == (2, cfg.output_frames, cfg.human_nodes // 3, 3) and np.isfinite(out).all()
 

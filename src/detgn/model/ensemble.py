@@ -9,11 +9,13 @@ import numpy as np
 import torch
 
 from detgn.config import resolve_device
+from detgn.data.motion import units_problem
 from detgn.model.io import load_ensemble
 from detgn.model.predictive import MM_PER_M, PAPER_SAMPLES, mc_samples
 from detgn.model.sampling import SamplingGraph
 from detgn.model.shipped import is_shipped, resolve_model, shipped_names
 from detgn.model.tgn import TGN
+from detgn.skeleton import PRESETS, skeleton
 from detgn.uncertainty.boundaries import Predictive
 
 __all__ = ["MM_PER_M", "PAPER_SAMPLES", "EnsembleForecaster", "load_model"]
@@ -31,7 +33,13 @@ class EnsembleForecaster:
     up, global translation and rotation zeroed as their loaders give them; handover: world, z up). One
     window ``(N, J, 3)`` is accepted as well: :meth:`forecast`, :meth:`forecast_members`,
     :meth:`predictive` and :meth:`sample` then return it without the batch axis (the batched result's
-    window 0).
+    window 0). The dataset's full skeleton (e.g. Human3.6M's 32 joints as :mod:`detgn.data.h36m` gives
+    them) is accepted too: the model's joints are picked from it by name
+    (:meth:`full_skeleton_joints`; models without context groups).
+
+    Every method refuses, with a one-line ``ValueError``, observations with NaN or inf (naming the window,
+    frame and joint) and poses that are not a body in mm (median segment length outside
+    :data:`detgn.data.motion.PLAUSIBLE_SEGMENT_MM`, e.g. metres: the check of the streaming Predictor).
 
     A model trained with context groups (partner, robot: ``TGNConfig.context_nodes > 0``) takes
     ``(B, N, J + J_context, 3)``, the context joints after the forecast ones (:attr:`context_joints`),
@@ -89,8 +97,26 @@ class EnsembleForecaster:
         """Joints of the context groups the model observes after the forecast joints (0: none)."""
         return self.model.cfg.context_nodes // 3
 
+    def full_skeleton_joints(self, joints: int) -> tuple[int, ...] | None:
+        """Indices of the model's joints (``info["joints"]``, by name) in a full skeleton of ``joints``
+        joints (:data:`detgn.skeleton.PRESETS`: Human3.6M's 32, CMU's 38, ZED's 34), or None when no such
+        skeleton holds them all (or the model observes context groups)."""
+        names = list(self.info.get("joints", ()))
+        if self.context_joints or not names or joints == len(names):
+            return None
+        for preset in PRESETS:
+            full = skeleton(preset)
+            if full.num_joints == joints and set(names) <= set(full.joint_names):
+                return tuple(full.joint_names.index(n) for n in names)
+        return None
+
     def _check(self, observed: np.ndarray, output_frames: int) -> torch.Tensor:
+        """``(B, N, C)`` metres from ``(B, N, J, 3)`` mm: a full skeleton cut to the model's joints; shapes,
+        finiteness and units checked (one-line ``ValueError``)."""
         cfg = self.model.cfg
+        keep = self.full_skeleton_joints(observed.shape[2])
+        if keep is not None:
+            observed = observed[:, :, keep]
         b, n, j, _ = observed.shape
         if n != cfg.input_frames or j * 3 != cfg.nodes or output_frames != cfg.output_frames:
             context = f" + {self.context_joints} context" if self.context_joints else ""
@@ -98,8 +124,32 @@ class EnsembleForecaster:
                 f"{self.name} forecasts {cfg.input_frames} -> {cfg.output_frames} frames of "
                 f"{cfg.human_nodes // 3}{context} joints; asked {n} -> {output_frames} frames of {j} joints"
             )
-        x = torch.as_tensor(np.asarray(observed, np.float32) / MM_PER_M, device=self.device)
+        if observed.dtype.kind not in "fiu":  # as the stream: "12.5" or complex would convert silently
+            raise ValueError(f"observed poses must hold real numbers (mm), got dtype {observed.dtype}")
+        observed = np.asarray(observed, np.float64)
+        bad = ~np.isfinite(observed).all(axis=-1)  # (B, N, J)
+        if bad.any():
+            w, f, k = (int(i) for i in np.argwhere(bad)[0])
+            raise ValueError(
+                f"observed poses: window {w}, frame {f}, joint {self._joint_name(k)}: NaN or inf; a forecast "
+                f"needs every joint (the streaming detgn.Predictor holds lost joints); {int(bad.sum())} "
+                "value(s) affected"
+            )
+        human = observed[:, :, : cfg.human_nodes // 3].reshape(b * n, -1, 3)  # (B N, J_human, 3) mm
+        segments = self.info.get("segments") or np.stack(np.triu_indices(human.shape[1], 1), 1)
+        problem = units_problem(human, segments, "mm")
+        if problem is not None:
+            frame, why = problem
+            raise ValueError(f"observed poses: window {frame // n}, frame {frame % n}: {why}")
+        x = torch.as_tensor(observed.astype(np.float32) / MM_PER_M, device=self.device)
         return x.reshape(b, n, j * 3)
+
+    def _joint_name(self, k: int) -> str:
+        """Joint ``k`` of the input: its ``info["joints"]`` name, ``joint{k}``, or ``context{j}``."""
+        human, names = self.model.cfg.human_nodes // 3, list(self.info.get("joints", ()))
+        if k >= human:
+            return f"context{k - human}"
+        return names[k] if len(names) == human else f"joint{k}"
 
     def _to_mm(self, y: torch.Tensor) -> np.ndarray:
         """``(..., C_x)`` metres -> ``(..., J, 3)`` mm of the forecast joints."""
