@@ -72,3 +72,41 @@ def test_generic_csv_converter_and_cli(tmp_path):
     bad.write_text("time,a_x,a_y,a_z\n0,1,2,3\n0.1,1,2,3\n0.3,1,2,3\n")
     with pytest.raises(DataError, match=r"bad.csv: column time: timestamps are not uniform"):
         csv_to_recording(bad, None, "mm", time_column="time")
+
+
+def test_csv_without_a_rate_names_the_flags(tmp_path, capsys):
+    from detgn.cli import main
+
+    src = tmp_path / "take.csv"
+    src.write_text("a_x,a_y,a_z\n1,2,3\n4,5,6\n")
+    with pytest.raises(SystemExit):
+        main(["convert", str(src), "--out", str(tmp_path / "take.npz"), "--units", "mm"])
+    err = capsys.readouterr().err
+    assert "no frame rate: give --fps, or --time-column naming a column of seconds" in err
+    assert "time_column" not in err and not (tmp_path / "take.npz").exists()
+
+
+def test_the_readme_convert_command_stores_the_links_proximity_needs(tmp_path, monkeypatch):
+    """The README's own-data ``detgn convert`` line, run as written on a CSV and the links it shows."""
+    import json
+    import re
+    import shlex
+    from pathlib import Path
+
+    from detgn.cli import main
+
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    command = next(line for line in readme.splitlines() if line.startswith("detgn convert "))
+    assert "--links" in command
+    links = json.loads(re.search(r"`links.json` names the segments per group, e.g. `(.*?)`", readme, re.S)[1])
+    monkeypatch.chdir(tmp_path)
+    Path("links.json").write_text(json.dumps(links))
+    joints = ["RShoulder", "RElbow", "RWrist", "robot/base", "robot/tool"]
+    rest = np.array([[0, 0, 1400], [0, 0, 1100], [0, 0, 850], [600, 0, 0], [600, 0, 500]], float)
+    rows = [",".join(f"{v:.1f}" for v in (rest + k).ravel()) for k in range(5)]
+    header = ",".join(f"{j}_{a}" for j in joints for a in "xyz")
+    Path("take01.csv").write_text("\n".join([header, *rows]))
+    main(shlex.split(command.split("#")[0])[1:])
+    rec = read_recording(tmp_path / "data" / "take01.npz")
+    assert rec.group("human").skeleton.segments == ((0, 1), (1, 2))
+    assert rec.group("robot").skeleton.segments == ((0, 1),)

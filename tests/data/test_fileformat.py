@@ -149,3 +149,56 @@ def test_train_and_eval_on_own_recordings_with_robot_context(tmp_path):
     results = [pred.step(human[k], k / 25.0, context=robot[k]) for k in range(10)]
     near = pred.proximity(results[-1].forecast, robot[9], [(0, 1)])
     assert near.distance.shape == (1,) and 0 <= near.step[0] < 10 and near.segment[0] in (0, 1)
+
+
+def _takes(folder, n: int) -> None:
+    """``n`` detgn-motion takes (``recording()``: 40 frames at 30 fps) in ``folder``."""
+    for i in range(n):
+        write_recording(folder / f"take{i:02d}.npz", recording())
+
+
+def test_the_split_note_says_how_many_takes_go_where(tmp_path, capsys):
+    from detgn.data.datasets import get_dataset
+    from detgn.data.hrc import GroupTask
+
+    _takes(tmp_path, 10)
+    own = get_dataset("npz")
+    note = own.split_note(tmp_path, 0)
+    assert "train 8, val 1, test 1, 10 recordings split 80/10/10 by file (--split-seed 0;" in note
+    assert note.endswith("val is a single recording, test is a single recording")
+    recs, _ = own.load(tmp_path, "test", GroupTask(fps=0))
+    own.load(tmp_path, "val", GroupTask(fps=0))
+    assert len(recs) == 1 and capsys.readouterr().err.count("npz split of") == 1  # once per folder and seed
+    _takes(tmp_path / "many", 20)
+    assert "train 16, val 2, test 2" in own.split_note(tmp_path / "many", 3)
+    assert "single" not in own.split_note(tmp_path / "many", 3)
+
+
+def test_too_few_takes_for_a_part_is_one_line_on_the_split(tmp_path, capsys):
+    from detgn.cli import main
+
+    _takes(tmp_path / "data", 2)
+    with pytest.raises(SystemExit) as exit_:
+        main(["train", "--dataset", "npz", "--root", str(tmp_path / "data"), "--input-frames", "5",
+              "--output-frames", "5", "--max-steps", "1", "--out", str(tmp_path / "run")])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert exit_.value.code == 2
+    assert "no recordings in the val part: npz split of" in err and "train 2, val 0, test 0" in err
+    assert "7 or more give every part one" in err and "val is empty, test is empty" in err
+    assert "docs/OWN_DATA.md" in err and "--resume" not in err  # a data problem, no run to resume
+
+
+def test_split_folders_without_a_part_name_it_empty(tmp_path):
+    from detgn.data.datasets import get_dataset
+    from detgn.data.hrc import GroupTask
+
+    _takes(tmp_path / "train", 3)
+    _takes(tmp_path / "test", 1)
+    own = get_dataset("npz")
+    assert len(own.load(tmp_path, "train", GroupTask(fps=0))[0]) == 3
+    with pytest.raises(
+        ValueError,
+        match=r"no recordings in the val part: .*train 3, val 0, test 1, "
+        r"from the folders train/, val/, test/; val is empty, test is a single recording",
+    ):
+        own.load(tmp_path, "val", GroupTask(fps=0))

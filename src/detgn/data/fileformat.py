@@ -48,12 +48,20 @@ A folder of such recordings is the dataset ``npz`` (:class:`OwnRecordings`).
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from detgn.data.groups import UNIT_SCALE, GroupedMotion, link_skeleton
-from detgn.data.hrc import PARTS, NodeGroupDataset, split_defaults, split_keys
+from detgn.data.hrc import (
+    PARTS,
+    NodeGroupDataset,
+    fewest_for_every_part,
+    split_defaults,
+    split_key_counts,
+    split_keys,
+)
 from detgn.data.motion import DataError, Motion, SkippedFiles, open_npz, require_plausible_units
 from detgn.data.textio import read_text
 from detgn.fileio import atomic_path, atomic_write_text
@@ -313,6 +321,10 @@ def list_recordings(folder: Path) -> list[Path]:
     return sorted(p for p in Path(folder).iterdir() if p.is_file() and p.suffix in SUFFIXES)
 
 
+_NOTED: set[tuple[str, int]] = set()
+"""(folder, split seed) whose split note :meth:`OwnRecordings.recordings` has printed."""
+
+
 class OwnRecordings(NodeGroupDataset):
     """A folder of one's own recordings in this format (``npz``; ``.npz`` and ``.csv`` files may be
     mixed), no default folder. Parts: the subfolders ``train/``, ``val/``, ``test/`` when present,
@@ -325,16 +337,45 @@ class OwnRecordings(NodeGroupDataset):
     split_fractions = (0.8, 0.1, 0.1)
     vertical_axis = None
 
-    def recordings(self, root: Path, part: str, seed: int) -> tuple[list[GroupedMotion], SkippedFiles]:
+    def split(self, root: Path, seed: int) -> tuple[dict[str, list[Path]], bool]:
+        """The files of each part, and whether they come from ``train/``, ``val/``, ``test/`` folders
+        (else: the :attr:`split_fractions` split of the files in ``root``, seeded by ``seed``)."""
         if not root.is_dir():
             raise FileNotFoundError(f"{root}: no such folder of recordings")
-        if (root / part).is_dir():
-            files = list_recordings(root / part)
-        elif any((root / p).is_dir() for p in PARTS):
-            raise FileNotFoundError(f"{root}: has split subfolders but no {part}/")
+        if any((root / p).is_dir() for p in PARTS):
+            return {p: list_recordings(root / p) if (root / p).is_dir() else [] for p in PARTS}, True
+        return split_keys(list_recordings(root), self.split_fractions, seed), False
+
+    def split_note(self, root: Path, seed: int) -> str:
+        """One line on the split of ``root``: the recordings of each part, how to change it, and which part
+        is empty or a single recording (e.g. ``train 8, val 1, test 1, 10 recordings split 80/10/10 ...``)."""
+        parts, folders = self.split(Path(root), seed)
+        counts = {p: len(parts[p]) for p in PARTS}
+        shares = "/".join(f"{100 * f / sum(self.split_fractions):g}" for f in self.split_fractions)
+        if folders:
+            how = f"from the folders {', '.join(f'{p}/' for p in PARTS)}"
         else:
-            files = split_keys(list_recordings(root), self.split_fractions, seed)[part]
-        return [self.load_file(f) for f in files], SkippedFiles()
+            how = (
+                f"{sum(counts.values())} recordings split {shares} by file (--split-seed {seed}; "
+                f"{fewest_for_every_part(self.split_fractions)} or more give every part one; train/, val/, "
+                "test/ subfolders choose the split yourself)"
+            )
+        thin = [f"{p} is {'empty' if n == 0 else 'a single recording'}" for p, n in counts.items() if n < 2]
+        note = f"; {', '.join(thin)}" if thin else ""
+        return f"npz split of {root}: {split_key_counts(counts)}, {how}{note}"
+
+    def recordings(self, root: Path, part: str, seed: int) -> tuple[list[GroupedMotion], SkippedFiles]:
+        parts, _ = self.split(root, seed)
+        if not parts[part]:
+            raise ValueError(
+                f"{root}: no recordings in the {part} part: {self.split_note(root, seed)} "
+                f"(docs/OWN_DATA.md, Lay out the folder)"
+            )
+        key = (str(Path(root).resolve()), seed)
+        if key not in _NOTED:  # once per folder and seed: training and evaluation read several parts
+            _NOTED.add(key)
+            print(self.split_note(root, seed), file=sys.stderr)
+        return [self.load_file(f) for f in parts[part]], SkippedFiles()
 
     def load_file(self, path: Path) -> GroupedMotion:
         return read_recording(path)

@@ -83,6 +83,19 @@ def split_counts(n: int, fractions: Sequence[float]) -> list[int]:
     return [int(c) for c in counts]
 
 
+def fewest_for_every_part(fractions: Sequence[float]) -> int:
+    """The fewest items for which :func:`split_counts` gives every part at least one."""
+    n = len(fractions)
+    while min(split_counts(n, fractions)) < 1:
+        n += 1
+    return n
+
+
+def split_key_counts(counts: dict[str, int]) -> str:
+    """``"train 8, val 1, test 1"``: the items of each part."""
+    return ", ".join(f"{part} {n}" for part, n in counts.items())
+
+
 def split_keys(keys: Sequence[Hashable], fractions: Sequence[float], seed: int) -> dict[str, list]:
     """``{"train": [...], "val": [...], "test": [...]}``: a seeded permutation of the sorted keys, cut
     by :func:`split_counts`; each part sorted."""
