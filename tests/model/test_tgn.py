@@ -115,3 +115,13 @@ def test_mlp_backbone_learns_a_linear_motion_that_zero_velocity_cannot():
         loss.backward()
         opt.step()
     assert loss.item() < 0.05 * first
+
+
+@pytest.mark.parametrize("backbone", ["cpu", "mlp"])
+def test_velocity_input_doubles_the_trunk_nodes_and_starts_at_zero_velocity(backbone):
+    cfg = preset_config(backbone, velocity_input=True)
+    model = TGN(cfg).eval()
+    assert cfg.trunk_nodes == 2 * cfg.nodes
+    obs = torch.randn(3, 10, cfg.nodes)
+    out = model(obs)
+    torch.testing.assert_close(out, obs[:, None, -1:, :].expand_as(out))

@@ -56,6 +56,9 @@ class TGNConfig:
     """TCN kernel (paper: 3)."""
     mlp_blocks: int = 48
     """``mlp`` backbone: temporal blocks (siMLPe: 48); its width is ``tcn_width``."""
+    velocity_input: bool = False
+    """Feed the trunk each node's frame-to-frame velocity beside its position (``2 C`` trunk nodes; the
+    padded frames have zero velocity), an input formulation of the accuracy ablations."""
     dropout: float = 0.1
     """Element-wise dropout after each GAT layer; also the MC-dropout rate there. Not stated."""
     spatial_dropout: float = 0.1
@@ -133,6 +136,11 @@ class TGNConfig:
         return self.human_nodes + self.context_nodes
 
     @property
+    def trunk_nodes(self) -> int:
+        """Nodes the trunk reads: ``C``, or ``2 C`` with :attr:`velocity_input`."""
+        return self.nodes * (2 if self.velocity_input else 1)
+
+    @property
     def padded_frames(self) -> int:
         return self.input_frames + self.output_frames
 
@@ -190,7 +198,7 @@ class GATResBlock(nn.Module):
         self.layers = nn.ModuleList(
             [MemberGATLayer(m, features, cfg.gat_heads, cfg.gat_attention_features) for _ in range(2)]
         )
-        self.norms = nn.ModuleList([MemberLayerNorm(m, (cfg.nodes, features)) for _ in range(2)])
+        self.norms = nn.ModuleList([MemberLayerNorm(m, (cfg.trunk_nodes, features)) for _ in range(2)])
         self.drop = MemberDropout(cfg.dropout)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
@@ -241,10 +249,10 @@ class TGN(nn.Module):
         scale = torch.tensor(cfg.member_scales()).view(m, 1, 1, 1) if per_member else torch.ones(0)
         self.register_buffer("member_scale", scale, persistent=False)
         if cfg.backbone == "mlp":
-            self.mlp = MLPTrunk(m, features, cfg.nodes, cfg.tcn_width, cfg.mlp_blocks)
+            self.mlp = MLPTrunk(m, features, cfg.trunk_nodes, cfg.tcn_width, cfg.mlp_blocks)
         else:  # the paper's; its modules stay attributes of TGN, the names its weights are saved under
             self.gat = nn.Sequential(*[GATResBlock(cfg, features) for _ in range(cfg.gat_blocks)])
-            self.tcn_in = MemberConv1d(m, cfg.nodes, cfg.tcn_width)  # 1x1: nodes -> channels
+            self.tcn_in = MemberConv1d(m, cfg.trunk_nodes, cfg.tcn_width)  # 1x1: nodes -> channels
             dilations = [2**i for i in range(cfg.tcn_blocks)]
             self.encoder = nn.Sequential(*[TCNBlock(cfg, d) for d in dilations])
             self.decoder = nn.Sequential(*[TCNBlock(cfg, d) for d in dilations])
@@ -297,6 +305,9 @@ class TGN(nn.Module):
         scale = self.member_scale if isinstance(cfg.input_scale, tuple) else cfg.input_scale
         observed = observed * scale
         padded = torch.cat([observed, observed[:, :, -1:].expand(-1, -1, cfg.output_frames, -1)], dim=2)
+        if cfg.velocity_input:
+            velocity = torch.diff(padded, dim=2, prepend=padded[:, :, :1])  # (M, B, L, C), zero at t = 0
+            padded = torch.cat([padded, velocity], dim=-1)
         feats = self.features(padded)  # (M, B, L, W)
         x = self.tcn_out(feats)  # (M, B, L, C_x)
         y = x.transpose(-1, -2) @ self.fc_w.unsqueeze(1) + self.fc_b.unsqueeze(1)  # (M, B, C_x, T)

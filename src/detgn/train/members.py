@@ -28,6 +28,8 @@ def model_config(
     over.update(student_t=cfg.uncertainty == "heads" and cfg.tails == "student")
     if cfg.dropout is not None:
         over.update(dropout=cfg.dropout, spatial_dropout=cfg.dropout)
+    over.update(velocity_input=cfg.velocity_input)
+    over.update({k: v for k, v in (("tcn_width", cfg.width), ("mlp_blocks", cfg.mlp_blocks)) if v})
     return preset(cfg.preset, **over)
 
 
