@@ -173,6 +173,71 @@ def test_stdin_lines_are_forecast_and_bad_lines_get_a_status_without_stopping_th
     assert "bad input, frame 6: not JSON" in err and "done:" in err
 
 
+def test_json_lines_carry_the_ellipsoids_and_the_robot_links_proximity():
+    """What a robot reads: mean, centres and semi-axes at level p (each axis on the boundary of the
+    ellipsoid of its covariance), and per robot link its closest approach to the tubes."""
+    from detgn.realtime.serve import ServeConfig, Server
+
+    times = grid(7)
+    far = [[5000.0, 0.0, 0.0], [5000.0, 1000.0, 0.0]]  # a link 5 m away
+    through = [list(pose(times[-1])[0]), list(pose(times[-1])[3])]  # a link along the body itself
+    lines = [pose_json(t, pose(t)) for t in times[:-1]]
+    last = json.loads(pose_json(times[-1], pose(times[-1]), seq=41))
+    lines.append(json.dumps({**last, "robot": far + through}))
+    cfg = ServeConfig(input="stdin", zenoh=False, foxglove=False, stdout=True, report_every_s=0,
+                      robot_links=("0-1", "2-3", "1-2"))  # fmt: skip
+    out = io.StringIO()
+    with Server(cfg, tiny_predictor(), stdin=io.StringIO("\n".join(lines) + "\n"), stdout=out) as server:
+        server.run()
+    rows = [json.loads(line) for line in out.getvalue().splitlines()]
+    assert rows[0]["axes_mm"] is None and rows[0]["proximity"] is None  # filling: no forecast
+    row = rows[-1]
+    assert row["status"] == "ok" and row["seq"] == 41 and row["p"] == 0.95
+    mean, center, axes = (np.asarray(row[k]) for k in ("mean_mm", "center_mm", "axes_mm"))
+    assert mean.shape == center.shape == (5, J, 3) and axes.shape == (5, J, 9)
+    axes = axes.reshape(5, J, 3, 3)  # three semi-axis vectors per joint
+    half = np.linalg.norm(axes, axis=-1)
+    assert (half > 0).all() and (np.diff(half, axis=-1) <= 0.2).all()  # longest first (0.1 mm rounding)
+    # sum_i a_i a_i^T is chi2 * covariance: every axis end lies on the level-p boundary
+    from scipy.stats import chi2
+
+    cov = np.einsum("tjia,tjib->tjab", axes, axes) / chi2.ppf(0.95, 3)
+    m2 = np.einsum("tjia,tjab,tjib->tji", axes, np.linalg.inv(cov), axes) / chi2.ppf(0.95, 3)
+    np.testing.assert_allclose(m2, 1.0, rtol=1e-3)
+    prox = row["proximity"]
+    assert len(prox["distance_mm"]) == len(prox["step"]) == len(prox["intersects"]) == 3
+    assert prox["distance_mm"][0] > 3000.0 and not prox["intersects"][0]  # the far link
+    assert prox["distance_mm"][1] == 0.0 and prox["intersects"][1]  # along the body: inside the tubes
+    assert prox["min_mm"] == 0.0 and all(0 < s <= 5 / 25 + 1e-9 for s in prox["in_s"])
+
+
+def test_no_picture_work_without_a_sink_that_shows_pictures(monkeypatch):
+    """stdin in, stdout out, no Zenoh, no Foxglove: no painter is made, nothing is drawn."""
+    from detgn.realtime import views
+    from detgn.realtime.serve import ServeConfig, Server
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("picture work without a sink")
+
+    monkeypatch.setattr(views, "Painter", refuse)
+    lines = [pose_json(t, pose(t)) for t in grid(8)]
+    cfg = ServeConfig(input="stdin", zenoh=False, foxglove=False, stdout=True, report_every_s=0)
+    out = io.StringIO()
+    with Server(cfg, tiny_predictor(), stdin=io.StringIO("\n".join(lines) + "\n"), stdout=out) as server:
+        stats = server.run()
+    assert server.painter is None and stats.statuses["ok"] == 3
+    assert stats.drawn == stats.undrawn == 0
+
+
+def test_robot_links_must_be_index_pairs():
+    from detgn.realtime.serve import ServeConfig
+
+    assert ServeConfig(robot_links=("0-1", "1-2")).links() == [(0, 1), (1, 2)]
+    for bad in ("0", "a-b", "1-1", "0-1-2"):
+        with pytest.raises(ValueError, match="--robot-links"):
+            ServeConfig(robot_links=(bad,))
+
+
 def test_serve_help_loads_no_torch_zenoh_or_foxglove():
     code = (
         "import sys; from detgn.cli import main\n"

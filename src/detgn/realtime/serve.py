@@ -8,24 +8,23 @@ at the input rate, and its outcome goes out at once:
   frame: the status, the mean forecast, the ellipsoids' centres and covariances) and
   ``visualization_msgs/msg/MarkerArray`` on the marker keys (detgn.realtime.wire.Keys.markers);
 - a live Foxglove scene (detgn.realtime.views.FoxgloveView);
-- optionally one JSON line per frame on stdout.
+- optionally one JSON line per frame on stdout (detgn.realtime.wire.forecast_json: the mean, the
+  ellipsoids' axes, the status and, for a frame with a ``robot``, its links' proximity).
 
-The pictures are drawn on a thread of their own from the newest forecast whenever it is free, so they
-never hold up the forecasts (a forecast they had no time for is skipped, and counted). Frames that wait
-while the predictor is busy are dropped oldest first beyond ServeConfig.queue (live input only);
-a frame whose forecast is ready later than ServeConfig.deadline_ms after its receipt is late. Both
-are counted in every ``Forecast`` message and in the report on stderr (every ``report_every_s`` and at
-the end). A frame that cannot be read (not JSON, wrong joint count, a field of the wrong type) gets the
-status ``bad_input`` and a one-line message; faulty values (NaN joints or timestamps, repeated
-timestamps, metres sent as mm) get the predictor's Status. No input stops
-the server.
+The pictures are drawn only when a sink wants them (Zenoh markers, Foxglove), on a thread of their own from
+the newest forecast whenever it is free, so they never hold up the forecasts (a forecast they had no time
+for is skipped, and counted). Frames that wait while the predictor is busy are dropped oldest first beyond
+ServeConfig.queue (live input only); a frame whose forecast is ready later than ServeConfig.deadline_ms
+after its receipt is late. Both are counted in every ``Forecast`` message and in the report on stderr
+(every ``report_every_s`` and at the end). A frame that cannot be read (not JSON, wrong joint count, a
+field of the wrong type) gets the status ``bad_input`` and a one-line message; faulty values (NaN joints or
+timestamps, repeated timestamps, metres sent as mm) get the predictor's Status. No input stops the server.
 
 docs/REALTIME.md ("detgn serve") shows the keys, the messages and how a ROS 2 system connects.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import threading
@@ -46,6 +45,7 @@ if TYPE_CHECKING:
 
     from detgn.realtime.predictor import Forecast, Predictor
     from detgn.realtime.transport import Received
+    from detgn.uncertainty.proximity import Proximity
 
 
 @dataclass(frozen=True)
@@ -80,8 +80,13 @@ class ServeConfig:
     foxglove_port: int = 8765
     """Port of the Foxglove WebSocket server (0: a free one, printed)."""
     stdout: bool = False
-    """Also write one JSON line per input frame to stdout: seq, t, status, message, latency_ms and the
-    mean forecast (mean_mm, T x J x 3, or null)."""
+    """Also write one JSON line per input frame to stdout: seq, t, status, message, latency_ms, the mean
+    forecast (mean_mm, T x J x 3), the level-p ellipsoids (center_mm, axes_mm) and the robot's proximity
+    (docs/REALTIME.md, "JSON lines")."""
+    robot_links: tuple[str, ...] = ()
+    """The robot's links as i-j index pairs into a frame's "robot" points, e.g. 0-1 1-2 (none given: a
+    chain through the points in their order); a frame with "robot" gets each link's closest approach to
+    the forecast's level-p segment tubes (needs trajectory samples: --draws > 0 with heads)."""
     frame_id: str = "world"
     """frame_id of the published messages (the poses' frame)."""
     up: Literal["x", "y", "z"] = "y"
@@ -127,6 +132,16 @@ class ServeConfig:
             raise ValueError(f"--deadline-ms must be > 0, got {self.deadline_ms}")
         if not 0 <= self.foxglove_port < 65536:
             raise ValueError(f"--foxglove-port {self.foxglove_port}: not a port")
+        for link in self.robot_links:
+            a, dash, b = link.partition("-")
+            if not (dash and a.isdigit() and b.isdigit() and a != b):
+                raise ValueError(f"--robot-links {link!r}: not an i-j pair of two point indices, e.g. 0-1")
+
+    def links(self) -> list[tuple[int, int]] | None:
+        """``robot_links`` as index pairs (None: a chain through a frame's robot points)."""
+        if not self.robot_links:
+            return None
+        return [(int(a), int(b)) for a, _, b in (link.partition("-") for link in self.robot_links)]
 
 
 @dataclass
@@ -272,18 +287,24 @@ class Server:
         self._stdin, self._stdout = stdin, stdout or sys.stdout
         self._last_error_s = -1e9
         self._suppressed = 0
-        painter = Painter(
-            pred.joint_names,
-            pred.info.get("segments", ()),
-            cfg.up,
-            pred.output_frames,
-            cfg.draw_step,
-            cfg.draw_samples,
-            cfg.tubes,
-            pred.config.p,
-            pred.calibration,
+        self._robot_links = cfg.links()
+        self._proximity_error: str | None = None
+        # pictures only for a sink that shows them: no painter, no picture thread on stdin/stdout alone
+        self.painter = painter = (
+            Painter(
+                pred.joint_names,
+                pred.info.get("segments", ()),
+                cfg.up,
+                pred.output_frames,
+                cfg.draw_step,
+                cfg.draw_samples,
+                cfg.tubes,
+                pred.config.p,
+                pred.calibration,
+            )
+            if cfg.zenoh or cfg.foxglove
+            else None
         )
-        self.painter = painter
         self.link = None
         self.markers = None
         self.foxglove = None
@@ -308,9 +329,11 @@ class Server:
     def describe(self) -> str:
         """Where the server listens and publishes, in a few lines."""
         p, c = self.predictor, self.cfg
+        choice = p.backend_choice
         lines = [
             f"model {c.model}: {p.joints} joints, {p.input_frames} -> {p.output_frames} frames at "
-            f"{p.fps:g} fps, backend {p.config.backend}; deadline {self.deadline_ms:g} ms",
+            f"{p.fps:g} fps; deadline {self.deadline_ms:g} ms",
+            choice.line() if choice is not None else f"backend {p.config.backend}",
             f"input: {'stdin (JSON lines)' if c.input == 'stdin' else f'Zenoh key {self.keys.pose}'}",
         ]
         if c.zenoh:
@@ -319,6 +342,8 @@ class Server:
                 + ", ".join(self.keys.markers.values())
                 + " (visualization_msgs/msg/MarkerArray)"
             )
+        if c.stdout:
+            lines.append(f"stdout: one JSON line per frame, joints in the order {', '.join(p.joint_names)}")
         if self.foxglove is not None:
             lines.append(f"Foxglove: open {self.foxglove.url} (topics /detgn/scene, /detgn/status)")
         return "\n".join(f"detgn serve: {line}" for line in lines)
@@ -331,7 +356,7 @@ class Server:
         stop = stop or threading.Event()
         if self.cfg.input == "stdin":
             read_lines(self._stdin or sys.stdin, self.inbox)
-        pictures = _PictureThread(self._draw, self.stats, self.cfg.draw_hz)
+        pictures = _PictureThread(self._draw, self.stats, self.cfg.draw_hz) if self.painter else None
         start = time.monotonic()
         next_report = start + self.cfg.report_every_s
         try:
@@ -351,7 +376,8 @@ class Server:
         except KeyboardInterrupt:
             pass
         finally:
-            pictures.stop()
+            if pictures is not None:
+                pictures.stop()
             self._tally(start)
         print(f"detgn serve: done: {self.stats.line(self.deadline_ms)}", file=sys.stderr)
         self._say_calibration()
@@ -367,11 +393,11 @@ class Server:
         self.stats.input_hz = self.inbox.rate_hz
         self.stats.elapsed_s = time.monotonic() - start
 
-    def _process(self, item: Received, pictures: _PictureThread) -> None:
+    def _process(self, item: Received, pictures: _PictureThread | None) -> None:
         """Read, step and publish one received frame."""
-        from detgn.realtime.wire import BAD_INPUT, BadInput
+        from detgn.realtime.wire import BAD_INPUT, BadInput, forecast_json
 
-        forecast, pose, t, seq = None, None, float("nan"), item.index
+        forecast, proximity, pose, t, seq = None, None, None, float("nan"), item.index
         try:
             frame = self.reader.read(item.payload)
             pose, t, seq = frame.joints_mm, frame.t, item.index if frame.seq is None else frame.seq
@@ -381,6 +407,8 @@ class Server:
             self._say_bad(seq, message)
         else:
             status, message, forecast = result.status.value, result.message, result.forecast
+            if forecast is not None and frame.robot_mm is not None:
+                proximity = self._proximity(forecast, frame.robot_mm)
         latency_ms = 1e3 * (time.monotonic() - item.received_s)
         stats = self.stats
         stats.processed += 1
@@ -418,10 +446,26 @@ class Server:
         if self.foxglove is not None:
             self.foxglove.log_status(row, time.time_ns())
         if self.cfg.stdout:
-            mean = None if forecast is None else forecast.mean.astype(float).round(2).tolist()
-            line = json.dumps({**row, "mean_mm": mean})
-            print(line, file=self._stdout, flush=True)
-        pictures.hand(_ToDraw(pose, forecast))
+            print(forecast_json(row, forecast, proximity), file=self._stdout, flush=True)
+        if pictures is not None:
+            pictures.hand(_ToDraw(pose, forecast))
+
+    def _proximity(self, forecast: Forecast, robot_mm: np.ndarray) -> Proximity | None:
+        """The robot links' closest approach to the forecast's tubes; None (said once) when it cannot be
+        computed (no samples, a link index beyond the frame's points)."""
+        points = robot_mm.shape[-2]
+        links = self._robot_links or [(i, i + 1) for i in range(points - 1)] or [(0, 0)]
+        try:
+            if robot_mm.ndim == 3 and len(robot_mm) != self.predictor.output_frames:
+                raise ValueError(
+                    f"a robot plan of {len(robot_mm)} steps, the forecast has {self.predictor.output_frames}"
+                )
+            return self.predictor.proximity(forecast, robot_mm, links)
+        except ValueError as err:
+            if self._proximity_error != str(err):
+                self._proximity_error = str(err)
+                print(f"detgn serve: no proximity: {err}", file=sys.stderr)
+            return None
 
     def _say_bad(self, seq: int, message: str) -> None:
         """Print a bad frame's message, at most one a second (the others counted in the next)."""

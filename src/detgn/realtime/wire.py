@@ -10,10 +10,14 @@ no transport, no torch. docs/REALTIME.md ("detgn serve") describes the formats f
   ``joints``: ``J`` rows of ``x, y, z``, in the model's joint order, or in the order of ``names`` (then
   every model joint must be named; other names are ignored); ``null`` (or NaN) for a lost joint or
   coordinate. Optional: ``seq`` (an integer the output echoes), ``units`` (``"mm"``, the default, or
-  ``"m"``), ``context`` (the context joints of a model with context nodes, same units).
+  ``"m"``), ``context`` (the context joints of a model with context nodes, same units), ``robot`` (a
+  robot's points for the proximity of ``detgn serve``, same units: ``L`` rows ``[x, y, z]`` held over the
+  horizon, or ``T`` such lists, its planned points at each forecast frame).
 - CDR, a ROS 2 ``geometry_msgs/msg/PoseArray``: ``header.stamp`` is ``t``, ``poses[j].position`` joint
   ``j`` in the model's order, in metres (a ROS 2 tracker node publishing through a Zenoh bridge). A
   payload is CDR when it starts with a CDR encapsulation header (``00 01`` or ``00 00``), else JSON.
+
+**JSON lines** (``detgn serve --stdout``): one object per input frame, :func:`forecast_json`.
 
 **Output**, CDR-encoded ROS 2 messages (ROS 2 Humble definitions) on keys under a prefix
 (:class:`Keys`): ``detgn_msgs/msg/Forecast`` (the status and the numbers; its definition ships with the
@@ -37,6 +41,7 @@ from detgn.realtime.transport import MAX_LINE_CHARS, TooLongLine
 
 if TYPE_CHECKING:
     from detgn.realtime.predictor import Forecast
+    from detgn.uncertainty.proximity import Proximity
 
 FORECAST_TYPE = "detgn_msgs/msg/Forecast"
 """The ROS 2 type of the numbers (``assets/ros/detgn_msgs/msg/Forecast.msg``)."""
@@ -116,12 +121,14 @@ class PoseFrame:
         joints_mm: ``(J, 3)`` in the model's joint order, NaN for lost joints.
         seq: the sender's frame number, or None.
         context_mm: ``(J_context, 3)`` context joints, or None.
+        robot_mm: a robot's points, ``(L, 3)`` now or ``(T, L, 3)`` planned over the horizon, or None.
     """
 
     t: float
     joints_mm: np.ndarray
     seq: int | None = None
     context_mm: np.ndarray | None = None
+    robot_mm: np.ndarray | None = None
 
 
 _MM_PER = {"mm": 1.0, "m": 1000.0}
@@ -142,6 +149,23 @@ def _points(value: object, what: str, rows: int | None) -> np.ndarray:
     if rows is not None and len(arr) != rows:
         raise BadInput(f"{what!r} has {len(arr)} rows, expected {rows}")
     return arr.reshape(-1, 3)
+
+
+def _robot(value: object) -> np.ndarray:
+    """A frame's ``robot`` field: ``(L, 3)`` rows, or ``(T, L, 3)``: a list of such lists (a plan)."""
+    if (
+        isinstance(value, list)
+        and value
+        and all(isinstance(r, list) and r and isinstance(r[0], list) for r in value)
+    ):
+        steps = [_points(r, f"robot step {k}", None) for k, r in enumerate(value)]
+        if len({len(s) for s in steps}) != 1:
+            raise BadInput("'robot' plan: every step must list the same points")
+        return np.stack(steps)
+    points = _points(value, "robot", None)
+    if not len(points):
+        raise BadInput("'robot' lists no points")
+    return points
 
 
 class PoseReader:
@@ -178,10 +202,10 @@ class PoseReader:
         return self._json(obj)
 
     def _json(self, obj: dict) -> PoseFrame:
-        unknown = set(obj) - {"t", "joints", "seq", "names", "units", "context"}
+        unknown = set(obj) - {"t", "joints", "seq", "names", "units", "context", "robot"}
         if unknown:
             raise BadInput(
-                f"unknown field(s) {sorted(unknown)}; known: t, joints, seq, names, units, context"
+                f"unknown field(s) {sorted(unknown)}; known: t, joints, seq, names, units, context, robot"
             )
         for field in ("t", "joints"):
             if field not in obj:
@@ -218,7 +242,8 @@ class PoseReader:
             if "context" not in obj:
                 raise BadInput(f"the model needs 'context' ({self.context_joints} rows) with every frame")
             context = _points(obj["context"], "context", self.context_joints) * _MM_PER[units]
-        return PoseFrame(float(t), joints * _MM_PER[units], seq, context)
+        robot = _robot(obj["robot"]) * _MM_PER[units] if obj.get("robot") is not None else None
+        return PoseFrame(float(t), joints * _MM_PER[units], seq, context, robot)
 
     def _pose_array(self, payload: bytes) -> PoseFrame:
         if self.codec is None:
@@ -399,3 +424,67 @@ class Codec:
         ]
         msg = types[POSES_TYPE](header=self.header(stamp_s, frame_id), poses=poses)
         return bytes(self.ts.serialize_cdr(msg, POSES_TYPE))
+
+
+# ---- JSON lines -----------------------------------------------------------------------------------------
+
+JSON_DECIMALS = 1
+"""Decimals of the mm values in a JSON line: 0.1 mm, far below a tracker's noise (fewer digits encode and
+parse faster)."""
+
+
+def ellipsoid_axes(forecast: Forecast) -> np.ndarray | None:
+    """``(T, J, 3, 3)`` the semi-axes of the forecast's level-``p`` ellipsoids, mm: row ``i`` is the ``i``-th
+    axis's direction times its half-length, longest first (None without ellipsoids). A point ``x`` is
+    inside joint ``j``'s ellipsoid at frame ``k`` when ``sum_i ((x - c) . a_i / |a_i|^2)^2 <= 1``, ``c`` its
+    centre and ``a_i`` its rows."""
+    ell = forecast.ellipsoids
+    if ell is None:
+        return None
+    return np.swapaxes(ell.rotation, -1, -2) * ell.half_axes[..., :, None]
+
+
+def _mm(a: np.ndarray | None, decimals: int) -> list | None:
+    return None if a is None else np.round(np.asarray(a, np.float64), decimals).tolist()
+
+
+def forecast_json(
+    row: dict,
+    forecast: Forecast | None,
+    proximity: Proximity | None = None,
+    decimals: int = JSON_DECIMALS,
+) -> str:
+    """One JSON line of ``detgn serve --stdout`` (docs/REALTIME.md, "JSON lines"): ``row``'s fields (seq, t,
+    status, message, latency_ms, late, dropped), then the forecast's: ``p``, ``recalibrated``,
+    ``held_joints``, ``mean_mm`` ``(T, J, 3)``, ``center_mm`` ``(T, J, 3)`` and ``axes_mm`` ``(T, J, 9)``: per
+    joint the three semi-axis vectors of :func:`ellipsoid_axes` one after the other (nine numbers per joint
+    encode faster than three lists of three), mm to ``decimals`` places, null without a forecast (or without
+    uncertainty), and ``proximity`` (:func:`proximity_fields`, null without a robot)."""
+    f = forecast
+    ell = None if f is None else f.ellipsoids
+    axes = None if f is None else ellipsoid_axes(f)
+    out = {
+        **row,
+        "p": None if f is None else f.p,
+        "recalibrated": None if f is None else f.recalibrated,
+        "held_joints": None if f is None else list(f.held_joints),
+        "mean_mm": _mm(None if f is None else f.mean, decimals),
+        "center_mm": _mm(None if ell is None else ell.center, decimals),
+        "axes_mm": _mm(None if axes is None else axes.reshape(*axes.shape[:-2], 9), decimals),
+        "proximity": None if proximity is None else proximity_fields(proximity, f, decimals),
+    }
+    return json.dumps(out, separators=(",", ":"))
+
+
+def proximity_fields(proximity: Proximity, forecast: Forecast | None, decimals: int = JSON_DECIMALS) -> dict:
+    """The ``proximity`` object of a JSON line: per robot link (``L``) the closest approach to the human's
+    level-``p`` segment tubes over the horizon, ``distance_mm`` (0 where the link enters a tube), the
+    horizon index ``step`` and its time after ``t``, ``in_s``, and ``intersects``; ``min_mm``: the least."""
+    horizons = None if forecast is None else forecast.horizons_s
+    return {
+        "min_mm": round(float(proximity.distance.min()), decimals) if proximity.distance.size else None,
+        "distance_mm": _mm(proximity.distance, decimals),
+        "step": proximity.step.astype(int).tolist(),
+        "in_s": None if horizons is None else np.round(horizons[proximity.step], 4).tolist(),
+        "intersects": proximity.intersects.astype(bool).tolist(),
+    }
