@@ -531,6 +531,42 @@ def run_convert(cfg: ConvertConfig) -> Path:
     return convert(cfg)
 
 
+@dataclass(frozen=True)
+class DataCheckConfig:
+    """Check a data folder: per dataset what is present and missing, and the files' sizes and SHA-256
+    against the manifest shipped with detgn (docs/DATA.md). Exit code 1 when an expected file is
+    missing, a checksum differs or a dataset asked for is absent."""
+
+    command: tyro.conf.Positional[Literal["check"]]
+    """What to do: check."""
+    root: Annotated[tyro.conf.Positional[Path], tyro.conf.arg(metavar="ROOT")]
+    """The data folder (one subfolder per dataset, as DETGN_DATA names it) or one dataset's folder."""
+    datasets: tuple[str, ...] = ()
+    """Only these datasets (h36m, cmu, handover, icl, npz), each then required (default: every one
+    found)."""
+    json: bool = False
+    """Print the report as JSON on stdout instead of lines."""
+
+
+def run_data_check(cfg: DataCheckConfig) -> dict:
+    """Run ``detgn data check``: print the report; ``SystemExit(1)`` when something required is missing
+    or differs. Returns the JSON report."""
+    from detgn.data.check import check_data, report_json
+    from detgn.fileio import dumps_json
+
+    reports = check_data(cfg.root, cfg.datasets)
+    result = report_json(cfg.root, reports)
+    if cfg.json:
+        print(dumps_json(result))
+    else:
+        for r in reports:
+            print(r.format())
+        print("data check: ok" if result["ok"] else "data check: FAILED (see above; docs/DATA.md)")
+    if not result["ok"]:
+        raise SystemExit(1)
+    return result
+
+
 VERBS: dict[str, tuple[type, Callable[[Any], object]]] = {
     "eval": (EvalConfig, run_eval),
     "train": (TrainConfig, run_train),
@@ -542,6 +578,7 @@ VERBS: dict[str, tuple[type, Callable[[Any], object]]] = {
     "bench": (BenchConfig, run_bench),
     "serve": (ServeConfig, run_serve),
     "viz": (VizConfig, run_viz),
+    "data": (DataCheckConfig, run_data_check),
 }
 """``detgn VERB``: the config whose fields are its flags, and the function that runs it (in the order of
 ``detgn --help``)."""
