@@ -5,8 +5,8 @@ without it falls back to a generic range. This computes the ranges the way train
 (:meth:`detgn.train.windows.TrainingWindows.bone_range_mm`, on the run's own training data and segments)
 and rewrites ``RUN/best.safetensors`` with them in its info (weights unchanged)::
 
-    python scripts/bone_ranges.py RUN --dataset h36m
-    python scripts/bone_ranges.py RUN --dataset cmu --root runs/cmu-split --train-subjects train
+    python experiments/bone_ranges.py RUN --dataset h36m
+    python experiments/bone_ranges.py RUN --dataset cmu --root runs/cmu-split --train-subjects train
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
 """Make a train/validation split of the CMU training files as a folder of symbolic links.
 
-The CMU copy in ``../shared/data/cmu`` holds only the training part of the ConvSeq2Seq/LTD set, so a
+The CMU copy (``$DETGN_DATA/cmu``) holds only the training part of the ConvSeq2Seq/LTD set, so a
 model trained on it needs files held out for early stopping and for the demo. This script keeps
 the highest-numbered file of every action for validation (``val/``) and links the rest into
 ``train/``; nothing is copied. Usage::
 
-    python scripts/cmu_split.py ../shared/data/cmu runs/cmu-split
+    python experiments/cmu_split.py "$DETGN_DATA/cmu" runs/cmu-split
     detgn train --dataset cmu --root runs/cmu-split --train-subjects train --val-subjects val ...
 """
 

@@ -6,7 +6,7 @@ horizon by least squares (the error of an average of ``M`` independent, equally 
 ``a`` that more members cannot lower, plus a part that falls as ``1/M``). An extrapolation beyond the
 largest ``M`` measured, not a measurement. Usage::
 
-    python scripts/ensemble_size.py h36m-10-25 --dataset h36m --root ../shared/data/h36m --subjects S11 \\
+    python experiments/ensemble_size.py h36m-10-25 --dataset h36m --root "$DETGN_DATA/h36m" --subjects S11 \\
         --protocol mao256 --json docs/results/h36m-10-25/ensemble-size-mao256.json
 
 Prints one row per ``M`` (MPJPE in mm at the standard horizons, the full skeleton's average over

@@ -5,7 +5,7 @@ the ensemble's validation MPJPE (mm) by least squares and prints the fitted valu
 epochs and the asymptote ``a``. An extrapolation, not a measurement: it assumes the learning-rate
 schedule and everything else stay as they were. Usage::
 
-    python scripts/extrapolate_curve.py runs/h36m-10-25/metrics.csv [--skip 2]
+    python experiments/extrapolate_curve.py runs/h36m-10-25/metrics.csv [--skip 2]
 """
 
 from __future__ import annotations

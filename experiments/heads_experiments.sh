@@ -1,19 +1,21 @@
 #!/bin/bash
-# Issue 16's comparison at one equal training budget: the paper's DE-TGN (uncertainty = spread of
-# members and MC dropout) against covariance heads, on Human3.6M (S11 validation) and on the handover
-# set (giver forecast, receiver as context). Two chains run side by side, one thread each.
+# Covariance heads against the paper's DE-TGN (docs/results/covariance-heads.md) at one equal training
+# budget: the paper's uncertainty (spread of members and MC dropout) against members that also predict
+# their error's covariance, on Human3.6M (S11 validation) and on the handover set (giver forecast,
+# receiver as context). Two chains run side by side, one thread each:
+#   experiments/heads_experiments.sh [CHAIN]      (default: all)
 # Run from the repository root; JSON goes to runs/results/ (docs/results/heads/ holds the copies).
 # DETGN names the detgn executable (default: the repository's .venv).
 set -euo pipefail
 detgn=${DETGN:-.venv/bin/detgn}
 mkdir -p runs/results
-h36m=(--dataset h36m --root ../shared/data/h36m)
+h36m=(--dataset h36m --root "${DETGN_DATA:-data}/h36m")
 # chains: paper, heads (training); eval-paper, eval-heads; ship-cmu, ship-h36m; all (everything in order);
 # student (Student-t heads against Gaussian heads, fitted onto the paper-mode runs; not part of all);
 # dof (the same t heads with the degrees of freedom at their own learning rate; not part of all);
 # heads-lr (as dof, the heads at 10x the learning rate; not part of all); scaled (as dof, the heads
-# starting at the means' errors, the default since 2026-12-16); ship-student (below)
-handover=(--dataset handover --root ../shared/data/handover --target giver --context receiver)
+# starting at the means' errors, now the default); heldout, ship-student (below)
+handover=(--dataset handover --root "${DETGN_DATA:-data}/handover" --target giver --context receiver)
 
 # the short-run budget: 10 epochs of 4800 windows per member (1500 steps of 32), cpu preset, bf16
 h36m_run() {  # NAME TRAIN-ARGS...
@@ -22,7 +24,7 @@ h36m_run() {  # NAME TRAIN-ARGS...
   "$detgn" train "${h36m[@]}" --horizon-decay 0 "$@" --preset cpu --members 3 --epochs 10 --samples-per-epoch 4800 --bf16 \
     --threads 1 --out "runs/$name"
 }
-# the handover experiments' budget (scripts/hrc_experiments.sh): 8 epochs of 1920 windows per member
+# the handover experiments' budget (experiments/hrc_experiments.sh): 8 epochs of 1920 windows per member
 handover_run() {  # NAME TRAIN-ARGS...
   local name=$1
   shift
@@ -38,10 +40,10 @@ h36m_eval() {  # NAME SAMPLES [EXTRA-ARGS...]
   "$detgn" eval --model "runs/$name" "${h36m[@]}" --subjects S11 --protocol mao256 --samples "$samples" \
     --uncertainty "$@" --json "runs/results/$name-S11-S$samples.json"
 }
-handover_eval() {  # NAME SAMPLES (the paper-mode one was stopped for time in the 2026-12-16 session:
-  # its calibration on 6,084 val windows ran at 4 windows/s)
+handover_eval() {  # NAME SAMPLES (slow in paper mode: calibration draws MC-dropout samples for each of
+  # the 6,084 val windows)
   local name=$1 samples=$2
-  "$detgn" calibrate --model "runs/$name" --dataset handover --root ../shared/data/handover --subjects val \
+  "$detgn" calibrate --model "runs/$name" --dataset handover --root "${DETGN_DATA:-data}/handover" --subjects val \
     --protocol all --samples "$samples"
   local part
   for part in val test; do
@@ -58,7 +60,7 @@ ship_h36m() {
   "$detgn" calibrate --model runs/h36m-10-25-heads "${h36m[@]}" --subjects S11 --protocol mao256
 }
 ship_cmu() {
-  [[ -d runs/cmu-split ]] || .venv/bin/python scripts/cmu_split.py ../shared/data/cmu runs/cmu-split
+  [[ -d runs/cmu-split ]] || .venv/bin/python experiments/cmu_split.py "${DETGN_DATA:-data}/cmu" runs/cmu-split
   "$detgn" train --dataset cmu --root runs/cmu-split --train-subjects train --val-subjects val \
     --val-protocol all --heads-from cmu-demo-10-25 --input-frames 10 --output-frames 25 --bf16 \
     --threads "${THREADS:-1}" --epochs 6 --samples-per-epoch 4800 --out runs/cmu-demo-10-25-heads
@@ -85,7 +87,7 @@ heads_fit_handover() {  # NAME TRAIN-ARGS...
 # subjects but one (S9, S8, S7 for k = 0, 1, 2: bagging by subject), its heads are then fitted on that
 # subject alone, so they learn the size of errors on motion the mean has not seen. Same per-member budget
 # as h36m_run (10 epochs of 4800 windows) and as heads_fit_h36m (3 epochs). A killed step resumes.
-# shellcheck source=scripts/steps.sh
+# shellcheck source=experiments/steps.sh
 source "$(dirname "$0")/steps.sh"
 h36m_step() {  # OUT TRAIN-ARGS...: train_step on Human3.6M
   local out=$1
@@ -121,7 +123,7 @@ ship_student() {
     --input-frames 10 --output-frames 25 --epochs 3 --samples-per-epoch 4800
   [[ -f runs/h36m-10-25-student/calibration.json ]] ||
     "$detgn" calibrate --model runs/h36m-10-25-student "${h36m[@]}" --subjects S11 --protocol mao256
-  [[ -d runs/cmu-split ]] || .venv/bin/python scripts/cmu_split.py ../shared/data/cmu runs/cmu-split
+  [[ -d runs/cmu-split ]] || .venv/bin/python experiments/cmu_split.py "${DETGN_DATA:-data}/cmu" runs/cmu-split
   local cmu=(--dataset cmu --root runs/cmu-split)
   [[ -f runs/cmu-demo-10-25-student/.done ]] || {
     "$detgn" train "${cmu[@]}" --train-subjects train --val-subjects val --val-protocol all \

@@ -1,9 +1,9 @@
-"""The paper-mode vs covariance-heads tables of docs/RESULTS.md (issue 16) from ``detgn eval
+"""The paper-mode vs covariance-heads tables of docs/results/covariance-heads.md from ``detgn eval
 --uncertainty --json`` files: per horizon, each model's MPJPE, NLL, energy score, coverage and
 sharpness next to the isotropic baseline fitted on the same model's mean, and the verdict of each
-of issue 16's criteria. Usage::
+criterion the heads must meet (better NLL, energy score and radius than the ball; coverage). Usage::
 
-    python scripts/heads_table.py runs/results/h36m-cpu-paper-S11-S32.json \
+    python experiments/heads_table.py runs/results/h36m-cpu-paper-S11-S32.json \
         runs/results/h36m-cpu-heads-S11-S0.json
 """
 

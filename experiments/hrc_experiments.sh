@@ -1,12 +1,15 @@
 #!/bin/bash
-# The HRC experiments behind docs/RESULTS.md (issue 7): trainings, their val/test evals, baselines.
+# The human-robot collaboration experiments behind docs/results/human-robot-data.md: handover (receiver
+# or giver forecast, with and without the partner as context) and ICL assembly arms, 10 -> 10/25/50
+# frames; trainings, their val/test evals and the zero- and constant-velocity baselines on the same windows:
+#   experiments/hrc_experiments.sh
 # Run from the repository root; JSON goes to runs/results/ (docs/results/hrc/ holds the copies).
 # DETGN names the detgn executable (default: the repository's .venv).
 set -euo pipefail
 detgn=${DETGN:-.venv/bin/detgn}
 mkdir -p runs/results
-handover=(--dataset handover --root ../shared/data/handover)
-icl=(--dataset icl --root ../shared/data/icl_assembly)
+handover=(--dataset handover --root "${DETGN_DATA:-data}/handover")
+icl=(--dataset icl --root "${DETGN_DATA:-data}/icl_assembly")
 
 # experiment NAME FRAMES SAMPLES-PER-EPOCH EVAL-STRIDE MC-SAMPLES DATASET-AND-GROUP-ARGS...:
 # train runs/NAME (10 -> FRAMES), then evaluate it on the val and the test part

@@ -5,9 +5,9 @@ The forecasts are computed once (no trajectory samples: no energy score) and rep
 the horizons at p = 0.9 / 0.95 / 0.99, the lowest per-recording 10th percentile at 0.95 and the largest
 ratio of the model's p = 0.95 radius to the isotropic ball's, and writes every block as JSON::
 
-    python scripts/online_step.py MODEL OUT.json DATASET-FLAGS... --steps 0.02 0.05 0.1 0.2
-    e.g. python scripts/online_step.py h36m-10-25 docs/results/online/h36m-S11-steps.json \\
-        --dataset h36m --subjects S11
+    python experiments/online_step.py MODEL OUT.json DATASET-FLAGS... --steps 0.02 0.05 0.1 0.2
+    e.g. python experiments/online_step.py h36m-10-25 docs/results/online/h36m-S11-steps.json \\
+        --dataset h36m --root "$DETGN_DATA/h36m" --subjects S11
 """
 
 from __future__ import annotations

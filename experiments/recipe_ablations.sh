@@ -1,8 +1,10 @@
 #!/bin/bash
-# Issue 17's recipe ablations: one change at a time against the current recipe, every row at the
-# short-run budget of issue 16's comparison (cpu preset, 3 members, 10 epochs of 4800 windows per
-# member = 1500 steps of 32, bf16, one thread), covariance heads on (they read detached features, so
-# the mean trains as without them; Gaussian, and nu's rate of runs before it, as the baseline). The baseline row is that comparison's runs/h36m-cpu-heads.
+# The recipe ablations behind docs/results/recipe-ablations.md: one change to the training recipe at a
+# time against the current recipe, every row at the short-run budget of the covariance-heads comparison
+# (experiments/heads_experiments.sh: cpu preset, 3 members, 10 epochs of 4800 windows per member = 1500
+# steps of 32, bf16, one thread), covariance heads on (they read detached features, so the mean trains as
+# without them; Gaussian tails and nu at the base learning rate, as in the baseline). The baseline row is
+# that comparison's runs/h36m-cpu-heads.
 # Each row is validated on S11 `mao256` every epoch (model selection) and evaluated there per horizon.
 # Two chains run side by side, one thread each: `recipe_ablations.sh a`, `recipe_ablations.sh b`; a
 # killed chain resumes its row from the last epoch when run again, finished rows are skipped.
@@ -10,7 +12,7 @@
 set -euo pipefail
 detgn=${DETGN:-.venv/bin/detgn}
 mkdir -p runs/results
-h36m=(--dataset h36m --root ../shared/data/h36m)
+h36m=(--dataset h36m --root "${DETGN_DATA:-data}/h36m")
 
 row() {  # NAME TRAIN-ARGS...
   local name=$1

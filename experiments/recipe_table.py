@@ -1,10 +1,10 @@
-"""Issue 17's recipe-ablation table (docs/RESULTS.md) from the rows of scripts/recipe_ablations.sh:
+"""The recipe-ablation table (docs/results/recipe-ablations.md) from the rows of experiments/recipe_ablations.sh:
 per row, the ensemble-mean MPJPE on S11 `mao256` (32 joints, per horizon) from ``detgn eval --json``,
 its change against the baseline row, the members' mean, and the row's training wall time from its
 metrics.csv. Usage::
 
-    python scripts/recipe_table.py collect   # copy the finished rows from runs/ into docs/results/recipe/
-    python scripts/recipe_table.py           # print the table from docs/results/recipe/
+    python experiments/recipe_table.py collect   # copy the finished rows from runs/ into docs/results/recipe/
+    python experiments/recipe_table.py           # print the table from docs/results/recipe/
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ ORDER = (
 
 
 def collect(root: Path) -> None:
-    """Copy every finished row of scripts/recipe_ablations.sh (runs/recipe-NAME and its S11 JSON) and the
+    """Copy every finished row of experiments/recipe_ablations.sh (runs/recipe-NAME and its S11 JSON) and the
     baseline (runs/h36m-cpu-heads) into ``root``/NAME/ (metrics.csv, config.json, S11.json)."""
     sources = {
         "baseline": (Path("runs/h36m-cpu-heads"), Path("docs/results/heads/h36m-cpu-heads-S11-S0.json"))

@@ -1,11 +1,11 @@
-"""Render ``detgn eval --json`` results as the Markdown tables of ``docs/RESULTS.md``.
+"""Render ``detgn eval --json`` results as the Markdown tables of the ``docs/results/*.md`` pages.
 
 Reads every ``*.json`` in a folder written by ``detgn eval`` (one file per forecaster and
 protocol, e.g. ``ensemble-mao256.json``, ``zero-velocity-mao256.json``) and prints, per protocol:
 the action-averaged MPJPE of the ensemble, each member and the baselines (22 and 32 joints), the
 per-action tables, APD, and the uncertainty metrics where the file has them. Usage::
 
-    python scripts/results_md.py docs/results/h36m-10-25 > /tmp/tables.md
+    python experiments/results_md.py docs/results/h36m-10-25 > /tmp/tables.md
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python scripts/ship_demo_model.py runs/cmu-demo-10-25
+    python experiments/ship_demo_model.py runs/cmu-demo-10-25
 
 writes ``src/detgn/assets/models/cmu-demo-10-25.safetensors`` (the run's ``best.safetensors`` with
 its floating-point tensors stored as float16; they are widened back to float32 on loading), its

@@ -1,22 +1,22 @@
 #!/bin/bash
 # The shipped handover-giver-receiver-10-25 (a giver's forecast, the receiver as context), retrained:
-#   scripts/ship_handover.sh [members|heads|ship|all]      (default: all)
+#   experiments/ship_handover.sh [members|heads|ship|all]      (default: all)
 # members: three cpu-preset members of the means (paper mode, dropout 0: the recipe that won the equal-budget
 #   comparison against dropout 0 + rotate, docs/results/handover-recipe/), early stop after 8 epochs without
 #   a validation gain, at most 30 min of one thread each; two can run side by side (MEMBERS="1 2").
 # heads: Student-t heads fitted onto the frozen means per member, twice: on the train part (the means' own,
 #   in-sample errors) and on the val part (errors the means did not train on).
-# ship: assembles both, calibrates each on val (online step 0.2, scripts/online_step.py), evaluates both on the
+# ship: assembles both, calibrates each on val (online step 0.2, experiments/online_step.py), evaluates both on the
 #   test part with the baselines (JSON under docs/results/handover-10-25/), and ships the val-fitted heads.
 # Every finished step is skipped on a rerun.
 set -euo pipefail
 detgn=${DETGN:-.venv/bin/detgn}
 here=$(dirname "$0")
-# shellcheck source=scripts/steps.sh
+# shellcheck source=experiments/steps.sh
 source "$here/steps.sh"
 stage=${1:-all}
 read -r -a members <<< "${MEMBERS:-0 1 2}"
-data=(--dataset handover --root ../shared/data/handover --target giver --context receiver)
+data=(--dataset handover --root "${DETGN_DATA:-data}/handover" --target giver --context receiver)
 out=docs/results/handover-10-25
 
 if [[ $stage == members || $stage == all ]]; then

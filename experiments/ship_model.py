@@ -2,13 +2,13 @@
 
 Usage::
 
-    python scripts/ship_model.py runs/h36m-10-25-heads h36m-10-25
+    python experiments/ship_model.py runs/h36m-10-25-heads h36m-10-25
 
 writes ``src/detgn/assets/models/NAME.safetensors`` (the run's ``best.safetensors`` with its
 floating-point tensors stored as float16, widened back to float32 on loading), its ``.sha256`` and
 ``NAME.calibration.json`` (the run's ``calibration.json``), and prints how far the fp16 weights'
 mean forecast and predictive covariance are from the fp32 ones on 64 synthetic observations (a rest
-pose plus a random walk, mm). ``scripts/ship_demo_model.py`` does the same for the demo model and
+pose plus a random walk, mm). ``experiments/ship_demo_model.py`` does the same for the demo model and
 compares on the demo clip.
 """
 

@@ -1,11 +1,11 @@
-"""Validation error against training wall time per run (issue 17, compute-optimal size): one line per
+"""Validation error against training wall time per run (docs/results/compute-optimal-size.md): one line per
 run folder, the ensemble-mean S11 validation MPJPE (mean over the T frames, 22 joints, mm; the
 ``val_ensemble_mpjpe_mm`` column of metrics.csv) after each epoch against the cumulative training time
 of the epochs (hours; validation excluded). Reading the curves at a budget gives the best preset for it
 when the schedule does not depend on the run's length (the exponential per-epoch decay does not; cosine
 does). Prints, per run, the best validation error reached within each budget. Usage::
 
-    python scripts/size_plot.py OUT.png LABEL=RUN [LABEL=RUN ...]
+    python experiments/size_plot.py OUT.png LABEL=RUN [LABEL=RUN ...]
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def best_within(hours: list[float], mm: list[float], budget: float) -> float | N
 
 def main(argv: list[str]) -> None:
     if len(argv) < 2 or any("=" not in a for a in argv[1:]):
-        sys.exit("usage: python scripts/size_plot.py OUT.png LABEL=RUN [LABEL=RUN ...]")
+        sys.exit("usage: python experiments/size_plot.py OUT.png LABEL=RUN [LABEL=RUN ...]")
     import matplotlib
 
     matplotlib.use("Agg")

@@ -1,4 +1,4 @@
-# Sourced by the experiment chains (scripts/*.sh): resumable steps. Needs $detgn (the detgn executable).
+# Sourced by the experiment chains (experiments/*.sh): resumable steps. Needs $detgn (the detgn executable).
 train_step() {  # OUT TRAIN-ARGS... (skipped when OUT/.done exists, resumed when OUT/last.safetensors does)
   local out=$1
   shift
