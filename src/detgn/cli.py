@@ -14,13 +14,13 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import tyro
 
-from detgn.config import Backend, DataConfig, DeviceOption, ProtocolName, TrainConfig
+from detgn.config import Backend, DataConfig, DeviceOption, PredictorConfig, ProtocolName, TrainConfig
 from detgn.realtime.serve import ServeConfig, run_serve
 from detgn.viz.options import VizOptions
 
@@ -465,6 +465,56 @@ class BenchConfig(DeviceOption):
     """Write the rows and the machine to this file (-: to stdout, every other message to stderr)."""
 
 
+@dataclass(frozen=True)
+class Ros2Config:
+    """Forecast a ROS 2 skeleton topic (geometry_msgs/PoseArray) as a native ROS 2 node and publish the
+    forecasts, a status and RViz markers (docs/REALTIME.md, "ROS 2"). The flags set the node's parameters'
+    defaults; --ros-args -p NAME:=VALUE (or a launch file's parameters) overrides them."""
+
+    model: str = "cmu-demo-10-25"
+    """Parameter model: trained run folder (its calibration.json, if any, recalibrates the ellipsoids),
+    .safetensors ensemble or shipped model name."""
+    predictor: Annotated[PredictorConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=PredictorConfig)
+    """How the predictor runs and treats faulty input (detgn.config.PredictorConfig; --p is the default of
+    parameter level)."""
+    joints: tuple[str, ...] = ()
+    """Parameter joints: the model joint name of each pose of the PoseArray, in order (_ for a pose the model
+    does not use); empty: the poses are the model's joints in its order."""
+    units: Literal["m", "mm"] = "m"
+    """Parameter units: of the pose positions."""
+    frame_id: str = ""
+    """Parameter frame_id: of the outputs; empty: each input message's header.frame_id."""
+    input_topic: str = "detgn/pose"
+    """Parameter input_topic: the geometry_msgs/PoseArray skeleton, one pose per joint."""
+    forecast_topic: str = "detgn/forecast_array"
+    """Parameter forecast_topic: std_msgs/Float32MultiArray, one per forecast."""
+    status_topic: str = "detgn/status"
+    """Parameter status_topic: std_msgs/String, a JSON status per input frame."""
+    markers_topic: str = "detgn/markers"
+    """Parameter markers_topic: visualization_msgs/MarkerArray for RViz 2."""
+    deadline_ms: float = 0.0
+    """Parameter deadline_ms: a forecast ready later than this after its frame's receipt is late (0: one
+    model frame, 1000 / fps)."""
+    draw_hz: float = 10.0
+    """Parameter draw_hz: markers at most this often (0: every frame): they take CPU time the forecasts may
+    need."""
+    draw_step: int = 8
+    """Parameter draw_step: the markers show the forecast's last frame and every draw_step-th one before
+    it."""
+    draw_samples: int = 8
+    """Parameter draw_samples: trajectory samples drawn per shown frame (0: none)."""
+    tubes: bool = True
+    """Parameter tubes: draw the segment tubes (from the samples: needs a model with draws or MC samples)."""
+    marker_lifetime_s: float = 0.5
+    """Parameter marker_lifetime_s: how long a marker stays without a newer one."""
+    node_name: str = "detgn"
+    """The node's name (--ros-args -r __node:=NAME renames it as well)."""
+    torch_threads: int = 0
+    """torch's threads for this process (0: torch's default; detgn.realtime.predictor.set_torch_threads)."""
+    ros_args: tyro.conf.Suppress[tuple[str, ...]] = ()
+    """ROS 2's arguments, from --ros-args on (given after detgn ros2's own flags)."""
+
+
 def run_export(cfg: ExportConfig) -> Path:
     """Write the ONNX sampling graph of a trained ensemble."""
     from detgn import checks
@@ -508,6 +558,13 @@ def run_bench(cfg: BenchConfig) -> list[dict]:
         if not is_stdout(cfg.json):
             print(f"wrote {cfg.json}")
     return rows
+
+
+def run_ros2(cfg: Ros2Config) -> dict[str, int]:
+    """Run ``detgn ros2`` (detgn.realtime.ros2.run); returns the counts by status."""
+    from detgn.realtime.ros2 import run
+
+    return run(cfg)
 
 
 def run_train(cfg: TrainConfig) -> Path:
@@ -577,6 +634,7 @@ VERBS: dict[str, tuple[type, Callable[[Any], object]]] = {
     "export": (ExportConfig, run_export),
     "bench": (BenchConfig, run_bench),
     "serve": (ServeConfig, run_serve),
+    "ros2": (Ros2Config, run_ros2),
     "viz": (VizConfig, run_viz),
     "data": (DataCheckConfig, run_data_check),
 }
@@ -637,8 +695,16 @@ def _kept(args: list[str]) -> str:
 def _dispatch(args: list[str]) -> None:
     from detgn.fileio import json_to_stdout
 
+    ros_args: tuple[str, ...] = ()
+    if "--ros-args" in args:  # ROS 2's own arguments (a launch file adds them): for rclpy, not tyro
+        i = args.index("--ros-args")
+        args, ros_args = args[:i], tuple(args[i:])
+        if _verb(args) != "detgn ros2":
+            raise SystemExit(f"{_verb(args)}: error: --ros-args: only detgn ros2 takes ROS 2 arguments")
     configs = {name: config for name, (config, _) in VERBS.items()}
     cfg = tyro.extras.subcommand_cli_from_dict(configs, args=args, prog="detgn", description=DESCRIPTION)
+    if ros_args:
+        cfg = replace(cfg, ros_args=ros_args)
     run = {config: run for config, run in VERBS.values()}[type(cfg)]
     with json_to_stdout(getattr(cfg, "json", None)):  # --json -: stdout holds the JSON alone
         run(cfg)

@@ -179,6 +179,14 @@ class MarkerView:
 
     def messages(self, d: Drawing) -> dict[str, bytes]:
         """Key -> CDR bytes of the parts ``d`` has."""
+        return {
+            self.keys[what]: bytes(self.ts.serialize_cdr(self.msgs.array(markers), self.msgs.ARRAY))
+            for what, markers in self.markers(d).items()
+        }
+
+    def markers(self, d: Drawing) -> dict[str, list]:
+        """What (a key of ``keys``) -> the ``Marker`` objects of that part of ``d`` (the parts it has), of
+        the typestore's classes (the ROS 2 node passes rclpy's)."""
         m, stamp, pt = self.msgs, d.stamp_ns, self.painter
         pairs = [c for c in pt.bone_colours for _ in range(2)]
         n = len(d.horizons)
@@ -226,10 +234,7 @@ class MarkerView:
                 )
                 for k in range(n)
             ]
-        return {
-            self.keys[what]: bytes(self.ts.serialize_cdr(m.array(markers), m.ARRAY))
-            for what, markers in out.items()
-        }
+        return out
 
 
 STATUS_SCHEMA = {
