@@ -144,3 +144,39 @@ def test_load_handover_skip_invalid(tmp_path: Path) -> None:
         recordings, skipped = load_handover(tmp_path, skip_invalid=True)
     assert [r.meta["motion_index"] for r in recordings] == [0]
     assert skipped == [tmp_path / "motion_normal_1.npz", bad]  # gap in the numbering, then invalid
+
+
+def _converter():
+    """``experiments/handover_pickles_to_npz.py``, the one-off conversion of the authors' pickles."""
+    import importlib.util
+
+    path = Path(__file__).parents[2] / "experiments" / "handover_pickles_to_npz.py"
+    spec = importlib.util.spec_from_file_location("handover_pickles_to_npz", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_authors_pickles_convert_to_the_npz_detgn_reads(tmp_path) -> None:
+    import pickle
+
+    need(HANDOVER)
+    with np.load(HANDOVER / "motion_normal_0.npz") as f:
+        fields = {
+            k: f[k].astype(np.float64) for k in ("pose_giver", "pose_receiver", "pose_object", "quat_object")
+        }
+    (tmp_path / "src").mkdir()
+    (tmp_path / "src" / "motion_normal_0.pkl").write_bytes(pickle.dumps(fields))  # as the authors publish it
+    (tmp_path / "src" / "motion_normal_1.pkl").write_bytes(pickle.dumps({"pose_giver": Path("x")}))
+    converter = _converter()
+    assert converter.main([str(tmp_path / "src"), str(tmp_path / "out")]) == 1  # one refused
+    with (
+        np.load(tmp_path / "out" / "motion_normal_0.npz") as out,
+        np.load(HANDOVER / "motion_normal_0.npz") as ref,
+    ):
+        assert sorted(out.files) == sorted(ref.files) and float(out["fps"]) == 30.0
+        for key in ref.files:
+            np.testing.assert_array_equal(out[key], ref[key])  # the shared copy is this conversion's
+    assert not (tmp_path / "out" / "motion_normal_1.npz").exists()
+    with pytest.raises(pickle.UnpicklingError, match="refusing to construct pathlib"):
+        converter.convert(tmp_path / "src" / "motion_normal_1.pkl", tmp_path / "out" / "x.npz")
