@@ -6,6 +6,7 @@ on the shipped clip."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from importlib.metadata import version
@@ -15,7 +16,7 @@ import pytest
 import tyro
 
 import detgn
-from detgn.cli import VERBS, CalibrateConfig, DemoConfig, EvalConfig, VizConfig, run_demo
+from detgn.cli import VERBS, CalibrateConfig, DemoConfig, EvalConfig, VizConfig, main, plain_help, run_demo
 from detgn.config import DataConfig
 from detgn.model.shipped import assets
 from detgn.viz.options import VizOptions
@@ -48,6 +49,29 @@ assert "torch" not in sys.modules, "torch imported"
     done = _python(code)
     assert done.returncode == 0, done.stderr
     assert "usage: detgn" in done.stdout
+
+
+MARKUP = re.compile(r"``|:(?:py:)?[a-z]+:`")
+"""Sphinx markup a user must not see in --help: double backticks and roles."""
+
+
+def test_plain_help_converts_roles_and_drops_double_backticks():
+    text = "See :attr:`detgn.config.PredictorConfig.p`, :func:`~detgn.cpu.choose_backend` and ``torch``."
+    assert plain_help(text) == "See detgn.config.PredictorConfig.p, choose_backend and torch."
+    assert plain_help(":class:`the config <detgn.config.TrainConfig>`") == "the config"
+
+
+@pytest.mark.parametrize("args", [["--help"], *([verb, "--help"] for verb in VERBS)])
+def test_help_shows_no_markup_and_names_the_default_distribution(args, capsys):
+    with pytest.raises(SystemExit) as done:
+        main(args)
+    assert done.value.code == 0
+    out = capsys.readouterr().out
+    assert "usage: detgn" in out
+    assert not MARKUP.search(out), MARKUP.search(out).group(0)
+    prose = " ".join(out.replace("│", " ").split())  # the help's box borders and line breaks out
+    for claim in ("from its Gaussian", "its Gaussians carry", "with the Gaussian NLL"):
+        assert claim not in prose  # the heads' default distribution is the Student-t
 
 
 def test_version_is_the_package_s_and_loads_no_torch():

@@ -11,9 +11,11 @@ Data settings left unset (``--root``, ``--subjects``, ``--protocol``) take the d
 
 from __future__ import annotations
 
+import contextlib
 import os
+import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -329,7 +331,10 @@ def run_demo(cfg: DemoConfig) -> Path:
 
 
 def run_viz(cfg: VizConfig) -> Path:
-    """Run ``detgn viz``: evaluate on the action's windows, draw one; returns the output folder."""
+    """Run ``detgn viz``: evaluate on the windows of the data (or of ``--file``), draw one; returns the
+    output folder."""
+    from dataclasses import replace
+
     import torch
 
     from detgn import checks
@@ -702,7 +707,8 @@ def _dispatch(args: list[str]) -> None:
         if _verb(args) != "detgn ros2":
             raise SystemExit(f"{_verb(args)}: error: --ros-args: only detgn ros2 takes ROS 2 arguments")
     configs = {name: config for name, (config, _) in VERBS.items()}
-    cfg = tyro.extras.subcommand_cli_from_dict(configs, args=args, prog="detgn", description=DESCRIPTION)
+    with _plain_docstrings():
+        cfg = tyro.extras.subcommand_cli_from_dict(configs, args=args, prog="detgn", description=DESCRIPTION)
     if ros_args:
         cfg = replace(cfg, ros_args=ros_args)
     run = {config: run for config, run in VERBS.values()}[type(cfg)]
@@ -711,4 +717,37 @@ def _dispatch(args: list[str]) -> None:
 
 
 if __name__ == "__main__":
+_ROLE = re.compile(r":(?:py:)?[a-z]+:`(~?)([^`<]*?)\s*(?:<[^`>]*>)?`")
+"""A Sphinx role, ``:attr:`x```, ``:func:`~a.b``` or ``:class:`text <target>```: group 2 is what is shown."""
+
+
+def plain_help(text: str) -> str:
+    """``text`` (a config docstring) without Sphinx markup, as ``--help`` shows it: a role gives its text
+    (``:attr:`~a.b.c``` -> ``c``, ``:mod:`a.b``` -> ``a.b``), double backticks are dropped."""
+    text = _ROLE.sub(lambda m: m.group(2).rsplit(".", 1)[-1] if m.group(1) else m.group(2), text)
+    return text.replace("``", "")
+
+
+@contextlib.contextmanager
+def _plain_docstrings() -> Iterator[None]:
+    """While tyro builds the parser, every docstring it reads (a field's help, a config's description)
+    goes through :func:`plain_help`: the one place the help text loses its markup."""
+    from tyro import _docstrings  # tyro reads docstrings only through these two functions
+
+    field_doc, callable_doc = _docstrings.get_field_docstring, _docstrings.get_callable_description
+
+    def field_help(*args: Any) -> str | None:
+        doc = field_doc(*args)
+        return None if doc is None else plain_help(doc)
+
+    def description(*args: Any) -> str:
+        return plain_help(callable_doc(*args))
+
+    _docstrings.get_field_docstring, _docstrings.get_callable_description = field_help, description
+    try:
+        yield
+    finally:
+        _docstrings.get_field_docstring, _docstrings.get_callable_description = field_doc, callable_doc
+
+
     main()

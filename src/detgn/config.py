@@ -137,7 +137,8 @@ class TrainConfig(DeviceOption):
     """Train only member k (an independent job); assemble members with `detgn assemble`."""
     uncertainty: Literal["heads", "paper"] = "heads"
     """heads: every member also predicts its error covariance (per frame and joint, correlated over
-    time), trained with the Gaussian NLL; the predictive distribution is the mixture of the members'.
+    time), trained with the NLL of its error distribution (--tails: Student-t by default, or Gaussian);
+    the predictive distribution is the mixture of the members'.
     paper: DE-TGN as published, MPJPE only; uncertainty from the members' and MC-dropout spread."""
     nll_weight: float = 1.0
     """heads: weight of the NLL (nats per joint and frame) against the MPJPE (metres)."""
@@ -282,8 +283,8 @@ class PredictorConfig(DeviceOption):
     CPU (onnxruntime's CPU execution provider) and refuses a cuda ``device``."""
     samples: int | None = None
     """S, MC-dropout samples per member (paper: 32). None: 0 for a covariance-heads model (its
-    Gaussians carry the uncertainty), 32 for a paper-mode one. 0 on a paper-mode model: mean only,
-    no ellipsoids."""
+    predicted distributions, Student-t by default, carry the uncertainty), 32 for a paper-mode one. 0
+    on a paper-mode model: mean only, no ellipsoids."""
     draws: int = 8
     """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) for
     detgn.realtime.predictor.Forecast.samples and the proximity tubes (0: none; the ellipsoids
