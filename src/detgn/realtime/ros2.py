@@ -219,9 +219,8 @@ PARAMETERS = {
     "tubes": "draw the segment tubes (needs trajectory samples)",
     "marker_lifetime_s": "how long a marker stays without a newer one",
 }
-"""The node's ROS parameters (all read-only once it runs) and their descriptions; defaults from the
-config, ``level`` from its ``--p``."""
-_DEFAULTS = {"level": lambda cfg: cfg.predictor.p}
+"""The node's ROS parameters (all read-only once it runs) and their descriptions; their defaults are the
+config's fields of the same names, ``level``'s its ``predictor.p``."""
 
 
 class ForecastNode:
@@ -273,6 +272,7 @@ class ForecastNode:
         return tuple(p.value) if isinstance(default, tuple) else p.value
 
     def _setup(self, cfg: Ros2Config, predictor: Predictor | None) -> None:
+        from geometry_msgs.msg import PoseArray
         from rclpy.qos import (
             QoSDurabilityPolicy,
             QoSHistoryPolicy,
@@ -280,17 +280,13 @@ class ForecastNode:
             QoSReliabilityPolicy,
             qos_profile_sensor_data,
         )
-        from sensor_msgs.msg import CompressedImage  # noqa: F401 (the markers' type support, loaded now)
         from std_msgs.msg import Float32MultiArray, String
         from visualization_msgs.msg import MarkerArray
 
         from detgn.realtime.views import MarkerView, Painter
 
-        defaults = {
-            name: _DEFAULTS[name](cfg) if name in _DEFAULTS else getattr(cfg, name) for name in PARAMETERS
-        }
-        params = {name: self._param(name, default) for name, default in defaults.items()}
-        self.params = params
+        defaults = {name: cfg.predictor.p if name == "level" else getattr(cfg, name) for name in PARAMETERS}
+        self.params = params = {name: self._param(name, default) for name, default in defaults.items()}
         if params["units"] not in _MM_PER:
             raise ValueError(f"parameter units: {params['units']!r}, expected 'm' or 'mm'")
         for name in ("deadline_ms", "draw_hz", "marker_lifetime_s", "draw_samples"):
@@ -353,8 +349,6 @@ class ForecastNode:
         self.status_pub = node.create_publisher(String, params["status_topic"], out)
         self.forecast_pub = node.create_publisher(Float32MultiArray, params["forecast_topic"], out)
         self.markers_pub = node.create_publisher(MarkerArray, params["markers_topic"], out)
-        from geometry_msgs.msg import PoseArray
-
         self.subscription = node.create_subscription(
             PoseArray, params["input_topic"], self._on_pose, qos_profile_sensor_data
         )
