@@ -140,10 +140,11 @@ def test_loaders_return_records_and_skipped_files(tmp_path: Path) -> None:
         load_cmu(tmp_path, ("train",), ("walking",)),
         load_icl(tmp_path),
         load_handover(tmp_path),
-        get_dataset("npz").load(tmp_path, "test", GroupTask()),
     ):
         records, skipped = loaded
         assert isinstance(records, list) and isinstance(skipped, SkippedFiles)
+    with pytest.raises(ValueError, match=r"no recordings in the test part: npz split of .*train 0, val 0"):
+        get_dataset("npz").load(tmp_path, "test", GroupTask())  # nothing to train or score: said at once
     assert load_h36m(tmp_path, ("S1",), ("walking",))[1].absent == [
         tmp_path / "S1" / "walking_1.txt.gz",
         tmp_path / "S1" / "walking_2.txt.gz",
