@@ -13,9 +13,8 @@ rest pose plus a slow random walk, mm) until the window is full, runs ``warmup``
 ``steps`` calls of ``step``, each including the forward pass and the level-``p`` joint ellipsoids.
 Latencies are wall-clock milliseconds per step (p50, p99, max) and the process CPU time per step
 (p50, p99), which leaves out time spent waiting for a core: a wall p99 well above the CPU p99 is
-time the step spent off the CPU (on this project's virtual machine: hypervisor steal, up to tens of
-ms at a time). The model weights are random unless a run folder is given: the cost does not depend
-on their values.
+time the step spent off the CPU (on a virtual machine: hypervisor steal). The model weights are random
+unless a run folder is given: the cost does not depend on their values.
 
 On a virtual machine the hypervisor may run other guests on "our" cores: the share of the machine's
 CPU time stolen that way while a case ran (``steal``, from ``/proc/stat``) is reported with it, as

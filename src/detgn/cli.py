@@ -108,7 +108,7 @@ class CalibrateConfig(DeviceOption):
     for the energy score, APD and tubes (the ellipsoids come from the covariance itself)."""
     online_step: float | None = None
     """Also store this step of the online calibration (chosen on validation data with
-    scripts/online_step.py); the Predictor, serve and eval --online then use it by default."""
+    experiments/online_step.py); the Predictor, serve and eval --online then use it by default."""
 
 
 @dataclass(frozen=True)

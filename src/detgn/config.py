@@ -144,12 +144,12 @@ class TrainConfig(DeviceOption):
     """heads: weight of the NLL (nats per joint and frame) against the MPJPE (metres)."""
     tails: Literal["gaussian", "student"] = "student"
     """heads: each member's error distribution: Student-t with learned degrees of freedom (heavy tails,
-    TGNConfig.student_t; the default since it met the calibration targets, docs/RESULTS.md), or
-    Gaussian (runs before 2026-12-16)."""
+    TGNConfig.student_t; it met the calibration targets, docs/results/covariance-heads.md), or
+    Gaussian."""
     dof_lr_scale: float = 30.0
     """Student-t heads: the learning rate of the degrees of freedom, as a multiple of --lr. Adam moves a
     parameter by about its learning rate per step whatever its gradient, so at --lr itself they could
-    travel about 1 per 1,000 steps from their initial 6 (runs before 2026-12-16 used 1)."""
+    travel about 1 per 1,000 steps from their initial 6."""
     heads_from: str = ""
     """Fit covariance heads onto this trained paper-mode ensemble (run folder, weights file or shipped
     model name): its members' means and network stay as they are, only the heads train (each member
@@ -184,9 +184,7 @@ class TrainConfig(DeviceOption):
     displacement (metres per frame; the step from the last observed frame included)."""
     horizon_decay: float = 0.5
     """Weight future frame t = 1..T of the MPJPE and velocity losses by t^-horizon_decay, normalised
-    to mean 1 (0: every frame alike, the recipe before 2026-12-16; 1: the first frame counts T times the
-    last). 0.5 cut the S11 error at 80 ms by 7 % at no cost at 1000 ms (docs/RESULTS.md, recipe
-    ablations)."""
+    to mean 1 (0: every frame alike; 1: the first frame counts T times the last; docs/TRAINING.md)."""
     augment: tuple[Literal["mirror", "reverse", "rotate"], ...] = ()
     """Random training-window transforms, drawn per window: mirror (reflection through a vertical plane
     with the left/right joints swapped, probability 1/2), reverse (the window played backwards,
@@ -196,8 +194,8 @@ class TrainConfig(DeviceOption):
     bf16: bool = False
     """bf16 autocast on the --device (CPU: AMX where it has it; CUDA); weights and optimiser stay fp32."""
     compile: bool = False
-    """torch.compile the forward pass and loss (inductor): 1-3 min to compile at the start of every
-    (resumed) run, then faster steps (benchmarks/bench_train.py). Its dropout masks come from a
+    """torch.compile the forward pass and loss (inductor): minutes to compile at the start of every
+    (resumed) run, then faster steps (docs/TRAINING.md). Its dropout masks come from a
     counter hash (detgn.model.layers.hash_bits), a different random stream from the eager run's."""
     seed: int = 0
     """Seed of initialisation, data order and dropout."""
@@ -274,12 +272,12 @@ class PredictorConfig(DeviceOption):
 
     backend: Backend = "auto"
     """``auto`` (the fastest expected on this machine, chosen by detgn.cpu.choose_backend and printed:
-    fp32 ``torch`` on the CPUs measured, bf16 only where the CPU has it natively and it was faster),
+    fp32 ``torch`` on every CPU so far: docs/BENCHMARKS.md, "Which backend"),
     ``torch`` (fp32), ``torch-bf16`` (bf16 autocast: AMX on CPUs that have it), ``onnx``
     (onnxruntime on the exported sampling graph, detgn.export), or ``torch-compile`` and
     ``torch-compile-bf16``: the torch backends with the graph compiled by ``torch.compile``
-    (inductor fuses the attention's element-wise work; needs a C++ compiler, and compiles for
-    15-60 s when the predictor is made). The torch backends run on ``device``; ``onnx`` runs on the
+    (inductor fuses the attention's element-wise work; needs a C++ compiler, and compiles when the
+    predictor is made: docs/REALTIME.md). The torch backends run on ``device``; ``onnx`` runs on the
     CPU (onnxruntime's CPU execution provider) and refuses a cuda ``device``."""
     samples: int | None = None
     """S, MC-dropout samples per member (paper: 32). None: 0 for a covariance-heads model (its

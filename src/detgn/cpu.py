@@ -105,11 +105,9 @@ PREFERRED_ON_CPU: dict[bool, tuple[str, ...]] = {
     True: ("torch",),
     False: ("torch",),
 }
-"""Backends for ``auto`` on the CPU by whether bf16 is native, fastest expected first (docs/BENCHMARKS.md,
-"Which backend"). Native bf16 does not make bf16 faster for the shipped models: fp32 ``torch`` had the
-lowest p99 on a CPU with AVX512_BF16, ``onnx`` a similar median with a p99 three times longer; the
-compiled backends compile for up to a minute at start-up. Without native bf16 the bf16 backends are
-emulated, several times slower than fp32."""
+"""Backends for ``auto`` on the CPU by whether bf16 is native, fastest expected first: fp32 ``torch`` on
+both (native bf16 does not make the shipped models faster; without it bf16 is emulated, and slow). The
+timings behind the choice: docs/BENCHMARKS.md, "Which backend"."""
 
 
 def choose_backend(

@@ -122,13 +122,13 @@ def export_onnx(
         info: stored as JSON in the metadata (joint names under ``"joints"``).
         fps: the model's frame rate, stored in the metadata.
         opset: ONNX opset (>= 17).
-        exporter: ``"legacy"`` (TorchScript tracing, the default: about 4x faster to export, and
+        exporter: ``"legacy"`` (TorchScript tracing, the default: faster to export, and
             onnxruntime runs both graphs equally fast after its optimisations) or ``"dynamo"``
             (``torch.export``; fewer nodes before optimisation; needs the ``onnxscript`` package, which
             the ``onnx`` extra does not install).
         draws: trajectories per component of a covariance-heads model (ignored without heads).
         batch: a dynamic batch axis ``B`` (the default); False: a graph of one window (``B = 1``), whose
-            fixed shapes onnxruntime optimises further (about 10 % faster per window; the Predictor's).
+            fixed shapes onnxruntime optimises further (the Predictor's; docs/REALTIME.md).
     Returns:
         ``path``.
     """

@@ -387,7 +387,7 @@ def skeleton(name: str) -> Skeleton:
     return _preset(name)
 
 
-# Evaluation joint sets (the literature's conventions, see DESIGN.md section 2).
+# Evaluation joint sets (the literature's conventions).
 _H36M17 = (0, 1, 2, 3, 6, 7, 8, 12, 13, 14, 15, 17, 18, 19, 25, 26, 27)
 _ZED21 = (0, 1, 2, 3, 5, 6, 7, 8, 12, 13, 14, 15, 18, 19, 20, 21, 22, 23, 24, 25, 26)
 

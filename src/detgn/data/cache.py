@@ -7,8 +7,8 @@ is replaced (a new copy, an editor's save-and-rename); the ctime (the inode-chan
 kernel sets on every write and every ``utime`` and user space cannot set) changes when it is edited in
 place, even with its size and mtime restored. A ``chmod``/``chown`` also changes the ctime: that only
 costs one rebuild. (On Windows ``st_ctime`` is the creation time, so there an in-place edit with a
-restored mtime goes unseen.) Not a content hash: hashing all of Human3.6M (92 MB gzip) costs ~0.9 s
-with SHA-256, 4x the ~0.25 s a warm load of it takes; ``stat`` costs ~1 ms.
+restored mtime goes unseen.) Not a content hash: hashing the sources costs several times a warm load
+of them, ``stat`` next to nothing (docs/BENCHMARKS.md, "Data loading").
 
 Entries are written atomically (:func:`detgn.fileio.atomic_path`). An entry that is unreadable, lacks an
 expected array, has another shape than expected or holds NaN/inf is rebuilt from the source, never

@@ -106,7 +106,7 @@ def load_cmu(
 
 class CMUMocap(ExpmapRelease):
     """CMU (``cmu``): a part is a split folder; train on ``train``, validate and evaluate on ``test`` (the
-    release has no validation split; ``scripts/cmu_split.py`` makes one: ``--val-subjects val``), protocol
+    release has no validation split; ``experiments/cmu_split.py`` makes one: ``--val-subjects val``), protocol
     ``srnn8`` (LTD's CMU protocol; ``mao256`` is not defined for CMU); 25 predicted joints
     (:data:`~detgn.skeleton.CMU_EVAL`)."""
 

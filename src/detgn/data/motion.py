@@ -57,7 +57,7 @@ def segment_scale_mm(positions: np.ndarray, segments: Segments, units: str) -> n
     n = np.isfinite(srt).sum(axis=-1)  # (F,) measurable segments per frame; NaN sorts last
     rows = np.arange(len(srt))
     median = 0.5 * (srt[rows, np.maximum((n - 1) // 2, 0)] + srt[rows, np.minimum(n // 2, len(pairs) - 1)])
-    return np.where(n > 0, median, np.nan).reshape(lengths.shape[:-1])  # np.median: 20x slower per frame
+    return np.where(n > 0, median, np.nan).reshape(lengths.shape[:-1])  # np.median: far slower per frame
 
 
 def units_problem(positions: np.ndarray, segments: Segments, units: str) -> tuple[int | None, str] | None:

@@ -3,7 +3,7 @@
 :func:`test_windows` lays out a dataset's test windows as :class:`EvalWindows`, the input of
 :func:`detgn.evaluate.evaluate`, ``detgn calibrate``, ``detgn viz`` and training's validation.
 
-Test protocols (DESIGN.md section 2), all at 25 fps, for any observation length ``N`` and horizon ``T``:
+Test protocols, all at 25 fps, for any observation length ``N`` and horizon ``T``:
 
 - ``srnn8`` (LTD): per action, a fresh ``np.random.RandomState(1234567890)``; 4 times, draw
   ``idx1 = randint(16, frames1 - 150)`` then ``idx2 = randint(16, frames2 - 150)`` (sub-sequences 1

@@ -22,8 +22,8 @@ def hash_bits(shape: tuple[int, ...], device: torch.device | None = None) -> tor
 
     Element ``i`` is murmur3's 32-bit finaliser of ``(i * 0x9E3779B1 + seed) mod 2^32``, with one
     seed per call from torch's generator (so ``torch.manual_seed`` still fixes the draws). Under
-    ``torch.compile`` this fuses into the kernel that uses the mask, about 1 ns an element against
-    about 39 ns for inductor's own ``rand`` on this CPU. Two calls' streams overlap (shifted) only
+    ``torch.compile`` this fuses into the kernel that uses the mask, far cheaper than inductor's own
+    ``rand`` (docs/BENCHMARKS.md). Two calls' streams overlap (shifted) only
     if their seeds differ by less than the element count in the hash's counter space: about
     ``2 n / 2^32`` (1e-4 for a GAT mask).
     """
@@ -40,9 +40,9 @@ def hash_bits(shape: tuple[int, ...], device: torch.device | None = None) -> tor
 def realized(t: torch.Tensor) -> torch.Tensor:
     """``t`` unchanged; under ``torch.compile``, computed once into its own buffer.
 
-    Inductor inlines small pointwise tensors into every kernel that reads them: a spatial dropout
-    mask ``(M, B, 1, W)`` was re-hashed for each of the ``L`` time steps it broadcasts over, 2.2 of
-    the predictor's 14 ms. ``as_strided`` is one of the ops inductor must realize its input for.
+    Inductor inlines small pointwise tensors into every kernel that reads them, so a spatial dropout
+    mask ``(M, B, 1, W)`` would be re-hashed for each of the ``L`` time steps it broadcasts over.
+    ``as_strided`` is one of the ops inductor must realize its input for.
     """
     return t.as_strided(t.shape, t.stride())
 
@@ -134,14 +134,14 @@ class MemberConv1d(nn.Module):
     ``k`` taps, with zeros before the first step, so it sees steps ``<= t`` only. One batched matrix
     product over the members does the work, in one of two equivalent forms:
 
-    - eager: the taps' shifted inputs are stacked along the channels, ``(B L, k C_in) @ (k C_in, C_out)``
-      (this measured faster here than grouped ``conv1d`` or per-tap products, in fp32 and bf16);
+    - eager (and the compiled inference graph): the taps' shifted inputs are stacked along the
+      channels, ``(B L, k C_in) @ (k C_in, C_out)``;
     - compiled for training (``torch.compile`` with gradients on): every tap's output is computed
       from the unshifted input, ``(B L, C_in) @ (C_in, k C_out)``, and the shifted sum fuses into the
       kernel that reads the result (the next LayerNorm), so the stacked input is never written nor
-      saved for the backward pass. The compiled training step is 1.1x faster this way; eager, the
-      separate shifted additions cost more (0.8x), and the compiled inference graph of the streaming
-      predictor 0.95x.
+      saved for the backward pass.
+
+    Each form is used where it is the faster one (docs/BENCHMARKS.md, "Training throughput").
     """
 
     def __init__(self, members: int, c_in: int, c_out: int, kernel: int = 1, dilation: int = 1) -> None:

@@ -73,7 +73,7 @@ class TGNConfig:
     """Feed the observation relative to its last frame (each node minus its last value), so the network
     sees the motion rather than metres of absolute pose that LayerNorm would let dominate; the global
     residual adds the last frame back. False: absolute positions, the paper's literal reading (it
-    learned nothing beyond zero velocity in 1500 steps here)."""
+    learns nothing beyond zero velocity: docs/TRAINING.md, "Loss and recipe options")."""
     covariance_heads: bool = False
     """Each member also predicts the covariance of its error (aleatoric uncertainty, beyond the paper):
     per frame and joint a 3x3 Cholesky factor, and one temporal correlation of the whitened errors
@@ -333,7 +333,8 @@ class TGN(nn.Module):
         if self.cfg.backbone == "mlp":
             return self.idct @ self.mlp(self.dct @ padded)
         h = (self.dct @ padded).transpose(-1, -2)  # (M, B, C, F) trajectory coefficients per node
-        with torch.autocast(h.device.type, enabled=False):  # small GAT products: fp32 was faster here
+        # the GAT stays fp32 under autocast: in bf16 it moved the mean for little speed (docs/BENCHMARKS.md)
+        with torch.autocast(h.device.type, enabled=False):
             h = self.gat(h.float())
         x = self.idct @ h.transpose(-1, -2)  # (M, B, L, C) back to time, nodes as channels
         return self.decoder(self.encoder(self.tcn_in(x)))

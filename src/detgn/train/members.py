@@ -66,9 +66,9 @@ def start_heads_at_errors(model: TGN, windows: torch.Tensor, chunk: int = 256) -
     """Start the untrained heads of ``model`` at the size of its trained means' errors on ``windows``
     ``(B, N + T, C)`` (metres): per member and future frame, the root-mean-square error per axis over
     windows and joints (:meth:`TGN.set_sigma_at_init`); returns it, ``(M, T)`` metres. Without this
-    the heads start at ``SIGMA_AT_INIT`` on every frame, several times the short horizons' errors
-    (17 mm against 6 mm at 80 ms on Human3.6M), and a heads fit of a few thousand steps at ``--lr``
-    ends with covariances still too large there (docs/RESULTS.md)."""
+    the heads start at ``SIGMA_AT_INIT`` on every frame, several times the short horizons' errors, and
+    a heads fit of a few thousand steps at ``--lr`` ends with covariances still too large there
+    (docs/TRAINING.md)."""
     cfg, was_training = model.cfg, model.training
     model.eval()
     total = torch.zeros(cfg.members, cfg.output_frames, dtype=torch.float64)

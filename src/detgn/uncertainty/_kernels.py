@@ -5,11 +5,11 @@ Each kernel computes what the numpy function it names computes, with the same fo
 decisions, in plain loops without temporary arrays; results agree with the numpy path to rounding
 (``tests/uncertainty/``: test_moments, test_ellipsoid, test_segment). The numpy functions stay the
 reference and the fallback where numba is not installed. Import this module only through
-:func:`detgn.uncertainty.ellipsoid.compiled_kernels` (it imports numba, which takes ~0.5 s).
+:func:`detgn.uncertainty.ellipsoid.compiled_kernels` (it imports numba, which is slow to import).
 
-Compilation takes ~15 s on the first use on a machine (for all kernels; a 2-core Xeon); the result
-is cached on disk (``cache=True``, in this package's ``__pycache__``) and loads in well under a
-second afterwards. ``error_model="numpy"`` gives IEEE division (inf/NaN, no exception) like numpy.
+The kernels compile on their first use on a machine and are cached on disk (``cache=True``, in this
+package's ``__pycache__``); later processes only load them (first-call cost: docs/UNCERTAINTY.md,
+"Speed"). ``error_model="numpy"`` gives IEEE division (inf/NaN, no exception) like numpy.
 Single-threaded: the calling process decides about cores.
 """
 

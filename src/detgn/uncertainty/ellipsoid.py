@@ -39,9 +39,9 @@ Eigen-decomposition: ``solver="analytic"`` (default) is a vectorised closed-form
 symmetric 3x3 matrices (D. Eberly, "A Robust Eigensolver for 3x3 Symmetric Matrices", 2014):
 trigonometric eigenvalues, eigenvectors from cross products of the most separated eigenvalue and a
 2x2 null-space problem in its orthogonal complement, eigenvalues refined as Rayleigh quotients; it
-is robust for repeated eigenvalues and about 2x faster than batched LAPACK for a forecast's 550
-matrices. ``solver="lapack"`` uses batched ``np.linalg.eigh``; both agree to ~1e-12 relative to
-the matrix scale (see the tests).
+is robust for repeated eigenvalues and faster than batched LAPACK for a forecast's matrices
+(docs/UNCERTAINTY.md, "Speed"). ``solver="lapack"`` uses batched ``np.linalg.eigh``; both agree to
+~1e-12 relative to the matrix scale (see the tests).
 
 Backends: the sample moments (:mod:`detgn.uncertainty.moments`) and the analytic eigen-decomposition
 have compiled twins (:mod:`detgn.uncertainty._kernels`, numba) that run in one pass without temporaries;
