@@ -107,7 +107,7 @@ def test_forecast_refuses_nan_and_inf(value):
 
 def test_forecast_refuses_metres_given_as_mm():
     f = _h36m_forecaster()
-    with pytest.raises(ValueError, match=r"window 0, frame 0: median segment length .* look like metres, not mm"):
+    with pytest.raises(ValueError, match=r"window 0, frame 0: median segment .* look like metres, not mm"):
         f.forecast(_h36m_window() / 1000.0, 10)
     with pytest.raises(ValueError, match="must hold real numbers"):
         f.forecast(_h36m_window().astype(complex), 10)
