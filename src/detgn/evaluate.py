@@ -1,4 +1,4 @@
-"""The evaluation contract of DESIGN.md section 2: per-horizon MPJPE tables and JSON of the test windows
+"""The evaluation contract: per-horizon MPJPE tables and JSON of the test windows
 (:func:`detgn.data.windows.test_windows`).
 
 Every number this module produces states its protocol: dataset, subjects (or CMU split), protocol
@@ -8,6 +8,9 @@ unweighted mean over the evaluated actions, as the literature's tables average t
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
 import numpy as np
 from tqdm import tqdm
 
@@ -15,6 +18,9 @@ from detgn.data.windows import EvalWindows
 from detgn.forecast import Forecaster, SamplingForecaster
 from detgn.metrics import ade_fde_sums, apd, best_of_n_sums, mpjpe_at_frame
 from detgn.skeleton import EvalJoints
+
+if TYPE_CHECKING:
+    from detgn.uncertainty.report import UncertaintyCollector
 
 STANDARD_HORIZONS_MS = (80, 160, 320, 400, 560, 720, 880, 1000, 2000)
 """Horizons the literature reports; those that fall on a forecast frame are reported."""
@@ -40,6 +46,199 @@ def _table_sums(pred: np.ndarray, future: np.ndarray, ej: EvalJoints) -> dict[st
     return {
         str(len(pred_idx)): mpjpe_at_frame(pred, future[:, :, pred_idx]) * len(pred),
         str(ej.skeleton.num_joints): mpjpe_at_frame(ej.full_from_predicted(pred, future), future) * len(pred),
+    }
+
+
+@dataclass
+class _ActionSums:
+    """Sums over one action's windows, divided by ``windows`` when the action is done.
+
+    ``tables``: per scored forecast (the model, or the ensemble mean then each member) the summed
+    per-frame MPJPE ``{joints: (T,)}``, mm; ``apd`` / ``apd_members``: summed APD of all trajectory
+    samples and of each member's own, mm; ``traj`` / ``best``: summed (ADE, FDE) of the point forecast
+    and of the best of ``best_n`` samples, mm; ``source``: the predictive distribution's name.
+    """
+
+    windows: int
+    tables: list[dict[str, np.ndarray] | None]
+    apd_members: np.ndarray
+    apd: float = 0.0
+    traj: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    best: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    best_n: int = 0
+    source: str = ""
+
+    def add_points(self, preds: list[np.ndarray], future: np.ndarray, ej: EvalJoints) -> None:
+        """Point forecasts ``preds`` (each ``(B, T, J_pred, 3)``) against ``future (B, T, J_full, 3)``, mm."""
+        for i, pred in enumerate(preds):
+            part = _table_sums(pred, future, ej)
+            total = self.tables[i]
+            self.tables[i] = part if total is None else {k: total[k] + v for k, v in part.items()}
+        self.traj += ade_fde_sums(preds[0], future[:, :, list(ej.predicted)])
+
+    def add_samples(self, s: np.ndarray, truth: np.ndarray) -> None:
+        """APD and best-of-N of trajectory samples ``s (K, B, T, J_pred, 3)`` (component major) against
+        ``truth (B, T, J_pred, 3)``, mm."""
+        if len(s) >= 2:
+            self.apd += float(apd(s).sum())
+            self.best += best_of_n_sums(s, truth)
+            self.best_n = len(s)
+
+    def add_member_samples(self, s: np.ndarray) -> None:
+        """Each member's APD over its own share of the samples ``s (K, B, T, J_pred, 3)``, mm."""
+        n_members = len(self.apd_members)
+        per_member = len(s) // max(n_members, 1)
+        for m in range(n_members):
+            if per_member >= 2:
+                self.apd_members[m] += float(apd(s[m * per_member : (m + 1) * per_member]).sum())
+
+
+def _point_forecasts(
+    forecaster: Forecaster, sampling: SamplingForecaster | None, observed: np.ndarray, output_frames: int
+) -> list[np.ndarray]:
+    """The point forecasts to score, each ``(B, T, J_pred, 3)`` mm: the ensemble mean then each member
+    for a sampling forecaster, else the forecaster's own."""
+    if sampling is not None:
+        members = np.asarray(sampling.forecast_members(observed, output_frames))
+        return [members.mean(axis=0), *members]
+    return [np.asarray(forecaster.forecast(observed, output_frames))]
+
+
+def _uncertainty_collector(stochastic: bool) -> UncertaintyCollector:
+    """A collector for the uncertainty metrics; refuses a forecaster without a predictive distribution."""
+    if not stochastic:
+        raise ValueError(
+            "uncertainty metrics need a model with a predictive distribution: covariance heads, "
+            "or MC-dropout samples (--samples >= 1; paper-mode models need M x S >= 2)"
+        )
+    # the report loads scipy.stats; a plain MPJPE evaluation does without it
+    from detgn.uncertainty.report import UncertaintyCollector
+
+    return UncertaintyCollector()
+
+
+def _score_action(
+    forecaster: Forecaster,
+    tw: EvalWindows,
+    action: str,
+    batch_size: int,
+    samples: int,
+    stochastic: bool,
+    collector: UncertaintyCollector | None,
+    bar: tqdm,
+) -> _ActionSums:
+    """Forecast and score the windows of one action in batches of ``batch_size``."""
+    ej = tw.eval_joints
+    pred_idx = list(ej.predicted)
+    sampling = forecaster if isinstance(forecaster, SamplingForecaster) else None
+    context = 0 if sampling is None else sampling.context_joints
+    n_members = 0 if sampling is None else sampling.members
+    win = tw.windows(action)  # (W, N + T, J_full, 3)
+    folds = tw.folds(action)
+    acc = _ActionSums(len(win), [None] * (1 + n_members), np.zeros(n_members))
+    for b in range(0, len(win), batch_size):
+        chunk = win[b : b + batch_size]
+        observed, future = tw.split(chunk, context)  # (B, N, J_pred [+ context], 3), (B, T, J_full, 3)
+        preds = _point_forecasts(forecaster, sampling, observed, tw.output_frames)
+        for pred in preds:
+            if pred.shape != (len(chunk), tw.output_frames, len(pred_idx), 3):
+                raise ValueError(f"{forecaster.name} returned shape {pred.shape}")
+        acc.add_points(preds, future, ej)
+        if stochastic:
+            assert sampling is not None
+            dist = sampling.predictive(observed, tw.output_frames, samples)
+            acc.source = dist.source
+            acc.add_samples(dist.samples, future[:, :, pred_idx])  # (K, B, T, J, 3), component major
+            if collector is not None:
+                collector.add(dist, future[:, :, pred_idx], folds[b : b + batch_size])
+            acc.add_member_samples(dist.samples)
+        bar.update(len(chunk))
+    return acc
+
+
+def _ensemble_vs_best_member_pct(tables: list[dict]) -> dict:
+    """Per joint set and horizon, how much the ensemble's average MPJPE (``tables[0]``) is above (> 0)
+    or below (< 0) that of its best member (``tables[1:]``), in percent: the paper's Table II claim
+    that the ensemble beats each of its members."""
+    return {
+        joints: [100.0 * (e / min(col) - 1.0) for e, *col in
+                 zip(rows["average"], *(t[joints]["average"] for t in tables[1:]), strict=True)]
+        for joints, rows in tables[0].items()
+    }  # fmt: skip
+
+
+@dataclass
+class _ActionRows:
+    """The result's per-action rows, filled action by action from :class:`_ActionSums`.
+
+    ``tables``: per scored forecast (the model, or the ensemble mean then each member)
+    ``{joints: {action: [MPJPE per horizon]}}``; ``apd`` / ``apd_members``: ``{action: APD}`` of all
+    samples and of each member's own; ``traj`` / ``traj_best``: ``{action: (ADE, FDE)}`` of the point
+    forecast and of the best sample; ``last``: the last action's sums. All in mm.
+    """
+
+    tables: list[dict]
+    apd: dict
+    apd_members: list[dict]
+    traj: dict
+    traj_best: dict
+    last: _ActionSums | None = None
+
+    @classmethod
+    def empty(cls, n_members: int) -> _ActionRows:
+        return cls([{} for _ in range(1 + n_members)], {}, [{} for _ in range(n_members)], {}, {})
+
+    def add(self, action: str, acc: _ActionSums, frames: list[int], stochastic: bool) -> None:
+        """The means over the action's windows, MPJPE at the horizon ``frames`` only."""
+        for table, total in zip(self.tables, acc.tables, strict=True):
+            for key, value in total.items():
+                table.setdefault(key, {})[action] = [float(v) for v in (value / acc.windows)[frames]]
+        self.traj[action] = acc.traj / acc.windows
+        if acc.best_n:
+            self.traj_best[action] = acc.best / acc.windows
+        if stochastic:
+            self.apd[action] = acc.apd / acc.windows
+            for m, member in enumerate(self.apd_members):
+                member[action] = float(acc.apd_members[m] / acc.windows)
+        self.last = acc
+
+    def add_averages(self) -> None:
+        """``"average"``: the unweighted mean over the actions, of every table and APD row."""
+        for table in self.tables:
+            for rows in table.values():
+                rows["average"] = [float(v) for v in np.mean(list(rows.values()), axis=0)]
+        for rows in [self.apd, *self.apd_members]:
+            if rows:
+                rows["average"] = float(np.mean(list(rows.values())))
+
+
+def _sampling_block(sampling: SamplingForecaster, rows: _ActionRows, samples: int) -> dict:
+    """The keys of a sampling forecaster: ``members`` (their tables), ``ensemble_vs_best_member_pct``
+    and, with trajectory samples, ``apd_mm`` / ``apd_members_mm`` and what the samples were."""
+    out: dict = {"members": rows.tables[1:]}
+    if len(rows.tables) > 2:
+        out["ensemble_vs_best_member_pct"] = _ensemble_vs_best_member_pct(rows.tables)
+    if rows.apd:
+        source = "" if rows.last is None else rows.last.source
+        out.update(apd_mm=rows.apd, apd_members_mm=rows.apd_members, samples_per_member=samples)
+        out.update(predictive=source)  # docs/UNCERTAINTY.md: the two predictive distributions
+        if source == "heads":
+            out.update(draws_per_component=sampling.draws)
+    return out
+
+
+def _protocol(forecaster: Forecaster, tw: EvalWindows, hz: list[tuple[int, int]]) -> dict:
+    """The keys that state what was evaluated and how (dataset, model, protocol, frames, windows)."""
+    return {
+        "dataset": tw.dataset,
+        "model": forecaster.name,
+        "protocol": tw.protocol,
+        "subjects": list(tw.subjects),
+        "input_frames": tw.input_frames,
+        "output_frames": tw.output_frames,
+        "fps": tw.fps,
+        "horizons_ms": [ms for ms, _ in hz],
+        "metric": "mpjpe_at_frame",
     }
 
 
@@ -74,109 +273,28 @@ def evaluate(
         (``{joints: {action: [per horizon], "average": [...]}}``), ``windows`` (``{action: count}``),
         ``missing`` and ``missing_files``, plus ``members`` / ``apd_mm`` / ``apd_members_mm`` as above.
     """
-    ej = tw.eval_joints
-    pred_idx = list(ej.predicted)
     sampling = forecaster if isinstance(forecaster, SamplingForecaster) else None
-    context = 0 if sampling is None else sampling.context_joints
     hz = horizons(tw.output_frames, tw.fps)
     frames = [k for _, k in hz]
     n_members = 0 if sampling is None else sampling.members
-    tables = [{} for _ in range(1 + n_members)]  # [ensemble or model, member 0, ...]
-    apd_all, apd_members = {}, [{} for _ in range(n_members)]
     # the predictive distribution: MC-dropout passes (samples > 0), or the heads' Gaussians alone
     stochastic = sampling is not None and (samples > 0 or sampling.heads)
-    collector, source = None, ""
-    if uncertainty:
-        if not stochastic:
-            raise ValueError(
-                "uncertainty metrics need a model with a predictive distribution: covariance heads, "
-                "or MC-dropout samples (--samples >= 1; paper-mode models need M x S >= 2)"
-            )
-        from detgn.uncertainty.report import UncertaintyCollector
-
-        collector = UncertaintyCollector()
+    collector = _uncertainty_collector(stochastic) if uncertainty else None
+    rows = _ActionRows.empty(n_members)
     bar = tqdm(total=sum(tw.counts().values()), unit="window", desc=f"eval {forecaster.name}", leave=False)
-    traj, traj_best = {}, {}  # {action: (ADE, FDE)} of the point forecast and best of the samples
     for action in tw.starts:
-        win = tw.windows(action)  # (W, N + T, J_full, 3)
-        folds = tw.folds(action)
-        sums = [None] * len(tables)
-        apd_sum, apd_member_sum = 0.0, np.zeros(n_members)
-        traj_sum, best_sum, best_n = np.zeros(2), np.zeros(2), 0
-        for b in range(0, len(win), batch_size):
-            chunk = win[b : b + batch_size]
-            observed, future = tw.split(chunk, context)  # (B, N, J_pred [+ context], 3), (B, T, J_full, 3)
-            if sampling is not None:
-                members = np.asarray(sampling.forecast_members(observed, tw.output_frames))
-                preds = [members.mean(axis=0), *members]
-            else:
-                preds = [np.asarray(forecaster.forecast(observed, tw.output_frames))]
-            for i, pred in enumerate(preds):
-                if pred.shape != (len(chunk), tw.output_frames, len(pred_idx), 3):
-                    raise ValueError(f"{forecaster.name} returned shape {pred.shape}")
-                part = _table_sums(pred, future, ej)
-                sums[i] = part if sums[i] is None else {k: sums[i][k] + v for k, v in part.items()}
-            traj_sum += ade_fde_sums(preds[0], future[:, :, pred_idx])
-            if stochastic:
-                dist = sampling.predictive(observed, tw.output_frames, samples)
-                s, source = dist.samples, dist.source  # (K, B, T, J, 3) trajectories, component major
-                per_member = len(s) // max(n_members, 1)
-                if len(s) >= 2:
-                    apd_sum += float(apd(s).sum())
-                    best_sum += best_of_n_sums(s, future[:, :, pred_idx])
-                    best_n = len(s)
-                if collector is not None:
-                    collector.add(dist, future[:, :, pred_idx], folds[b : b + batch_size])
-                for m in range(n_members):
-                    if per_member >= 2:
-                        apd_member_sum[m] += float(apd(s[m * per_member : (m + 1) * per_member]).sum())
-            bar.update(len(chunk))
-        for table, total in zip(tables, sums, strict=True):
-            for key, value in total.items():
-                table.setdefault(key, {})[action] = [float(v) for v in (value / len(win))[frames]]
-        traj[action] = traj_sum / len(win)
-        if best_n:
-            traj_best[action] = best_sum / len(win)
-        if stochastic:
-            apd_all[action] = apd_sum / len(win)
-            for m in range(n_members):
-                apd_members[m][action] = float(apd_member_sum[m] / len(win))
+        acc = _score_action(forecaster, tw, action, batch_size, samples, stochastic, collector, bar)
+        rows.add(action, acc, frames, stochastic)
     bar.close()
-    for table in tables:
-        for rows in table.values():
-            rows["average"] = [float(v) for v in np.mean(list(rows.values()), axis=0)]
-    for d in [apd_all, *apd_members]:
-        if d:
-            d["average"] = float(np.mean(list(d.values())))
-    table = tables[0]
-    extra: dict = {}
-    if sampling is not None:
-        extra["members"] = tables[1:]
-        if len(tables) > 2:  # the paper's Table II claim: the ensemble beats each of its members
-            extra["ensemble_vs_best_member_pct"] = {
-                joints: [100.0 * (e / min(col) - 1.0) for e, *col in
-                         zip(rows["average"], *(t[joints]["average"] for t in tables[1:]), strict=True)]
-                for joints, rows in table.items()
-            }  # fmt: skip
-    if apd_all:
-        extra.update(apd_mm=apd_all, apd_members_mm=apd_members, samples_per_member=samples)
-        extra.update(predictive=source)  # docs/UNCERTAINTY.md: the two predictive distributions
-        if source == "heads":
-            extra.update(draws_per_component=sampling.draws)
-    extra.update(trajectory_block(traj, traj_best, best_n, len(pred_idx)))
+    rows.add_averages()
+    extra = {} if sampling is None else _sampling_block(sampling, rows, samples)
+    best_n = 0 if rows.last is None else rows.last.best_n
+    extra.update(trajectory_block(rows.traj, rows.traj_best, best_n, len(tw.eval_joints.predicted)))
     if collector is not None:
         extra.update(collector.report(frames, calibration))
     return {
-        "dataset": tw.dataset,
-        "model": forecaster.name,
-        "protocol": tw.protocol,
-        "subjects": list(tw.subjects),
-        "input_frames": tw.input_frames,
-        "output_frames": tw.output_frames,
-        "fps": tw.fps,
-        "horizons_ms": [ms for ms, _ in hz],
-        "metric": "mpjpe_at_frame",
-        "mpjpe_mm": table,
+        **_protocol(forecaster, tw, hz),
+        "mpjpe_mm": rows.tables[0],
         "windows": tw.counts(),
         "missing": list(tw.missing),
         "missing_files": list(tw.missing_files),

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from detgn.uncertainty.segment import Tubes, section_covariance, section_mahalanobis_sq, section_quadform
+from detgn.uncertainty.tube import Tubes, section_covariance, section_mahalanobis_sq, section_quadform
 
 __all__ = ["TubeDistance", "segment_to_tube_distance"]
 
@@ -140,6 +140,184 @@ def _compass(
     return x0, x1, cur
 
 
+_Candidate = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""A candidate closest point of each of ``M`` tube-link pairs: squared distance to the link, axial
+``s`` and unit-disc coordinates ``(w0, w1)`` on the tube (:func:`_tube_points`), each ``(M,)``."""
+
+
+@dataclass(frozen=True)
+class _Pairs:
+    """The ``M`` tube-link pairs of a query, broadcast and flattened: link ends ``q0, q1`` and
+    direction ``d`` ``(M, 3)``, the tube fields (of :class:`Tubes`) ``(M, ...)``, the same as
+    ``(M, 1)`` columns in ``flat``, and the broadcast batch ``shape`` (``M`` elements)."""
+
+    shape: tuple[int, ...]
+    q0: np.ndarray
+    q1: np.ndarray
+    d: np.ndarray
+    origin: np.ndarray
+    frame: np.ndarray
+    length: np.ndarray
+    mean_coef: np.ndarray
+    cov_coef: np.ndarray
+    flat: _Flat
+
+
+def _pairs(tubes: Tubes, p0: np.ndarray, p1: np.ndarray) -> _Pairs:
+    """Every link ``p0 -> p1`` ``(..., 3)`` against the tube it broadcasts with, flattened."""
+    a0 = np.asarray(p0, dtype=np.float64)
+    a1 = np.asarray(p1, dtype=np.float64)
+    shape = np.broadcast_shapes(a0.shape[:-1], a1.shape[:-1], tubes.shape)
+
+    def flat(x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
+        return np.broadcast_to(x, (*shape, *tail)).reshape(-1, *tail)
+
+    def cols(x: np.ndarray) -> tuple[np.ndarray, ...]:
+        return tuple(np.ascontiguousarray(x[:, i, None]) for i in range(x.shape[1]))
+
+    q0, q1 = flat(a0, (3,)), flat(a1, (3,))
+    d = q1 - q0
+    dd = np.sum(d * d, axis=-1)[:, None]
+    origin, frame, length = flat(tubes.origin, (3,)), flat(tubes.frame, (3, 3)), flat(tubes.length, ())
+    mean_coef, cov_coef = flat(tubes.mean_coef, (2, 2)), flat(tubes.cov_coef, (3, 3))
+    f = _Flat(
+        origin=cols(origin), e1=cols(frame[:, :, 0]), e2=cols(frame[:, :, 1]), e3=cols(frame[:, :, 2]),
+        length=length[:, None], mean=cols(mean_coef.reshape(-1, 4)), cov_coef=cov_coef[:, None], p0=cols(q0),
+        d=cols(d), dd=np.where(dd > 0.0, dd, 1.0), radius=float(np.sqrt(tubes.chi2)), weight=tubes.weight,
+        floor=tubes.floor_mm2,
+    )  # fmt: skip
+    return _Pairs(shape, q0, q1, d, origin, frame, length, mean_coef, cov_coef, f)
+
+
+def _link_inside(pr: _Pairs, tubes: Tubes, n_link: int) -> tuple[np.ndarray, np.ndarray]:
+    """Step (1): whether any of ``n_link`` points along each link is inside its tube (exact test),
+    bool ``(M,)``, and the first such point ``(M, 3)`` (the link's start where none is)."""
+    t_link = np.linspace(0.0, 1.0, n_link)
+    pts = pr.q0[:, None] + t_link[None, :, None] * pr.d[:, None]  # (M, n_link, 3)
+    d2, _, axial_ok = section_mahalanobis_sq(
+        pr.origin[:, None], pr.frame[:, None], pr.length[:, None], pr.mean_coef[:, None],
+        pr.cov_coef[:, None], tubes.weight, tubes.floor_mm2, pts,
+    )  # fmt: skip
+    hit = axial_ok & (d2 <= tubes.chi2)  # (M, n_link)
+    return hit.any(axis=1), pts[np.arange(len(pts)), np.argmax(hit, axis=1)]
+
+
+def _lateral(f: _Flat) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """Squared distance to the link of the lateral surface point at ``(s, theta)``, both ``(M, C)``."""
+    return lambda s, th: _to_link(f, _tube_points(f, s, np.cos(th), np.sin(th)))[0]
+
+
+def _clip_s(s: np.ndarray, th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The lateral surface's feasible set: ``s`` in [0, 1], any ``theta``."""
+    return np.clip(s, 0.0, 1.0), th
+
+
+@dataclass(frozen=True)
+class _Grid:
+    """The coarse ``n_s x n_theta`` grid over the lateral surface that seeds the searches: ``s`` and
+    ``theta`` ``(1, n_s * n_theta)`` (``s`` major) and the squared distances ``(M, n_s * n_theta)``."""
+
+    s: np.ndarray
+    theta: np.ndarray
+    value: np.ndarray
+    n_s: int
+    n_theta: int
+
+
+def _surface_grid(f: _Flat, m: int, n_s: int, n_theta: int) -> _Grid:
+    """The lateral surface's squared distances to the links on the coarse grid, for ``m`` pairs."""
+    ring = 2.0 * np.pi * np.arange(n_theta) / n_theta
+    gs, gth = (g.reshape(1, -1) for g in np.meshgrid(np.linspace(0.0, 1.0, n_s), ring, indexing="ij"))
+    val = _lateral(f)(np.broadcast_to(gs, (m, gs.size)), np.broadcast_to(gth, (m, gs.size)))
+    return _Grid(gs, gth, val, n_s, n_theta)
+
+
+def _lateral_candidate(f: _Flat, grid: _Grid, n_starts: int, n_iter: int) -> _Candidate:
+    """Step (2): the best of compass searches over ``(s, theta)`` from the grid's ``n_starts`` best
+    points of each pair."""
+    m = len(grid.value)
+    rows = np.arange(m)
+    n_starts = max(1, min(n_starts, grid.s.size - 1))
+    best = np.argpartition(grid.value, n_starts - 1, axis=1)[:, :n_starts].ravel()  # (M * n_starts,)
+    r_rows = np.repeat(rows, n_starts)
+    s_l, th_l, v_l = _compass(
+        _lateral(f.repeat(n_starts)), _clip_s, grid.s[0, best], grid.theta[0, best], grid.value[r_rows, best],
+        np.full(len(best), 1.0 / (grid.n_s - 1)), np.full(len(best), 2.0 * np.pi / grid.n_theta), n_iter,
+    )  # fmt: skip
+    k = np.argmin(v_l.reshape(m, n_starts), axis=1)
+    pick = rows * n_starts + k
+    return v_l[pick], s_l[pick], np.cos(th_l[pick]), np.sin(th_l[pick])
+
+
+def _rim_candidates(f: _Flat, grid: _Grid, n_iter: int) -> list[_Candidate]:
+    """Step (3): the rims of the end faces, 1D compass searches over ``theta`` at ``s = 0`` and
+    ``s = 1`` from the best grid point of the grid's first and last rows."""
+    m, n_theta = len(grid.value), grid.n_theta
+    rows = np.arange(m)
+    out = []
+    for s_end, row in ((0.0, 0), (1.0, grid.n_s - 1)):
+        j = row * n_theta + np.argmin(grid.value[:, row * n_theta : (row + 1) * n_theta], axis=1)
+        s_r, th_r, v_r = _compass(
+            _lateral(f), _clip_s, np.full(m, s_end), grid.theta[0, j], grid.value[rows, j], np.zeros(m),
+            np.full(m, 2.0 * np.pi / n_theta), n_iter,
+        )  # fmt: skip
+        out.append((v_r, s_r, np.cos(th_r), np.sin(th_r)))
+    return out
+
+
+def _face_candidates(pr: _Pairs, tubes: Tubes) -> list[_Candidate]:
+    """Step (4): the interiors of the flat end faces, exactly. The link's closest point to a face
+    interior is an end point (perpendicular foot inside the face ellipse) or the link's crossing of
+    the face plane (squared distance 0); a foot outside the ellipse is no candidate (``inf``)."""
+    m = len(pr.q0)
+    e1 = pr.frame[:, :, 0]
+    out = []
+    for s_end in (0.0, 1.0):
+        mu = pr.mean_coef[:, 0] + s_end * pr.mean_coef[:, 1]
+        section = section_covariance(pr.cov_coef, np.full(m, s_end), tubes.weight, tubes.floor_mm2)
+        c00, c01, c11, l1, l2 = section
+        plane = s_end * pr.length
+        h0 = np.sum((pr.q0 - pr.origin) * e1, axis=-1) - plane  # signed heights of the end points
+        h1 = np.sum((pr.q1 - pr.origin) * e1, axis=-1) - plane
+        dh = h1 - h0
+        t_cross = np.clip(np.where(dh != 0.0, -h0 / np.where(dh != 0.0, dh, 1.0), 0.0), 0.0, 1.0)
+        crosses = h0 * h1 <= 0.0
+        zero, one = np.zeros(m), np.ones(m)
+        for t_c, height, ok in ((zero, h0, one > 0), (one, h1, one > 0), (t_cross, zero, crosses)):
+            foot = pr.q0 + t_c[:, None] * pr.d - height[:, None] * e1  # on the face plane
+            y = np.sum((foot - pr.origin)[:, :, None] * pr.frame[:, :, 1:], axis=1)  # in-plane coordinates
+            inside = ok & (section_quadform(c00, c01, c11, l1 * l2, y - mu) <= tubes.chi2)
+            # the foot in the (s, w) parametrisation of _tube_points, for the common exit below
+            w = _unit_disc(c00, c01, l1, l2, (y - mu) / np.sqrt(tubes.chi2))
+            out.append((np.where(inside, height * height, np.inf), np.full(m, s_end), w[0], w[1]))
+    return out
+
+
+def _closest(pr: _Pairs, cands: list[_Candidate], any_hit: np.ndarray, hit_point: np.ndarray) -> TubeDistance:
+    """The smallest candidate of each pair as the result, 0 where a link sample was inside
+    (``any_hit``, at ``hit_point``) or the link crosses an end face inside its ellipse."""
+    rows = np.arange(len(pr.q0))
+    vals = np.stack([c[0] for c in cands], axis=1)
+    pick = np.argmin(vals, axis=1)
+    touch = vals[rows, pick] == 0.0  # the link crosses an end face inside its ellipse
+    s_b, w0_b, w1_b = (np.stack([c[i] for c in cands], axis=1)[rows, pick][:, None] for i in (1, 2, 3))
+    xyz = _tube_points(pr.flat, s_b, w0_b, w1_b)
+    dist2, t = _to_link(pr.flat, xyz)
+    on_tube = np.concatenate(xyz, axis=1)
+    on_link = pr.q0 + t * pr.d
+    dist = np.where(any_hit | touch, 0.0, np.sqrt(dist2[:, 0]))
+    on_link = np.where(touch[:, None], on_tube, on_link)
+    on_tube = np.where(any_hit[:, None], hit_point, on_tube)
+    on_link = np.where(any_hit[:, None], hit_point, on_link)
+    shape = pr.shape
+    return TubeDistance(
+        distance=dist.reshape(shape),
+        on_link=on_link.reshape(*shape, 3),
+        on_tube=on_tube.reshape(*shape, 3),
+        intersects=(any_hit | touch).reshape(shape),
+    )
+
+
 def segment_to_tube_distance(
     tubes: Tubes,
     p0: np.ndarray,
@@ -182,106 +360,9 @@ def segment_to_tube_distance(
     Returns:
         :class:`TubeDistance` of shape ``broadcast(p0.shape[:-1], p1.shape[:-1], B)``.
     """
-    a0 = np.asarray(p0, dtype=np.float64)
-    a1 = np.asarray(p1, dtype=np.float64)
-    shape = np.broadcast_shapes(a0.shape[:-1], a1.shape[:-1], tubes.shape)
-
-    def flat(x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
-        return np.broadcast_to(x, (*shape, *tail)).reshape(-1, *tail)
-
-    def cols(x: np.ndarray) -> tuple[np.ndarray, ...]:
-        return tuple(np.ascontiguousarray(x[:, i, None]) for i in range(x.shape[1]))
-
-    q0, q1 = flat(a0, (3,)), flat(a1, (3,))
-    d = q1 - q0
-    dd = np.sum(d * d, axis=-1)[:, None]
-    origin, frame, length = flat(tubes.origin, (3,)), flat(tubes.frame, (3, 3)), flat(tubes.length, ())
-    mean_coef, cov_coef = flat(tubes.mean_coef, (2, 2)), flat(tubes.cov_coef, (3, 3))
-    f = _Flat(
-        origin=cols(origin), e1=cols(frame[:, :, 0]), e2=cols(frame[:, :, 1]), e3=cols(frame[:, :, 2]),
-        length=length[:, None], mean=cols(mean_coef.reshape(-1, 4)), cov_coef=cov_coef[:, None], p0=cols(q0),
-        d=cols(d), dd=np.where(dd > 0.0, dd, 1.0), radius=float(np.sqrt(tubes.chi2)), weight=tubes.weight,
-        floor=tubes.floor_mm2,
-    )  # fmt: skip
-    m = len(q0)
-    rows = np.arange(m)
-    # (1) link samples inside the tube
-    t_link = np.linspace(0.0, 1.0, n_link)
-    pts = q0[:, None] + t_link[None, :, None] * d[:, None]  # (M, n_link, 3)
-    d2, _, axial_ok = section_mahalanobis_sq(
-        origin[:, None], frame[:, None], length[:, None], mean_coef[:, None], cov_coef[:, None],
-        tubes.weight, tubes.floor_mm2, pts,
-    )  # fmt: skip
-    hit = axial_ok & (d2 <= tubes.chi2)  # (M, n_link)
-    any_hit = hit.any(axis=1)
-    hit_point = pts[rows, np.argmax(hit, axis=1)]
-
-    # (2) lateral surface
-    def lateral(ff: _Flat) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-        return lambda s, th: _to_link(ff, _tube_points(ff, s, np.cos(th), np.sin(th)))[0]
-
-    def clip_s(s: np.ndarray, th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return np.clip(s, 0.0, 1.0), th
-
-    ring = 2.0 * np.pi * np.arange(n_theta) / n_theta
-    gs, gth = (g.reshape(1, -1) for g in np.meshgrid(np.linspace(0.0, 1.0, n_s), ring, indexing="ij"))
-    val = lateral(f)(np.broadcast_to(gs, (m, gs.size)), np.broadcast_to(gth, (m, gs.size)))
-    n_starts = max(1, min(n_starts, gs.size - 1))
-    best = np.argpartition(val, n_starts - 1, axis=1)[:, :n_starts].ravel()  # (M * n_starts,)
-    fl = f.repeat(n_starts)
-    r_rows = np.repeat(rows, n_starts)
-    s_l, th_l, v_l = _compass(
-        lateral(fl), clip_s, gs[0, best], gth[0, best], val[r_rows, best],
-        np.full(len(best), 1.0 / (n_s - 1)), np.full(len(best), 2.0 * np.pi / n_theta), n_iter,
-    )  # fmt: skip
-    k = np.argmin(v_l.reshape(m, n_starts), axis=1)
-    pick = rows * n_starts + k
-    cands = [(v_l[pick], s_l[pick], np.cos(th_l[pick]), np.sin(th_l[pick]))]
-
-    # (3) rims of the end faces: 1D searches over theta at s = 0 and s = 1
-    for s_end, row in ((0.0, 0), (1.0, n_s - 1)):
-        j = row * n_theta + np.argmin(val[:, row * n_theta : (row + 1) * n_theta], axis=1)
-        s_r, th_r, v_r = _compass(
-            lateral(f), clip_s, np.full(m, s_end), gth[0, j], val[rows, j], np.zeros(m),
-            np.full(m, 2.0 * np.pi / n_theta), n_iter,
-        )  # fmt: skip
-        cands.append((v_r, s_r, np.cos(th_r), np.sin(th_r)))
-    # (4) interiors of the flat end faces, exactly: the link's closest point to a face interior is an
-    # end point (perpendicular foot inside the face ellipse) or the link's crossing of the face plane
-    e1 = frame[:, :, 0]
-    for s_end in (0.0, 1.0):
-        mu = mean_coef[:, 0] + s_end * mean_coef[:, 1]
-        c00, c01, c11, l1, l2 = section_covariance(cov_coef, np.full(m, s_end), tubes.weight, tubes.floor_mm2)
-        plane = s_end * length
-        h0 = np.sum((q0 - origin) * e1, axis=-1) - plane  # signed heights of the end points
-        h1 = np.sum((q1 - origin) * e1, axis=-1) - plane
-        dh = h1 - h0
-        t_cross = np.clip(np.where(dh != 0.0, -h0 / np.where(dh != 0.0, dh, 1.0), 0.0), 0.0, 1.0)
-        crosses = h0 * h1 <= 0.0
-        zero, one = np.zeros(m), np.ones(m)
-        for t_c, height, ok in ((zero, h0, one > 0), (one, h1, one > 0), (t_cross, zero, crosses)):
-            foot = q0 + t_c[:, None] * d - height[:, None] * e1  # on the face plane
-            y = np.sum((foot - origin)[:, :, None] * frame[:, :, 1:], axis=1)  # in-plane coordinates
-            inside = ok & (section_quadform(c00, c01, c11, l1 * l2, y - mu) <= tubes.chi2)
-            # the foot in the (s, w) parametrisation of _tube_points, for the common exit below
-            w = _unit_disc(c00, c01, l1, l2, (y - mu) / np.sqrt(tubes.chi2))
-            cands.append((np.where(inside, height * height, np.inf), np.full(m, s_end), w[0], w[1]))
-    vals = np.stack([c[0] for c in cands], axis=1)
-    pick = np.argmin(vals, axis=1)
-    touch = vals[rows, pick] == 0.0  # the link crosses an end face inside its ellipse
-    s_b, w0_b, w1_b = (np.stack([c[i] for c in cands], axis=1)[rows, pick][:, None] for i in (1, 2, 3))
-    xyz = _tube_points(f, s_b, w0_b, w1_b)
-    dist2, t = _to_link(f, xyz)
-    on_tube = np.concatenate(xyz, axis=1)
-    on_link = q0 + t * d
-    dist = np.where(any_hit | touch, 0.0, np.sqrt(dist2[:, 0]))
-    on_link = np.where(touch[:, None], on_tube, on_link)
-    on_tube = np.where(any_hit[:, None], hit_point, on_tube)
-    on_link = np.where(any_hit[:, None], hit_point, on_link)
-    any_hit = any_hit | touch
-    return TubeDistance(
-        distance=dist.reshape(shape),
-        on_link=on_link.reshape(*shape, 3),
-        on_tube=on_tube.reshape(*shape, 3),
-        intersects=any_hit.reshape(shape),
-    )
+    pr = _pairs(tubes, p0, p1)
+    any_hit, hit_point = _link_inside(pr, tubes, n_link)
+    grid = _surface_grid(pr.flat, len(pr.q0), n_s, n_theta)
+    cands = [_lateral_candidate(pr.flat, grid, n_starts, n_iter), *_rim_candidates(pr.flat, grid, n_iter)]
+    cands += _face_candidates(pr, tubes)
+    return _closest(pr, cands, any_hit, hit_point)

@@ -23,7 +23,7 @@ import numpy as np
 
 from detgn.uncertainty.boundaries import tube_boundaries
 from detgn.uncertainty.distance import segment_to_tube_distance
-from detgn.uncertainty.segment import Tubes
+from detgn.uncertainty.tube import Tubes
 
 __all__ = ["Proximity", "forecast_proximity", "link_endpoints", "link_proximity"]
 
