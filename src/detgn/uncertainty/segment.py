@@ -100,11 +100,6 @@ _MAX_TILT_COS2 = 0.25  # ... and cos^2(angle to e1) > 0.25 (angle < 60 degrees)
 _TILT = _MAX_TILT_COS2 / (1.0 - _MAX_TILT_COS2)  # the same as |delta_23|^2 _TILT < delta_1^2
 
 
-# ----------------------------------------------------------------------------------------------
-# Construction
-# ----------------------------------------------------------------------------------------------
-
-
 def _check(method: str, floor_mm2: float, n_stations: int) -> None:
     if method not in ("plane", "point"):
         raise ValueError(f"unknown method {method!r}")
