@@ -167,7 +167,7 @@ def test_replay_matches_the_offline_predictor_with_statuses_and_markers(ros, shi
     pred.reset(calibration=True)  # the node's stream starts where the offline one did
     np.testing.assert_allclose(sent[0][2][0], clip.positions[0][model_idx], atol=1e-9)
 
-    cfg = Ros2Config(joints=tuple(names), draw_hz=0.0)
+    cfg = Ros2Config(joints=tuple(names), draw_hz=0.0, draw_step=24)  # markers every frame, of one horizon
     over = [Parameter("use_sim_time", value=True)]  # nothing publishes /clock: stamps are the input's
     node = ForecastNode(cfg, pred, context=ros, parameter_overrides=over)
     tester = __import__("rclpy").create_node("detgn_test_replay", context=ros)
@@ -278,5 +278,9 @@ def test_cli_takes_ros_args_and_says_a_bad_parameter_in_one_line(ros, capsys):
     assert stop.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("detgn ros2: error: parameter joints: unknown joint name(s) Nose")
+    with pytest.raises(
+        SystemExit, match=r"UnknownROSArgsError: \['--units', 'mm'\] \(detgn ros2's own flags go"
+    ):
+        main(["ros2", "--ros-args", "--units", "mm"])
     with pytest.raises(SystemExit, match="only detgn ros2 takes ROS 2 arguments"):
         main(["bench", "--ros-args", "-p", "a:=1"])

@@ -509,7 +509,13 @@ def run(cfg: Ros2Config) -> dict[str, int]:
 
     from detgn.realtime.predictor import freeze_gc, set_torch_threads
 
-    rclpy.init(args=["detgn", *cfg.ros_args])
+    try:
+        rclpy.init(args=["detgn", *cfg.ros_args])
+    except Exception as err:  # rclpy raises its own types for unknown or malformed ROS arguments
+        raise SystemExit(
+            f"detgn ros2: error: ROS 2 arguments {' '.join(cfg.ros_args)!r}: {type(err).__name__}: {err} "
+            "(detgn ros2's own flags go before --ros-args)"
+        ) from None
     try:
         set_torch_threads(cfg.torch_threads)
         node = ForecastNode(cfg)
