@@ -114,8 +114,10 @@ class ServeConfig:
     """Print the counts and latencies to stderr this often (0: only at the end)."""
     max_frames: int = 0
     """Stop after this many input frames (0: run until interrupted, or until stdin ends)."""
-    torch_threads: int = 0
-    """torch's threads for this process (0: torch's default; detgn.realtime.predictor.set_torch_threads)."""
+    torch_threads: int = 1
+    """torch's threads for this process (detgn.realtime.predictor.set_torch_threads; 0: torch's default,
+    one per core). One: a step of the shipped models gains little from more, and a second thread that
+    has to wait for a core another process holds stalls every step (docs/BENCHMARKS.md, "detgn serve")."""
 
     def __post_init__(self) -> None:
         for name, low in (
