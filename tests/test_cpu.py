@@ -9,7 +9,9 @@ from detgn import cpu
 from detgn.config import PredictorConfig
 from detgn.cpu import BackendChoice, CpuFeatures, choose_backend, train_speed_warning
 
-SAPPHIRE = CpuFeatures("Intel Xeon Platinum 8480+", ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"))
+SAPPHIRE = CpuFeatures(
+    "Intel Xeon Platinum 8480+", ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
+)
 ZEN2 = CpuFeatures("AMD EPYC 7R32", ("avx2",))
 
 
