@@ -233,6 +233,7 @@ def _protocol(forecaster: Forecaster, tw: EvalWindows, hz: list[tuple[int, int]]
         "dataset": tw.dataset,
         "model": forecaster.name,
         "protocol": tw.protocol,
+        **({"blocks": tw.blocks} if tw.blocks != "all" else {}),
         "subjects": list(tw.subjects),
         "input_frames": tw.input_frames,
         "output_frames": tw.output_frames,

@@ -1,7 +1,9 @@
 """Training windows, the field's named test protocols, and the test windows of a dataset.
 
 :func:`test_windows` lays out a dataset's test windows as :class:`EvalWindows`, the input of
-:func:`detgn.evaluate.evaluate`, ``detgn calibrate``, ``detgn viz`` and training's validation.
+:func:`detgn.evaluate.evaluate`, ``detgn calibrate``, ``detgn viz`` and training's validation;
+:func:`motion_windows` every window of one recording (``detgn viz --file``, the demo's clip), and
+:func:`thin_windows` an evenly spaced subset of them.
 
 Test protocols, all at 25 fps, for any observation length ``N`` and horizon ``T``:
 
@@ -23,10 +25,11 @@ for CMU and is refused.
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -135,6 +138,50 @@ def cmu_protocol_starts(
     return starts
 
 
+BlockPart = Literal["all", "train", "heads", "calibration"]
+"""Which time blocks of every recording a verb uses (:class:`TimeBlocks`); ``all``: no blocks."""
+
+
+@dataclass(frozen=True)
+class TimeBlocks:
+    """Every recording cut into consecutive blocks of ``frames`` frames (from frame 0), numbered ``b``;
+    with ``r`` a number of the recording's name (:func:`recording_key`), block ``(b + r) % every == 0``
+    holds out errors for fitting the covariance heads, ``== every // 2`` for calibrating them, and the
+    rest trains the means (``r`` spreads the held-out blocks over the recordings' beginnings, middles and
+    ends). A window belongs to a block only if it lies inside it, so no training window shares a frame
+    with a held-out one. The default: 16 s blocks at 25 fps, one in ten for the heads and one in ten for
+    the calibration."""
+
+    every: int = 10
+    frames: int = 400
+
+    def select(self, starts: np.ndarray, length: int, part: BlockPart, key: str = "") -> np.ndarray:
+        """The ``starts`` (window start frames of the recording named ``key``) whose ``length``-frame
+        windows lie in ``part``'s blocks (``all``: every one)."""
+        if part == "all":
+            return starts
+        block = starts // self.frames
+        inside = block == (starts + length - 1) // self.frames
+        role = (block + zlib.crc32(key.encode())) % self.every
+        wanted = {"heads": role == 0, "calibration": role == self.every // 2}.get(
+            part, (role != 0) & (role != self.every // 2)
+        )
+        return starts[inside & wanted]
+
+
+def recording_key(source: object) -> str:
+    """The name a recording's blocks are numbered by: its file and folder (``S1/walking_1.txt.gz``), the
+    same on every machine; ``""`` without a source file."""
+    if not source:
+        return ""
+    path = Path(str(source))
+    return f"{path.parent.name}/{path.name}"
+
+
+TIME_BLOCKS = TimeBlocks()
+"""The blocks every verb's ``--blocks`` refers to (one rule, so train, calibrate and eval agree)."""
+
+
 def training_starts(frames: int, length: int, stride: int = 1) -> np.ndarray:
     """Start frames of all windows of ``length`` frames at ``stride`` inside ``frames`` frames."""
     if stride < 1:
@@ -165,6 +212,7 @@ class EvalWindows:
         context_joints: node-group datasets: the windows carry this many context joints (partner, robot)
             after the full skeleton's joints; fed to forecasters that take context (see :meth:`split`).
         input_groups: node-group datasets: the target group, then the context groups.
+        blocks: the time blocks the windows were restricted to (:meth:`in_blocks`).
     """
 
     dataset: str
@@ -180,6 +228,7 @@ class EvalWindows:
     skipped: str = ""
     context_joints: int = 0
     input_groups: tuple[str, ...] = ()
+    blocks: BlockPart = "all"
 
     def windows(self, action: str) -> np.ndarray:
         """``(W, N + T, J_full + context_joints, 3)`` float32 windows of ``action``, mm, protocol order."""
@@ -223,6 +272,22 @@ class EvalWindows:
     def counts(self) -> dict[str, int]:
         return {a: int(sum(len(s) for _, s in v)) for a, v in self.starts.items()}
 
+    def in_blocks(self, part: BlockPart) -> EvalWindows:
+        """These windows restricted to ``part``'s time blocks (:data:`TIME_BLOCKS`); actions left with
+        no window are dropped. ``all``: unchanged."""
+        if part == "all":
+            return self
+        length = self.input_frames + self.output_frames
+        kept = {
+            action: [
+                (m, TIME_BLOCKS.select(s, length, part, recording_key(m.meta.get("source"))))
+                for m, s in pairs
+            ]
+            for action, pairs in self.starts.items()
+        }
+        kept = {a: [(m, s) for m, s in pairs if len(s)] for a, pairs in kept.items()}
+        return replace(self, starts={a: pairs for a, pairs in kept.items() if pairs}, blocks=part)
+
 
 def test_windows(
     dataset: str,
@@ -257,3 +322,65 @@ def test_windows(
     return get_dataset(dataset).test_windows(
         Path(root), tuple(subjects), protocol, input_frames, output_frames, actions, task, stride
     )
+
+
+def motion_windows(
+    motion: Motion,
+    eval_joints: EvalJoints,
+    input_frames: int,
+    output_frames: int,
+    label: str,
+    *,
+    context_joints: int = 0,
+    input_groups: tuple[str, ...] = (),
+) -> EvalWindows:
+    """Every window (stride 1, protocol ``all``) of one recording, as :class:`EvalWindows` of one
+    action ``label``; the "subject" is the file's name without extensions (e.g. ``walking_5``).
+
+    Args:
+        motion: ``(frames, J_full + context_joints, 3)`` mm: the target's full skeleton, then (node-group
+            recordings, :meth:`detgn.data.groups.GroupedMotion.stacked`) the context groups' joints.
+        context_joints: how many context joints follow the target's (:attr:`EvalWindows.context_joints`).
+        input_groups: the target group, then the context groups (:attr:`EvalWindows.input_groups`).
+    """
+    where = motion.meta.get("source", label)
+    if motion.units != "mm":
+        raise ValueError(f"{where}: positions in {motion.units}; expected mm")
+    expected = eval_joints.skeleton.num_joints + context_joints
+    if motion.skeleton.num_joints != expected:
+        context = f" and {context_joints} context joints" if context_joints else ""
+        raise ValueError(
+            f"{where}: {motion.skeleton.num_joints} joints, the model's data has "
+            f"{eval_joints.skeleton.num_joints} ({eval_joints.skeleton.name}){context}"
+        )
+    starts = cmu_protocol_starts("all", motion.num_frames, input_frames, output_frames)
+    if not len(starts):
+        raise ValueError(
+            f"{where}: {motion.num_frames} frames, a window needs {input_frames + output_frames}"
+        )
+    tw = EvalWindows(
+        dataset=str(motion.meta.get("dataset", "file")), protocol="all", subjects=(_stem(motion, label),),
+        input_frames=input_frames, output_frames=output_frames, fps=motion.fps, eval_joints=eval_joints,
+        context_joints=context_joints, input_groups=input_groups,
+    )  # fmt: skip
+    tw.starts[label] = [(motion, starts)]
+    return tw
+
+
+def _stem(motion: Motion, default: str) -> str:
+    source = motion.meta.get("source")
+    return Path(str(source)).name.split(".")[0] if source else default
+
+
+def thin_windows(tw: EvalWindows, max_windows: int) -> EvalWindows:
+    """At most ``max_windows`` windows in all, evenly spaced within each recording (all if fewer)."""
+    total = sum(len(s) for v in tw.starts.values() for _, s in v)
+    if total <= max_windows:
+        return tw
+    keep = max_windows / total
+    starts = {
+        a: [(m, s[np.unique(np.linspace(0, len(s) - 1, max(1, round(len(s) * keep))).round().astype(int))])
+            for m, s in v]
+        for a, v in tw.starts.items()
+    }  # fmt: skip
+    return replace(tw, starts=starts)

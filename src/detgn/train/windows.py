@@ -19,7 +19,7 @@ from detgn.data.cache import cached_frames
 from detgn.data.datasets import get_dataset
 from detgn.data.groups import GroupedMotion
 from detgn.data.motion import SkippedFiles
-from detgn.data.windows import training_starts
+from detgn.data.windows import TIME_BLOCKS, recording_key, training_starts
 from detgn.train.members import member_ids
 
 
@@ -80,7 +80,11 @@ class TrainingWindows:
         )
         offsets = np.cumsum([0, *lengths[:-1]])
         starts = [
-            training_starts(n, self.length, cfg.stride) + o for n, o in zip(lengths, offsets, strict=True)
+            TIME_BLOCKS.select(
+                training_starts(n, self.length, cfg.stride), self.length, cfg.blocks, recording_key(src)
+            )
+            + o
+            for n, o, src in zip(lengths, offsets, sources, strict=True)
         ]
         self.starts = np.concatenate(starts)
 
