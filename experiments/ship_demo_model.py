@@ -19,12 +19,12 @@ import numpy as np
 import torch
 
 from detgn.data.cmu import load_cmu_file
+from detgn.data.windows import motion_windows
 from detgn.demo import MODEL_NAME, demo_clip_path
 from detgn.evaluate import evaluate
 from detgn.model.ensemble import EnsembleForecaster
 from detgn.model.shipped import sha256, ship
 from detgn.skeleton import CMU_EVAL
-from detgn.viz.render import motion_windows
 
 
 def check(run: Path, dest: Path) -> None:

@@ -122,7 +122,19 @@ def test_cli_leaves_data_settings_to_the_dataset(config):
     data = tyro.cli(config, args=[*args, *extra]).data
     assert data == DataConfig("h36m", Path("r"), ("S5", "S11"), "srnn8", ("walking",))
     viz = tyro.cli(VizConfig, args=["--model", "run", "--dataset", "cmu"])
-    assert (viz.root, viz.subject) == (None, None)
+    assert viz.data == DataConfig("cmu") and viz.window is None  # the drawn window: the one moving most
+
+
+def test_viz_takes_every_registered_dataset_and_the_task_flags():
+    from detgn.config import TaskOptions
+    from detgn.data.datasets import dataset_names
+
+    for name in dataset_names():
+        assert tyro.cli(VizConfig, args=["--model", "run", "--dataset", name]).data.dataset == name
+    args = "--model run --dataset handover --target receiver --context giver --fps 0".split()
+    viz = tyro.cli(VizConfig, args=[*args, "--split-seed", "3", "--subjects", "val", "--actions", "handover"])
+    assert viz.task == TaskOptions("receiver", ("giver",), 0.0, 3)
+    assert viz.data == DataConfig("handover", None, ("val",), None, ("handover",))
 
 
 def test_viz_flags_fill_its_viz_options():

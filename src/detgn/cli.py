@@ -22,7 +22,7 @@ from typing import Annotated, Any, Literal
 
 import tyro
 
-from detgn.config import Backend, DataConfig, DeviceOption, PredictorConfig, ProtocolName, TrainConfig
+from detgn.config import Backend, DataConfig, DeviceOption, PredictorConfig, TaskOptions, TrainConfig
 from detgn.realtime.serve import ServeConfig, run_serve
 from detgn.viz.options import VizOptions
 
@@ -158,25 +158,25 @@ class DemoConfig(DeviceOption):
 @dataclass(frozen=True)
 class VizConfig(DeviceOption):
     """Draw a trained ensemble's forecast of one window and its uncertainty (headless): forecast_grid.png,
-    forecast.gif, error_vs_horizon.png, reliability.png, JSON, and optionally forecast.rrd / forecast_bag/."""
+    forecast.gif, error_vs_horizon.png, reliability.png, JSON, and optionally forecast.rrd / forecast_bag/.
+    Node-group datasets draw the target group's forecast, and the model's context groups (partner, robot)
+    as observed, in green."""
 
     model: Path
     """Trained run folder (or .safetensors, or a shipped model name); its calibration.json, if any,
     recalibrates the ellipsoids (else they are cross-fitted over two folds of the windows)."""
-    dataset: Literal["h36m", "cmu"] = "h36m"
-    """Dataset format of --root or --file."""
-    root: Path | None = None
-    """Dataset folder (default: the h36m or cmu subfolder of $DETGN_DATA, else of ./data; docs/DATA.md)."""
-    subject: str | None = None
-    """Human3.6M subject or CMU split folder of the window (default: S11, test)."""
-    action: str = "walking"
-    """Action of the window."""
-    protocol: ProtocolName = "all"
-    """Windows of the action to choose from (and to evaluate on for the error and reliability plots)."""
-    window: int = 0
-    """Index of the drawn window among the protocol's windows of the action."""
+    data: Annotated[DataConfig, tyro.conf.OmitArgPrefixes] = DataConfig()
+    """The windows: the numbers and plots are over those of --actions (default: every action), and the
+    drawn window is one of the first of --actions (default: the first action with windows)."""
+    task: Annotated[TaskOptions, tyro.conf.OmitArgPrefixes] = TaskOptions()
+    """Node-group datasets: the groups, rate and split of the windows (default: the model's)."""
+    window: int | None = None
+    """Index of the drawn window among the windows of its action (default: the window whose forecast
+    horizon moves most, by the mean path length of the predicted joints from the last observed frame to
+    the last forecast frame; the first of equals)."""
     file: Path | None = None
-    """A recording in the --dataset format instead (every window at stride 1); overrides --root."""
+    """A recording in the --dataset format instead (every window at stride 1; its action: the first of
+    --actions, else the recording's); --root, --subjects and --protocol do not apply."""
     out: Path = Path("viz")
     """Output folder."""
     draw: Annotated[VizOptions, tyro.conf.OmitArgPrefixes] = VizOptions()
@@ -339,37 +339,56 @@ def run_viz(cfg: VizConfig) -> Path:
 
     from detgn import checks
     from detgn.data.datasets import get_dataset
-    from detgn.data.defaults import select_data
-    from detgn.data.windows import test_windows
+    from detgn.data.windows import motion_windows, test_windows
     from detgn.model.ensemble import EnsembleForecaster
     from detgn.model.shipped import model_calibration
-    from detgn.viz.render import motion_windows, render
+    from detgn.viz.render import moving_window, render
 
     checks.at_least("--samples", cfg.draw.samples, 0)
     checks.at_least("--max-windows", cfg.draw.max_windows, 1)
+    checks.at_least("--window", cfg.window, 0)
     if not 0 < cfg.draw.p < 1:
         raise ValueError(f"--p {cfg.draw.p}: a level in (0, 1)")
-    if cfg.file is None:
-        data = select_data(cfg.dataset, cfg.root, cfg.subject, cfg.protocol, "eval", "--subject")
-        subject = data.subjects[0]
+    checks.group_flags(cfg.data.dataset, cfg.task.flags())
+    dataset = get_dataset(cfg.data.dataset)
+    if cfg.file is not None:
+        unused = [f for f, v in (("--root", cfg.data.root), ("--subjects", cfg.data.subjects),
+                                 ("--protocol", cfg.data.protocol)) if v is not None]  # fmt: skip
+        if unused:
+            raise ValueError(f"--file {cfg.file}: one recording; {', '.join(unused)} do not apply")
+    else:
+        data = cfg.data.select("eval")
     torch.manual_seed(cfg.seed)
     forecaster = EnsembleForecaster.from_path(cfg.model, device=cfg.device)
-    mc = forecaster.model.cfg
+    n, t = forecaster.model.cfg.input_frames, forecaster.model.cfg.output_frames
+    task = dataset.task(cfg.task.for_model(forecaster.info))
     if cfg.file is not None:
-        dataset = get_dataset(cfg.dataset)
-        motion = dataset.load_file(cfg.file).in_units("mm").group(dataset.task().target)
-        ej = dataset.eval_joints(motion.skeleton)
-        tw = motion_windows(motion, ej, mc.input_frames, mc.output_frames, cfg.action)
-        where = f"{cfg.file.name}"
+        rec = dataset.load_file(cfg.file)
+        rec = rec.resampled(task.fps) if task.fps else rec
+        target = rec.group(task.target).skeleton
+        motion = rec.in_units("mm").stacked(task.target, task.context)
+        action = cfg.data.actions[0] if cfg.data.actions else str(rec.meta.get("action", dataset.name))
+        tw = motion_windows(motion, dataset.eval_joints(target), n, t, action,
+                            context_joints=motion.skeleton.num_joints - target.num_joints,
+                            input_groups=(task.target, *task.context))  # fmt: skip
+        where = cfg.file.name
     else:
-        n, t = mc.input_frames, mc.output_frames
-        tw = test_windows(cfg.dataset, data.root, (subject,), cfg.protocol, n, t, (cfg.action,))
-        if cfg.action not in tw.starts:
-            raise SystemExit(f"no {cfg.action} windows for {subject} under {data.root} ({cfg.protocol})")
-        where = f"{cfg.dataset} {subject} {cfg.action} ({cfg.protocol})"
-    calibration = model_calibration(cfg.model, tw.subjects, mc.output_frames) if cfg.calibrated else None
-    title = f"{Path(cfg.model).name}: {where}, window {cfg.window}"
-    res = render(forecaster, tw, cfg.action, cfg.window, cfg.out, cfg.draw, calibration, title)
+        actions = cfg.data.actions or None
+        tw = test_windows(cfg.data.dataset, data.root, data.subjects, data.protocol, n, t, actions, task)
+        where = f"{cfg.data.dataset} {'/'.join(data.subjects)}"
+        counts = tw.counts()
+        action = cfg.data.actions[0] if cfg.data.actions else next((a for a, k in counts.items() if k), "")
+        if not counts.get(action):
+            what = f"{action} windows" if action else "windows"
+            raise ValueError(f"no {what} for {', '.join(data.subjects)} under {data.root} ({data.protocol})")
+    window = moving_window(tw, action) if cfg.window is None else cfg.window
+    axis = dataset.vertical_axis
+    options = replace(cfg.draw, up=cfg.draw.up or ("xyz"[axis] if axis is not None else "y"))
+    calibration = model_calibration(cfg.model, tw.subjects, t) if cfg.calibrated else None
+    title = f"{Path(cfg.model).name}: {where} {action} ({tw.protocol}), window {window}"
+    res = render(forecaster, tw, action, window, cfg.out, options, calibration, title)
+    chosen = "the one that moves most over the horizon" if cfg.window is None else "--window"
+    print(f"window: {action} {window} of {tw.counts()[action]} ({chosen})")
     print(f"drawn: {res.drawn.label}\n{res.listing()}")
     return cfg.out
 

@@ -103,6 +103,33 @@ class DataConfig:
 
 
 @dataclass(frozen=True)
+class TaskOptions:
+    """Node-group datasets: which groups a trained model's windows hold and how the recordings are
+    prepared (detgn.data.hrc.GroupTask); each left unset takes the model's (``detgn viz``)."""
+
+    target: str = ""
+    """Node-group datasets: the forecast group (default: the model's, else the dataset's)."""
+    context: tuple[str, ...] | None = None
+    """Node-group datasets: context groups fed to the model (default: the model's, else none)."""
+    fps: float | None = None
+    """Node-group datasets: resample to this rate (default: the model's, else 25; 0: keep)."""
+    split_seed: int | None = None
+    """Node-group datasets: seed of the split (default: the model's, else 0)."""
+
+    def flags(self) -> dict[str, object]:
+        """``{flag: value}`` of the fields, for detgn.checks.group_flags."""
+        return {"--target": self.target, "--context": self.context, "--fps": self.fps,
+                "--split-seed": self.split_seed}  # fmt: skip
+
+    def for_model(self, info: dict | None) -> GroupTask:
+        """The task of a model with weights-file ``info`` (None: a baseline), the given fields overriding
+        its stored one (detgn.data.hrc.task_for_model)."""
+        from detgn.data.hrc import task_for_model
+
+        return task_for_model(info, self.target, self.context, self.fps, self.split_seed)
+
+
+@dataclass(frozen=True)
 class TrainConfig(DeviceOption):
     """Train a DE-TGN ensemble."""
 

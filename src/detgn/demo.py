@@ -133,9 +133,10 @@ def run_demo(
     import torch
 
     from detgn.data.cmu import load_cmu_file
+    from detgn.data.windows import motion_windows
     from detgn.model.ensemble import EnsembleForecaster
     from detgn.skeleton import CMU_EVAL
-    from detgn.viz.render import VizOptions, motion_windows, render
+    from detgn.viz.render import VizOptions, render
 
     torch.manual_seed(seed)
     out = Path(out) if out is not None else DEFAULT_OUT

@@ -207,12 +207,12 @@ def test_serve_reports_the_factor_and_running_coverage_and_freezes_on_request():
 def test_eval_online_block_has_the_documented_keys_and_sane_values():
     """``detgn eval --online``'s replay (detgn.uncertainty.replay) on the shipped CMU model and its clip."""
     from detgn.data.cmu import load_cmu_file
+    from detgn.data.windows import motion_windows
     from detgn.demo import demo_clip_path
     from detgn.model.ensemble import EnsembleForecaster
     from detgn.model.shipped import shipped_calibration, shipped_model_path
     from detgn.skeleton import CMU_EVAL
     from detgn.uncertainty.replay import online_report
-    from detgn.viz.render import motion_windows
 
     forecaster = EnsembleForecaster.from_path(shipped_model_path("cmu-demo-10-25"), device="cpu", draws=2)
     tw = motion_windows(load_cmu_file(demo_clip_path(), use_cache=False), CMU_EVAL, 10, 25, "walking")

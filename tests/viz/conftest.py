@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from detgn.data.cmu import load_cmu_file
+from detgn.data.windows import motion_windows
 from detgn.demo import demo_clip_path
 from detgn.skeleton import CMU_EVAL
 from detgn.uncertainty.boundaries import Predictive
-from detgn.viz.render import motion_windows
 from detgn.viz.scene import ForecastScene, forecast_scene
 
 N, T = 10, 25

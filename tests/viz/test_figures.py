@@ -125,3 +125,45 @@ def test_a_curve_off_the_error_plot_is_marked_with_its_values():
     ax = figures.error_figure(hz, close, "t", thin=("member 0",)).axes[0]
     assert not [a for a in [*ax.lines, *ax.texts] if a.get_gid() == "off-chart"]
     assert "off the chart (value, mm)" not in [t.get_text() for t in ax.get_legend().get_texts()]
+
+
+def _outside(fig) -> list[str]:
+    """The labels of ``fig`` (every panel's axis labels, titles and row names, the title and the legend's
+    entries) whose drawn extent leaves the figure."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw_without_rendering()
+    texts = [fig._suptitle, *fig.legends[0].get_texts()]
+    for ax in fig.axes:
+        texts += [ax.xaxis.label, ax.yaxis.label, ax.zaxis.label, ax.title, *ax.texts]
+    box = fig.bbox
+    out = []
+    for t in texts:
+        e = t.get_window_extent(renderer)
+        if t.get_text() and (e.x0 < box.x0 or e.x1 > box.x1 or e.y0 < box.y0 or e.y1 > box.y1):
+            out.append(t.get_text())
+    return out
+
+
+@pytest.mark.parametrize("case", ["h36m-like", "wide partner", "two columns"])
+def test_no_grid_label_leaves_the_figure(scene, case):
+    from dataclasses import replace
+
+    frames = [1, 9, 17, 24]
+    if case == "wide partner":  # a partner beside the person widens the box: the labels move outwards
+        partner = np.zeros((N + T, 3, 3))
+        partner[:, :, 0] = 900.0 + np.arange(3) * 300.0
+        scene = replace(scene, partner=partner, partner_segments=((0, 1), (1, 2)))
+    elif case == "two columns":  # the title and legend are wider than two panels
+        frames = [1, 9]
+    fig = figures.grid_figure(scene, boundaries(scene, 0.95), frames, dpi=60)
+    labels = [ax.zaxis.label for ax in fig.axes if ax.name == "3d"]
+    assert len(labels) == 4 * len(frames) and labels[-1].get_text() == "y, up (mm)"
+    assert _outside(fig) == []
+    # and the panels' drawings do not reach into the next column's
+    renderer = fig.canvas.get_renderer()
+    cells = {(ax.get_subplotspec().rowspan.start, ax.get_subplotspec().colspan.start): ax for ax in fig.axes}
+    for (r, c), ax in cells.items():
+        if (r, c + 1) in cells:
+            assert ax.get_tightbbox(renderer).x1 < cells[(r, c + 1)].get_tightbbox(renderer).x0

@@ -13,12 +13,13 @@ import pytest
 from PIL import Image
 
 from detgn.cli import main
+from detgn.data.windows import thin_windows
 from detgn.demo import demo_clip_path, shipped_calibration, shipped_model_path
 from detgn.uncertainty.boundaries import Predictive
 from detgn.uncertainty.calibration import conformal_scale
 from detgn.uncertainty.report import UncertaintyCollector
 from detgn.viz import figures
-from detgn.viz.render import VizOptions, _stats_position, drawn_boundaries, render, thin_windows
+from detgn.viz.render import VizOptions, _stats_position, drawn_boundaries, render
 from detgn.viz.scene import boundaries
 from viz.conftest import NoisyZeroVelocity
 
@@ -181,3 +182,145 @@ def test_viz_cli_on_a_file(tmp_path, capsys, monkeypatch, model, flags, recalibr
         raw = boundaries(scene, 0.95).ellipsoids.covariance
         factor = (bounds.ellipsoids.covariance / raw)[..., 0, 0, 0]  # (T,)
         assert np.all(factor > 0) and not np.allclose(factor, 1.0)
+
+
+def test_the_default_window_is_the_one_that_moves_most():
+    from conftest import eval_windows, linear_motion
+
+    from detgn.viz.render import moving_window
+
+    motion = linear_motion(frames=200, speed=0.0)
+    pos = motion.positions.copy()
+    wave = np.zeros(len(pos))
+    wave[120:140] = 30.0 * np.sin(np.linspace(0.0, 6.0 * np.pi, 20))  # the arms swing in frames 120-139
+    pos[:, 15:, 1] += wave[:, None]
+    tw = eval_windows(replace(motion, positions=pos), n=10, t=25)  # every 7th window
+    k = moving_window(tw, "walking")
+    start = tw.starts["walking"][0][1][k]
+    assert start + 10 <= 120 and start + 35 >= 139  # its horizon holds the whole swing
+    assert moving_window(tw, "walking") == k  # deterministic
+    still = eval_windows(motion)
+    assert moving_window(still, "walking") == 0  # nothing moves: the first of equals
+    with pytest.raises(ValueError, match="no running windows"):
+        moving_window(tw, "running")
+
+
+def _grids(monkeypatch) -> list:
+    """The scenes ``detgn viz`` draws in its grid, as they are drawn."""
+    grids, grid = [], figures.forecast_grid
+
+    def forecast_grid(scene, bounds, *args, **kwargs):
+        grids.append(scene)
+        return grid(scene, bounds, *args, **kwargs)
+
+    monkeypatch.setattr(figures, "forecast_grid", forecast_grid)
+    return grids
+
+
+FAST = ["--samples", "2", "--no-gif", "--max-windows", "8", "--device", "cpu"]
+
+
+def test_viz_cli_on_own_recordings_with_the_robot_as_context(tmp_path, capsys, monkeypatch):
+    """--dataset npz: a tiny model trained with the robot as context draws the human's forecast and the
+    robot's links as observed, from the folder's test part and from one --file."""
+    from detgn.data.fileformat import write_recording
+    from detgn.data.groups import GroupedMotion, link_skeleton
+    from detgn.data.motion import Motion
+
+    rng = np.random.default_rng(0)
+    human = link_skeleton("human", ["RShoulder", "RElbow", "RWrist"], [(0, 1), (1, 2)])
+    robot = link_skeleton("robot", ["base", "tool"], [(0, 1)])
+    data = tmp_path / "data"
+    for i in range(10):
+        walk = np.cumsum(rng.normal(scale=0.01, size=(60, 1, 3)), axis=0)
+        groups = {
+            "human": Motion((walk + rng.normal(size=(1, 3, 3))).astype(np.float32), 30.0, "m", human),
+            "robot": Motion(
+                (walk[:, :, ::-1] + rng.normal(size=(1, 2, 3))).astype(np.float32), 30.0, "m", robot
+            ),
+        }
+        write_recording(data / f"take{i:02d}.npz", GroupedMotion(groups, "world"))
+    run = tmp_path / "run"
+    main(["train", "--dataset", "npz", "--root", str(data), "--context", "robot", "--input-frames", "10",
+          "--output-frames", "10", "--members", "2", "--preset", "cpu", "--max-steps", "1",
+          "--batch-size", "4", "--device", "cpu", "--out", str(run)])  # fmt: skip
+    grids = _grids(monkeypatch)
+    capsys.readouterr()
+    main(
+        [
+            "viz",
+            "--model",
+            str(run),
+            "--dataset",
+            "npz",
+            "--root",
+            str(data),
+            *FAST,
+            "--out",
+            str(tmp_path / "a"),
+        ]
+    )
+    printed = capsys.readouterr().out
+    # the test part: 1 file of 60 frames at 30 fps -> 50 at 25 fps -> 31 windows of 20
+    assert "window: npz " in printed and " of 31 (the one that moves most over the horizon)" in printed
+    result = json.loads((tmp_path / "a" / "de-tgn.json").read_text())
+    assert result["input_groups"] == ["human", "robot"] and result["subjects"] == ["test"]
+    (scene,) = grids
+    assert scene.skeleton.num_joints == 3 and scene.partner.shape == (20, 2, 3)
+    assert scene.partner_segments == ((0, 1),) and scene.up == "y"  # npz: no vertical axis known
+    main(["viz", "--model", str(run), "--dataset", "npz", "--file", str(data / "take03.npz"), "--window", "4",
+          "--actions", "reach", *FAST, "--out", str(tmp_path / "b")])  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "window: reach 4 of 31 (--window)" in printed
+    take = json.loads((tmp_path / "b" / "de-tgn.json").read_text())
+    assert take["subjects"] == ["take03"] and take["windows"] == {"reach": 8}
+    np.testing.assert_allclose(grids[1].partner[0], 1000.0 * _robot(data / "take03.npz", 4), rtol=1e-4)
+    with pytest.raises(SystemExit):  # --file reads one recording: --root does not apply
+        main(["viz", "--model", str(run), "--dataset", "npz", "--file", str(data / "take03.npz"), "--root",
+              str(data), *FAST])  # fmt: skip
+    assert "--root do not apply" in capsys.readouterr().err
+
+
+def _robot(path, frame: int) -> np.ndarray:
+    """The robot's links at ``frame`` of the recording resampled to 25 fps, metres."""
+    from detgn.data.fileformat import read_recording
+
+    return read_recording(path).resampled(25.0).group("robot").positions[frame]
+
+
+def test_viz_cli_on_handover_draws_the_partner_as_observed(tmp_path, capsys, monkeypatch):
+    from conftest import shared
+
+    root = shared("handover")
+    grids = _grids(monkeypatch)
+    main(["viz", "--model", "handover-giver-receiver-10-25", "--dataset", "handover", "--root", str(root),
+          *FAST, "--out", str(tmp_path)])  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "window: handover " in printed and "(the one that moves most over the horizon)" in printed
+    (scene,) = grids
+    j = scene.skeleton.num_joints  # the giver forecast, the receiver observed: the same person skeleton
+    assert scene.up == "z" and scene.partner.shape == (35, j, 3)
+    assert scene.partner_segments == scene.skeleton.segments  # drawn as a skeleton, not bare nodes
+    result = json.loads((tmp_path / "de-tgn.json").read_text())
+    assert (
+        result["input_groups"] == ["giver", "receiver"] and result["recalibration"] == "stored with the model"
+    )
+
+
+def test_viz_cli_on_icl(tmp_path, capsys, monkeypatch):
+    from conftest import shared
+
+    root = shared("icl_assembly")
+    run = tmp_path / "run"
+    main(["train", "--dataset", "icl", "--root", str(root), "--input-frames", "10", "--output-frames", "10",
+          "--members", "2", "--preset", "cpu", "--max-steps", "1", "--batch-size", "4", "--device", "cpu",
+          "--out", str(run)])  # fmt: skip
+    grids = _grids(monkeypatch)
+    capsys.readouterr()
+    main(["viz", "--model", str(run), "--dataset", "icl", "--root", str(root), "--up=-y", *FAST,
+          "--out", str(tmp_path / "viz")])  # fmt: skip
+    line = next(s for s in capsys.readouterr().out.splitlines() if s.startswith("window: "))
+    assert line.startswith("window: task") and line.endswith("(the one that moves most over the horizon)")
+    (scene,) = grids
+    assert scene.up == "-y" and scene.partner is None and scene.skeleton.num_joints == 6
+    assert (tmp_path / "viz" / "forecast_grid.png").is_file()

@@ -37,3 +37,17 @@ def test_recalibration_scales_ellipsoids_and_tubes(scene):
     assert np.median(ratio) == pytest.approx(2.0, rel=0.05)
     with pytest.raises(ValueError, match="horizons"):
         boundaries(scene, 0.9, {"scale": {"0.9": [1.0] * 3}})
+
+
+@pytest.mark.parametrize("up", ["x", "y", "z", "-x", "-y", "-z"])
+def test_the_vertical_axis_is_drawn_upwards(up):
+    from detgn.viz.figures import axis_labels
+    from detgn.viz.scene import to_z_up, z_up_rotation
+
+    rot = z_up_rotation(up)
+    np.testing.assert_allclose(rot @ rot.T, np.eye(3))
+    assert np.linalg.det(rot) == pytest.approx(1.0)  # a rotation, not a mirror: left stays left
+    axis = np.zeros(3)
+    axis["xyz".index(up[-1])] = -1.0 if up.startswith("-") else 1.0
+    np.testing.assert_allclose(to_z_up(axis, up), [0.0, 0.0, 1.0])
+    assert axis_labels(up)[2] == f"{up}, up (mm)"

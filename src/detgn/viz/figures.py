@@ -18,10 +18,12 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.animation import PillowWriter
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import MaxNLocator
+from matplotlib.transforms import Bbox
 from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 from tqdm import tqdm
 
@@ -309,15 +311,53 @@ def grid_figure(
                 ax.text2D(-0.12, 0.5, row_names[r], transform=ax.transAxes, rotation=90, fontsize=10,
                           va="center", ha="center")  # fmt: skip
     n, t = scene.input_frames, scene.output_frames
-    fig.suptitle(
+    title = fig.suptitle(
         f"{scene.title}\n{n} observed frames -> {t} forecast frames at {scene.fps:g} fps "
         f"({_ms(scene.horizon_ms(t - 1))}); positions in mm, global translation and rotation removed",
         fontsize=12,
     )
     handles = _legend_handles(scene, bounds, label)
-    fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=9, frameon=False)
+    legend = fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=9, frameon=False)
     fig.subplots_adjust(left=0.05, right=0.99, top=0.93, bottom=0.08, wspace=0.05, hspace=0.3)
+    _fit_panels(fig, (title, legend))
     return fig
+
+
+def _fit_panels(fig: Figure, centred: tuple = (), pad: float = 0.08, tries: int = 4) -> None:
+    """Widen ``fig`` to hold its ``centred`` artists (title, legend: few columns leave them wider than the
+    panels), then narrow the margins of its panels and widen the gaps between its columns until all each
+    panel draws (axis labels, ticks, row names) lies at least ``pad`` inches inside the figure and clear
+    of the next column: where a 3D panel's labels fall depends on the data's box and the camera, and they
+    can reach past the figure's edge or under the neighbouring panel."""
+    renderer = FigureCanvasAgg(fig).get_renderer()  # the canvas PNGs are written with
+    fig.draw_without_rendering()  # lays out the legend, whose extent is read next
+    widest = max((a.get_window_extent(renderer).width / fig.dpi for a in centred), default=0.0)
+    width, height = fig.get_size_inches()
+    if widest + 2 * pad > width:
+        fig.set_size_inches(widest + 2 * pad, height)
+    for _ in range(tries):
+        fig.draw_without_rendering()  # places the 3D panels' labels, which the extents below read
+        boxes = {ax: ax.get_tightbbox(renderer) for ax in fig.axes}  # pixels
+        box = Bbox.union(list(boxes.values()))
+        width, height = fig.bbox.width, fig.bbox.height
+        grow = pad * fig.dpi
+        left, right = max(grow - box.x0, 0.0) / width, max(box.x1 - (width - grow), 0.0) / width
+        low, high = max(grow - box.y0, 0.0) / height, max(box.y1 - (height - grow), 0.0) / height
+        overlap = max(_column_overlap(boxes) + grow, 0.0) / min(ax.bbox.width for ax in boxes)
+        if not any((left, right, low, high, overlap)):
+            return
+        sp = fig.subplotpars
+        fig.subplots_adjust(left=sp.left + left, right=sp.right - right, bottom=sp.bottom + low,
+                            top=sp.top - high, wspace=sp.wspace + overlap)  # fmt: skip
+
+
+def _column_overlap(boxes: dict) -> float:
+    """How far (pixels) a panel's drawing reaches into the next column's, at most over the rows (negative:
+    the gap left)."""
+    by_cell = {(ax.get_subplotspec().rowspan.start, ax.get_subplotspec().colspan.start): b
+               for ax, b in boxes.items()}  # fmt: skip
+    gaps = [b.x1 - by_cell[(r, c + 1)].x0 for (r, c), b in by_cell.items() if (r, c + 1) in by_cell]
+    return max(gaps, default=-np.inf)
 
 
 def forecast_gif(

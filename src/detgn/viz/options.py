@@ -4,6 +4,7 @@ from it (detgn.cli.VizConfig holds one)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 
 @dataclass(frozen=True)
@@ -32,3 +33,6 @@ class VizOptions:
     """Camera elevation of the 3D panels (degrees)."""
     azim: float = -60.0
     """Camera azimuth of the 3D panels (degrees)."""
+    up: Literal["x", "y", "z", "-x", "-y", "-z"] | None = None
+    """The data's axis drawn upwards (default: the dataset's vertical axis, e.g. z for handover; y when it
+    has none; a camera frame with y down, as ICL's: -y)."""

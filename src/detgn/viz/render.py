@@ -10,17 +10,15 @@ and at what coverage (:class:`DrawnBoundaries`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from detgn.data.motion import Motion
-from detgn.data.windows import EvalWindows, cmu_protocol_starts
+from detgn.data.windows import EvalWindows, thin_windows
 from detgn.evaluate import evaluate, horizons
 from detgn.fileio import write_json
 from detgn.forecast import BASELINES, SamplingForecaster
-from detgn.skeleton import EvalJoints
 from detgn.uncertainty.calibration import coverage
 from detgn.uncertainty.report import UncertaintyCollector, collect_uncertainty, fold_coverage, fold_scales
 from detgn.viz.options import VizOptions
@@ -77,51 +75,6 @@ class VizResult:
         return "\n".join(f"{kind:<24} {file}" for kind, file in self.files.items())
 
 
-def motion_windows(
-    motion: Motion, eval_joints: EvalJoints, input_frames: int, output_frames: int, label: str
-) -> EvalWindows:
-    """Every window (stride 1, protocol ``all``) of one recording, as :class:`EvalWindows` of one
-    action ``label``; the "subject" is the file's name without extensions (e.g. ``walking_5``)."""
-    if motion.units != "mm":
-        raise ValueError(f"{motion.meta.get('source', label)}: positions in {motion.units}; expected mm")
-    if motion.skeleton.num_joints != eval_joints.skeleton.num_joints:
-        raise ValueError(
-            f"{motion.meta.get('source', label)}: {motion.skeleton.num_joints} joints, the model's data "
-            f"has {eval_joints.skeleton.num_joints} ({eval_joints.skeleton.name})"
-        )
-    starts = cmu_protocol_starts("all", motion.num_frames, input_frames, output_frames)
-    if not len(starts):
-        raise ValueError(
-            f"{motion.meta.get('source', label)}: {motion.num_frames} frames, a window needs "
-            f"{input_frames + output_frames}"
-        )
-    tw = EvalWindows(
-        dataset=str(motion.meta.get("dataset", "file")), protocol="all", subjects=(_stem(motion, label),),
-        input_frames=input_frames, output_frames=output_frames, fps=motion.fps, eval_joints=eval_joints,
-    )  # fmt: skip
-    tw.starts[label] = [(motion, starts)]
-    return tw
-
-
-def _stem(motion: Motion, default: str) -> str:
-    source = motion.meta.get("source")
-    return Path(str(source)).name.split(".")[0] if source else default
-
-
-def thin_windows(tw: EvalWindows, max_windows: int) -> EvalWindows:
-    """At most ``max_windows`` windows in all, evenly spaced within each recording (all if fewer)."""
-    total = sum(len(s) for v in tw.starts.values() for _, s in v)
-    if total <= max_windows:
-        return tw
-    keep = max_windows / total
-    starts = {
-        a: [(m, s[np.unique(np.linspace(0, len(s) - 1, max(1, round(len(s) * keep))).round().astype(int))])
-            for m, s in v]
-        for a, v in tw.starts.items()
-    }  # fmt: skip
-    return replace(tw, starts=starts)
-
-
 def render(
     forecaster: SamplingForecaster,
     tw: EvalWindows,
@@ -162,7 +115,8 @@ def render(
     partner = wins[window][:, j:] if wins.shape[2] > j else None
     scene = forecast_scene(
         forecaster, wins[window][:, :j], tw.eval_joints, n, samples, title, fps=tw.fps,
-        partner=partner, model_input=model_input[0],
+        partner=partner, partner_segments=context_links(tw, action), up=options.up or "y",
+        model_input=model_input[0],
     )  # fmt: skip
     res = VizResult(scene=scene)
 
@@ -227,6 +181,34 @@ def render(
     for name, r in res.baselines.items():
         res.files[f"{name}_json"] = write_json(out / f"{name}.json", r)
     return res
+
+
+def moving_window(tw: EvalWindows, action: str) -> int:
+    """The window ``detgn viz`` draws by default: the index into ``tw.windows(action)`` of the window whose
+    forecast horizon moves most, by the mean path length (mm) of the predicted joints from the last
+    observed frame to the last forecast frame (the first of equals). A recording's first window is often
+    a person standing still (Human3.6M's T-pose), which shows nothing of the forecast."""
+    n, t = tw.input_frames, tw.output_frames
+    pred = list(tw.eval_joints.predicted)
+    scores = []
+    for motion, starts in tw.starts.get(action, []):
+        x = motion.positions[:, pred].astype(np.float64)
+        step = np.linalg.norm(np.diff(x, axis=0), axis=-1).mean(axis=1)  # (frames - 1,) mm per frame
+        path = np.concatenate([[0.0], np.cumsum(step)])  # path[f]: mm travelled from frame 0 to frame f
+        scores.append(path[starts + n + t - 1] - path[starts + n - 1])
+    if not scores or not sum(len(s) for s in scores):
+        raise ValueError(f"no {action} windows to draw")
+    return int(np.argmax(np.concatenate(scores)))
+
+
+def context_links(tw: EvalWindows, action: str) -> tuple[tuple[int, int], ...]:
+    """The links of the context groups (partner, robot) that ``tw``'s windows of ``action`` carry after the
+    target's joints, as index pairs into those context joints (none without context)."""
+    if not tw.context_joints or not tw.starts.get(action):
+        return ()
+    j = tw.eval_joints.skeleton.num_joints
+    links = tw.starts[action][0][0].skeleton.segments  # the recordings' stacked skeleton: target, context
+    return tuple((a - j, b - j) for a, b in links if a >= j and b >= j)
 
 
 def drawn_boundaries(

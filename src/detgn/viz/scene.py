@@ -34,11 +34,15 @@ _TO_Z_UP = {  # proper rotations taking the data's vertical axis to +z
     "z": np.eye(3),
     "y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),  # (x, y, z) -> (x, -z, y)
     "x": np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]),  # (x, y, z) -> (y, z, x)
+    "-z": np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]),  # (x, y, z) -> (x, -y, -z)
+    "-y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]),  # (x, y, z) -> (x, z, -y)
+    "-x": np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]),  # (x, y, z) -> (z, y, -x)
 }
 
 
 def z_up_rotation(up: str) -> np.ndarray:
-    """``(3, 3)`` rotation (det +1) that takes the data axis ``up`` (``"x"``, ``"y"``, ``"z"``) to +z."""
+    """``(3, 3)`` rotation (det +1) that takes the data axis ``up`` (``"x"``, ``"y"``, ``"z"``, or a negative
+    one, ``"-y"``: a camera frame with y down) to +z."""
     return _TO_Z_UP[up]
 
 
@@ -95,7 +99,7 @@ class ForecastScene:
         title: what the window is (dataset, file, window), shown on every picture.
         partner: ``(N + T, P, 3)`` robot or partner nodes over the whole window (drawn as given), or ``None``.
         partner_segments: ``(a, b)`` index pairs into the partner nodes, drawn as links.
-        up: the data's vertical axis (``"y"`` for the Human3.6M and CMU releases).
+        up: the data's vertical axis (``"y"`` for the Human3.6M and CMU releases; ``"-y"``: y down).
         predictive: the forecaster's predictive distribution of the predicted joints (batch
             ``(T, len(predicted))``), or ``None``: the samples' own mean and covariance are used.
     """
@@ -134,8 +138,8 @@ class ForecastScene:
             n = self.observed.shape[0] + t
             if self.partner.ndim != 3 or self.partner.shape[0] != n or self.partner.shape[2] != 3:
                 raise ValueError(f"ForecastScene.partner: shape {self.partner.shape}, expected ({n}, P, 3)")
-        if self.up not in ("x", "y", "z"):
-            raise ValueError(f"ForecastScene.up: {self.up!r}, expected 'x', 'y' or 'z'")
+        if self.up not in _TO_Z_UP:
+            raise ValueError(f"ForecastScene.up: {self.up!r}, expected one of {', '.join(_TO_Z_UP)}")
 
     @property
     def input_frames(self) -> int:
