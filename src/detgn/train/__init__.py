@@ -1,4 +1,5 @@
-"""Training DE-TGN (``detgn train``): :func:`train` runs the loop (:mod:`detgn.train.loop`) over the
+"""Training DE-TGN (``detgn train``): :func:`train` (:mod:`detgn.train.distributed`: in this process or on
+several) runs the loop (:mod:`detgn.train.loop`) over the
 training windows (:mod:`detgn.train.windows`), one :class:`TrainStep` at a time (:mod:`detgn.train.step`,
 losses in :mod:`detgn.train.losses`), validates every epoch (:mod:`detgn.train.validation`) and commits
 a typed :class:`TrainState` to the run folder (:mod:`detgn.train.checkpoint`); the members' initial
@@ -16,7 +17,8 @@ from detgn.train.checkpoint import (
     remove_orphans,
     resume_changes,
 )
-from detgn.train.loop import check_config, train
+from detgn.train.distributed import train
+from detgn.train.loop import check_config
 from detgn.train.losses import MM3_PER_M3_NATS, forecast_loss, horizon_weights, mpjpe_loss, nll_loss
 from detgn.train.members import heads_onto, init_members, member_ids, model_config
 from detgn.train.step import TrainStep, learning_rate

@@ -200,7 +200,7 @@ class Checkpoint:
     ) -> Checkpoint:
         """The checkpoint of a run now: ``model`` and ``best`` as they are (not copied), Adam's state
         and the RNG's (the CPU's, and the model's CUDA device's) copied; ``ranks_rng``: the other
-        ranks' (:meth:`detgn.train.distributed.Processes.gather_rng`)."""
+        ranks' (:meth:`detgn.train.processes.Processes.gather_rng`)."""
         optimizer = {}
         for name, p in model.named_parameters():
             held = opt.state.get(p, {})

@@ -31,7 +31,6 @@ run folder and prints. One process runs exactly the code path it ran before (no 
 
 from __future__ import annotations
 
-import contextlib
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -44,19 +43,17 @@ from detgn import checks
 from detgn.config import TrainConfig
 from detgn.model.ensemble import MM_PER_M
 from detgn.model.tgn import TGN
-from detgn.train import distributed
+from detgn.train import processes
 from detgn.train.checkpoint import (
     Checkpoint,
     EpochRow,
     RunFolder,
     TrainState,
     check_resumable,
-    check_run_folder,
     read_checkpoint,
     remove_orphans,
     resumes,
     run_info,
-    run_lock,
 )
 from detgn.train.losses import MM3_PER_M3_NATS
 from detgn.train.members import (
@@ -100,28 +97,10 @@ def check_config(cfg: TrainConfig) -> None:
     checks.subjects("--val-subjects", cfg.dataset, cfg.val_subjects, cfg.root)
 
 
-def train(cfg: TrainConfig) -> Path:
-    """Train (or resume) the run in ``cfg.out``; returns the path of ``best.safetensors``. The data
-    settings left at None take the dataset's defaults, and the run stores them resolved (config.json,
-    last.safetensors), so a resume with or without the same explicit flags compares equal. With
-    ``cfg.nproc > 1`` outside torchrun, starts that many processes here that train the run together
-    (:func:`detgn.train.distributed.launch`); inside one of several, trains its share."""
-    cfg = cfg.resolved()
-    check_config(cfg)
-    # one writer per run folder: this process, or the launcher of its ranks (which are one writer)
-    with contextlib.nullcontext() if distributed.launched() else run_lock(cfg.out):
-        check_run_folder(cfg)
-        if cfg.nproc > 1 and not distributed.launched():
-            return distributed.launch(cfg)
-        cfg, procs = distributed.start(cfg)
-        try:
-            return _train(cfg, procs)
-        finally:
-            distributed.stop(procs)
-
-
-def _train(cfg: TrainConfig, procs: distributed.Processes) -> Path:
-    """:func:`train` in this process, rank ``procs.rank`` of ``procs.world``."""
+def train_process(cfg: TrainConfig, procs: processes.Processes) -> Path:
+    """Train (or resume) the run in ``cfg.out`` in this process, rank ``procs.rank`` of ``procs.world``
+    (:func:`detgn.train.processes.start` made them; ``cfg`` resolved, checked and its folder locked);
+    returns the path of ``best.safetensors``."""
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     out = Path(cfg.out)
@@ -129,7 +108,7 @@ def _train(cfg: TrainConfig, procs: distributed.Processes) -> Path:
         out.mkdir(parents=True, exist_ok=True)
         for orphan in remove_orphans(out):
             print(f"removed {orphan} (left by a killed run)")
-    with distributed.builder_first(procs):  # the training frames' cache entry, built once per machine
+    with processes.builder_first(procs):  # the training frames' cache entry, built once per machine
         data = TrainingWindows(cfg)
     val = Validation(cfg, data.context_joints)
     resuming = resumes(cfg)
@@ -251,21 +230,21 @@ def _start_or_resume(
     run: RunFolder,
     model: TGN,
     opt: torch.optim.Adam,
-    procs: distributed.Processes,
+    procs: processes.Processes,
     resuming: bool,
 ) -> tuple[TrainState, dict[str, torch.Tensor]]:
     """The state to start from and each member's best weights: when ``resuming`` (:func:`resumes`), the
     run's ``last.safetensors`` loaded into ``model``, ``opt`` and torch's RNG (this rank's);
     else a fresh state, the initial weights, and the dropout stream seeded from ``cfg.seed`` (and the
-    rank, :func:`detgn.train.distributed.rank_seed`)."""
+    rank, :func:`detgn.train.processes.rank_seed`)."""
     if not resuming:
-        torch.manual_seed(distributed.rank_seed(cfg.seed, procs.rank))  # the dropout stream
+        torch.manual_seed(processes.rank_seed(cfg.seed, procs.rank))  # the dropout stream
         initial = {k: v.clone() for k, v in model.state_dict().items()}
         return TrainState.start(len(run.info["members"])), initial
     ckpt = read_checkpoint(run.last)
     check_resumable(run.last, ckpt, cfg)
     if not ckpt.restore(model, opt, procs.rank):  # a rank the run did not have
-        torch.manual_seed(distributed.rank_seed(cfg.seed, procs.rank))
+        torch.manual_seed(processes.rank_seed(cfg.seed, procs.rank))
     if procs.main:
         print(f"resumed {run.path} at epoch {ckpt.state.epoch} ({ckpt.state.steps} steps)")
         # a kill after last.safetensors but before best.safetensors or metrics.csv: complete the epoch
@@ -282,7 +261,7 @@ def _train_epoch(
     draws: dict[str, np.ndarray],
     state: TrainState,
     total_steps: int,
-    procs: distributed.Processes,
+    procs: processes.Processes,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Run the ``(steps, B, M)`` window indices ``order`` of epoch ``state.epoch`` (with the step's
     augmentation ``draws``, drawn on the CPU; the windows then go to the model's device; with several
@@ -343,7 +322,7 @@ def _print_start(
     val: Validation,
     model: TGN,
     ids: list[int],
-    procs: distributed.Processes,
+    procs: processes.Processes,
 ) -> None:
     print(f"{len(data.starts)} training windows (files skipped: {data.skipped or 'none'})")
     print(

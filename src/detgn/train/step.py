@@ -10,7 +10,7 @@ import torch
 from detgn.config import TrainConfig
 from detgn.model.predictive import copula_nll
 from detgn.model.tgn import TGN
-from detgn.train import distributed
+from detgn.train import processes
 from detgn.train.losses import forecast_loss, horizon_weights, nll_loss
 
 
@@ -58,7 +58,7 @@ class TrainStep:
         data_parallel: bool = False,
     ) -> None:
         self.model, self.bf16 = model, bf16
-        self._predict = distributed.data_parallel(model) if data_parallel else model.predict
+        self._predict = processes.data_parallel(model) if data_parallel else model.predict
         self.nll_weight, self.nll_mean_gradient = nll_weight, nll_mean_gradient
         frames = model.cfg.output_frames
         self.weights = horizon_weights(frames, horizon_decay).to(model.device) if horizon_decay else None

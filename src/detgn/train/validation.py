@@ -10,8 +10,8 @@ from detgn.config import TrainConfig
 from detgn.data.windows import test_windows
 from detgn.model.ensemble import MM_PER_M
 from detgn.model.tgn import TGN
-from detgn.train.distributed import Processes
 from detgn.train.losses import MM3_PER_M3_NATS, mpjpe_loss, nll_loss
+from detgn.train.processes import Processes
 from detgn.train.step import autocast
 
 
