@@ -219,7 +219,7 @@ def run_eval(cfg: EvalConfig) -> dict:
         cfg.data.actions or None,
         task,
         cfg.stride,
-    )
+    ).in_blocks(cfg.data.blocks)
     if not tw.starts:
         missing = tw.missing
         raise SystemExit(f"no windows to evaluate under {data.root} for {data.subjects}; missing: {missing}")
@@ -413,6 +413,7 @@ def run_calibrate(cfg: CalibrateConfig) -> Path:
     n, t, actions = mc.input_frames, mc.output_frames, cfg.data.actions or None
     task = task_for_model(forecaster.info)
     tw = test_windows(cfg.data.dataset, data.root, data.subjects, data.protocol, n, t, actions, task)
+    tw = tw.in_blocks(cfg.data.blocks)
     if cfg.online_step is not None and not 0.0 < cfg.online_step <= 1.0:
         raise SystemExit(f"detgn calibrate: error: --online-step {cfg.online_step}: not in (0, 1]")
     fitted = fit_calibration(forecaster, tw, cfg.samples)
@@ -711,31 +712,10 @@ def _kept(args: list[str]) -> str:
     if "train" not in args:
         return ""
     return (
-        "; every finished epoch is kept in --out's last.safetensors: the same command with --resume "
-        "continues"
+        "; every finished epoch is kept in --out's last.safetensors: the same command with --resume continues"
     )
 
 
-def _dispatch(args: list[str]) -> None:
-    from detgn.fileio import json_to_stdout
-
-    ros_args: tuple[str, ...] = ()
-    if "--ros-args" in args:  # ROS 2's own arguments (a launch file adds them): for rclpy, not tyro
-        i = args.index("--ros-args")
-        args, ros_args = args[:i], tuple(args[i:])
-        if _verb(args) != "detgn ros2":
-            raise SystemExit(f"{_verb(args)}: error: --ros-args: only detgn ros2 takes ROS 2 arguments")
-    configs = {name: config for name, (config, _) in VERBS.items()}
-    with _plain_docstrings():
-        cfg = tyro.extras.subcommand_cli_from_dict(configs, args=args, prog="detgn", description=DESCRIPTION)
-    if ros_args:
-        cfg = replace(cfg, ros_args=ros_args)
-    run = {config: run for config, run in VERBS.values()}[type(cfg)]
-    with json_to_stdout(getattr(cfg, "json", None)):  # --json -: stdout holds the JSON alone
-        run(cfg)
-
-
-if __name__ == "__main__":
 _ROLE = re.compile(r":(?:py:)?[a-z]+:`(~?)([^`<]*?)\s*(?:<[^`>]*>)?`")
 """A Sphinx role, ``:attr:`x```, ``:func:`~a.b``` or ``:class:`text <target>```: group 2 is what is shown."""
 
@@ -769,4 +749,24 @@ def _plain_docstrings() -> Iterator[None]:
         _docstrings.get_field_docstring, _docstrings.get_callable_description = field_doc, callable_doc
 
 
+def _dispatch(args: list[str]) -> None:
+    from detgn.fileio import json_to_stdout
+
+    ros_args: tuple[str, ...] = ()
+    if "--ros-args" in args:  # ROS 2's own arguments (a launch file adds them): for rclpy, not tyro
+        i = args.index("--ros-args")
+        args, ros_args = args[:i], tuple(args[i:])
+        if _verb(args) != "detgn ros2":
+            raise SystemExit(f"{_verb(args)}: error: --ros-args: only detgn ros2 takes ROS 2 arguments")
+    configs = {name: config for name, (config, _) in VERBS.items()}
+    with _plain_docstrings():
+        cfg = tyro.extras.subcommand_cli_from_dict(configs, args=args, prog="detgn", description=DESCRIPTION)
+    if ros_args:
+        cfg = replace(cfg, ros_args=ros_args)
+    run = {config: run for config, run in VERBS.values()}[type(cfg)]
+    with json_to_stdout(getattr(cfg, "json", None)):  # --json -: stdout holds the JSON alone
+        run(cfg)
+
+
+if __name__ == "__main__":
     main()

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 from detgn.data.datasets import BUILTIN, get_dataset
+from detgn.data.windows import BlockPart
 
 if TYPE_CHECKING:
     from detgn.data.defaults import DataSelection, Role
@@ -92,6 +93,10 @@ class DataConfig:
     default: Human3.6M mao256, CMU srnn8 (mao256 is not defined for CMU), node-group datasets all."""
     actions: tuple[str, ...] = ()
     """Only these actions (default: all of the dataset's)."""
+    blocks: BlockPart = "all"
+    """Only the windows inside these time blocks of every recording (detgn.data.windows.TimeBlocks: 16 s
+    blocks, one in ten for the heads, one in ten for calibration): e.g. calibration, to calibrate on
+    held-out parts of the training subjects that neither the means nor the heads trained on."""
 
     def select(self, role: Role) -> DataSelection:
         """The folder, subjects and protocol, the dataset's defaults for ``role`` in place of those left at
@@ -151,6 +156,10 @@ class TrainConfig(DeviceOption):
     always all)."""
     actions: tuple[str, ...] = ()
     """Train and validate on these actions only (default: all of the dataset's)."""
+    blocks: BlockPart = "all"
+    """Train on these time blocks of every training recording (detgn.data.windows.TimeBlocks): train (the
+    means, without the held-out blocks), heads (--heads-from: fit the heads on errors the means did not
+    train on) or all. Validation windows are never cut."""
     input_frames: int = 10
     """N, observed frames (25 fps)."""
     output_frames: int = 25
@@ -158,6 +167,12 @@ class TrainConfig(DeviceOption):
     preset: Literal["paper", "cpu", "realtime", "mlp"] = "cpu"
     """Architecture preset (see detgn.model.tgn.PRESETS): paper, cpu and realtime are TGNs; mlp is the
     siMLPe-style backbone."""
+    width: int = 0
+    """Override the preset's trunk width (TCN channels; mlp features; 0: the preset's)."""
+    mlp_blocks: int = 0
+    """mlp preset: override its number of temporal blocks (0: the preset's)."""
+    velocity_input: bool = False
+    """Feed the trunk frame-to-frame velocities beside the positions (TGNConfig.velocity_input)."""
     members: int = 3
     """M, ensemble members trained together."""
     member: int | None = None
