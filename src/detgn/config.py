@@ -12,8 +12,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
-from detgn.data.datasets import BUILTIN, get_dataset
-from detgn.data.windows import BlockPart
+from detgn.data.datasets import BUILTIN, BlockPart, get_dataset
 
 if TYPE_CHECKING:
     from detgn.data.defaults import DataSelection, Role

@@ -111,7 +111,7 @@ timings behind the choice: docs/BENCHMARKS.md, "Which backend"."""
 
 
 def choose_backend(
-    device: str = "cpu", features: CpuFeatures | None = None, have_onnx: bool | None = None
+    device: str, features: CpuFeatures | None = None, have_onnx: bool | None = None
 ) -> BackendChoice:
     """The backend ``auto`` stands for on ``device`` (a resolved torch device: ``cpu``, ``cuda``,
     ``cuda:N``) with ``features`` (default: this CPU's); an ``onnx`` choice falls back to ``torch`` when
@@ -128,7 +128,7 @@ def choose_backend(
 
 
 def train_speed_warning(
-    bf16: bool, compile: bool, device: str = "cpu", features: CpuFeatures | None = None
+    bf16: bool, compile: bool, device: str, features: CpuFeatures | None = None
 ) -> str | None:
     """One line when ``--bf16`` (alone or with ``--compile``) is asked for on a CPU without native bf16,
     where it is expected to be slower than fp32; None otherwise (CUDA, native bf16, or fp32)."""

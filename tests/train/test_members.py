@@ -14,6 +14,7 @@ from conftest import tiny_config
 from detgn.model.ensemble import EnsembleForecaster
 from detgn.model.io import load_ensemble
 from detgn.model.tgn import TGN
+from detgn.skeleton import H36M_EVAL
 from detgn.train import init_members
 from detgn.uncertainty.boundaries import boundaries
 from detgn.uncertainty.ellipsoid import student_level_factor
@@ -71,7 +72,8 @@ def test_student_heads_train_and_report_their_own_levels(tmp_path):
     result = json.loads(out.read_text())
     nu = np.array(result["student_t_dof"])  # at the report's horizons
     assert (nu > 2).all() and (np.diff(nu) >= 0).all()
-    pred = EnsembleForecaster(model).predictive(np.zeros((1, 10, 22, 3), np.float32), 10, 0)
+    rest = H36M_EVAL.skeleton.rest_positions_mm()[list(H36M_EVAL.predicted)]  # a body, in mm
+    pred = EnsembleForecaster(model).predictive(np.tile(rest, (1, 10, 1, 1)).astype(np.float32), 10, 0)
     np.testing.assert_allclose(pred.dof, model.dof().detach().mean(dim=0).numpy(), rtol=1e-6)
     plain = boundaries(replace(pred.window(0), dof=None), 0.5).ellipsoids.covariance
     own = boundaries(pred.window(0), 0.5).ellipsoids.covariance

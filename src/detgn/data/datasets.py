@@ -26,7 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from importlib import import_module
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Literal, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
     from detgn.data.groups import GroupedMotion
@@ -34,6 +34,10 @@ if TYPE_CHECKING:
     from detgn.data.motion import SkippedFiles
     from detgn.data.windows import EvalWindows
     from detgn.skeleton import EvalJoints, Skeleton
+
+BlockPart = Literal["all", "train", "heads", "calibration"]
+"""Which time blocks of every recording a verb uses (:class:`detgn.data.windows.TimeBlocks`); ``all``: no
+blocks."""
 
 BUILTIN: dict[str, str] = {
     "h36m": "detgn.data.h36m:Human36M",

@@ -29,11 +29,11 @@ import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from detgn.data.datasets import get_dataset
+from detgn.data.datasets import BlockPart, get_dataset
 from detgn.data.motion import DataError, Motion
 from detgn.skeleton import EvalJoints
 
@@ -136,10 +136,6 @@ def cmu_protocol_starts(
     starts = idx + 50 - input_frames
     _check_fits(starts, length, frames, source)
     return starts
-
-
-BlockPart = Literal["all", "train", "heads", "calibration"]
-"""Which time blocks of every recording a verb uses (:class:`TimeBlocks`); ``all``: no blocks."""
 
 
 @dataclass(frozen=True)
