@@ -2,11 +2,11 @@
 on the shipped models and small selections of real data (and of the shipped clip, which needs none).
 
 Each case runs the CLI in a fresh process with torch seeded and one thread (the covariance heads' draws
-come from torch's generator) and compares every JSON file it writes, and what it prints (``stdout.txt``, the run's folders written as
-``{out}`` and ``{assets}``), with ``tests/golden/<case>/``. A
-change of the JSON is a change of the product's output: it needs a version bump of the format, not a
-refactor. ``DETGN_UPDATE_GOLDEN=1`` rewrites the files (after a deliberate change only). The bytes hold
-for one platform and library build; floating-point sums may differ elsewhere in the last digits.
+come from torch's generator) and compares every JSON file it writes, and what it prints (``stdout.txt``,
+the run's folders written as ``{out}`` and ``{assets}``), with ``tests/golden/<case>/``. A change of the
+JSON is a change of the product's output: it needs a version bump of the format, not a refactor.
+``DETGN_UPDATE_GOLDEN=1`` rewrites the files (after a deliberate change only). The bytes hold for one
+platform and library build; floating-point sums may differ elsewhere in the last digits.
 """
 
 from __future__ import annotations
