@@ -276,13 +276,13 @@ def run_eval(cfg: EvalConfig) -> dict:
     return result
 
 
-def run_online(cfg: EvalConfig, forecaster, tw, data, task, stored: dict | None) -> dict:
+def run_online(cfg: EvalConfig, forecaster, tw, data, task, stored) -> dict:
     """``detgn eval --online``'s replay on every window of ``data``'s recordings (protocol all, stride 1),
     started from ``stored`` (the calibration usable on these subjects, or None)."""
     from detgn.data.windows import test_windows
     from detgn.forecast import SamplingForecaster
     from detgn.model.shipped import resolve_model
-    from detgn.uncertainty.calibration import has_calibration, read_calibration
+    from detgn.uncertainty.calibration import Calibration, has_calibration
     from detgn.uncertainty.online import online_step
     from detgn.uncertainty.replay import online_report
 
@@ -294,7 +294,7 @@ def run_online(cfg: EvalConfig, forecaster, tw, data, task, stored: dict | None)
     # the step is a hyperparameter of the model, stored with its calibration even where that calibration
     # may not score these subjects
     calib_file = resolve_model(cfg.model)[1]
-    step = online_step(cfg.online_step, read_calibration(calib_file) if has_calibration(calib_file) else None)
+    step = online_step(cfg.online_step, Calibration.read(calib_file) if has_calibration(calib_file) else None)
     return online_report(forecaster, tw, step, stored, cfg.samples)
 
 

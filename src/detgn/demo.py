@@ -21,6 +21,7 @@ import numpy as np
 
 from detgn.model import shipped
 from detgn.model.shipped import assets
+from detgn.uncertainty.calibration import Calibration
 
 MODEL_NAME = "cmu-demo-10-25"
 CLIP = ("cmu", "val", "walking", "walking_5.txt.gz")
@@ -33,8 +34,8 @@ def shipped_model_path() -> Path:
     return shipped.shipped_model_path(MODEL_NAME)
 
 
-def shipped_calibration() -> dict:
-    """The shipped demo model's stored recalibration (``calibration.json`` format)."""
+def shipped_calibration() -> Calibration:
+    """The shipped demo model's stored recalibration (its ``calibration.json``)."""
     return shipped.shipped_calibration(MODEL_NAME)
 
 

@@ -324,9 +324,11 @@ def test_well_formed_calibration_still_loads(tmp_path: Path, model: TGN) -> None
         Predictor.from_run(tmp_path, samples=4, p=0.95)
     stored["scale"]["0.95"][-1] = 4.0
     _run(tmp_path, model, json.dumps(stored))
-    assert Predictor.from_run(tmp_path, samples=4, p=0.95).calibration == stored
+    loaded = Predictor.from_run(tmp_path, samples=4, p=0.95).calibration
+    assert loaded is not None and loaded.fitted_on == ("S11",) and loaded.output_frames == 5
+    np.testing.assert_array_equal(loaded.scale[0.95], stored["scale"]["0.95"])
     for name in shipped_names():  # the shipped recalibrations pass the same checks
-        assert set(shipped_calibration(name)["scale"]) == {"0.5", "0.9", "0.95", "0.99", "0.995"}
+        assert set(shipped_calibration(name).scale) == {0.5, 0.9, 0.95, 0.99, 0.995}
 
 
 def test_invalid_handover_files_are_reported_as_invalid_not_absent(tmp_path: Path) -> None:

@@ -18,7 +18,8 @@ from detgn.model.io import save_ensemble
 from detgn.model.tgn import TGN
 from detgn.realtime.predictor import Predictor, freeze_gc, set_torch_threads
 from detgn.realtime.stream import Status
-from detgn.uncertainty.boundaries import boundaries, joint_boundaries, raw_factor
+from detgn.uncertainty.boundaries import boundaries, joint_boundaries
+from detgn.uncertainty.calibration import Calibration
 from detgn.uncertainty.ellipsoid import joint_ellipsoids
 
 
@@ -313,7 +314,7 @@ def test_predictor_freezes_the_collector_and_sets_threads_only_when_asked(model)
 def test_predictor_ellipsoids_come_from_the_total_covariance_and_recalibrate_with_the_tubes():
     model = heads_model()
     factor = np.linspace(1.5, 4.0, T)
-    calibration = {"scale": {"0.95": factor.tolist()}}
+    calibration = Calibration(scale={0.95: factor})
     raw = Predictor(model, {"joints": list(NAMES)}, PredictorConfig(draws=16))
     cal = Predictor(model, {"joints": list(NAMES)}, PredictorConfig(draws=16), calibration=calibration)
     assert raw.samples == 0  # heads: no MC dropout by default
@@ -349,7 +350,7 @@ def test_student_t_proximity_tubes_are_those_of_the_one_builder():
     segments = [(0, 1), (1, 2), (2, 3)]
     link = np.array([[5000.0, 0.0, 0.0], [5000.0, 100.0, 0.0]])  # held, mm
     got = pred.proximity(f, link, [(0, 1)], segments)
-    own = raw_factor(f.predictive, 0.95, T, 2)
+    own = Calibration().factor(f.predictive, 0.95, dim=2)
     assert own is not None and not np.allclose(own, 1.0)  # the t's level differs from the Gaussian's
     want = forecast_proximity(f.samples, segments, link, [(0, 1)], 0.95, own)
     gaussian = forecast_proximity(f.samples, segments, link, [(0, 1)], 0.95, None)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,14 +14,14 @@ from conftest import shared
 from detgn.cli import main
 from detgn.data.motion import DataError
 from detgn.fileio import write_json
-from detgn.uncertainty.boundaries import Predictive, joint_boundaries
+from detgn.uncertainty.boundaries import Predictive, gaussian_scores, joint_boundaries
 from detgn.uncertainty.calibration import (
     LEVELS,
+    Calibration,
     conformal_scale,
     coverage,
     energy_score,
     gaussian_nll,
-    gaussian_scores,
     isotropic_energy_score,
     isotropic_scores,
     mean_radius_mm,
@@ -135,7 +136,9 @@ def test_stored_calibration_only_for_other_subjects_and_the_same_horizons(tmp_pa
     assert stored_calibration(path, ("S5",), 5) is None  # none stored
     write_json(path, {"scale": {"0.95": [1.0, 1.5, 2.0, 2.5, 3.0]}, "output_frames": 5,
                       "fitted_on": {"subjects": ["S11"]}})  # fmt: skip
-    assert stored_calibration(path, ("S5",), 5)["scale"]["0.95"] == [1.0, 1.5, 2.0, 2.5, 3.0]
+    stored = stored_calibration(path, ("S5",), 5)
+    assert stored is not None and stored.fitted_on == ("S11",) and stored.path == path
+    np.testing.assert_array_equal(stored.scale[0.95], [1.0, 1.5, 2.0, 2.5, 3.0])
     assert stored_calibration(path, ["S5", "S11"], 5) is None  # in-sample: cross-fit instead
     assert stored_calibration(path, ("S5",), 10) is None  # fitted for other horizons
     path.write_text('{"scale": {"0.95": [1.0, "x"]}}')
@@ -166,3 +169,26 @@ def test_equivalent_radius_and_geometric_mean_volume():
     np.testing.assert_allclose(radius, np.cbrt(3.0 * vol / (4.0 * math.pi)).mean(axis=(0, 2)), rtol=1e-9)
     ball = mean_radius_mm(np.full((1, 1, 1), 3 * math.log(4.0)), (0.5,))[0.5]  # sigma = 2 mm per axis
     assert ball[0] == pytest.approx(2.0 * math.sqrt(chi2_threshold(0.5, 3)))
+
+
+def test_the_factor_is_the_stored_one_else_the_forecasts_own_level():
+    """One rule for ellipsoids, tubes, the stream and the volume: the stored factor of the horizon and level,
+    else the distribution's own level (Student-t: not 1; Gaussian: None, factor 1)."""
+    t, dof = 3, np.array([4.0, 5.0, 6.0])
+    cal = Calibration(scale={0.95: np.array([1.5, 2.0, 2.5])})
+    gaussian = Predictive(np.zeros((t, 2, 3)), np.zeros((t, 2, 3)), np.tile(np.eye(3), (t, 2, 1, 1)),
+                          np.zeros((0, t, 2, 3)), "heads")  # fmt: skip
+    student = replace(gaussian, dof=dof)
+    np.testing.assert_array_equal(cal.factor(gaussian, 0.95), [1.5, 2.0, 2.5])
+    np.testing.assert_array_equal(cal.factor(student, 0.95, dim=2), [1.5, 2.0, 2.5])  # stored: both dims
+    assert cal.factor(gaussian, 0.9) is None and Calibration().factor(gaussian, 0.95) is None
+    own = Calibration().factor(student, 0.9)
+    np.testing.assert_allclose(own, student.level_factor(0.9))
+    assert not np.allclose(own, 1.0) and not np.allclose(own, Calibration().factor(student, 0.9, dim=2))
+    with pytest.raises(ValueError, match="calibration has 3 horizons, the forecast 4 frames"):
+        cal.stored(0.95, 4)
+    assert cal.require(0.95, 3) is cal
+    with pytest.raises(ValueError, match=r"no factors for p=0\.9"):
+        cal.require(0.9, 3)
+    with pytest.raises(ValueError, match="is not finite"):
+        Calibration(scale={0.95: np.array([1.0, np.inf, 1.0])}).require(0.95, 3)

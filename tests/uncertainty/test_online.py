@@ -9,7 +9,7 @@ from conftest import FPS, NAMES, J, N, T, grid, heads_model, pose
 
 from detgn.config import PredictorConfig
 from detgn.realtime.predictor import Predictor
-from detgn.uncertainty.calibration import PLAUSIBLE_FACTOR
+from detgn.uncertainty.calibration import PLAUSIBLE_FACTOR, Calibration
 from detgn.uncertainty.ellipsoid import chi2_threshold
 from detgn.uncertainty.online import OnlineCalibration, initial_factors
 
@@ -132,7 +132,7 @@ def test_missing_joints_are_not_scored():
 
 
 def test_initial_factors_and_their_range():
-    stored = {"scale": {"0.95": [2.0] * H, "0.99": [np.inf] * H}}
+    stored = Calibration(scale={0.95: np.full(H, 2.0), 0.99: np.full(H, np.inf)})
     start = initial_factors((0.9, 0.95, 0.99), H, stored, None)
     np.testing.assert_array_equal(start, [[1.0] * H, [2.0] * H, [1.0] * H])  # inf: own level instead
     with pytest.raises(ValueError, match="must lie in"):

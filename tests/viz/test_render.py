@@ -16,7 +16,7 @@ from detgn.cli import main
 from detgn.data.windows import thin_windows
 from detgn.demo import demo_clip_path, shipped_calibration, shipped_model_path
 from detgn.uncertainty.boundaries import Predictive
-from detgn.uncertainty.calibration import conformal_scale
+from detgn.uncertainty.calibration import Calibration, conformal_scale
 from detgn.uncertainty.report import UncertaintyCollector
 from detgn.viz import figures
 from detgn.viz.render import VizOptions, _stats_position, drawn_boundaries, render
@@ -111,12 +111,14 @@ def test_the_drawn_window_is_recalibrated_by_the_fold_without_it():
     collector = _collector(target, fold)
     d2 = (target**2).sum(-1) / 100.0  # (W, T, J)
     cal, drawn = drawn_boundaries(collector, 1, 0.9, None, how, [0, 2])
-    np.testing.assert_allclose(cal["scale"]["0.9"], conformal_scale(d2[fold == 0], (0.9,))[0.9])
+    np.testing.assert_allclose(cal.scale[0.9], conformal_scale(d2[fold == 0], (0.9,))[0.9])
     assert (drawn.p, drawn.recalibration, drawn.windows) == (0.9, how, 40)
     # the drawn window's fold does not fit its factors: inflating that fold's errors leaves them unchanged
     wider = np.where((fold == 1)[:, None, None, None], 3.0 * target, target)
-    assert drawn_boundaries(_collector(wider, fold), 1, 0.9, None, how, [0, 2])[0] == cal
-    assert drawn_boundaries(_collector(wider, fold), 0, 0.9, None, how, [0, 2])[0] != cal
+    same = drawn_boundaries(_collector(wider, fold), 1, 0.9, None, how, [0, 2])[0]
+    other = drawn_boundaries(_collector(wider, fold), 0, 0.9, None, how, [0, 2])[0]
+    np.testing.assert_array_equal(same.scale[0.9], cal.scale[0.9])
+    assert not np.array_equal(other.scale[0.9], cal.scale[0.9])
     # raw: no factors, the coverage of the model's own level-p ellipsoids
     cal, drawn = drawn_boundaries(collector, 1, 0.9, None, how, [0, 2], recalibrate=False)
     assert cal is None and drawn.recalibration is None and "raw" in drawn.label
@@ -125,9 +127,10 @@ def test_the_drawn_window_is_recalibrated_by_the_fold_without_it():
     cal, drawn = drawn_boundaries(_collector(target[:4], fold[:4]), 1, 0.95, None, how, [0, 2])
     assert cal is None and drawn.recalibration is None
     # a stored calibration: its factors, whichever the fold
-    stored = {"scale": {"0.9": [1.5, 2.0, 2.5]}}
+    stored = Calibration(scale={0.9: np.array([1.5, 2.0, 2.5])})
     cal, drawn = drawn_boundaries(collector, 0, 0.9, stored, "stored with the model", [0, 2])
-    assert cal == stored and drawn.recalibration == "stored with the model"
+    assert cal is not None and list(cal.scale) == [0.9] and drawn.recalibration == "stored with the model"
+    np.testing.assert_array_equal(cal.scale[0.9], stored.scale[0.9])
     factor = np.array([1.5, 2.0, 2.5])[None, :, None]
     assert drawn.coverage == pytest.approx((d2 <= factor * chi2.ppf(0.9, 3))[:, [0, 2]].mean())
 

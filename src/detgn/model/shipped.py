@@ -18,6 +18,7 @@ from detgn import fileio
 from detgn.fileio import atomic_write_bytes, read_sum, sha256
 from detgn.uncertainty.calibration import (
     CALIBRATION_FILE,
+    Calibration,
     has_calibration,
     read_calibration,
     stored_calibration,
@@ -67,10 +68,10 @@ def shipped_calibration_path(name: str) -> Path:
     return models_dir() / f"{name}.calibration.json"
 
 
-def shipped_calibration(name: str) -> dict:
-    """The shipped model's stored recalibration (``calibration.json`` format, fields checked by
+def shipped_calibration(name: str) -> Calibration:
+    """The shipped model's stored recalibration (its ``calibration.json``, fields checked by
     :func:`~detgn.uncertainty.calibration.read_calibration`)."""
-    return read_calibration(shipped_calibration_path(name))
+    return Calibration.read(shipped_calibration_path(name))
 
 
 def is_shipped(model: str | Path) -> bool:
@@ -90,7 +91,7 @@ def resolve_model(model: str | Path) -> tuple[Path, Path]:
     return (path / "best.safetensors" if path.is_dir() else path), folder / CALIBRATION_FILE
 
 
-def model_calibration(model: str | Path, subjects: Sequence[str], output_frames: int) -> dict | None:
+def model_calibration(model: str | Path, subjects: Sequence[str], output_frames: int) -> Calibration | None:
     """The stored recalibration of ``model`` (a shipped name, run folder or weights file,
     :func:`resolve_model`) if it may score ``subjects`` over ``output_frames`` horizons, else ``None``: the
     caller then cross-fits on the scored windows (the rule: :func:`~detgn.uncertainty.calibration.

@@ -34,14 +34,9 @@ from detgn.model.shipped import resolve_model
 from detgn.model.tgn import TGN, TGNConfig
 from detgn.realtime.backends import make_backend, resolve_backend
 from detgn.realtime.stream import FORECAST_MARGIN_MM, MAX_JOINT_SPEED_MM_S, ObservationStream, Status
-from detgn.uncertainty.boundaries import (
-    Predictive,
-    joint_boundaries,
-    recalibration_factor,
-    scaled,
-)
-from detgn.uncertainty.calibration import LEVELS, has_calibration, read_calibration
-from detgn.uncertainty.ellipsoid import Ellipsoids, student_level_factor
+from detgn.uncertainty.boundaries import Predictive, joint_boundaries, scaled
+from detgn.uncertainty.calibration import LEVELS, Calibration, has_calibration
+from detgn.uncertainty.ellipsoid import Ellipsoids
 from detgn.uncertainty.online import OnlineCalibration, initial_factors, online_step
 
 if TYPE_CHECKING:
@@ -100,19 +95,6 @@ class StepResult:
         return self.status is Status.OK
 
 
-def _usable_calibration(stored: dict, path: Path, p: float, output_frames: int) -> dict:
-    """``stored`` (read by :func:`~detgn.uncertainty.calibration.read_calibration` from ``path``) if it
-    holds finite factors of level ``p`` for ``output_frames`` horizons; else a ValueError saying why."""
-    scale = stored.get("scale", {}).get(str(p))
-    if scale is None:
-        raise ValueError(f"{path}: no factors for p={p} in 'scale' (levels: {list(stored.get('scale', {}))})")
-    if len(scale) != output_frames:
-        raise ValueError(f"{path}: 'scale' has {len(scale)} horizons, the model forecasts {output_frames}")
-    if not np.all(np.isfinite(scale)):
-        raise ValueError(f"{path}: 'scale' for p={p} is not finite (too few calibration windows)")
-    return stored
-
-
 class Predictor:
     """A streaming DE-TGN forecaster: :meth:`step` one frame at a time (see the module docstring).
 
@@ -123,7 +105,7 @@ class Predictor:
         config: backend (``auto``: the fastest expected here, :func:`detgn.cpu.choose_backend`), device,
             samples, level and the fault handling (``model`` itself stays where it is: the backend runs
             a copy on ``config.device``).
-        calibration: a stored recalibration (the dict of ``calibration.json``), or None.
+        calibration: a stored recalibration (:class:`~detgn.uncertainty.calibration.Calibration`), or None.
     """
 
     def __init__(
@@ -131,7 +113,7 @@ class Predictor:
         model: TGN,
         info: dict | None = None,
         config: PredictorConfig | None = None,
-        calibration: dict | None = None,
+        calibration: Calibration | None = None,
     ) -> None:
         # "auto" is resolved here, once: config.backend is the backend that runs
         cfg, self.backend_choice = resolve_backend(config or PredictorConfig())
@@ -166,7 +148,6 @@ class Predictor:
         self.calibration = calibration if cfg.recalibrate and self.uncertain else None
         dof = model.level_dof()
         self._dof = None if dof is None else np.asarray(dof)  # (T,) Student-t levels
-        self._factor = recalibration_factor(self.calibration, cfg.p, mc.output_frames)
         self.horizons_s = np.arange(1, mc.output_frames + 1) / self.fps
         self.online: OnlineCalibration | None = None
         """The stream's calibration state (None without uncertainty): :meth:`step` feeds it back."""
@@ -176,12 +157,10 @@ class Predictor:
             step = online_step(cfg.online_step, calibration)
             frozen = not cfg.online
             self.online = OnlineCalibration(levels, start, self.horizons_s, step, frozen, cfg.max_gap_s)
-            # the tubes' factors before the update: the stored ones, else the own 2D level (one rule with
-            # detgn.uncertainty.boundaries.boundaries); the update multiplies them by its ratio
-            self._tube_start = self._factor
-            if self._tube_start is None and self._dof is not None:
-                own = student_level_factor(cfg.p, self._dof, 2)
-                self._tube_start = np.broadcast_to(own, (mc.output_frames,))
+            # the tubes' factors before the update, by the rule of the drawn boundaries (the stored ones,
+            # else the own 2D level); the update multiplies them by its ratio
+            cal = self.calibration or Calibration()
+            self._tube_start = cal.factor_at(self._dof, cfg.p, mc.output_frames, dim=2)
         self.window_s = self.stream.window_s
         self.backend = make_backend(model, info, cfg, self.samples, self.fps)
         self._warm_up(mc)
@@ -222,8 +201,7 @@ class Predictor:
         model, info = load_ensemble(weights)
         calibration = None
         if cfg.recalibrate and has_calibration(calib_file):
-            stored = read_calibration(calib_file)
-            calibration = _usable_calibration(stored, calib_file, cfg.p, model.cfg.output_frames)
+            calibration = Calibration.read(calib_file).require(cfg.p, model.cfg.output_frames)
         return cls(model, info, cfg, calibration)
 
     def reset(self, calibration: bool = False) -> None:

@@ -25,7 +25,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from detgn.data.groups import link_skeleton
-from detgn.uncertainty.boundaries import raw_factor, recalibration_factor, tube_boundaries
+from detgn.uncertainty.boundaries import tube_boundaries
+from detgn.uncertainty.calibration import Calibration
 from detgn.uncertainty.ellipsoid import rotation_to_quaternion_xyzw
 from detgn.viz.ros_bag import M_PER_MM, MarkerMessages, bone_points
 from detgn.viz.scene import SIDE_COLOURS, joint_sides, rgba, segment_sides, to_z_up, tube_mesh, z_up_rotation
@@ -94,7 +95,7 @@ class Painter:
         draw_samples: int,
         tubes: bool,
         p: float,
-        calibration: dict | None,
+        calibration: Calibration | None,
         tube_stations: int = 4,
         tube_ring: int = 6,
     ) -> None:
@@ -144,9 +145,9 @@ class Painter:
     def _tubes(self, forecast: Forecast, h: list[int]) -> dict:
         """The tube mesh at the drawn frames: the builder's tubes, recalibrated by its rule."""
         t = self.output_frames
-        factor = recalibration_factor(self.calibration, self.p, t)
-        if factor is None and forecast.predictive is not None:
-            factor = raw_factor(forecast.predictive, self.p, t, dim=2)
+        cal = self.calibration or Calibration()
+        pred = forecast.predictive
+        factor = cal.stored(self.p, t) if pred is None else cal.factor(pred, self.p, dim=2)
         tubes = tube_boundaries(
             forecast.samples[:, h],
             self.segments,

@@ -15,7 +15,8 @@ scored is what is drawn and what a robot plans around.
   their mean by ``sqrt(c_t)``, which multiplies the tubes' section covariances by the same ``c_t``.
   Without one, a Student-t predictive (``Predictive.dof``) is drawn at its own level: ``c_t`` is
   :func:`~detgn.uncertainty.ellipsoid.student_level_factor` (3D for the ellipsoids, 2D for the tubes'
-  sections); a Gaussian one at ``c_t = 1``.
+  sections); a Gaussian one at ``c_t = 1``. The rule is
+  :meth:`detgn.uncertainty.calibration.Calibration.factor`.
 
 Units: mm, mm^2, mm^3.
 """
@@ -28,8 +29,10 @@ from typing import Literal
 
 import numpy as np
 
+from detgn.uncertainty.calibration import Calibration
 from detgn.uncertainty.ellipsoid import (
     Ellipsoids,
+    ellipsoid_mahalanobis_sq,
     ellipsoids_from_covariance,
     joint_ellipsoids,
     student_level_factor,
@@ -98,21 +101,25 @@ class Boundaries:
     recalibrated: bool
 
 
-def recalibration_factor(calibration: dict | None, p: float, output_frames: int) -> np.ndarray | None:
-    """``(T,)`` the stored conformal factors of level ``p``, or None without a calibration for ``p``."""
-    if calibration is None or str(p) not in calibration.get("scale", {}):
-        return None
-    factor = np.asarray(calibration["scale"][str(p)], np.float64)
-    if factor.shape != (output_frames,):
-        raise ValueError(f"calibration has {factor.shape[0]} horizons, the forecast {output_frames} frames")
-    return factor
-
-
 def joint_boundaries(
     pred: Predictive, p: float, factor: np.ndarray | None = None, floor_mm2: float = 1.0
 ) -> Ellipsoids:
     """Level-``p`` ellipsoids of ``pred``'s covariance (floored), times ``factor[t]`` ``(T,)`` if given."""
     return scaled(ellipsoids_from_covariance(pred.center, pred.covariance, p, floor_mm2=floor_mm2), factor)
+
+
+def gaussian_scores(pred: Predictive, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Squared Mahalanobis distance of the truth and log-determinant of the predictive covariance (the
+    one the ellipsoids are drawn from, :func:`joint_boundaries`): what the coverage and NLL score.
+
+    Args:
+        pred: the predictive distribution, batch ``(W, T, J)``, mm.
+        target: ``(W, T, J, 3)`` ground truth, mm.
+    Returns:
+        ``(d2, logdet)``, each ``(W, T, J)`` (``logdet`` of the covariance in mm^2 units).
+    """
+    ell = joint_boundaries(pred, 0.5)  # the level changes neither the covariance nor the distance
+    return ellipsoid_mahalanobis_sq(ell, target), np.log(ell.eigenvalues).sum(axis=-1)
 
 
 def scaled(ell: Ellipsoids, factor: np.ndarray | None) -> Ellipsoids:
@@ -152,7 +159,7 @@ def tube_boundaries(
 def boundaries(
     pred: Predictive,
     p: float = 0.95,
-    calibration: dict | None = None,
+    calibration: Calibration | None = None,
     segments: Sequence[tuple[int, int]] = (),
     n_stations: int = 8,
     tube_samples: np.ndarray | None = None,
@@ -160,22 +167,17 @@ def boundaries(
     """Joint ellipsoids and segment tubes of one forecast (``pred`` of batch ``(T, J)``) at level ``p``.
 
     Args:
-        calibration: a stored recalibration; applied where it holds level ``p``.
+        calibration: a stored recalibration, applied by its rule (:meth:`Calibration.factor`: its
+            factors of level ``p``, else the forecast's own level); None: the own level.
         segments: the bones ``(a, b)`` to tube, joint indices into the samples (none: no tubes).
         tube_samples: ``(K, T, J', 3)`` the samples the segments index, when they are not
             ``pred.samples`` (e.g. laid out on a full skeleton); the same distribution's draws.
     """
-    t = pred.mean.shape[-3]
-    factor = recalibration_factor(calibration, p, t)
-    ell = joint_boundaries(pred, p, raw_factor(pred, p, t) if factor is None else factor)
+    cal = calibration or Calibration()
+    ell = joint_boundaries(pred, p, cal.factor(pred, p))
     tubes = None
     if segments:
         x = pred.samples if tube_samples is None else tube_samples
-        tube_factor = raw_factor(pred, p, t, dim=2) if factor is None else factor
-        tubes = tube_boundaries(x, segments, p, tube_factor, n_stations)
-    return Boundaries(ellipsoids=ell, tubes=tubes, p=p, recalibrated=factor is not None)
-
-
-def raw_factor(pred: Predictive, p: float, output_frames: int, dim: int = 3) -> np.ndarray | None:
-    """``(T,)`` the factors of ``pred``'s own level ``p`` before any recalibration (None: Gaussian)."""
-    return None if pred.dof is None else np.broadcast_to(pred.level_factor(p, dim), (output_frames,)).copy()
+        tubes = tube_boundaries(x, segments, p, cal.factor(pred, p, dim=2), n_stations)
+    recalibrated = cal.stored(p, pred.mean.shape[-3]) is not None
+    return Boundaries(ellipsoids=ell, tubes=tubes, p=p, recalibrated=recalibrated)

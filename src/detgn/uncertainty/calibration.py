@@ -24,14 +24,24 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.special import erf
 
 from detgn.data.motion import DataError
-from detgn.uncertainty.boundaries import Predictive, joint_boundaries
-from detgn.uncertainty.ellipsoid import Backend, chi2_threshold, compiled_kernels, ellipsoid_mahalanobis_sq
+from detgn.uncertainty.ellipsoid import (
+    Backend,
+    chi2_threshold,
+    compiled_kernels,
+    student_level_factor,
+)
+
+if TYPE_CHECKING:
+    from detgn.uncertainty.boundaries import Predictive
 
 LEVELS = (0.5, 0.9, 0.95, 0.99, 0.995)
 """Ellipsoid levels reported in the evaluation, fitted by ``detgn calibrate`` and tracked online (0.99
@@ -138,6 +148,114 @@ def read_calibration(path: Path) -> dict:
     return stored
 
 
+def _by_level(block: Mapping[str, Sequence[float]]) -> dict[float, np.ndarray]:
+    """``{p: (T,)}`` of a ``{str(p): [factor per horizon]}`` block of the file (``null``: ``inf``)."""
+    return {float(p): np.array([math.inf if x is None else x for x in v], float) for p, v in block.items()}
+
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """A stored recalibration (``calibration.json`` of ``detgn calibrate``), read by :meth:`read`.
+
+    Holds the one rule of applying it: :meth:`factor`, the stored factor of a horizon and level, else the
+    forecast's own level. ``Calibration()`` stores nothing: every factor is the forecast's own.
+
+    Attributes:
+        scale: ``{p: (T,)}`` split-conformal factors on the model's covariance per level and horizon
+            (``inf``: too few calibration units for that level).
+        isotropic_scale: ``{p: (T,)}`` the same for the isotropic baseline (may be empty).
+        isotropic_variance_mm2: ``(T,)`` the baseline's fitted variance per axis, mm^2, or None.
+        online_step: the stored step of the online update, or None (the default then applies).
+        fitted_on: the subjects (or split parts) it was fitted on.
+        output_frames: the horizons it was fitted for, or None (not stated).
+        path: the file it was read from (named in errors), or None.
+    """
+
+    scale: dict[float, np.ndarray] = field(default_factory=dict)
+    isotropic_scale: dict[float, np.ndarray] = field(default_factory=dict)
+    isotropic_variance_mm2: np.ndarray | None = None
+    online_step: float | None = None
+    fitted_on: tuple[str, ...] = ()
+    output_frames: int | None = None
+    path: Path | None = None
+
+    @classmethod
+    def from_json(cls, stored: Mapping, path: Path | None = None) -> Calibration:
+        """The calibration of a ``calibration.json`` object (fields as :func:`read_calibration` checks them;
+        factors written as JSON ``null`` are ``inf``)."""
+
+        variance = stored.get("isotropic_variance_mm2")
+        return cls(
+            scale=_by_level(stored["scale"]),
+            isotropic_scale=_by_level(stored.get("isotropic_scale", {})),
+            isotropic_variance_mm2=None if variance is None else np.asarray(variance, np.float64),
+            online_step=None if stored.get("online_step") is None else float(stored["online_step"]),
+            fitted_on=tuple(stored.get("fitted_on", {}).get("subjects", [])),
+            output_frames=stored.get("output_frames"),
+            path=path,
+        )
+
+    @classmethod
+    def read(cls, path: Path) -> Calibration:
+        """The calibration stored at ``path``, its fields checked (:func:`read_calibration`)."""
+        return cls.from_json(read_calibration(path), Path(path))
+
+    def may_score(self, subjects: Sequence[str], output_frames: int) -> bool:
+        """Whether it may score ``subjects`` over ``output_frames`` horizons: fitted on other subjects
+        (scoring on the fitting data would flatter it) and for the same horizons."""
+        return not set(self.fitted_on) & set(subjects) and self.output_frames == output_frames
+
+    def stored(self, p: float, output_frames: int) -> np.ndarray | None:
+        """``(T,)`` the stored factors of level ``p``, or None where it stores none for ``p``; a
+        ValueError where they are for another number of horizons."""
+        factor = self.scale.get(float(p))
+        if factor is None:
+            return None
+        if factor.shape != (output_frames,):
+            where = f"{self.path}: " if self.path else ""
+            raise ValueError(
+                f"{where}calibration has {factor.shape[0]} horizons, the forecast {output_frames} frames"
+            )
+        return factor
+
+    def factor(self, pred: Predictive, p: float, dim: int = 3) -> np.ndarray | None:
+        """``(T,)`` the factors on ``chi2_dim(p)`` that ``pred``'s level-``p`` regions are drawn and scored
+        with: the stored factors of level ``p``, else ``pred``'s own level (None: Gaussian, factor 1)."""
+        return self.factor_at(pred.dof, p, pred.mean.shape[-3], dim)
+
+    def factor_at(
+        self, dof: np.ndarray | None, p: float, output_frames: int, dim: int = 3
+    ) -> np.ndarray | None:
+        """:meth:`factor` of a distribution with Student-t levels ``dof`` ``(T,)`` (None: Gaussian) over
+        ``output_frames`` horizons."""
+        stored = self.stored(p, output_frames)
+        if stored is not None:
+            return stored
+        return (
+            None
+            if dof is None
+            else np.broadcast_to(student_level_factor(p, dof, dim), (output_frames,)).copy()
+        )
+
+    def require(self, p: float, output_frames: int) -> Calibration:
+        """Itself if it holds finite factors of level ``p`` for ``output_frames`` horizons (what a stream
+        recalibrates with); else a ValueError saying why."""
+        factor = self.stored(p, output_frames)
+        if factor is None:
+            raise ValueError(
+                f"{self.path}: no factors for p={p} in 'scale' (levels: {list(map(str, self.scale))})"
+            )
+        if not np.all(np.isfinite(factor)):
+            raise ValueError(f"{self.path}: 'scale' for p={p} is not finite (too few calibration windows)")
+        return self
+
+    def scales_or(self, fitted: dict[float, np.ndarray], isotropic: bool = False) -> dict[float, np.ndarray]:
+        """``{p: (T,)}`` the stored factors (``isotropic``: the baseline's) where it has the level, else
+        ``fitted``'s (a level added after the file was written is fitted)."""
+        block = self.isotropic_scale if isotropic else self.scale
+        return {p: block.get(float(p), v) for p, v in fitted.items()}
+
+
 def has_calibration(path: Path) -> bool:
     """Whether a stored recalibration is at ``path``: False when nothing is there; a folder, a dangling
     link, a link loop or anything else that is not a readable file is a :class:`DataError` (never
@@ -154,41 +272,25 @@ def has_calibration(path: Path) -> bool:
     raise DataError(f"{path}: {kind}, not a calibration file; remove it, or run detgn calibrate")
 
 
-def stored_calibration(path: Path, subjects: tuple[str, ...] | list[str], output_frames: int) -> dict | None:
-    """The stored recalibration at ``path`` (:func:`read_calibration`) if it may score ``subjects`` over
-    ``output_frames`` horizons, else ``None`` (the caller then cross-fits on the evaluated windows).
-
-    Usable when the file exists, was fitted on subjects disjoint from ``subjects`` (scoring on the
-    fitting data would flatter it) and for the same ``output_frames``. A malformed file is a
-    :class:`~detgn.data.motion.DataError`, never silently skipped. Used by ``detgn eval`` and
-    ``detgn viz`` (the path from :func:`detgn.model.shipped.resolve_model`).
+def stored_calibration(
+    path: Path, subjects: tuple[str, ...] | list[str], output_frames: int
+) -> Calibration | None:
+    """The stored recalibration at ``path`` (:meth:`Calibration.read`) if it may score ``subjects`` over
+    ``output_frames`` horizons (:meth:`Calibration.may_score`), else ``None`` (the caller then cross-fits
+    on the evaluated windows). A malformed file is a :class:`~detgn.data.motion.DataError`, never silently
+    skipped. Used by ``detgn eval`` and ``detgn viz`` (the path from
+    :func:`detgn.model.shipped.resolve_model`).
     """
     path = Path(path)
     if not has_calibration(path):
         return None
-    stored = read_calibration(path)
-    fitted_on = set(stored.get("fitted_on", {}).get("subjects", []))
-    if fitted_on & set(subjects) or stored.get("output_frames") != output_frames:
-        return None
-    return stored
-
-
-def gaussian_scores(pred: Predictive, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Squared Mahalanobis distance of the truth and log-determinant of the predictive covariance (the
-    one the ellipsoids are drawn from, :func:`detgn.uncertainty.boundaries.joint_boundaries`).
-
-    Args:
-        pred: the predictive distribution, batch ``(W, T, J)``, mm.
-        target: ``(W, T, J, 3)`` ground truth, mm.
-    Returns:
-        ``(d2, logdet)``, each ``(W, T, J)`` (``logdet`` of the covariance in mm^2 units).
-    """
-    ell = joint_boundaries(pred, 0.5)  # the level changes neither the covariance nor the distance
-    return ellipsoid_mahalanobis_sq(ell, target), np.log(ell.eigenvalues).sum(axis=-1)
+    stored = Calibration.read(path)
+    return stored if stored.may_score(subjects, output_frames) else None
 
 
 def isotropic_scores(mean: np.ndarray, target: np.ndarray, variance_mm2: np.ndarray):
-    """As :func:`gaussian_scores` for the isotropic baseline ``N(mean, sigma_t^2 I)``.
+    """As :func:`detgn.uncertainty.boundaries.gaussian_scores` for the isotropic baseline
+    ``N(mean, sigma_t^2 I)``.
 
     Args:
         mean: ``(W, T, J, 3)`` point forecast; target: same shape; variance_mm2: ``(T,)`` per horizon.

@@ -30,16 +30,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from detgn.config import ONLINE_STEP
-from detgn.uncertainty.calibration import PLAUSIBLE_FACTOR
+from detgn.uncertainty.calibration import PLAUSIBLE_FACTOR, Calibration
 from detgn.uncertainty.ellipsoid import chi2_threshold, student_level_factor
 
 
-def online_step(requested: float | None, calibration: dict | None) -> float:
+def online_step(requested: float | None, calibration: Calibration | None) -> float:
     """The update's step: ``requested``, else the ``online_step`` stored with the model's calibration
     (chosen on its validation data), else :data:`~detgn.config.ONLINE_STEP`."""
     if requested is not None:
         return float(requested)
-    return float((calibration or {}).get("online_step", ONLINE_STEP))
+    stored = None if calibration is None else calibration.online_step
+    return float(ONLINE_STEP if stored is None else stored)
 
 
 def own_factors(levels: Sequence[float], output_frames: int, dof: np.ndarray | None) -> np.ndarray:
@@ -51,16 +52,17 @@ def own_factors(levels: Sequence[float], output_frames: int, dof: np.ndarray | N
 
 
 def initial_factors(
-    levels: Sequence[float], output_frames: int, calibration: dict | None, dof: np.ndarray | None
+    levels: Sequence[float], output_frames: int, calibration: Calibration | None, dof: np.ndarray | None
 ) -> np.ndarray:
-    """``(L, T)`` where the online update starts: per level the stored conformal factors
-    (``calibration["scale"]``) where they are finite, else the distribution's own level
-    (:func:`own_factors`)."""
+    """``(L, T)`` where the online update starts: per level the factors of
+    :meth:`~detgn.uncertainty.calibration.Calibration.factor` (the stored ones, else the distribution's own
+    level), the own level (:func:`own_factors`) where stored ones are not finite."""
+    cal = calibration or Calibration()
     out = own_factors(levels, output_frames, dof).copy()
     for i, p in enumerate(levels):
-        stored = None if calibration is None else calibration.get("scale", {}).get(str(p))
-        if stored is not None and len(stored) == output_frames and np.all(np.isfinite(stored)):
-            out[i] = stored
+        factor = cal.factor_at(dof, p, output_frames)
+        if factor is not None and np.all(np.isfinite(factor)):
+            out[i] = factor
     return np.clip(out, *PLAUSIBLE_FACTOR)
 
 

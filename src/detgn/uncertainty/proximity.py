@@ -121,7 +121,7 @@ def forecast_proximity(
         links: the partner's ``L`` links as index pairs into its points.
         p: level of the tubes.
         factor: ``(T,)`` recalibration factors of level ``p``
-            (:func:`detgn.uncertainty.boundaries.recalibration_factor`), or None for the raw tubes.
+            (:meth:`detgn.uncertainty.calibration.Calibration.factor`), or None for the raw tubes.
     """
     tubes = tube_boundaries(samples, segments, p, factor)
     p0, p1 = link_endpoints(partner, links)

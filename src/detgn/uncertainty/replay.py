@@ -32,7 +32,7 @@ from detgn.data.windows import gather_windows
 from detgn.evaluate import horizons
 from detgn.forecast import SamplingForecaster
 from detgn.uncertainty.boundaries import Predictive, joint_boundaries
-from detgn.uncertainty.calibration import LEVELS, energy_score, isotropic_energy_score
+from detgn.uncertainty.calibration import LEVELS, Calibration, energy_score, isotropic_energy_score
 from detgn.uncertainty.ellipsoid import Ellipsoids, chi2_threshold
 from detgn.uncertainty.online import OnlineCalibration, initial_factors, own_factors
 
@@ -129,7 +129,7 @@ def online_report(
     forecaster: SamplingForecaster,
     tw,
     step: float,
-    stored: dict | None = None,
+    stored: Calibration | None = None,
     samples: int = 0,
     batch_size: int = 256,
     frozen: bool = False,
@@ -154,7 +154,7 @@ def replay(
     output_frames: int,
     fps: float,
     step: float,
-    stored: dict | None = None,
+    stored: Calibration | None = None,
     frozen: bool = False,
 ) -> dict:
     """Stream ``recordings`` (stream by stream, in order) through the online calibration of the model and
@@ -175,9 +175,10 @@ def replay(
             start = initial_factors(levels, t, stored, rec.dof)
             cal = OnlineCalibration(levels, start, horizons_s, step, frozen)
             ball_cal, ball_var = None, None
-            if stored is not None:
-                ball_var = np.asarray(stored["isotropic_variance_mm2"], np.float64)
-                ball_cal = OnlineCalibration(levels, _iso_start(stored, levels, t), horizons_s, step, frozen)
+            if stored is not None and stored.isotropic_variance_mm2 is not None:
+                ball_var = stored.isotropic_variance_mm2
+                iso_start = initial_factors(levels, t, Calibration(scale=stored.isotropic_scale), None)
+                ball_cal = OnlineCalibration(levels, iso_start, horizons_s, step, frozen)
         ell, logdet = rec.sets, rec.logdet
         if ball_cal is None:  # no stored state: the ball starts at the model's own mean variance
             ball_var = np.trace(ell.covariance, axis1=-2, axis2=-1).mean(axis=(0, 2)) / 3.0
@@ -202,10 +203,6 @@ def replay(
         **model.block(frames),
         "isotropic": ball.block(frames),
     }
-
-
-def _iso_start(stored: dict, levels: tuple[float, ...], t: int) -> np.ndarray:
-    return initial_factors(levels, t, {"scale": stored.get("isotropic_scale", {})}, None)
 
 
 def _streams(tw) -> dict[str, list]:
@@ -319,7 +316,6 @@ def _tally(out: _Tally, rec, logdet, own, dof, samples, mean, future, ball_var=N
     elif ball_var is not None:
         out.energy += isotropic_energy_score(mean, future, ball_var[None, :] * scale) * w_n
         out.windows += w_n
-
 
 
 def format_online(online: dict, horizons_ms: list[int]) -> str:

@@ -21,15 +21,15 @@ import numpy as np
 from tqdm import tqdm
 
 from detgn.forecast import SamplingForecaster
-from detgn.uncertainty.boundaries import Predictive
+from detgn.uncertainty.boundaries import Predictive, gaussian_scores
 from detgn.uncertainty.calibration import (
     LEVELS,
+    Calibration,
     conformal_scale,
     coverage,
     energy_score,
     fit_isotropic_variance,
     gaussian_nll,
-    gaussian_scores,
     isotropic_energy_score,
     isotropic_scores,
     lag1_correlation,
@@ -160,9 +160,9 @@ class UncertaintyCollector:
             test, fit = fold == f, fold != f
             scale = scales[f]
             if stored is not None:
-                var = np.asarray(stored["isotropic_variance_mm2"])
+                var = stored.isotropic_variance_mm2
                 iso_fit_d2, _ = isotropic_scores(mean[fit], target[fit], var)
-                iso_scale = _stored_or(stored["isotropic_scale"], conformal_scale(iso_fit_d2))
+                iso_scale = stored.scales_or(conformal_scale(iso_fit_d2), isotropic=True)
             else:
                 var = fit_isotropic_variance(mean[fit], target[fit])
                 iso_fit_d2, _ = isotropic_scores(mean[fit], target[fit], var)
@@ -205,7 +205,7 @@ class UncertaintyCollector:
 
 
 def fold_scales(
-    d2: np.ndarray, fold: np.ndarray, stored: dict | None = None, levels: Sequence[float] = LEVELS
+    d2: np.ndarray, fold: np.ndarray, stored: Calibration | None = None, levels: Sequence[float] = LEVELS
 ) -> tuple[dict[float, np.ndarray], dict[float, np.ndarray]]:
     """The conformal factors ``{p: (T,)}`` that the windows of fold 0 and those of fold 1 are scored with:
     the ``stored`` ones (``calibration.json``), else those fitted on the other fold (never on the scored
@@ -219,13 +219,7 @@ def fold_scales(
     if stored is None:
         return folds
     # a level the stored file lacks (one written before the level existed) is cross-fitted
-    return tuple(_stored_or(stored["scale"], f) for f in folds)
-
-
-def _stored_or(block: dict, fitted: dict[float, np.ndarray]) -> dict[float, np.ndarray]:
-    """``{p: (T,)}`` the stored factors of ``block`` (``{str(p): [...]}``) where it has the level, else
-    ``fitted``'s."""
-    return {p: np.asarray(block[str(p)]) if str(p) in block else v for p, v in fitted.items()}
+    return tuple(stored.scales_or(f) for f in folds)
 
 
 def fold_coverage(d2: np.ndarray, fold: np.ndarray, scales: tuple[dict, dict], p: float) -> np.ndarray:

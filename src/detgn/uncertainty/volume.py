@@ -23,7 +23,8 @@ import numpy as np
 from tqdm import tqdm
 
 from detgn.evaluate import horizons
-from detgn.uncertainty.boundaries import joint_boundaries, raw_factor, recalibration_factor
+from detgn.uncertainty.boundaries import joint_boundaries
+from detgn.uncertainty.calibration import Calibration
 from detgn.uncertainty.ellipsoid import chi2_threshold
 
 ISO_K_MM_S = 1600.0
@@ -127,7 +128,7 @@ def volume_report(
     forecaster,
     tw,
     levels: tuple[float, ...] = (0.95, 0.99),
-    calibration: dict | None = None,
+    calibration: Calibration | None = None,
     every: int = 16,
     c_mm: float = 0.0,
 ) -> dict:
@@ -154,9 +155,7 @@ def volume_report(
         dist = forecaster.predictive(observed, tw.output_frames, 0)
         ell = joint_boundaries(dist, 0.5)  # floored covariance, unscaled
         for i, p in enumerate(levels):
-            factor = recalibration_factor(calibration, p, tw.output_frames)
-            if factor is None:
-                factor = raw_factor(dist, p, tw.output_frames)
+            factor = (calibration or Calibration()).factor(dist, p)
             chi2 = chi2_threshold(p, 3) * (np.ones(tw.output_frames) if factor is None else factor)
             for w in range(len(win)):
                 v = occupied_volume(ell.center[w], ell.covariance[w], chi2, observed[w, -1, : len(pred_idx)],

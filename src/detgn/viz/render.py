@@ -19,7 +19,7 @@ from detgn.data.windows import EvalWindows, thin_windows
 from detgn.evaluate import evaluate, horizons
 from detgn.fileio import write_json
 from detgn.forecast import BASELINES, SamplingForecaster
-from detgn.uncertainty.calibration import coverage
+from detgn.uncertainty.calibration import Calibration, coverage
 from detgn.uncertainty.report import UncertaintyCollector, collect_uncertainty, fold_coverage, fold_scales
 from detgn.viz.options import VizOptions
 from detgn.viz.scene import ForecastScene, boundaries, boundary_label, forecast_scene
@@ -82,7 +82,7 @@ def render(
     window: int,
     out: Path,
     options: VizOptions = VizOptions(),
-    calibration: dict | None = None,
+    calibration: Calibration | None = None,
     title: str = "",
 ) -> VizResult:
     """Evaluate on ``tw`` and draw window ``window`` of ``action``; write everything into ``out``.
@@ -215,7 +215,7 @@ def drawn_boundaries(
     collector: UncertaintyCollector,
     drawn_fold: int,
     p: float,
-    calibration: dict | None,
+    calibration: Calibration | None,
     recalibration: str,
     frames: list[int],
     recalibrate: bool = True,
@@ -233,12 +233,12 @@ def drawn_boundaries(
         recalibration: the report's ``recalibration`` (how ``calibration``, or the cross-fit, recalibrates).
         frames: the report's horizon frames, over which the coverage is averaged.
     Returns:
-        ``({"scale": {str(p): (T,) factors}}`` or None for raw, :class:`DrawnBoundaries`).
+        ``(the drawn window's factors of level p as a Calibration, or None for raw, DrawnBoundaries)``.
     """
     scores = collector.arrays()
     d2, fold = scores["d2"], scores["fold"]  # (W, T, J), (W,)
     scales = None
-    if recalibrate and (calibration is None or str(p) in calibration.get("scale", {})):
+    if recalibrate and (calibration is None or float(p) in calibration.scale):
         scales = fold_scales(d2, fold, calibration, (p,))
         if not all(np.isfinite(s[p]).all() for s in scales):  # too few windows for level p
             scales = None
@@ -247,7 +247,7 @@ def drawn_boundaries(
         return None, DrawnBoundaries(p, None, float(np.mean(own[frames])), len(d2))
     covered = fold_coverage(d2, fold, scales, p)
     drawn = DrawnBoundaries(p, recalibration, float(np.mean(covered[frames])), len(d2))
-    return {"scale": {str(p): scales[drawn_fold][p].tolist()}}, drawn
+    return Calibration(scale={float(p): np.asarray(scales[drawn_fold][p], np.float64)}), drawn
 
 
 def _stats_position(tw: EvalWindows, stats: EvalWindows, action: str, window: int) -> int | None:

@@ -18,6 +18,7 @@ from detgn.forecast import SamplingForecaster
 from detgn.skeleton import EvalJoints, Skeleton
 from detgn.uncertainty import boundaries as builder
 from detgn.uncertainty.boundaries import Boundaries, Predictive
+from detgn.uncertainty.calibration import Calibration
 from detgn.uncertainty.segment import Tubes, tube_surface
 
 __all__ = ["Boundaries", "ForecastScene", "boundaries", "boundary_label", "forecast_scene", "tube_mesh"]
@@ -237,7 +238,7 @@ def forecast_scene(
 
 
 def boundaries(
-    scene: ForecastScene, p: float = 0.95, calibration: dict | None = None, n_stations: int = 8
+    scene: ForecastScene, p: float = 0.95, calibration: Calibration | None = None, n_stations: int = 8
 ) -> Boundaries:
     """Joint ellipsoids and segment tubes of the scene at level ``p``
     (:func:`detgn.uncertainty.boundaries.boundaries`: the ellipsoids from the predictive covariance,
