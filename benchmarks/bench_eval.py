@@ -59,7 +59,7 @@ def main() -> None:
         verdict = "met" if seconds <= TARGET_S else "NOT met"
         kind = "heads" if heads else "mc-dropout"
         print(f"{Path(name).name:<28} {kind:<11} {s:>3} {k:>5} {seconds:8.1f} {steal:>6}  {verdict}")
-        assert result["uncertainty_windows"] == windows
+        assert result.uncertainty is not None and result.uncertainty.windows == windows
 
 
 if __name__ == "__main__":

@@ -104,7 +104,7 @@ def main() -> None:
     joints = ""
     for size in range(1, n + 1):
         for idx in itertools.combinations(range(n), size):
-            table = evaluate(MemberSubset(base, forecasts, idx), tw)["mpjpe_mm"]
+            table = evaluate(MemberSubset(base, forecasts, idx), tw).mpjpe_mm
             joints = max(table, key=int)  # the full skeleton (32 for Human3.6M, 38 for CMU)
             row = np.array(table[joints]["average"])
             subsets["+".join(map(str, idx))] = {j: table[j]["average"] for j in table}

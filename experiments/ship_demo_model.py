@@ -30,7 +30,7 @@ from detgn.skeleton import CMU_EVAL
 def check(run: Path, dest: Path) -> None:
     clip = load_cmu_file(demo_clip_path(), use_cache=False)
     tw = motion_windows(clip, CMU_EVAL, 10, 25, "walking")
-    res = [evaluate(EnsembleForecaster.from_path(p), tw)["mpjpe_mm"]["25"]["average"] for p in (run, dest)]
+    res = [evaluate(EnsembleForecaster.from_path(p), tw).mpjpe_mm["25"]["average"] for p in (run, dest)]
     diff = np.abs(np.subtract(*res)).max()
     print("fp32:", " ".join(f"{v:.3f}" for v in res[0]))
     print("fp16:", " ".join(f"{v:.3f}" for v in res[1]))

@@ -30,19 +30,19 @@ def test_horizons_at_25_fps():
 def test_baselines_on_linear_motion_have_known_errors():
     tw = eval_windows(linear_motion())
     cv = evaluate(ConstantVelocity(), tw)
-    np.testing.assert_allclose(cv["mpjpe_mm"]["22"]["walking"], 0.0, atol=1e-3)
+    np.testing.assert_allclose(cv.mpjpe_mm["22"]["walking"], 0.0, atol=1e-3)
     zv = evaluate(ZeroVelocity(), tw)
     frames = np.array([k for _, k in horizons(25, 25.0)])
     # zero velocity is (k + 1) * 2 mm off at future frame k on the 22 predicted joints
-    np.testing.assert_allclose(zv["mpjpe_mm"]["22"]["walking"], (frames + 1) * 2.0, rtol=1e-5)
+    np.testing.assert_allclose(zv.mpjpe_mm["22"]["walking"], (frames + 1) * 2.0, rtol=1e-5)
     # 32-joint average: the 4 ground-truth joints are exact, the 6 copies are as wrong as their source
-    np.testing.assert_allclose(zv["mpjpe_mm"]["32"]["walking"], (frames + 1) * 2.0 * 28 / 32, rtol=1e-5)
-    assert zv["mpjpe_mm"]["22"]["average"] == zv["mpjpe_mm"]["22"]["walking"]
+    np.testing.assert_allclose(zv.mpjpe_mm["32"]["walking"], (frames + 1) * 2.0 * 28 / 32, rtol=1e-5)
+    assert zv.mpjpe_mm["22"]["average"] == zv.mpjpe_mm["22"]["walking"]
     # ADE: (k + 1) * 2 mm averaged over the 25 future frames; FDE: the last frame's 50 mm
-    assert zv["trajectory_joints"] == 22 and "min_ade_mm" not in zv  # a baseline draws no samples
-    np.testing.assert_allclose(zv["ade_mm"]["walking"], 2.0 * np.arange(1, 26).mean(), rtol=1e-5)
-    np.testing.assert_allclose(zv["fde_mm"]["walking"], 50.0, rtol=1e-5)
-    np.testing.assert_allclose(cv["ade_mm"]["average"], 0.0, atol=1e-3)
+    assert zv.trajectory_joints == 22 and "min_ade_mm" not in zv.to_json()  # a baseline draws no samples
+    np.testing.assert_allclose(zv.ade_mm["walking"], 2.0 * np.arange(1, 26).mean(), rtol=1e-5)
+    np.testing.assert_allclose(zv.fde_mm["walking"], 50.0, rtol=1e-5)
+    np.testing.assert_allclose(cv.ade_mm["average"], 0.0, atol=1e-3)
 
 
 def test_best_of_n_takes_each_windows_best_sample():

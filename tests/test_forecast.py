@@ -60,14 +60,15 @@ def test_a_user_sampling_forecaster_is_scored_with_uncertainty():
     tw = eval_windows(linear_motion())
     zv = evaluate(ZeroVelocity(), tw)
     got = evaluate(GaussianZeroVelocity(spread_mm=10.0), tw, samples=8, uncertainty=True)
-    assert got["mpjpe_mm"] == zv["mpjpe_mm"] and got["members"] == [zv["mpjpe_mm"]] * 2
-    assert got["predictive"] == "mc-dropout" and got["samples_per_member"] == 8
+    assert got.mpjpe_mm == zv.mpjpe_mm and got.members == [zv.mpjpe_mm] * 2
+    assert got.predictive == "mc-dropout" and got.samples_per_member == 8
     # two independent samples differ by N(0, 2 sigma^2) in each of the D = T J 3 coordinates
     d = tw.output_frames * len(tw.eval_joints.predicted) * 3
-    assert got["apd_mm"]["average"] == pytest.approx(10.0 * np.sqrt(2 * d), rel=0.02)
-    for member in got["apd_members_mm"]:
+    assert got.apd_mm["average"] == pytest.approx(10.0 * np.sqrt(2 * d), rel=0.02)
+    for member in got.apd_members_mm:
         assert member["average"] == pytest.approx(10.0 * np.sqrt(2 * d), rel=0.02)
+    assert got.uncertainty is not None and got.uncertainty.predictive == "mc-dropout"
     for key in ("coverage", "volume_mm3", "nll", "energy_score_mm", "isotropic"):
-        assert key in got
+        assert key in got.to_json()
     with pytest.raises(ValueError, match="predictive distribution"):
         evaluate(ZeroVelocity(), tw, uncertainty=True)

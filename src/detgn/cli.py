@@ -18,13 +18,16 @@ import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import tyro
 
 from detgn.config import Backend, DataConfig, DeviceOption, PredictorConfig, TaskOptions, TrainConfig
 from detgn.realtime.serve import ServeConfig, run_serve
 from detgn.viz.options import VizOptions
+
+if TYPE_CHECKING:
+    from detgn.evaluate import EvalResult  # the library (numpy, torch) loads inside the run_* functions
 
 
 @dataclass(frozen=True)
@@ -188,23 +191,15 @@ class VizConfig(DeviceOption):
     """Seed of the MC-dropout masks."""
 
 
-def run_eval(cfg: EvalConfig) -> dict:
-    """Run ``detgn eval``: print the tables, write JSON, return the result dict."""
-    from detgn import checks
+def run_eval(cfg: EvalConfig) -> EvalResult:
+    """Run ``detgn eval``: print the tables, write JSON, return the result."""
     from detgn.data.hrc import task_for_model
     from detgn.data.windows import test_windows
-    from detgn.evaluate import evaluate, format_table
-    from detgn.fileio import is_stdout, write_json
+    from detgn.evaluate import evaluate
     from detgn.forecast import SamplingForecaster, make_forecaster
     from detgn.model.shipped import model_calibration
 
-    for flag, value, low in (
-        ("--input-frames", cfg.input_frames, 1), ("--output-frames", cfg.output_frames, 1),
-        ("--samples", cfg.samples, 0), ("--draws", cfg.draws, 1), ("--stride", cfg.stride, 1),
-    ):  # fmt: skip
-        checks.at_least(flag, value, low)
-    checks.group_flags(cfg.data.dataset, {"--target": cfg.target, "--context": cfg.context, "--fps": cfg.fps})
-    checks.output_file("--json", cfg.json)
+    _check_eval_flags(cfg)
     data = cfg.data.select("eval")
     forecaster = make_forecaster(cfg.model, cfg.draws, cfg.device)
     info = forecaster.info if isinstance(forecaster, SamplingForecaster) else None  # baselines: none
@@ -224,56 +219,40 @@ def run_eval(cfg: EvalConfig) -> dict:
         missing = tw.missing
         raise SystemExit(f"no windows to evaluate under {data.root} for {data.subjects}; missing: {missing}")
     wanted = cfg.uncertainty or cfg.volume or cfg.online  # the stored calibration, read once for all three
-    calibration = model_calibration(cfg.model, data.subjects, cfg.output_frames) if wanted else None
-    result = evaluate(
-        forecaster, tw, samples=cfg.samples, uncertainty=cfg.uncertainty, calibration=calibration
-    )
-    for joints in result["mpjpe_mm"]:
-        print(format_table(result, joints), end="\n\n")
-    for k, member in enumerate(result.get("members", [])):
-        key = next(iter(member))
-        print(
-            f"member {k}: average MPJPE ({key} joints) "
-            + " ".join(f"{v:.2f}" for v in member[key]["average"])
-        )
-    for joints, gain in result.get("ensemble_vs_best_member_pct", {}).items():
-        beats = "beats" if max(gain) < 0 else "does NOT beat"
-        print(
-            f"ensemble vs its best member ({joints} joints, average, %): "
-            + " ".join(f"{v:+.1f}" for v in gain)
-            + f": {beats} every member at every horizon"
-        )
-    best = (f"; best of {result['best_of_n']} samples {result['min_ade_mm']['average']:.2f} / "
-            f"{result['min_fde_mm']['average']:.2f}") if "min_ade_mm" in result else ""  # fmt: skip
-    print(f"ADE / FDE (mm, {result['trajectory_joints']} joints, average over actions): "
-          f"{result['ade_mm']['average']:.2f} / {result['fde_mm']['average']:.2f}{best}")  # fmt: skip
-    if "apd_mm" in result:
-        members = " ".join(f"{m['average']:.2f}" for m in result["apd_members_mm"])
-        ens = result["apd_mm"]["average"]
-        print(f"APD (mm, predictive {result.get('predictive')}): ensemble {ens:.2f}, members {members}")
-    if "coverage" in result:
-        print(format_uncertainty(result))
+    cal = model_calibration(cfg.model, data.subjects, cfg.output_frames) if wanted else None
+    result = evaluate(forecaster, tw, samples=cfg.samples, uncertainty=cfg.uncertainty, calibration=cal)
     if cfg.volume:
-        from detgn.uncertainty.volume import format_volume, volume_report
+        from detgn.uncertainty.volume import volume_report
 
-        volume = volume_report(forecaster, tw, calibration=calibration, every=cfg.volume_every)
-        result["occupied_volume"] = volume
-        print(format_volume(result["occupied_volume"], result["horizons_ms"]))
+        result.occupied_volume = volume_report(forecaster, tw, calibration=cal, every=cfg.volume_every)
     if cfg.online:
-        from detgn.uncertainty.replay import format_online
-
-        result["online"] = run_online(cfg, forecaster, tw, data, task, calibration)
-        print(format_online(result["online"], result["horizons_ms"]))
-    if tw.missing_files:
-        absent = (
-            f"{len(tw.missing_files)} requested file(s) absent and skipped: {', '.join(tw.missing_files)}"
-        )
-        print(f"skipped: {tw.skipped}" if tw.skipped else absent)
-    if cfg.json is not None:
-        write_json(cfg.json, result)
-        if not is_stdout(cfg.json):
-            print(f"wrote {cfg.json}")
+        result.online = run_online(cfg, forecaster, tw, data, task, cal)
+    print(result.format())
+    _write_json(cfg.json, result.to_json())
     return result
+
+
+def _check_eval_flags(cfg: EvalConfig) -> None:
+    """``detgn eval``'s flags within their ranges, and --json writable (a one-line error otherwise)."""
+    from detgn import checks
+
+    for flag, value, low in (
+        ("--input-frames", cfg.input_frames, 1), ("--output-frames", cfg.output_frames, 1),
+        ("--samples", cfg.samples, 0), ("--draws", cfg.draws, 1), ("--stride", cfg.stride, 1),
+    ):  # fmt: skip
+        checks.at_least(flag, value, low)
+    checks.group_flags(cfg.data.dataset, {"--target": cfg.target, "--context": cfg.context, "--fps": cfg.fps})
+    checks.output_file("--json", cfg.json)
+
+
+def _write_json(path: Path | None, result: dict) -> None:
+    """``--json``: ``result`` into ``path`` (``-``: stdout), and a line saying where (not on stdout)."""
+    from detgn.fileio import is_stdout, write_json
+
+    if path is not None:
+        write_json(path, result)
+        if not is_stdout(path):
+            print(f"wrote {path}")
 
 
 def run_online(cfg: EvalConfig, forecaster, tw, data, task, stored) -> dict:
@@ -298,30 +277,6 @@ def run_online(cfg: EvalConfig, forecaster, tw, data, task, stored) -> dict:
     return online_report(forecaster, tw, step, stored, cfg.samples)
 
 
-def format_uncertainty(result: dict) -> str:
-    """Coverage (raw and recalibrated), volume, NLL and energy score per horizon, model vs isotropic."""
-    u, hz = result, result["horizons_ms"]
-    head = (f"uncertainty ({u['uncertainty_windows']} windows, predictive {u['predictive']}, "
-            f"recalibration {u['recalibration']})")  # fmt: skip
-    lines = [f"{head}; horizons (ms) " + " ".join(f"{h:>7}" for h in hz)]
-    for name, block in (("model", u), ("isotropic", u["isotropic"])):
-        for p in u["levels"]:
-            for key in ("coverage", "coverage_recalibrated"):
-                row = " ".join(f"{v:7.3f}" for v in block[key][str(p)])
-                lines.append(f"{name:<9} {key:<32} p={p:<5} {row}")
-        for key in ("volume_mm3", "volume_mm3_recalibrated", "volume_mm3_geomean_recalibrated"):
-            row = " ".join(f"{v:7.3g}" for v in block[key]["0.95"])
-            lines.append(f"{name:<9} {key + ' p=0.95':<40} {row}")
-        for key in ("radius_mm", "radius_mm_recalibrated"):
-            row = " ".join(f"{v:7.2f}" for v in block[key]["0.95"])
-            lines.append(f"{name:<9} {key + ' p=0.95':<40} {row}")
-        lines.append(f"{name:<9} {'nll (nats)':<40} " + " ".join(f"{v:7.2f}" for v in block["nll"]))
-        lines.append(
-            f"{name:<9} {'energy_score_mm':<40} " + " ".join(f"{v:7.2f}" for v in block["energy_score_mm"])
-        )
-    return "\n".join(lines)
-
-
 def run_demo(cfg: DemoConfig) -> Path:
     """Run ``detgn demo`` (detgn.demo.run_demo); returns the output folder."""
     from detgn.demo import run_demo as demo
@@ -340,9 +295,10 @@ def run_viz(cfg: VizConfig) -> Path:
     from detgn import checks
     from detgn.data.datasets import get_dataset
     from detgn.data.windows import motion_windows, test_windows
+    from detgn.evaluate import score_windows
     from detgn.model.ensemble import EnsembleForecaster
     from detgn.model.shipped import model_calibration
-    from detgn.viz.render import moving_window, render
+    from detgn.viz.render import drawn_scene, moving_window, render
 
     checks.at_least("--samples", cfg.draw.samples, 0)
     checks.at_least("--max-windows", cfg.draw.max_windows, 1)
@@ -386,7 +342,11 @@ def run_viz(cfg: VizConfig) -> Path:
     options = replace(cfg.draw, up=cfg.draw.up or ("xyz"[axis] if axis is not None else "y"))
     calibration = model_calibration(cfg.model, tw.subjects, t) if cfg.calibrated else None
     title = f"{Path(cfg.model).name}: {where} {action} ({tw.protocol}), window {window}"
-    res = render(forecaster, tw, action, window, cfg.out, options, calibration, title)
+    # the drawn window first: a seeded run draws its samples in the order it always has
+    scene = drawn_scene(forecaster, tw, action, window, options, title)
+    samples = forecaster.mc_samples(options.samples)
+    scored = score_windows(forecaster, tw, samples, calibration, options.max_windows)
+    res = render(scene, scored, tw, action, window, cfg.out, options, calibration)
     chosen = "the one that moves most over the horizon" if cfg.window is None else "--window"
     print(f"window: {action} {window} of {tw.counts()[action]} ({chosen})")
     print(f"drawn: {res.drawn.label}\n{res.listing()}")

@@ -16,12 +16,16 @@ were made"):
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from detgn.model import shipped
 from detgn.model.shipped import assets
 from detgn.uncertainty.calibration import Calibration
+
+if TYPE_CHECKING:
+    from detgn.viz.render import VizResult  # matplotlib and torch load when the demo runs
 
 MODEL_NAME = "cmu-demo-10-25"
 CLIP = ("cmu", "val", "walking", "walking_5.txt.gz")
@@ -48,39 +52,39 @@ def _row(label: str, values: list[float], fmt: str = "7.1f") -> str:
     return f"{label:<28}" + " ".join(f"{v:{fmt}}" for v in values)
 
 
-def summary(res: object) -> str:
+def summary(res: VizResult) -> str:
     """The demo's printed tables: MPJPE (model, members, baselines) and coverage per horizon."""
-    m = res.model
+    m, u = res.model, res.model.uncertainty
     joints = str(len(res.scene.predicted))
-    hz = m["horizons_ms"]
+    hz = m.horizons_ms
     lines = [
-        f"MPJPE (mm) at the horizon frame, {joints} predicted joints, {sum(m['windows'].values())} windows",
+        f"MPJPE (mm) at the horizon frame, {joints} predicted joints, {sum(m.windows.values())} windows",
         _row("horizon (ms)", hz, "7.0f"),
     ]
     for name, r in res.baselines.items():
-        lines.append(_row(name, r["mpjpe_mm"][joints]["average"]))
-    for k, member in enumerate(m.get("members", [])):
+        lines.append(_row(name, r.mpjpe_mm[joints]["average"]))
+    for k, member in enumerate(m.members or []):
         lines.append(_row(f"DE-TGN member {k}", member[joints]["average"]))
-    lines.append(_row("DE-TGN (ensemble mean)", m["mpjpe_mm"][joints]["average"]))
-    zv = np.array(res.baselines["zero-velocity"]["mpjpe_mm"][joints]["average"])
-    gain = 100.0 * (1.0 - np.array(m["mpjpe_mm"][joints]["average"]) / zv)
+    lines.append(_row("DE-TGN (ensemble mean)", m.mpjpe_mm[joints]["average"]))
+    zv = np.array(res.baselines["zero-velocity"].mpjpe_mm[joints]["average"])
+    gain = 100.0 * (1.0 - np.array(m.mpjpe_mm[joints]["average"]) / zv)
     lines.append(_row("  change vs zero-velocity (%)", list(-gain), "+7.0f"))
-    members = len(m.get("members", [])) or 1
+    members = len(m.members or []) or 1
     source = (
         f"predictive covariance of the {members} members' "
-        f"{'Student-t distributions' if m.get('student_t_dof') else 'Gaussians'} (covariance heads)"
-        if m["predictive"] == "heads"
-        else f"{m['samples_per_member']} x {members} MC-dropout samples"
+        f"{'Student-t distributions' if u.student_t_dof else 'Gaussians'} (covariance heads)"
+        if u.predictive == "heads"
+        else f"{m.uncertainty_samples} x {members} MC-dropout samples"
     )
     lines += [
         "",
         f"Coverage: fraction of true joint positions inside the level-p ellipsoid of the {source} "
-        f"(calibrated: = p; recalibration {m['recalibration']})",
+        f"(calibrated: = p; recalibration {u.recalibration})",
         _row("horizon (ms)", hz, "7.0f"),
     ]
-    for p in m["levels"]:
-        lines.append(_row(f"p = {p:<5} raw", m["coverage"][str(p)], "7.3f"))
-        lines.append(_row(f"p = {p:<5} recalibrated", m["coverage_recalibrated"][str(p)], "7.3f"))
+    for p in u.levels:
+        lines.append(_row(f"p = {p:<5} raw", u.model.coverage[p], "7.3f"))
+        lines.append(_row(f"p = {p:<5} recalibrated", u.model.coverage_recalibrated[p], "7.3f"))
     return "\n".join(lines)
 
 
@@ -111,7 +115,7 @@ def run_demo(
     seed: int = 0,
     max_windows: int = 512,
     device: str = "auto",
-) -> object:
+) -> VizResult:
     """Forecast the shipped clip with the shipped model, print the tables, write the pictures and list
     them.
 
@@ -135,9 +139,10 @@ def run_demo(
 
     from detgn.data.cmu import load_cmu_file
     from detgn.data.windows import motion_windows
+    from detgn.evaluate import score_windows
     from detgn.model.ensemble import EnsembleForecaster
     from detgn.skeleton import CMU_EVAL
-    from detgn.viz.render import VizOptions, render
+    from detgn.viz.render import VizOptions, drawn_scene, render
 
     torch.manual_seed(seed)
     out = Path(out) if out is not None else DEFAULT_OUT
@@ -153,9 +158,13 @@ def run_demo(
     )
     options = VizOptions(samples=samples, gif=gif, max_windows=max_windows)
     title = f"CMU {name} (held out from training), window {window}"
-    res = render(forecaster, tw, "walking", window, out, options, shipped_calibration(), title)
+    # the drawn window first: a seeded run draws its samples in the order it always has
+    scene = drawn_scene(forecaster, tw, "walking", window, options, title)
+    stored = shipped_calibration()
+    scored = score_windows(forecaster, tw, forecaster.mc_samples(samples), stored, max_windows)
+    res = render(scene, scored, tw, "walking", window, out, options, stored)
     print(summary(res))
-    print(calibration_note(forecaster, tw, res.model["horizons_ms"]))
+    print(calibration_note(forecaster, tw, scored.model.horizons_ms))
     print(f"\ndrawn: {res.drawn.label}")
     print(f"pictures and JSON in {out}/:\n{res.listing()}")
     return res

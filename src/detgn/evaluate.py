@@ -14,30 +14,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 from tqdm import tqdm
 
-from detgn.data.windows import EvalWindows
-from detgn.forecast import Forecaster, SamplingForecaster
-from detgn.metrics import ade_fde_sums, apd, best_of_n_sums, mpjpe_at_frame
+from detgn.data.windows import EvalWindows, thin_windows
+from detgn.forecast import BASELINES, Forecaster, SamplingForecaster
+from detgn.metrics import ade_fde_sums, apd, best_of_n_sums, horizons, mpjpe_at_frame
 from detgn.skeleton import EvalJoints
 
 if TYPE_CHECKING:
-    from detgn.uncertainty.report import UncertaintyCollector
-
-STANDARD_HORIZONS_MS = (80, 160, 320, 400, 560, 720, 880, 1000, 2000)
-"""Horizons the literature reports; those that fall on a forecast frame are reported."""
-
-
-def horizons(output_frames: int, fps: float) -> list[tuple[int, int]]:
-    """``(milliseconds, future frame index)`` of the standard horizons within ``output_frames`` frames.
-
-    Future frame ``k`` (0-based) lies ``(k + 1) / fps`` seconds after the last observed frame: at 25
-    fps, 80 ms is index 1 and 1000 ms index 24.
-    """
-    out = []
-    for ms in STANDARD_HORIZONS_MS:
-        frames = ms * fps / 1000.0
-        if abs(frames - round(frames)) < 1e-9 and 1 <= round(frames) <= output_frames:
-            out.append((ms, round(frames) - 1))
-    return out
+    from detgn.uncertainty.calibration import Calibration
+    from detgn.uncertainty.report import UncertaintyCollector, UncertaintyReport
 
 
 def _table_sums(pred: np.ndarray, future: np.ndarray, ej: EvalJoints) -> dict[str, np.ndarray]:
@@ -212,8 +196,144 @@ class _ActionRows:
                 rows["average"] = float(np.mean(list(rows.values())))
 
 
-def _sampling_block(sampling: SamplingForecaster, rows: _ActionRows, samples: int) -> dict:
-    """The keys of a sampling forecaster: ``members`` (their tables), ``ensemble_vs_best_member_pct``
+@dataclass
+class EvalResult:
+    """What :func:`evaluate` measured, and how; :meth:`to_json` is the JSON of ``detgn eval --json`` and
+    :meth:`format` its console tables. All errors in mm.
+
+    Attributes:
+        dataset, model, protocol, blocks, subjects, input_frames, output_frames, fps, horizons_ms, metric:
+            what was evaluated and how (``blocks``: ``"all"`` unless the windows were cut to time blocks).
+        mpjpe_mm: ``{joints: {action: [MPJPE per horizon], "average": [...]}}``, the (mean) forecast's.
+        windows: ``{action: windows}``; missing: actions without windows; missing_files: requested files
+            absent; input_groups: node-group datasets: the groups fed to the model (else empty).
+        members: a sampling forecaster's: one ``mpjpe_mm``-shaped table per member (else None).
+        ensemble_vs_best_member_pct: ``{joints: [% per horizon]}``, the ensemble's average MPJPE against
+            its best member's (with more than one member).
+        apd_mm, apd_members_mm: ``{action: APD, "average": ...}`` of the predictive distribution's samples,
+            and of each member's own (with trajectory samples); samples_per_member: MC-dropout passes;
+            predictive: the distribution (``heads`` or ``mc-dropout``); draws_per_component: heads' draws.
+        trajectory_joints, ade_mm, fde_mm: the point forecast's ADE / FDE ``{action: value, "average": ...}``;
+            best_of_n, min_ade_mm, min_fde_mm: of the best of ``best_of_n`` samples (with samples).
+        uncertainty: the uncertainty report (``evaluate(..., uncertainty=True)``, or added by viz).
+        uncertainty_samples: the MC-dropout passes of an uncertainty report added after the evaluation
+            (JSON key ``samples_per_member``), or None.
+        occupied_volume, online: the blocks of ``detgn eval --volume`` and ``--online``, or None.
+        skipped: what the loader skipped, printed (not in the JSON).
+    """
+
+    dataset: str
+    model: str
+    protocol: str
+    blocks: str
+    subjects: list[str]
+    input_frames: int
+    output_frames: int
+    fps: float
+    horizons_ms: list[int]
+    metric: str
+    mpjpe_mm: dict
+    windows: dict[str, int]
+    missing: list[str]
+    missing_files: list[str]
+    input_groups: list[str]
+    trajectory_joints: int
+    ade_mm: dict
+    fde_mm: dict
+    best_of_n: int = 0
+    min_ade_mm: dict | None = None
+    min_fde_mm: dict | None = None
+    members: list[dict] | None = None
+    ensemble_vs_best_member_pct: dict | None = None
+    apd_mm: dict | None = None
+    apd_members_mm: list[dict] | None = None
+    samples_per_member: int | None = None
+    predictive: str | None = None
+    draws_per_component: int | None = None
+    uncertainty: UncertaintyReport | None = None
+    uncertainty_samples: int | None = None
+    occupied_volume: dict | None = None
+    online: dict | None = None
+    skipped: str = ""
+
+    def to_json(self) -> dict:
+        """The JSON-ready dict of ``detgn eval --json`` (keys in the order the format has always had)."""
+        out: dict = {
+            "dataset": self.dataset, "model": self.model, "protocol": self.protocol,
+            **({"blocks": self.blocks} if self.blocks != "all" else {}),
+            "subjects": self.subjects, "input_frames": self.input_frames,
+            "output_frames": self.output_frames, "fps": self.fps, "horizons_ms": self.horizons_ms,
+            "metric": self.metric, "mpjpe_mm": self.mpjpe_mm,
+            "windows": self.windows, "missing": self.missing, "missing_files": self.missing_files,
+            **({"input_groups": self.input_groups} if self.input_groups else {}),
+        }  # fmt: skip
+        if self.members is not None:
+            out["members"] = self.members
+        if self.ensemble_vs_best_member_pct is not None:
+            out["ensemble_vs_best_member_pct"] = self.ensemble_vs_best_member_pct
+        if self.apd_mm is not None:
+            out.update(apd_mm=self.apd_mm, apd_members_mm=self.apd_members_mm)
+            out.update(samples_per_member=self.samples_per_member, predictive=self.predictive)
+            if self.draws_per_component is not None:
+                out["draws_per_component"] = self.draws_per_component
+        out.update(trajectory_joints=self.trajectory_joints, ade_mm=self.ade_mm, fde_mm=self.fde_mm)
+        if self.min_ade_mm is not None:
+            out.update(best_of_n=self.best_of_n, min_ade_mm=self.min_ade_mm, min_fde_mm=self.min_fde_mm)
+        if self.uncertainty is not None:
+            out.update(self.uncertainty.to_json())
+        if self.uncertainty_samples is not None:
+            out["samples_per_member"] = self.uncertainty_samples
+        for key in ("occupied_volume", "online"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
+        return out
+
+    def format(self) -> str:
+        """The console tables of ``detgn eval``: MPJPE per action and horizon (each joint set), the
+        members, ADE / FDE, APD, and the uncertainty, volume and online blocks present."""
+        lines = [format_table(self, joints) + "\n" for joints in self.mpjpe_mm]
+        for k, member in enumerate(self.members or []):
+            key = next(iter(member))
+            lines.append(f"member {k}: average MPJPE ({key} joints) " + _row(member[key]["average"], ".2f"))
+        for joints, gain in (self.ensemble_vs_best_member_pct or {}).items():
+            beats = "beats" if max(gain) < 0 else "does NOT beat"
+            lines.append(f"ensemble vs its best member ({joints} joints, average, %): {_row(gain, '+.1f')}: "
+                         f"{beats} every member at every horizon")  # fmt: skip
+        best = (f"; best of {self.best_of_n} samples {self.min_ade_mm['average']:.2f} / "
+                f"{self.min_fde_mm['average']:.2f}") if self.min_ade_mm is not None else ""  # fmt: skip
+        lines.append(f"ADE / FDE (mm, {self.trajectory_joints} joints, average over actions): "
+                     f"{self.ade_mm['average']:.2f} / {self.fde_mm['average']:.2f}{best}")  # fmt: skip
+        if self.apd_mm is not None:
+            members = _row([m["average"] for m in self.apd_members_mm or []], ".2f")
+            lines.append(f"APD (mm, predictive {self.predictive}): ensemble {self.apd_mm['average']:.2f}, "
+                         f"members {members}")  # fmt: skip
+        lines += self._blocks()
+        if self.missing_files:
+            files = ", ".join(self.missing_files)
+            absent = f"{len(self.missing_files)} requested file(s) absent and skipped: {files}"
+            lines.append(f"skipped: {self.skipped}" if self.skipped else absent)
+        return "\n".join(lines)
+
+    def _blocks(self) -> list[str]:
+        """The console tables of the uncertainty, occupied-volume and online blocks present."""
+        out = [] if self.uncertainty is None else [self.uncertainty.format(self.horizons_ms)]
+        if self.occupied_volume is not None:
+            from detgn.uncertainty.volume import format_volume  # loads the uncertainty modules only when used
+
+            out.append(format_volume(self.occupied_volume, self.horizons_ms))
+        if self.online is not None:
+            from detgn.uncertainty.replay import format_online
+
+            out.append(format_online(self.online, self.horizons_ms))
+        return out
+
+
+def _row(values: list[float], fmt: str) -> str:
+    return " ".join(f"{v:{fmt}}" for v in values)
+
+
+def _sampling_fields(sampling: SamplingForecaster, rows: _ActionRows, samples: int) -> dict:
+    """The fields of a sampling forecaster: ``members`` (their tables), ``ensemble_vs_best_member_pct``
     and, with trajectory samples, ``apd_mm`` / ``apd_members_mm`` and what the samples were."""
     out: dict = {"members": rows.tables[1:]}
     if len(rows.tables) > 2:
@@ -227,30 +347,14 @@ def _sampling_block(sampling: SamplingForecaster, rows: _ActionRows, samples: in
     return out
 
 
-def _protocol(forecaster: Forecaster, tw: EvalWindows, hz: list[tuple[int, int]]) -> dict:
-    """The keys that state what was evaluated and how (dataset, model, protocol, frames, windows)."""
-    return {
-        "dataset": tw.dataset,
-        "model": forecaster.name,
-        "protocol": tw.protocol,
-        **({"blocks": tw.blocks} if tw.blocks != "all" else {}),
-        "subjects": list(tw.subjects),
-        "input_frames": tw.input_frames,
-        "output_frames": tw.output_frames,
-        "fps": tw.fps,
-        "horizons_ms": [ms for ms, _ in hz],
-        "metric": "mpjpe_at_frame",
-    }
-
-
 def evaluate(
     forecaster: Forecaster,
     tw: EvalWindows,
     batch_size: int = 2048,
     samples: int = 0,
     uncertainty: bool = False,
-    calibration: dict | None = None,
-) -> dict:
+    calibration: Calibration | None = None,
+) -> EvalResult:
     """MPJPE at each standard horizon, per action, for the predicted joints and the full skeleton.
 
     The forecaster sees the ``N`` observed frames of the predicted joints only; its output is scored
@@ -259,20 +363,12 @@ def evaluate(
     :class:`detgn.skeleton.EvalJoints`).
 
     A :class:`detgn.forecast.SamplingForecaster` (e.g. :class:`detgn.model.ensemble.EnsembleForecaster`)
-    is scored by the mean of its members and member by member (key ``members``: one ``mpjpe_mm``-shaped
-    dict per member), and with covariance heads, or with ``samples > 0`` MC-dropout passes per member,
-    also gets ``apd_mm``: the APD (:func:`detgn.metrics.apd`, predicted joints, mm) of the predictive
-    distribution's trajectory samples per action, and ``apd_members_mm`` that of each member's own.
-    With ``uncertainty=True`` (a sampling forecaster only), the keys of
-    :meth:`detgn.uncertainty.report.UncertaintyCollector.report` are added (``coverage``,
-    ``coverage_recalibrated``, ``volume_mm3``, ``radius_mm``, ``nll``, ``energy_score_mm``, ..., the
-    same under ``isotropic``), using the stored ``calibration`` when given. Shows a progress bar.
-
-    Returns:
-        JSON-ready dict with keys ``dataset``, ``model``, ``protocol``, ``subjects``,
-        ``input_frames``, ``output_frames``, ``fps``, ``horizons_ms``, ``metric``, ``mpjpe_mm``
-        (``{joints: {action: [per horizon], "average": [...]}}``), ``windows`` (``{action: count}``),
-        ``missing`` and ``missing_files``, plus ``members`` / ``apd_mm`` / ``apd_members_mm`` as above.
+    is scored by the mean of its members and member by member (``members``), and with covariance heads,
+    or with ``samples > 0`` MC-dropout passes per member, also gets ``apd_mm``: the APD
+    (:func:`detgn.metrics.apd`, predicted joints, mm) of the predictive distribution's trajectory samples
+    per action, and ``apd_members_mm`` that of each member's own. With ``uncertainty=True`` (a sampling
+    forecaster only), ``uncertainty`` holds the :class:`~detgn.uncertainty.report.UncertaintyReport`,
+    using the stored ``calibration`` when given. Shows a progress bar.
     """
     sampling = forecaster if isinstance(forecaster, SamplingForecaster) else None
     hz = horizons(tw.output_frames, tw.fps)
@@ -288,26 +384,23 @@ def evaluate(
         rows.add(action, acc, frames, stochastic)
     bar.close()
     rows.add_averages()
-    extra = {} if sampling is None else _sampling_block(sampling, rows, samples)
     best_n = 0 if rows.last is None else rows.last.best_n
-    extra.update(trajectory_block(rows.traj, rows.traj_best, best_n, len(tw.eval_joints.predicted)))
-    if collector is not None:
-        extra.update(collector.report(frames, calibration))
-    return {
-        **_protocol(forecaster, tw, hz),
-        "mpjpe_mm": rows.tables[0],
-        "windows": tw.counts(),
-        "missing": list(tw.missing),
-        "missing_files": list(tw.missing_files),
-        **({"input_groups": list(tw.input_groups)} if tw.input_groups else {}),
-        **extra,
-    }
+    return EvalResult(
+        dataset=tw.dataset, model=forecaster.name, protocol=tw.protocol, blocks=tw.blocks,
+        subjects=list(tw.subjects), input_frames=tw.input_frames, output_frames=tw.output_frames, fps=tw.fps,
+        horizons_ms=[ms for ms, _ in hz], metric="mpjpe_at_frame", mpjpe_mm=rows.tables[0],
+        windows=tw.counts(), missing=list(tw.missing), missing_files=list(tw.missing_files),
+        input_groups=list(tw.input_groups), skipped=tw.skipped,
+        **trajectory_fields(rows.traj, rows.traj_best, best_n, len(tw.eval_joints.predicted)),
+        **({} if sampling is None else _sampling_fields(sampling, rows, samples)),
+        uncertainty=None if collector is None else collector.report(frames, calibration),
+    )  # fmt: skip
 
 
-def trajectory_block(traj: dict, best: dict, n: int, joints: int) -> dict:
-    """The JSON of the trajectory metrics: ``ade_mm`` and ``fde_mm`` (``{action: value, "average": ...}``,
-    the point forecast's, on the ``joints`` predicted joints) and, with trajectory samples, ``min_ade_mm``
-    and ``min_fde_mm`` (best of ``best_of_n`` samples)."""
+def trajectory_fields(traj: dict, best: dict, n: int, joints: int) -> dict:
+    """The trajectory metrics: ``ade_mm`` and ``fde_mm`` (``{action: value, "average": ...}``, the point
+    forecast's, on the ``joints`` predicted joints) and, with trajectory samples, ``min_ade_mm`` and
+    ``min_fde_mm`` (best of ``best_of_n`` samples)."""
 
     def table(rows: dict, k: int) -> dict:
         out = {a: float(v[k]) for a, v in rows.items()}
@@ -319,21 +412,58 @@ def trajectory_block(traj: dict, best: dict, n: int, joints: int) -> dict:
     return out
 
 
-def format_table(result: dict, joints: str) -> str:
-    """A per-action x per-horizon text table of ``result["mpjpe_mm"][joints]``."""
-    rows = result["mpjpe_mm"][joints]
-    hz = result["horizons_ms"]
+def format_table(result: EvalResult, joints: str) -> str:
+    """A per-action x per-horizon text table of ``result.mpjpe_mm[joints]``."""
+    rows = result.mpjpe_mm[joints]
     head = (
-        f"{result['model']} | {result['dataset']} {'/'.join(result['subjects'])} | "
-        f"protocol {result['protocol']} | "
-        f"{result['input_frames']} -> {result['output_frames']} frames @ {result['fps']:g} fps | "
+        f"{result.model} | {result.dataset} {'/'.join(result.subjects)} | protocol {result.protocol} | "
+        f"{result.input_frames} -> {result.output_frames} frames @ {result.fps:g} fps | "
         f"MPJPE at frame (mm), {joints} joints"
     )
     width = max([len(a) for a in rows] + [8])
-    lines = [head, f"{'action':<{width}} {'windows':>7} " + " ".join(f"{h:>7}" for h in hz)]
+    lines = [head, f"{'action':<{width}} {'windows':>7} " + " ".join(f"{h:>7}" for h in result.horizons_ms)]
     for action, values in rows.items():
-        count = result["windows"].get(action, sum(result["windows"].values()))
+        count = result.windows.get(action, sum(result.windows.values()))
         lines.append(f"{action:<{width}} {count:>7} " + " ".join(f"{v:7.2f}" for v in values))
-    if result["missing"]:
-        lines.append(f"missing (not evaluated): {', '.join(result['missing'])}")
+    if result.missing:
+        lines.append(f"missing (not evaluated): {', '.join(result.missing)}")
     return "\n".join(lines)
+
+
+@dataclass
+class ScoredWindows:
+    """A sampling forecaster's evaluation beside the baselines' on the same windows, with the per-window
+    uncertainty scores that the pictures of ``detgn viz`` draw (:func:`score_windows`).
+
+    Attributes:
+        model: the forecaster's result, its ``uncertainty`` report included.
+        baselines: ``{name: result}`` of :data:`detgn.forecast.BASELINES` on the same windows.
+        collector: the scored windows' uncertainty quantities (squared distances, folds), per window.
+        windows: the scored windows (at most ``max_windows`` of the given ones, evenly spaced).
+    """
+
+    model: EvalResult
+    baselines: dict[str, EvalResult]
+    collector: UncertaintyCollector
+    windows: EvalWindows
+
+
+def score_windows(
+    forecaster: SamplingForecaster,
+    tw: EvalWindows,
+    samples: int,
+    calibration: Calibration | None = None,
+    max_windows: int = 512,
+) -> ScoredWindows:
+    """Evaluate ``forecaster`` and the baselines on up to ``max_windows`` of ``tw`` (evenly spaced), and
+    report the uncertainty of its predictive distribution (``samples`` MC-dropout passes per member) with
+    the stored ``calibration``, else cross-fitted over two folds. Shows progress bars."""
+    from detgn.uncertainty.report import collect_uncertainty  # scipy.stats: only when drawn
+
+    stats = thin_windows(tw, max_windows)
+    model = evaluate(forecaster, stats)
+    baselines = {name: evaluate(cls(), stats) for name, cls in BASELINES.items()}
+    collector = collect_uncertainty(forecaster, stats, samples)
+    model.uncertainty = collector.report([k for _, k in horizons(tw.output_frames, tw.fps)], calibration)
+    model.uncertainty_samples = samples
+    return ScoredWindows(model, baselines, collector, stats)

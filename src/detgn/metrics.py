@@ -10,6 +10,23 @@ from __future__ import annotations
 
 import numpy as np
 
+STANDARD_HORIZONS_MS = (80, 160, 320, 400, 560, 720, 880, 1000, 2000)
+"""Horizons the literature reports; those that fall on a forecast frame are reported."""
+
+
+def horizons(output_frames: int, fps: float) -> list[tuple[int, int]]:
+    """``(milliseconds, future frame index)`` of the standard horizons within ``output_frames`` frames.
+
+    Future frame ``k`` (0-based) lies ``(k + 1) / fps`` seconds after the last observed frame: at 25
+    fps, 80 ms is index 1 and 1000 ms index 24.
+    """
+    out = []
+    for ms in STANDARD_HORIZONS_MS:
+        frames = ms * fps / 1000.0
+        if abs(frames - round(frames)) < 1e-9 and 1 <= round(frames) <= output_frames:
+            out.append((ms, round(frames) - 1))
+    return out
+
 
 def joint_errors(prediction: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Non-squared L2 distance per joint: ``(..., J, 3)`` x 2 -> ``(..., J)``."""

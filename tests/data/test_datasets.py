@@ -74,8 +74,8 @@ def test_a_new_dataset_is_evaluated_through_the_public_path(arm_takes: Path) -> 
     result = evaluate(ZeroVelocity(), tw)
     # the arm moves STEP_M per frame: the last observed pose is (k + 1) steps behind future frame k
     expected = [(k + 1) * STEP_M * 1000.0 for _, k in horizons(t, 25.0)]
-    np.testing.assert_allclose(result["mpjpe_mm"]["3"]["reach"], expected, rtol=1e-5)
-    assert result["dataset"] == "arm_takes" and result["subjects"] == ["test", "val"]
+    np.testing.assert_allclose(result.mpjpe_mm["3"]["reach"], expected, rtol=1e-5)
+    assert result.dataset == "arm_takes" and result.subjects == ["test", "val"]
 
 
 def test_a_new_dataset_gives_training_windows(arm_takes: Path) -> None:

@@ -24,7 +24,7 @@ def test_report_compares_the_smoothness_of_samples_with_the_truths():
     for samples in (walk, noise):
         collector = UncertaintyCollector()
         collector.add(Predictive(center, center, cov, samples, "heads"), truth, fold)
-        reports.append(collector.report(list(range(t)))["lag1_correlation"])
+        reports.append(collector.report(list(range(t))).lag1_correlation)
     expect = np.sqrt(np.arange(1, t) / np.arange(2, t + 1))
     np.testing.assert_allclose(reports[0]["samples"], expect, atol=0.03)
     np.testing.assert_allclose(reports[0]["truth"], expect, atol=0.08)

@@ -15,19 +15,27 @@ from PIL import Image
 from detgn.cli import main
 from detgn.data.windows import thin_windows
 from detgn.demo import demo_clip_path, shipped_calibration, shipped_model_path
+from detgn.evaluate import score_windows
 from detgn.uncertainty.boundaries import Predictive
 from detgn.uncertainty.calibration import Calibration, conformal_scale
 from detgn.uncertainty.report import UncertaintyCollector
 from detgn.viz import figures
-from detgn.viz.render import VizOptions, _stats_position, drawn_boundaries, render
+from detgn.viz.render import VizOptions, VizResult, _stats_position, drawn_boundaries, drawn_scene, render
 from detgn.viz.scene import boundaries
 from viz.conftest import NoisyZeroVelocity
+
+
+def _render(forecaster, tw, action: str, window: int, out, options: VizOptions) -> VizResult:
+    """What ``detgn viz`` does: the drawn window's scene, the numbers (cross-fitted), the pictures."""
+    scene = drawn_scene(forecaster, tw, action, window, options)
+    scored = score_windows(forecaster, tw, forecaster.mc_samples(options.samples), None, options.max_windows)
+    return render(scene, scored, tw, action, window, out, options)
 
 
 def test_render_writes_every_picture_and_consistent_json(clip_windows, tmp_path):
     small = thin_windows(clip_windows, 24)
     assert sum(len(s) for _, s in small.starts["walking"]) == 24
-    res = render(
+    res = _render(
         NoisyZeroVelocity(),
         clip_windows,
         "walking",
@@ -46,7 +54,7 @@ def test_render_writes_every_picture_and_consistent_json(clip_windows, tmp_path)
     # the noisy copy of the last pose is worse than the last pose itself
     assert np.all(np.array(model["mpjpe_mm"]["25"]["average"]) > np.array(zv["mpjpe_mm"]["25"]["average"]))
     with pytest.raises(ValueError, match="window 999"):
-        render(NoisyZeroVelocity(), clip_windows, "walking", 999, tmp_path, VizOptions(samples=2, gif=False))
+        drawn_scene(NoisyZeroVelocity(), clip_windows, "walking", 999, VizOptions(samples=2, gif=False))
 
 
 class NoisyStudent(NoisyZeroVelocity):
@@ -66,10 +74,10 @@ def test_the_pictures_show_the_reported_coverage(clip_windows, tmp_path, monkeyp
         return reliability(levels, coverage, *args, **kwargs)
 
     monkeypatch.setattr(figures, "reliability", spy)
-    res = render(
+    res = _render(
         forecaster(), clip_windows, "walking", 5, tmp_path, VizOptions(samples=3, gif=False, max_windows=12)
     )
-    model = res.model
+    model = res.model.to_json()
     assert ("student_t_dof" in model) is (forecaster is NoisyStudent)
     # the reliability lines at p = 0.95 are the reported raw coverage, horizon by horizon
     at = int(np.flatnonzero(np.isclose(plotted["levels"], 0.95))[0])

@@ -29,8 +29,8 @@ from scipy.special import gammaln
 from tqdm import tqdm
 
 from detgn.data.windows import gather_windows
-from detgn.evaluate import horizons
 from detgn.forecast import SamplingForecaster
+from detgn.metrics import horizons
 from detgn.uncertainty.boundaries import Predictive, joint_boundaries
 from detgn.uncertainty.calibration import LEVELS, Calibration, energy_score, isotropic_energy_score
 from detgn.uncertainty.ellipsoid import Ellipsoids, chi2_threshold

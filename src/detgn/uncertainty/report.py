@@ -16,6 +16,7 @@ there is only one).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from tqdm import tqdm
@@ -39,6 +40,100 @@ from detgn.uncertainty.calibration import (
     student_nll,
 )
 from detgn.uncertainty.ellipsoid import student_level_factor
+
+
+@dataclass(frozen=True)
+class Scores:
+    """The scores of one predictive distribution (the model's, or the isotropic baseline's) at the
+    reported horizons; ``{p: [...]}`` holds one value per horizon and level ``p``.
+
+    Attributes:
+        coverage, coverage_recalibrated: fraction of (window, joint) units inside the level-``p``
+            region, raw and recalibrated.
+        sharpness: ``{name: {p: [...]}}``: ``volume_mm3``, ``volume_mm3_geomean`` and ``radius_mm``
+            (mm^3, mm^3, mm), each raw and ``_recalibrated``.
+        nll: nats per unit; energy_score_mm: mm.
+    """
+
+    coverage: dict[float, list[float]]
+    coverage_recalibrated: dict[float, list[float]]
+    sharpness: dict[str, dict[float, list[float]]]
+    nll: list[float]
+    energy_score_mm: list[float]
+
+    def to_json(self) -> dict:
+        """The block's JSON (levels as keys ``str(p)``)."""
+
+        def by_level(block: dict[float, list[float]]) -> dict[str, list[float]]:
+            return {str(p): v for p, v in block.items()}
+
+        sharp = {name: by_level(block) for name, block in self.sharpness.items()}
+        recalibrated = by_level(self.coverage_recalibrated)
+        return {"coverage": by_level(self.coverage), "coverage_recalibrated": recalibrated, **sharp,
+                "nll": self.nll, "energy_score_mm": self.energy_score_mm}  # fmt: skip
+
+    def format(self, name: str, levels: Sequence[float]) -> list[str]:
+        """The console rows of ``name`` (``model`` or ``isotropic``): coverage at every level, sharpness at
+        0.95, NLL and energy score."""
+        lines = []
+        for p in levels:
+            for key in ("coverage", "coverage_recalibrated"):
+                row = " ".join(f"{v:7.3f}" for v in getattr(self, key)[p])
+                lines.append(f"{name:<9} {key:<32} p={p:<5} {row}")
+        for key, fmt in (("volume_mm3", "7.3g"), ("volume_mm3_recalibrated", "7.3g"),
+                         ("volume_mm3_geomean_recalibrated", "7.3g"), ("radius_mm", "7.2f"),
+                         ("radius_mm_recalibrated", "7.2f")):  # fmt: skip
+            row = " ".join(f"{v:{fmt}}" for v in self.sharpness[key][0.95])
+            lines.append(f"{name:<9} {key + ' p=0.95':<40} {row}")
+        lines.append(f"{name:<9} {'nll (nats)':<40} " + " ".join(f"{v:7.2f}" for v in self.nll))
+        lines.append(
+            f"{name:<9} {'energy_score_mm':<40} " + " ".join(f"{v:7.2f}" for v in self.energy_score_mm)
+        )
+        return lines
+
+
+@dataclass(frozen=True)
+class UncertaintyReport:
+    """The uncertainty metrics of an evaluation (:meth:`UncertaintyCollector.report`); :meth:`to_json` is
+    their block of ``detgn eval --json``, :meth:`format` their console table.
+
+    Attributes:
+        levels: the reported levels; predictive: the distribution (``heads`` or ``mc-dropout``);
+        windows: the scored windows; recalibration: how the recalibrated rows were recalibrated
+            (``"stored with the model"`` or ``"cross-fitted over 2 folds"``).
+        student_t_dof: Student-t heads: the degrees of freedom per reported horizon, else None.
+        model, isotropic: the scores of the model and of the isotropic baseline.
+        lag1_correlation: ``samples`` and ``truth``: correlation of the deviations from the predictive
+            mean between consecutive horizons ``(t, t + 1)``, every horizon pair.
+    """
+
+    levels: list[float]
+    predictive: str
+    windows: int
+    recalibration: str
+    student_t_dof: list[float] | None
+    model: Scores
+    isotropic: Scores
+    lag1_correlation: dict[str, list[float]]
+
+    def to_json(self) -> dict:
+        """The JSON keys of ``detgn eval --uncertainty`` (the model's scores at the top level)."""
+        return {
+            "levels": self.levels, "predictive": self.predictive, "uncertainty_windows": self.windows,
+            "recalibration": self.recalibration,
+            **({"student_t_dof": self.student_t_dof} if self.student_t_dof is not None else {}),
+            **self.model.to_json(), "lag1_correlation": self.lag1_correlation,
+            "isotropic": self.isotropic.to_json(),
+        }  # fmt: skip
+
+    def format(self, horizons_ms: Sequence[int]) -> str:
+        """Coverage (raw and recalibrated), volume, NLL and energy score per horizon (``horizons_ms``, the
+        report's), model vs isotropic."""
+        head = (f"uncertainty ({self.windows} windows, predictive {self.predictive}, "
+                f"recalibration {self.recalibration})")  # fmt: skip
+        lines = [f"{head}; horizons (ms) " + " ".join(f"{h:>7}" for h in horizons_ms)]
+        lines += self.model.format("model", self.levels) + self.isotropic.format("isotropic", self.levels)
+        return "\n".join(lines)
 
 
 def collect_uncertainty(
@@ -129,12 +224,11 @@ class UncertaintyCollector:
             "windows": len(a["d2"]),
         }
 
-    def report(self, frames: list[int], stored: dict | None = None) -> dict:
-        """The JSON block: ``coverage``, ``coverage_recalibrated``, ``volume_mm3``, ``nll``,
-        ``energy_score_mm`` (model) and the same under ``isotropic``; values at ``frames``;
-        ``lag1_correlation`` (``samples`` and ``truth``, every horizon pair). Sharpness:
-        ``volume_mm3`` (mean over units), ``volume_mm3_geomean`` and ``radius_mm`` (mean equivalent
-        radius ``(3 V / 4 pi)^(1/3)``), each raw and ``_recalibrated``."""
+    def report(self, frames: list[int], stored: Calibration | None = None) -> UncertaintyReport:
+        """The :class:`UncertaintyReport` at the horizon ``frames``: coverage raw and recalibrated, NLL,
+        energy score and sharpness (``volume_mm3``: mean over units, ``volume_mm3_geomean``, ``radius_mm``:
+        mean equivalent radius ``(3 V / 4 pi)^(1/3)``; each raw and ``_recalibrated``) of the model and
+        of the isotropic baseline, and the lag-1 correlations."""
         a = self.arrays()
         d2, logdet, mean, target, fold = a["d2"], a["logdet"], a["mean"], a["target"], a["fold"]
 
@@ -142,7 +236,7 @@ class UncertaintyCollector:
             return [float(x) for x in np.asarray(v)[frames]]
 
         def by_level(d):
-            return {str(p): at(v) for p, v in d.items()}
+            return {p: at(v) for p, v in d.items()}
 
         own = self.own_scale(LEVELS, d2.shape[1])
         nll = gaussian_nll(d2, logdet) if self.dof is None else student_nll(d2, logdet, self.dof)
@@ -177,31 +271,33 @@ class UncertaintyCollector:
             for p in LEVELS:
                 iso_recal[p] += coverage(iso_d2[test], (p,), iso_scale)[p] * share
             iso_energy += isotropic_energy_score(mean[test], target[test], var) * share
-        return {
-            "levels": list(LEVELS),
-            "predictive": self.source,
-            "uncertainty_windows": len(d2),
-            "recalibration": "stored with the model" if stored is not None else "cross-fitted over 2 folds",
-            **({"student_t_dof": at(self.dof)} if self.dof is not None else {}),
-            "coverage": by_level(coverage(d2, scale=own)),
-            "coverage_recalibrated": by_level(recal),
-            **_sharpness_block(_sharpness(logdet, own), sharp, by_level),
-            "nll": at(nll),
-            "energy_score_mm": at(self.energy_sum / self.count),
+        return UncertaintyReport(
+            levels=list(LEVELS),
+            predictive=self.source,
+            windows=len(d2),
+            recalibration="stored with the model" if stored is not None else "cross-fitted over 2 folds",
+            student_t_dof=at(self.dof) if self.dof is not None else None,
+            model=Scores(
+                by_level(coverage(d2, scale=own)),
+                by_level(recal),
+                _sharpness_block(_sharpness(logdet, own), sharp, by_level),
+                at(nll),
+                at(self.energy_sum / self.count),
+            ),
+            isotropic=Scores(
+                by_level(coverage(iso_d2)),
+                by_level(iso_recal),
+                _sharpness_block(_sharpness(iso_logdet), iso_sharp, by_level),
+                at(gaussian_nll(iso_d2, iso_logdet)),
+                at(iso_energy),
+            ),
             # smoothness of the trajectory samples against the truth's: correlation of the deviations
             # from the predictive mean between consecutive horizons (t, t + 1), t = 0..T-2
-            "lag1_correlation": {
+            lag1_correlation={
                 "samples": [float(v) for v in lag1_correlation(self.lag1_samples)],
                 "truth": [float(v) for v in lag1_correlation(self.lag1_truth)],
             },
-            "isotropic": {
-                "coverage": by_level(coverage(iso_d2)),
-                "coverage_recalibrated": by_level(iso_recal),
-                **_sharpness_block(_sharpness(iso_logdet), iso_sharp, by_level),
-                "nll": at(gaussian_nll(iso_d2, iso_logdet)),
-                "energy_score_mm": at(iso_energy),
-            },
-        }
+        )
 
 
 def fold_scales(

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from detgn.evaluate import horizons
+from detgn.metrics import horizons
 from detgn.uncertainty.boundaries import joint_boundaries
 from detgn.uncertainty.calibration import Calibration
 from detgn.uncertainty.ellipsoid import chi2_threshold

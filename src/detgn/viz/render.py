@@ -1,9 +1,9 @@
 """Every picture of ``detgn viz`` and ``detgn demo`` for one forecaster and one set of windows.
 
-The numbers come from the evaluation code: MPJPE tables from :func:`detgn.evaluate.evaluate` (model,
-members, zero- and constant-velocity baselines, on the same windows), coverage from
-:mod:`detgn.uncertainty.report` and :mod:`detgn.uncertainty.calibration` (the same Gaussians whose
-ellipsoids are drawn). The drawn boundaries are recalibrated by the rule of the reported recalibrated
+Viz draws what the evaluation measured: the numbers come in as :func:`detgn.evaluate.score_windows`
+(MPJPE of the model, its members and the zero- and constant-velocity baselines on the same windows, and
+the uncertainty report of :mod:`detgn.uncertainty.report`: the same Gaussians whose ellipsoids are
+drawn). The drawn boundaries are recalibrated by the rule of the reported recalibrated
 coverage (the stored factors, else those cross-fitted on the other fold), and the boundary row says so
 and at what coverage (:class:`DrawnBoundaries`).
 """
@@ -15,12 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from detgn.data.windows import EvalWindows, thin_windows
-from detgn.evaluate import evaluate, horizons
+from detgn.data.windows import EvalWindows
+from detgn.evaluate import EvalResult, ScoredWindows, horizons
 from detgn.fileio import write_json
-from detgn.forecast import BASELINES, SamplingForecaster
+from detgn.forecast import SamplingForecaster
+from detgn.uncertainty.boundaries import Boundaries
 from detgn.uncertainty.calibration import Calibration, coverage
-from detgn.uncertainty.report import UncertaintyCollector, collect_uncertainty, fold_coverage, fold_scales
+from detgn.uncertainty.report import UncertaintyCollector, fold_coverage, fold_scales
 from detgn.viz.options import VizOptions
 from detgn.viz.scene import ForecastScene, boundaries, boundary_label, forecast_scene
 
@@ -58,15 +59,15 @@ class VizResult:
 
     Attributes:
         files: ``{kind: path}`` (``grid``, ``gif``, ``errors``, ``reliability``, ``rrd``, ``bag``, JSON).
-        model: :func:`detgn.evaluate.evaluate` result of the model, plus the uncertainty report keys.
-        baselines: ``{name: evaluate result}`` on the same windows.
+        model: the model's :class:`~detgn.evaluate.EvalResult`, its uncertainty report included.
+        baselines: ``{name: result}`` on the same windows.
         scene: the drawn window.
         drawn: what the boundary row draws.
     """
 
     files: dict[str, Path] = field(default_factory=dict)
-    model: dict = field(default_factory=dict)
-    baselines: dict[str, dict] = field(default_factory=dict)
+    model: EvalResult | None = None
+    baselines: dict[str, EvalResult] = field(default_factory=dict)
     scene: ForecastScene | None = None
     drawn: DrawnBoundaries | None = None
 
@@ -75,112 +76,131 @@ class VizResult:
         return "\n".join(f"{kind:<24} {file}" for kind, file in self.files.items())
 
 
-def render(
+def drawn_scene(
     forecaster: SamplingForecaster,
+    tw: EvalWindows,
+    action: str,
+    window: int,
+    options: VizOptions = VizOptions(),
+    title: str = "",
+) -> ForecastScene:
+    """The forecast of window ``window`` of ``action`` (an index into ``tw.windows(action)``) to draw, with
+    the context groups' (partner, robot) skeletons the windows carry; ``title`` describes the data on every
+    picture (default: dataset, action, window)."""
+    wins = tw.windows(action)
+    if not 0 <= window < len(wins):
+        raise ValueError(f"window {window}: {action} has {len(wins)} windows (0 to {len(wins) - 1})")
+    title = title or f"{tw.dataset} {'/'.join(tw.subjects)} {action}, window {window}"
+    j = tw.eval_joints.skeleton.num_joints  # windows may carry context joints (partner, robot) after these
+    model_input, _ = tw.split(wins[window : window + 1], forecaster.context_joints)
+    partner = wins[window][:, j:] if wins.shape[2] > j else None
+    samples = forecaster.mc_samples(options.samples)
+    return forecast_scene(
+        forecaster, wins[window][:, :j], tw.eval_joints, tw.input_frames, samples, title, fps=tw.fps,
+        partner=partner, partner_segments=context_links(tw, action), up=options.up or "y",
+        model_input=model_input[0],
+    )  # fmt: skip
+
+
+def render(
+    scene: ForecastScene,
+    scored: ScoredWindows,
     tw: EvalWindows,
     action: str,
     window: int,
     out: Path,
     options: VizOptions = VizOptions(),
     calibration: Calibration | None = None,
-    title: str = "",
 ) -> VizResult:
-    """Evaluate on ``tw`` and draw window ``window`` of ``action``; write everything into ``out``.
+    """Draw ``scene`` (window ``window`` of ``tw``'s ``action``, :func:`drawn_scene`) and the numbers of
+    ``scored`` (:func:`detgn.evaluate.score_windows` of ``tw``); write everything into ``out`` (created).
 
     Args:
-        forecaster: e.g. :class:`detgn.model.ensemble.EnsembleForecaster`, mm.
-        tw: the windows (the error and reliability plots use up to ``options.max_windows`` of them).
-        action, window: the drawn window: index into ``tw.windows(action)``.
-        out: output folder (created).
-        calibration: stored recalibration (``calibration.json``) fitted on other data, or ``None``
-            (the numbers, the reliability plot and the drawn boundaries then recalibrate cross-fitted over
-            two folds of the scored windows; ``options.draw_recalibrated=False`` draws raw boundaries).
-        title: describes the data on every picture (default: dataset, action, window).
+        calibration: the stored recalibration ``scored`` was reported with, or ``None`` (the drawn
+            boundaries then recalibrate cross-fitted over two folds of the scored windows;
+            ``options.draw_recalibrated=False`` draws raw boundaries).
     Returns:
         :class:`VizResult`.
     """
-    from detgn.viz import figures
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    wins = tw.windows(action)
-    if not 0 <= window < len(wins):
-        raise ValueError(f"window {window}: {action} has {len(wins)} windows (0 to {len(wins) - 1})")
-    n, t = tw.input_frames, tw.output_frames
-    samples = forecaster.mc_samples(options.samples)
-    title = title or f"{tw.dataset} {'/'.join(tw.subjects)} {action}, window {window}"
-    frames = sorted({min(max(round(ms * tw.fps / 1000.0) - 1, 0), t - 1) for ms in options.horizons_ms})
-    j = tw.eval_joints.skeleton.num_joints  # windows may carry context joints (partner, robot) after these
-    model_input, _ = tw.split(wins[window : window + 1], forecaster.context_joints)
-    partner = wins[window][:, j:] if wins.shape[2] > j else None
-    scene = forecast_scene(
-        forecaster, wins[window][:, :j], tw.eval_joints, n, samples, title, fps=tw.fps,
-        partner=partner, partner_segments=context_links(tw, action), up=options.up or "y",
-        model_input=model_input[0],
+    model, report = scored.model, scored.model.uncertainty
+    assert report is not None, "score_windows reports the uncertainty"
+    hz_frames = [k for _, k in horizons(tw.output_frames, tw.fps)]
+    at = _stats_position(tw, scored.windows, action, window)
+    drawn_fold = int(scored.collector.arrays()["fold"][at]) if at is not None else 0  # not scored: no fold
+    drawn_calibration, drawn = drawn_boundaries(
+        scored.collector, drawn_fold, options.p, calibration, report.recalibration, hz_frames,
+        options.draw_recalibrated,
     )  # fmt: skip
-    res = VizResult(scene=scene)
-
-    # numbers over (up to max_windows of) all windows
-    stats = thin_windows(tw, options.max_windows)
-    res.model = evaluate(forecaster, stats)
-    for name, cls in BASELINES.items():
-        res.baselines[name] = evaluate(cls(), stats)
-    hz = horizons(t, tw.fps)
-    hz_frames = [k for _, k in hz]
-    collector = collect_uncertainty(forecaster, stats, samples)
-    res.model.update(collector.report(hz_frames, calibration), samples_per_member=samples)
-    scores = collector.arrays()
-    d2 = scores["d2"]  # (W, T, J_pred)
-
-    at = _stats_position(tw, stats, action, window)
-    drawn_fold = int(scores["fold"][at]) if at is not None else 0  # not scored: neither fold holds it
-    how = res.model["recalibration"]
-    drawn_calibration, res.drawn = drawn_boundaries(
-        collector, drawn_fold, options.p, calibration, how, hz_frames, options.draw_recalibrated
+    res = VizResult(model=model, baselines=scored.baselines, scene=scene, drawn=drawn)
+    res.files.update(
+        _draw_window(scene, boundaries(scene, options.p, drawn_calibration), out, options, drawn)
     )
-    bounds = boundaries(scene, options.p, drawn_calibration)
-    look = dict(elev=options.elev, azim=options.azim, label=res.drawn.label)
-    res.files["grid"] = figures.forecast_grid(scene, bounds, frames, out / "forecast_grid.png", **look)
+    res.files.update(_draw_numbers(scored, tw, out))
+    res.files["model_json"] = write_json(out / "de-tgn.json", model.to_json())
+    for name, r in scored.baselines.items():
+        res.files[f"{name}_json"] = write_json(out / f"{name}.json", r.to_json())
+    return res
+
+
+def _draw_window(
+    scene: ForecastScene, bounds: Boundaries, out: Path, options: VizOptions, drawn: DrawnBoundaries
+) -> dict[str, Path]:
+    """The drawn window's pictures: the grid, and the animation, rerun recording and ROS bag asked for."""
+    from detgn.viz import figures
+
+    t = scene.truth.shape[0]  # (T, J, 3): the forecast frames
+    frames = sorted({min(max(round(ms * scene.fps / 1000.0) - 1, 0), t - 1) for ms in options.horizons_ms})
+    look = dict(elev=options.elev, azim=options.azim, label=drawn.label)
+    files = {"grid": figures.forecast_grid(scene, bounds, frames, out / "forecast_grid.png", **look)}
     if options.gif:
-        res.files["gif"] = figures.forecast_gif(scene, bounds, out / "forecast.gif", **look)
+        files["gif"] = figures.forecast_gif(scene, bounds, out / "forecast.gif", **look)
     if options.rerun:
         from detgn.viz.rerun_rrd import write_rrd
 
-        res.files["rrd"] = write_rrd(scene, bounds, out / "forecast.rrd")
+        files["rrd"] = write_rrd(scene, bounds, out / "forecast.rrd")
     if options.ros:
         from detgn.viz.ros_bag import write_bag
 
-        res.files["bag"] = write_bag(scene, bounds, out / "forecast_bag")
+        files["bag"] = write_bag(scene, bounds, out / "forecast_bag")
+    return files
 
+
+def _draw_numbers(scored: ScoredWindows, tw: EvalWindows, out: Path) -> dict[str, Path]:
+    """The error-vs-horizon plot (model, members, baselines) and the reliability plot (the report's raw
+    coverage at every level of :data:`RELIABILITY_LEVELS`, and its recalibrated coverage)."""
+    from detgn.viz import figures
+
+    model, report, stats = scored.model, scored.model.uncertainty, scored.windows
+    assert report is not None
+    t = tw.output_frames
+    hz = horizons(t, tw.fps)
     levels = tuple(float(p) for p in RELIABILITY_LEVELS)
-    curves = coverage(d2, levels, collector.own_scale(levels, t))  # the report's raw coverage, at every level
-    count = sum(res.model["windows"].values())
+    d2 = scored.collector.arrays()["d2"]  # (W, T, J_pred)
+    curves = coverage(d2, levels, scored.collector.own_scale(levels, t))  # the report's raw coverage
+    count = sum(model.windows.values())
     where = f"{tw.dataset} {'/'.join(tw.subjects)} {', '.join(stats.starts)}: {count} windows"
     joints = str(len(tw.eval_joints.predicted))
-    mpjpe = {"DE-TGN (ensemble mean)": res.model["mpjpe_mm"][joints]["average"]}
-    for k, member in enumerate(res.model.get("members", [])):
+    mpjpe = {"DE-TGN (ensemble mean)": model.mpjpe_mm[joints]["average"]}
+    for k, member in enumerate(model.members or []):
         mpjpe[f"member {k}"] = member[joints]["average"]
-    for name, r in res.baselines.items():
-        mpjpe[name] = r["mpjpe_mm"][joints]["average"]
-    res.files["errors"] = figures.error_vs_horizon(
-        res.model["horizons_ms"], mpjpe, out / "error_vs_horizon.png",
+    for name, r in scored.baselines.items():
+        mpjpe[name] = r.mpjpe_mm[joints]["average"]
+    files = {}
+    files["errors"] = figures.error_vs_horizon(
+        model.horizons_ms, mpjpe, out / "error_vs_horizon.png",
         f"MPJPE of the {joints} predicted joints ({where})",
         thin=tuple(k for k in mpjpe if k.startswith("member")),
     )  # fmt: skip
-    recal = {
-        ms: {float(p): res.model["coverage_recalibrated"][p][i] for p in res.model["coverage_recalibrated"]}
-        for i, (ms, _) in enumerate(hz)
-    }
-    res.files["reliability"] = figures.reliability(
+    recal = report.model.coverage_recalibrated
+    files["reliability"] = figures.reliability(
         RELIABILITY_LEVELS, {ms: np.array([curves[float(p)][k] for p in RELIABILITY_LEVELS]) for ms, k in hz},
         out / "reliability.png",
-        f"Joint ellipsoid coverage vs level, per horizon\n({where}; recalibration {how})",
-        recalibrated=recal,
+        f"Joint ellipsoid coverage vs level, per horizon\n({where}; recalibration {report.recalibration})",
+        recalibrated={ms: {p: recal[p][i] for p in recal} for i, (ms, _) in enumerate(hz)},
     )  # fmt: skip
-    res.files["model_json"] = write_json(out / "de-tgn.json", res.model)
-    for name, r in res.baselines.items():
-        res.files[f"{name}_json"] = write_json(out / f"{name}.json", r)
-    return res
+    return files
 
 
 def moving_window(tw: EvalWindows, action: str) -> int:
