@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from detgn.bench import cpu_times, load_shares
-from detgn.data.windows import test_windows
+from detgn.data.datasets import WindowSpec, test_windows
 from detgn.evaluate import evaluate
 from detgn.forecast import make_forecaster
 
@@ -39,7 +39,7 @@ def main() -> None:
     if len(samples) != len(args.models):
         parser.error("--samples: give one S, or one per model")
     torch.set_num_threads(args.threads)
-    tw = test_windows("h36m", args.root, ("S11",), "mao256", 10, 25)
+    tw = test_windows("h36m", args.root, ("S11",), WindowSpec("mao256", 10, 25))
     windows = sum(tw.counts().values())
     cpu = platform.processor() or platform.machine()
     print(f"machine: {cpu}, {os.cpu_count()} CPUs, torch {torch.__version__}, {args.threads} threads")

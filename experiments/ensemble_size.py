@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from detgn.data.windows import test_windows
+from detgn.data.datasets import WindowSpec, test_windows
 from detgn.evaluate import evaluate, horizons
 from detgn.fileio import write_json
 from detgn.forecast import make_forecaster
@@ -94,10 +94,9 @@ def main() -> None:
     n = base.members
     if n < 2:
         raise SystemExit(f"{args.model}: {n} member; sub-ensembles need at least 2")
-    tw = test_windows(
-        args.dataset, args.root, tuple(args.subjects), args.protocol, args.input_frames, args.output_frames,
-        tuple(args.actions) if args.actions else None,
-    )  # fmt: skip
+    actions = tuple(args.actions) if args.actions else None
+    spec = WindowSpec(args.protocol, args.input_frames, args.output_frames, actions)
+    tw = test_windows(args.dataset, args.root, tuple(args.subjects), spec)
     forecasts = MemberForecasts(base)
     subsets: dict[str, dict] = {}
     by_size: dict[int, list[np.ndarray]] = {}

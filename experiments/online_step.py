@@ -17,8 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from detgn.data.hrc import task_for_model
-from detgn.data.windows import test_windows
+from detgn.data.datasets import WindowSpec, task_for_model, test_windows
 from detgn.fileio import write_json
 from detgn.forecast import make_forecaster
 from detgn.model.shipped import model_calibration
@@ -37,7 +36,7 @@ def main() -> None:
     a = ap.parse_args()
     forecaster = make_forecaster(a.model, 1, "cpu")
     task = task_for_model(forecaster.info, "", None, None, None)
-    tw = test_windows(a.dataset, a.root, tuple(a.subjects), "all", 10, 25, None, task, 1)
+    tw = test_windows(a.dataset, a.root, tuple(a.subjects), WindowSpec("all", 10, 25, task=task))
     stored = None if a.cold else model_calibration(a.model, a.subjects, 25)
     recordings = list(prepare(forecaster, tw, keep_samples=False))
     out = {"model": a.model, "dataset": a.dataset, "subjects": a.subjects, "steps": {}}

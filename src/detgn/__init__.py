@@ -41,7 +41,8 @@ _EXPORTS = {
     "TGNConfig": "detgn.model.tgn",
     "Skeleton": "detgn.skeleton",
     "EvalJoints": "detgn.skeleton",
-    "test_windows": "detgn.data.windows",
+    "test_windows": "detgn.data.datasets",
+    "WindowSpec": "detgn.data.datasets",
     "resolve_data": "detgn.data.defaults",
 }
 """Public name -> the module that defines it (loaded on first access, PEP 562)."""
@@ -62,6 +63,7 @@ __all__ = [
     "StepResult",
     "TGNConfig",
     "TrainConfig",
+    "WindowSpec",
     "ZeroVelocity",
     "__version__",
     "load_model",
@@ -73,8 +75,8 @@ __all__ = [
 
 if TYPE_CHECKING:
     from detgn.config import PredictorConfig, TrainConfig
+    from detgn.data.datasets import WindowSpec, test_windows
     from detgn.data.defaults import resolve_data
-    from detgn.data.windows import test_windows
     from detgn.forecast import ConstantVelocity, Forecaster, SamplingForecaster, ZeroVelocity, make_forecaster
     from detgn.model.ensemble import EnsembleForecaster, load_model
     from detgn.model.shipped import shipped_names

@@ -16,13 +16,21 @@ import os
 import re
 import sys
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import tyro
 
-from detgn.config import Backend, DataConfig, DeviceOption, PredictorConfig, TaskOptions, TrainConfig
+from detgn.config import (
+    Backend,
+    ConvertConfig,
+    DataConfig,
+    DeviceOption,
+    Ros2Config,
+    TaskOptions,
+    TrainConfig,
+)
 from detgn.realtime.serve import ServeConfig, run_serve
 from detgn.viz.options import VizOptions
 
@@ -115,33 +123,6 @@ class CalibrateConfig(DeviceOption):
 
 
 @dataclass(frozen=True)
-class ConvertConfig:
-    """Convert a Vicon C3D file, a generic CSV, or a detgn-motion file into detgn's recording format."""
-
-    input: tyro.conf.Positional[Path]
-    """Source file: .c3d (Vicon), .csv (generic, or detgn-motion if it starts with '# detgn-motion'), .npz."""
-    out: Path
-    """Output file, detgn-motion v1: .npz or .csv."""
-    fps: float | None = None
-    """Generic CSV: frame rate (default: from --time-column). C3D: taken from the file."""
-    units: Literal["m", "mm"] | None = None
-    """Generic CSV: unit of the values (required). C3D: taken from the file."""
-    group: str = "human"
-    """Group of the points without a 'group/' (CSV) or 'Subject:' (C3D) prefix."""
-    rename: tuple[str, ...] = ()
-    """C3D: rename subjects to groups, e.g. P1=human UR5=robot."""
-    links: str = ""
-    """Links per group, JSON ('{"human": [["RShoulder", "RElbow"]]}') or the path of a JSON file."""
-    frame: str = ""
-    """The coordinate frame, stored in the file (default: 'Vicon world (lab), z up' for C3D, else
-    'unspecified')."""
-    time_column: str | None = None
-    """Generic CSV: column of timestamps in seconds (gives fps when --fps is not set)."""
-    drop_gappy: bool = False
-    """C3D: leave out markers with gaps instead of stopping with an error."""
-
-
-@dataclass(frozen=True)
 class DemoConfig(DeviceOption):
     """Forecast a held-out CMU walking clip with the pretrained ensemble shipped with detgn (no dataset
     needed): MPJPE and coverage next to the baselines, and the pictures of ``detgn viz``."""
@@ -193,8 +174,7 @@ class VizConfig(DeviceOption):
 
 def run_eval(cfg: EvalConfig) -> EvalResult:
     """Run ``detgn eval``: print the tables, write JSON, return the result."""
-    from detgn.data.hrc import task_for_model
-    from detgn.data.windows import test_windows
+    from detgn.data.datasets import WindowSpec, task_for_model, test_windows
     from detgn.evaluate import evaluate
     from detgn.forecast import SamplingForecaster, make_forecaster
     from detgn.model.shipped import model_calibration
@@ -204,17 +184,9 @@ def run_eval(cfg: EvalConfig) -> EvalResult:
     forecaster = make_forecaster(cfg.model, cfg.draws, cfg.device)
     info = forecaster.info if isinstance(forecaster, SamplingForecaster) else None  # baselines: none
     task = task_for_model(info, cfg.target, cfg.context, cfg.fps, cfg.split_seed)
-    tw = test_windows(
-        cfg.data.dataset,
-        data.root,
-        data.subjects,
-        data.protocol,
-        cfg.input_frames,
-        cfg.output_frames,
-        cfg.data.actions or None,
-        task,
-        cfg.stride,
-    ).in_blocks(cfg.data.blocks)
+    spec = WindowSpec(data.protocol, cfg.input_frames, cfg.output_frames, cfg.data.actions or None, task,
+                      cfg.stride, cfg.data.blocks)  # fmt: skip
+    tw = test_windows(cfg.data.dataset, data.root, data.subjects, spec)
     if not tw.starts:
         missing = tw.missing
         raise SystemExit(f"no windows to evaluate under {data.root} for {data.subjects}; missing: {missing}")
@@ -226,7 +198,7 @@ def run_eval(cfg: EvalConfig) -> EvalResult:
 
         result.occupied_volume = volume_report(forecaster, tw, calibration=cal, every=cfg.volume_every)
     if cfg.online:
-        result.online = run_online(cfg, forecaster, tw, data, task, cal)
+        result.online = run_online(cfg, forecaster, tw, data, spec, cal)
     print(result.format())
     _write_json(cfg.json, result.to_json())
     return result
@@ -255,10 +227,11 @@ def _write_json(path: Path | None, result: dict) -> None:
             print(f"wrote {path}")
 
 
-def run_online(cfg: EvalConfig, forecaster, tw, data, task, stored) -> dict:
+def run_online(cfg: EvalConfig, forecaster, tw, data, spec, stored) -> dict:
     """``detgn eval --online``'s replay on every window of ``data``'s recordings (protocol all, stride 1),
-    started from ``stored`` (the calibration usable on these subjects, or None)."""
-    from detgn.data.windows import test_windows
+    started from ``stored`` (the calibration usable on these subjects, or None); ``spec``: the offline
+    windows' :class:`~detgn.data.datasets.WindowSpec`."""
+    from detgn.data.datasets import test_windows
     from detgn.forecast import SamplingForecaster
     from detgn.model.shipped import resolve_model
     from detgn.uncertainty.calibration import Calibration, has_calibration
@@ -268,8 +241,8 @@ def run_online(cfg: EvalConfig, forecaster, tw, data, task, stored) -> dict:
     if not isinstance(forecaster, SamplingForecaster):
         raise SystemExit(f"detgn eval: error: --online: {cfg.model} has no predictive distribution")
     if tw.protocol != "all":  # every window of every recording, whatever --protocol and --stride say
-        tw = test_windows(cfg.data.dataset, data.root, data.subjects, "all", cfg.input_frames,
-                          cfg.output_frames, cfg.data.actions or None, task, 1)  # fmt: skip
+        every = replace(spec, protocol="all", stride=1, blocks="all")
+        tw = test_windows(cfg.data.dataset, data.root, data.subjects, every)
     # the step is a hyperparameter of the model, stored with its calibration even where that calibration
     # may not score these subjects
     calib_file = resolve_model(cfg.model)[1]
@@ -293,8 +266,8 @@ def run_viz(cfg: VizConfig) -> Path:
     import torch
 
     from detgn import checks
-    from detgn.data.datasets import get_dataset
-    from detgn.data.windows import motion_windows, test_windows
+    from detgn.data.datasets import WindowSpec, get_dataset, test_windows
+    from detgn.data.windows import motion_windows
     from detgn.evaluate import score_windows
     from detgn.model.ensemble import EnsembleForecaster
     from detgn.model.shipped import model_calibration
@@ -329,8 +302,8 @@ def run_viz(cfg: VizConfig) -> Path:
                             input_groups=(task.target, *task.context))  # fmt: skip
         where = cfg.file.name
     else:
-        actions = cfg.data.actions or None
-        tw = test_windows(cfg.data.dataset, data.root, data.subjects, data.protocol, n, t, actions, task)
+        spec = WindowSpec(data.protocol, n, t, cfg.data.actions or None, task)
+        tw = test_windows(cfg.data.dataset, data.root, data.subjects, spec)
         where = f"{cfg.data.dataset} {'/'.join(data.subjects)}"
         counts = tw.counts()
         action = cfg.data.actions[0] if cfg.data.actions else next((a for a, k in counts.items() if k), "")
@@ -357,8 +330,7 @@ def run_calibrate(cfg: CalibrateConfig) -> Path:
     """Fit and write ``calibration.json`` into the run folder (a shipped model is refused: its files
     are the package's)."""
     from detgn import checks
-    from detgn.data.hrc import task_for_model
-    from detgn.data.windows import test_windows
+    from detgn.data.datasets import WindowSpec, task_for_model, test_windows
     from detgn.fileio import write_json
     from detgn.model.ensemble import EnsembleForecaster
     from detgn.model.shipped import calibration_target
@@ -370,10 +342,9 @@ def run_calibrate(cfg: CalibrateConfig) -> Path:
     data = cfg.data.select("val")
     forecaster = EnsembleForecaster.from_path(cfg.model, device=cfg.device, draws=cfg.draws)
     mc = forecaster.model.cfg
-    n, t, actions = mc.input_frames, mc.output_frames, cfg.data.actions or None
-    task = task_for_model(forecaster.info)
-    tw = test_windows(cfg.data.dataset, data.root, data.subjects, data.protocol, n, t, actions, task)
-    tw = tw.in_blocks(cfg.data.blocks)
+    spec = WindowSpec(data.protocol, mc.input_frames, mc.output_frames, cfg.data.actions or None,
+                      task_for_model(forecaster.info), blocks=cfg.data.blocks)  # fmt: skip
+    tw = test_windows(cfg.data.dataset, data.root, data.subjects, spec)
     if cfg.online_step is not None and not 0.0 < cfg.online_step <= 1.0:
         raise SystemExit(f"detgn calibrate: error: --online-step {cfg.online_step}: not in (0, 1]")
     fitted = fit_calibration(forecaster, tw, cfg.samples)
@@ -448,56 +419,6 @@ class BenchConfig(DeviceOption):
     """Network threads (0: library default)."""
     json: Path | None = Path("bench_predictor.json")
     """Write the rows and the machine to this file (-: to stdout, every other message to stderr)."""
-
-
-@dataclass(frozen=True)
-class Ros2Config:
-    """Forecast a ROS 2 skeleton topic (geometry_msgs/PoseArray) as a native ROS 2 node and publish the
-    forecasts, a status and RViz markers (docs/REALTIME.md, "ROS 2"). The flags set the node's parameters'
-    defaults; --ros-args -p NAME:=VALUE (or a launch file's parameters) overrides them."""
-
-    model: str = "cmu-demo-10-25"
-    """Parameter model: trained run folder (its calibration.json, if any, recalibrates the ellipsoids),
-    .safetensors ensemble or shipped model name."""
-    predictor: Annotated[PredictorConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=PredictorConfig)
-    """How the predictor runs and treats faulty input (detgn.config.PredictorConfig; --p is the default of
-    parameter level)."""
-    joints: tuple[str, ...] = ()
-    """Parameter joints: the model joint name of each pose of the PoseArray, in order (_ for a pose the model
-    does not use); empty: the poses are the model's joints in its order."""
-    units: Literal["m", "mm"] = "m"
-    """Parameter units: of the pose positions."""
-    frame_id: str = ""
-    """Parameter frame_id: of the outputs; empty: each input message's header.frame_id."""
-    input_topic: str = "detgn/pose"
-    """Parameter input_topic: the geometry_msgs/PoseArray skeleton, one pose per joint."""
-    forecast_topic: str = "detgn/forecast_array"
-    """Parameter forecast_topic: std_msgs/Float32MultiArray, one per forecast."""
-    status_topic: str = "detgn/status"
-    """Parameter status_topic: std_msgs/String, a JSON status per input frame."""
-    markers_topic: str = "detgn/markers"
-    """Parameter markers_topic: visualization_msgs/MarkerArray for RViz 2."""
-    deadline_ms: float = 0.0
-    """Parameter deadline_ms: a forecast ready later than this after its frame's receipt is late (0: one
-    model frame, 1000 / fps)."""
-    draw_hz: float = 10.0
-    """Parameter draw_hz: markers at most this often (0: every frame): they take CPU time the forecasts may
-    need."""
-    draw_step: int = 8
-    """Parameter draw_step: the markers show the forecast's last frame and every draw_step-th one before
-    it."""
-    draw_samples: int = 8
-    """Parameter draw_samples: trajectory samples drawn per shown frame (0: none)."""
-    tubes: bool = True
-    """Parameter tubes: draw the segment tubes (from the samples: needs a model with draws or MC samples)."""
-    marker_lifetime_s: float = 0.5
-    """Parameter marker_lifetime_s: how long a marker stays without a newer one."""
-    node_name: str = "detgn"
-    """The node's name (--ros-args -r __node:=NAME renames it as well)."""
-    torch_threads: int = 0
-    """torch's threads for this process (0: torch's default; detgn.realtime.predictor.set_torch_threads)."""
-    ros_args: tyro.conf.Suppress[tuple[str, ...]] = ()
-    """ROS 2's arguments, from --ros-args on (given after detgn ros2's own flags)."""
 
 
 def run_export(cfg: ExportConfig) -> Path:

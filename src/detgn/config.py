@@ -1,6 +1,7 @@
-"""Configuration dataclasses that need no torch: what ``detgn train`` and the streaming predictor are
-given. detgn.cli builds its ``--help`` from them without importing torch; detgn.train and
-detgn.realtime.predictor re-export them (``from detgn.train import TrainConfig`` keeps working).
+"""Configuration dataclasses that need no torch: what ``detgn train``, ``convert`` and ``ros2`` and the
+streaming predictor are given, and the settings other verbs share. detgn.cli builds its ``--help`` from
+them without importing torch; detgn.train and detgn.realtime.predictor re-export them
+(``from detgn.train import TrainConfig`` keeps working).
 
 Every config that runs the network takes its ``device`` from DeviceOption, and
 resolve_device is the one place that turns it into a torch device (the rest of the code reads
@@ -10,13 +11,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
-from detgn.data.datasets import BUILTIN, BlockPart, get_dataset
+import tyro
+
+from detgn.data.blocks import BlockPart
+from detgn.data.datasets import BUILTIN, GroupTask, get_dataset, task_for_model
 
 if TYPE_CHECKING:
     from detgn.data.defaults import DataSelection, Role
-    from detgn.data.hrc import GroupTask
 
 DatasetName = Literal[tuple(BUILTIN)]  # the registry's built-in names, tyro's --dataset choices
 """A ``--dataset`` value: a dataset of detgn.data.datasets.BUILTIN."""
@@ -93,7 +96,7 @@ class DataConfig:
     actions: tuple[str, ...] = ()
     """Only these actions (default: all of the dataset's)."""
     blocks: BlockPart = "all"
-    """Only the windows inside these time blocks of every recording (detgn.data.windows.TimeBlocks: 16 s
+    """Only the windows inside these time blocks of every recording (detgn.data.blocks.TimeBlocks: 16 s
     blocks, one in ten for the heads, one in ten for calibration): e.g. calibration, to calibrate on
     held-out parts of the training subjects that neither the means nor the heads trained on."""
 
@@ -109,7 +112,7 @@ class DataConfig:
 @dataclass(frozen=True)
 class TaskOptions:
     """Node-group datasets: which groups a trained model's windows hold and how the recordings are
-    prepared (detgn.data.hrc.GroupTask); each left unset takes the model's (``detgn viz``)."""
+    prepared (detgn.data.datasets.GroupTask); each left unset takes the model's (``detgn viz``)."""
 
     target: str = ""
     """Node-group datasets: the forecast group (default: the model's, else the dataset's)."""
@@ -127,9 +130,7 @@ class TaskOptions:
 
     def for_model(self, info: dict | None) -> GroupTask:
         """The task of a model with weights-file ``info`` (None: a baseline), the given fields overriding
-        its stored one (detgn.data.hrc.task_for_model)."""
-        from detgn.data.hrc import task_for_model
-
+        its stored one (detgn.data.datasets.task_for_model)."""
         return task_for_model(info, self.target, self.context, self.fps, self.split_seed)
 
 
@@ -156,7 +157,7 @@ class TrainConfig(DeviceOption):
     actions: tuple[str, ...] = ()
     """Train and validate on these actions only (default: all of the dataset's)."""
     blocks: BlockPart = "all"
-    """Train on these time blocks of every training recording (detgn.data.windows.TimeBlocks): train (the
+    """Train on these time blocks of every training recording (detgn.data.blocks.TimeBlocks): train (the
     means, without the held-out blocks), heads (--heads-from: fit the heads on errors the means did not
     train on) or all. Validation windows are never cut."""
     input_frames: int = 10
@@ -281,8 +282,6 @@ class TrainConfig(DeviceOption):
     def task(self) -> GroupTask:
         """Target, context, fps and split seed, with the dataset's default target
         (detgn.data.datasets.Dataset.task; one-group datasets: their fixed task)."""
-        from detgn.data.hrc import GroupTask
-
         return get_dataset(self.dataset).task(GroupTask(self.target, self.context, self.fps, self.split_seed))
 
     def resolved(self) -> TrainConfig:
@@ -388,3 +387,80 @@ class PredictorConfig(DeviceOption):
                 f"threads={self.threads} sets the onnx session's threads; the {self.backend} backend runs "
                 "on torch's process-wide pool: call detgn.realtime.predictor.set_torch_threads first"
             )
+
+
+@dataclass(frozen=True)
+class ConvertConfig:
+    """Convert a Vicon C3D file, a generic CSV, or a detgn-motion file into detgn's recording format."""
+
+    input: tyro.conf.Positional[Path]
+    """Source file: .c3d (Vicon), .csv (generic, or detgn-motion if it starts with '# detgn-motion'), .npz."""
+    out: Path
+    """Output file, detgn-motion v1: .npz or .csv."""
+    fps: float | None = None
+    """Generic CSV: frame rate (default: from --time-column). C3D: taken from the file."""
+    units: Literal["m", "mm"] | None = None
+    """Generic CSV: unit of the values (required). C3D: taken from the file."""
+    group: str = "human"
+    """Group of the points without a 'group/' (CSV) or 'Subject:' (C3D) prefix."""
+    rename: tuple[str, ...] = ()
+    """C3D: rename subjects to groups, e.g. P1=human UR5=robot."""
+    links: str = ""
+    """Links per group, JSON ('{"human": [["RShoulder", "RElbow"]]}') or the path of a JSON file."""
+    frame: str = ""
+    """The coordinate frame, stored in the file (default: 'Vicon world (lab), z up' for C3D, else
+    'unspecified')."""
+    time_column: str | None = None
+    """Generic CSV: column of timestamps in seconds (gives fps when --fps is not set)."""
+    drop_gappy: bool = False
+    """C3D: leave out markers with gaps instead of stopping with an error."""
+
+
+@dataclass(frozen=True)
+class Ros2Config:
+    """Forecast a ROS 2 skeleton topic (geometry_msgs/PoseArray) as a native ROS 2 node and publish the
+    forecasts, a status and RViz markers (docs/REALTIME.md, "ROS 2"). The flags set the node's parameters'
+    defaults; --ros-args -p NAME:=VALUE (or a launch file's parameters) overrides them."""
+
+    model: str = "cmu-demo-10-25"
+    """Parameter model: trained run folder (its calibration.json, if any, recalibrates the ellipsoids),
+    .safetensors ensemble or shipped model name."""
+    predictor: Annotated[PredictorConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=PredictorConfig)
+    """How the predictor runs and treats faulty input (detgn.config.PredictorConfig; --p is the default of
+    parameter level)."""
+    joints: tuple[str, ...] = ()
+    """Parameter joints: the model joint name of each pose of the PoseArray, in order (_ for a pose the model
+    does not use); empty: the poses are the model's joints in its order."""
+    units: Literal["m", "mm"] = "m"
+    """Parameter units: of the pose positions."""
+    frame_id: str = ""
+    """Parameter frame_id: of the outputs; empty: each input message's header.frame_id."""
+    input_topic: str = "detgn/pose"
+    """Parameter input_topic: the geometry_msgs/PoseArray skeleton, one pose per joint."""
+    forecast_topic: str = "detgn/forecast_array"
+    """Parameter forecast_topic: std_msgs/Float32MultiArray, one per forecast."""
+    status_topic: str = "detgn/status"
+    """Parameter status_topic: std_msgs/String, a JSON status per input frame."""
+    markers_topic: str = "detgn/markers"
+    """Parameter markers_topic: visualization_msgs/MarkerArray for RViz 2."""
+    deadline_ms: float = 0.0
+    """Parameter deadline_ms: a forecast ready later than this after its frame's receipt is late (0: one
+    model frame, 1000 / fps)."""
+    draw_hz: float = 10.0
+    """Parameter draw_hz: markers at most this often (0: every frame): they take CPU time the forecasts may
+    need."""
+    draw_step: int = 8
+    """Parameter draw_step: the markers show the forecast's last frame and every draw_step-th one before
+    it."""
+    draw_samples: int = 8
+    """Parameter draw_samples: trajectory samples drawn per shown frame (0: none)."""
+    tubes: bool = True
+    """Parameter tubes: draw the segment tubes (from the samples: needs a model with draws or MC samples)."""
+    marker_lifetime_s: float = 0.5
+    """Parameter marker_lifetime_s: how long a marker stays without a newer one."""
+    node_name: str = "detgn"
+    """The node's name (--ros-args -r __node:=NAME renames it as well)."""
+    torch_threads: int = 0
+    """torch's threads for this process (0: torch's default; detgn.realtime.predictor.set_torch_threads)."""
+    ros_args: tyro.conf.Suppress[tuple[str, ...]] = ()
+    """ROS 2's arguments, from --ros-args on (given after detgn ros2's own flags)."""

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from detgn.cli import ConvertConfig  # re-exported: the verb's config lives with the CLI's (no numpy)
+from detgn.config import ConvertConfig
 from detgn.data.fileformat import number_rows
 from detgn.data.groups import GroupedMotion, link_skeleton
 from detgn.data.motion import DataError, Motion, require_plausible_units

@@ -24,11 +24,10 @@ from conftest import shared
 from detgn.cli import main
 from detgn.config import PredictorConfig
 from detgn.convert import csv_to_recording
-from detgn.data.datasets import get_dataset
+from detgn.data.datasets import GroupTask, get_dataset
 from detgn.data.fileformat import read_csv, read_npz, write_recording
 from detgn.data.groups import GroupedMotion, link_skeleton
 from detgn.data.handover import load_handover, load_handover_file
-from detgn.data.hrc import GroupTask
 from detgn.data.icl import load_icl_file
 from detgn.data.motion import DataError, Motion, SkippedFiles, units_problem
 from detgn.data.windows import cmu_protocol_starts, h36m_protocol_starts

@@ -13,10 +13,19 @@ import numpy as np
 import pytest
 
 from detgn.data import datasets, windows
-from detgn.data.datasets import BUILTIN, Dataset, DatasetDefaults, dataset_names, get_dataset, register
+from detgn.data.datasets import (
+    BUILTIN,
+    Dataset,
+    DatasetDefaults,
+    GroupTask,
+    WindowSpec,
+    dataset_names,
+    get_dataset,
+    register,
+)
 from detgn.data.defaults import resolve_data
 from detgn.data.groups import GroupedMotion, link_skeleton
-from detgn.data.hrc import GroupTask, NodeGroupDataset, split_defaults, split_keys
+from detgn.data.hrc import NodeGroupDataset, split_defaults, split_keys
 from detgn.data.motion import Motion, SkippedFiles
 from detgn.evaluate import evaluate, horizons
 from detgn.forecast import ZeroVelocity
@@ -64,7 +73,7 @@ def arm_takes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 def test_a_new_dataset_is_evaluated_through_the_public_path(arm_takes: Path) -> None:
     assert dataset_names()[-1] == "arm_takes" and resolve_data("arm_takes", arm_takes).subjects == ("test",)
     n, t = 10, 25
-    tw = windows.test_windows("arm_takes", arm_takes, ("test", "val"), "all", n, t)
+    tw = datasets.test_windows("arm_takes", arm_takes, ("test", "val"), WindowSpec("all", n, t))
     # the split of 10 takes is 6/2/2; every window at stride 1: frames - (N + T) + 1 per take
     parts = split_keys(sorted(arm_takes.glob("take_*.npy")), (0.6, 0.2, 0.2), 0)
     frames = [40 + 5 * int(p.stem.split("_")[1]) for p in parts["test"] + parts["val"]]

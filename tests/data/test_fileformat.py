@@ -158,8 +158,7 @@ def _takes(folder, n: int) -> None:
 
 
 def test_the_split_note_says_how_many_takes_go_where(tmp_path, capsys):
-    from detgn.data.datasets import get_dataset
-    from detgn.data.hrc import GroupTask
+    from detgn.data.datasets import GroupTask, get_dataset
 
     _takes(tmp_path, 10)
     own = get_dataset("npz")
@@ -189,8 +188,7 @@ def test_too_few_takes_for_a_part_is_one_line_on_the_split(tmp_path, capsys):
 
 
 def test_split_folders_without_a_part_name_it_empty(tmp_path):
-    from detgn.data.datasets import get_dataset
-    from detgn.data.hrc import GroupTask
+    from detgn.data.datasets import GroupTask, get_dataset
 
     _takes(tmp_path / "train", 3)
     _takes(tmp_path / "test", 1)

@@ -3,8 +3,8 @@
 import pytest
 from conftest import shared
 
-from detgn.data.datasets import get_dataset
-from detgn.data.hrc import GroupTask, split_counts, split_keys, task_for_model
+from detgn.data.datasets import GroupTask, get_dataset, task_for_model
+from detgn.data.hrc import split_counts, split_keys
 
 
 def test_split_counts_and_keys():

@@ -111,8 +111,7 @@ def test_icl_joint_at_origin(tmp_path: Path) -> None:
 
 def test_icl_load_keeps_only_the_requested_actions() -> None:
     """``--actions`` reaches node-group training: :meth:`NodeGroupDataset.load` keeps only those tasks."""
-    from detgn.data.datasets import get_dataset
-    from detgn.data.hrc import GroupTask
+    from detgn.data.datasets import GroupTask, get_dataset
 
     need(ICL)
     ds = get_dataset("icl")

@@ -1,4 +1,4 @@
-"""Time blocks (:class:`detgn.data.windows.TimeBlocks`): held-out parts of every recording that the means,
+"""Time blocks (:class:`detgn.data.blocks.TimeBlocks`): held-out parts of every recording that the means,
 the heads and the calibration each have to themselves."""
 
 from __future__ import annotations
@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from detgn.data.blocks import TIME_BLOCKS, TimeBlocks, recording_key
 from detgn.data.motion import Motion
-from detgn.data.windows import TIME_BLOCKS, EvalWindows, TimeBlocks, training_starts
+from detgn.data.windows import EvalWindows, training_starts
 from detgn.skeleton import H36M_EVAL, skeleton
 
 LENGTH = 35
@@ -55,8 +56,6 @@ def test_every_part_has_windows_in_a_long_recording(part):
 
 
 def test_the_recording_name_shifts_which_blocks_are_held_out_the_same_way_everywhere():
-    from detgn.data.windows import recording_key
-
     key = recording_key("/any/machine/S1/walking_1.txt.gz")
     assert key == "S1/walking_1.txt.gz" and recording_key(None) == ""
     starts = training_starts(8000, LENGTH)

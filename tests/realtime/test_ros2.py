@@ -15,7 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from detgn.cli import Ros2Config
+from detgn.config import Ros2Config
 from detgn.realtime.ros2 import (
     HEADER_FIELDS,
     SKIP,

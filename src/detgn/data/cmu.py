@@ -15,9 +15,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from detgn.data.cache import cached_arrays
-from detgn.data.datasets import DatasetDefaults
+from detgn.data.datasets import DatasetDefaults, WindowSpec
 from detgn.data.expmap import ExpmapRelease, load_expmap_positions
-from detgn.data.hrc import GroupTask
 from detgn.data.motion import Motion, SkippedFiles
 from detgn.data.windows import EvalWindows, cmu_protocol_starts
 from detgn.skeleton import CMU_EVAL, skeleton
@@ -130,31 +129,21 @@ class CMUMocap(ExpmapRelease):
         if absent:
             raise ValueError(f"{flag} {' '.join(absent)}: no such split folder under {root}")
 
-    def test_windows(
-        self,
-        root: Path,
-        parts: tuple[str, ...],
-        protocol: str,
-        input_frames: int,
-        output_frames: int,
-        actions: tuple[str, ...] | None = None,
-        task: GroupTask | None = None,
-        stride: int = 1,
-    ) -> EvalWindows:
-        """Per action, the windows of ``protocol`` in each of its files
+    def test_windows(self, root: Path, parts: tuple[str, ...], spec: WindowSpec) -> EvalWindows:
+        """Per action, the windows of ``spec.protocol`` in each of its files
         (:func:`~detgn.data.windows.cmu_protocol_starts`); an action without files is ``missing``.
-        ``task`` and ``stride`` do not apply."""
-        actions = actions or self.actions
+        ``spec.task`` and ``spec.stride`` do not apply."""
+        protocol, n, t = spec.protocol, spec.input_frames, spec.output_frames
+        actions = spec.actions or self.actions
         motions, absent = self.motions(root, parts, actions)
-        tw = EvalWindows(self.name, protocol, parts, input_frames, output_frames, self.fps, self.joints)
+        tw = EvalWindows(self.name, protocol, parts, n, t, self.fps, self.joints)
         tw.missing_files = [str(p) for p in absent]
         for action in actions:
             files = [m for m in motions if m.meta["action"] == action]
             if not files:
                 tw.missing.append(action)
                 continue
-            n, t = input_frames, output_frames
             tw.starts[action] = [
                 (m, cmu_protocol_starts(protocol, m.num_frames, n, t, m.meta["source"])) for m in files
             ]
-        return tw
+        return tw.in_blocks(spec.blocks)

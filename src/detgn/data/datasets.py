@@ -9,16 +9,16 @@ A dataset reads one *part* at a time into recordings, each a :class:`~detgn.data
 
 It also says which joints are scored (:class:`~detgn.skeleton.EvalJoints`), which actions its tables
 have, what its folder, parts and protocol default to (:class:`DatasetDefaults`), and it lays out the
-windows of its test protocols (:class:`~detgn.data.windows.EvalWindows`). Training, evaluation,
-calibration and ``detgn viz`` reach the data only through it; ``--dataset`` is one of
-:func:`dataset_names`.
+windows of a :class:`WindowSpec` (:class:`~detgn.data.windows.EvalWindows`, :func:`test_windows`).
+Training, evaluation, calibration and ``detgn viz`` reach the data only through it; ``--dataset`` is one
+of :func:`dataset_names`. A node-group recording is prepared for a :class:`GroupTask`.
 
 Adding a dataset: write its class in one file (e.g. a :class:`~detgn.data.hrc.NodeGroupDataset`
 subclass) and add one line to :data:`BUILTIN`, or call :func:`register` from your own code;
 docs/OWN_DATA.md ("Adding a dataset") shows one.
 
-This module imports no data code (the classes of :data:`BUILTIN` are imported on first use), so that
-:mod:`detgn.config`, and with it ``detgn --help``, can read the names from it.
+This module imports no data code (the classes of :data:`BUILTIN` are imported on first use) and no
+numpy, so that :mod:`detgn.config`, and with it ``detgn --help``, can read the names and types from it.
 """
 
 from __future__ import annotations
@@ -26,18 +26,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from importlib import import_module
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+from detgn.data.blocks import BlockPart
 
 if TYPE_CHECKING:
     from detgn.data.groups import GroupedMotion
-    from detgn.data.hrc import GroupTask
     from detgn.data.motion import SkippedFiles
     from detgn.data.windows import EvalWindows
     from detgn.skeleton import EvalJoints, Skeleton
-
-BlockPart = Literal["all", "train", "heads", "calibration"]
-"""Which time blocks of every recording a verb uses (:class:`detgn.data.windows.TimeBlocks`); ``all``: no
-blocks."""
 
 BUILTIN: dict[str, str] = {
     "h36m": "detgn.data.h36m:Human36M",
@@ -67,6 +64,73 @@ class DatasetDefaults:
     val: tuple[str, ...]
     eval: tuple[str, ...]
     protocol: str
+
+
+@dataclass(frozen=True)
+class GroupTask:
+    """Which groups a model forecasts and observes, and how the recordings are prepared.
+
+    Attributes:
+        target: the forecast group (``""``: the dataset's default,
+            :attr:`detgn.data.hrc.NodeGroupDataset.default_target`).
+        context: groups observed as extra input nodes, not forecast.
+        fps: resample every recording to this rate (linear interpolation on time); 0 keeps its own.
+        split_seed: seed of the train/val/test split.
+    """
+
+    target: str = ""
+    context: tuple[str, ...] = ()
+    fps: float = 25.0
+    split_seed: int = 0
+
+    def to_dict(self) -> dict:
+        return {"target": self.target, "context": list(self.context), "fps": self.fps,
+                "split_seed": self.split_seed}  # fmt: skip
+
+
+def task_for_model(
+    info: dict | None,
+    target: str = "",
+    context: tuple[str, ...] | None = None,
+    fps: float | None = None,
+    split_seed: int | None = None,
+) -> GroupTask:
+    """The task of a trained model (``info["groups"]`` of its weights file), with any given field
+    overriding it; without stored groups (baselines, old runs), the given fields over the defaults."""
+    stored = GroupTask(**{**(info or {}).get("groups", {})})
+    return GroupTask(
+        target or stored.target,
+        tuple(stored.context if context is None else context),
+        stored.fps if fps is None else fps,
+        stored.split_seed if split_seed is None else split_seed,
+    )
+
+
+@dataclass(frozen=True)
+class WindowSpec:
+    """Which test windows to lay out (:meth:`Dataset.test_windows`, :func:`test_windows`).
+
+    Attributes:
+        protocol: ``srnn8``, ``mao256`` or ``all`` (:mod:`detgn.data.windows`); node-group datasets:
+            ``all`` only.
+        input_frames: ``N``, observed frames; output_frames: ``T``, forecast frames (25 fps; node-group
+            datasets: ``task.fps``).
+        actions: only these actions (None: all of the dataset's).
+        task: node-group datasets: target and context groups, fps, split seed (None: :class:`GroupTask`'s
+            defaults, the dataset's default target); one-group datasets ignore it.
+        stride: node-group datasets: step between windows (1: every window, protocol ``all``; ``k > 1``
+            is reported as protocol ``stride{k}``); one-group datasets ignore it.
+        blocks: only the windows inside these time blocks of every recording
+            (:class:`detgn.data.blocks.TimeBlocks`; ``all``: every window).
+    """
+
+    protocol: str
+    input_frames: int
+    output_frames: int
+    actions: tuple[str, ...] | None = None
+    task: GroupTask | None = None
+    stride: int = 1
+    blocks: BlockPart = "all"
 
 
 @runtime_checkable
@@ -131,18 +195,9 @@ class Dataset(Protocol):
         """The joints forecast and scored for a target group of skeleton ``target``."""
         ...
 
-    def test_windows(
-        self,
-        root: Path,
-        parts: tuple[str, ...],
-        protocol: str,
-        input_frames: int,
-        output_frames: int,
-        actions: tuple[str, ...] | None = None,
-        task: GroupTask | None = None,
-        stride: int = 1,
-    ) -> EvalWindows:
-        """The windows of ``protocol`` on ``parts`` (see :func:`detgn.data.windows.test_windows`)."""
+    def test_windows(self, root: Path, parts: tuple[str, ...], spec: WindowSpec) -> EvalWindows:
+        """The windows of ``spec`` on ``parts`` of the dataset folder ``root``, restricted to
+        ``spec.blocks`` (see :func:`test_windows`)."""
         ...
 
 
@@ -194,3 +249,20 @@ def load_parts(
         recordings += recs
         skipped.append(left_out)
     return recordings, SkippedFiles.joined(skipped)
+
+
+def test_windows(dataset: str, root: Path, parts: tuple[str, ...], spec: WindowSpec) -> EvalWindows:
+    """Load the data of ``parts`` and lay out the windows of ``spec``
+    (:meth:`Dataset.test_windows` of the registered ``dataset``).
+
+    Args:
+        dataset: a name of :func:`dataset_names`: ``h36m`` (parts are subjects ``S5``, ``S11``, ...),
+            ``cmu`` (split folders, e.g. ``test``), or a node-group dataset such as ``handover``,
+            ``icl``, ``npz`` (split parts ``train``, ``val``, ``test``; see :mod:`detgn.data.hrc`).
+        root: the dataset folder.
+        parts: subjects (H3.6M), splits (CMU) or split parts (node-group datasets).
+        spec: the protocol, ``N`` and ``T``, actions, task, stride and time blocks.
+    Returns:
+        The windows (positions in mm) grouped by action, in the protocol's order.
+    """
+    return get_dataset(dataset).test_windows(Path(root), tuple(parts), spec)

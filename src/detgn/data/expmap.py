@@ -7,9 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from detgn.data.datasets import load_parts
+from detgn.data.datasets import GroupTask, load_parts
 from detgn.data.groups import GroupedMotion
-from detgn.data.hrc import GroupTask
 from detgn.data.motion import DataError, Motion, SkippedFiles
 from detgn.data.textio import line_numbers, read_float_table
 from detgn.skeleton import EvalJoints, Skeleton

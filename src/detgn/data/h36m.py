@@ -9,9 +9,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from detgn.data.cache import cached_arrays
-from detgn.data.datasets import DatasetDefaults
+from detgn.data.datasets import DatasetDefaults, WindowSpec
 from detgn.data.expmap import ExpmapRelease, load_expmap_positions
-from detgn.data.hrc import GroupTask
 from detgn.data.motion import Motion, SkippedFiles
 from detgn.data.textio import text_file
 from detgn.data.windows import EvalWindows, h36m_protocol_starts
@@ -137,24 +136,16 @@ class Human36M(ExpmapRelease):
             known = ", ".join(H36M_SUBJECTS)
             raise ValueError(f"{flag} {' '.join(unknown)}: not a Human3.6M subject ({known})")
 
-    def test_windows(
-        self,
-        root: Path,
-        parts: tuple[str, ...],
-        protocol: str,
-        input_frames: int,
-        output_frames: int,
-        actions: tuple[str, ...] | None = None,
-        task: GroupTask | None = None,
-        stride: int = 1,
-    ) -> EvalWindows:
-        """Per action and subject, the windows of ``protocol`` over both sub-sequences
+    def test_windows(self, root: Path, parts: tuple[str, ...], spec: WindowSpec) -> EvalWindows:
+        """Per action and subject, the windows of ``spec.protocol`` over both sub-sequences
         (:func:`~detgn.data.windows.h36m_protocol_starts`); an action lacking one is ``missing``
-        (``S7/discussion`` when several subjects are asked for). ``task`` and ``stride`` do not apply."""
+        (``S7/discussion`` when several subjects are asked for). ``spec.task`` and ``spec.stride`` do
+        not apply."""
+        protocol, n, t = spec.protocol, spec.input_frames, spec.output_frames
         subjects = tuple(subject_name(s) for s in parts)
-        actions = actions or self.actions
+        actions = spec.actions or self.actions
         motions, absent = self.motions(root, subjects, actions)
-        tw = EvalWindows(self.name, protocol, subjects, input_frames, output_frames, self.fps, self.joints)
+        tw = EvalWindows(self.name, protocol, subjects, n, t, self.fps, self.joints)
         tw.missing_files = [str(p) for p in absent]
         by_key = {(m.meta["subject"], m.meta["action"], m.meta["subsequence"]): m for m in motions}
         for action in actions:
@@ -162,10 +153,9 @@ class Human36M(ExpmapRelease):
                 subs = {k: by_key[(subject, action, k)] for k in (1, 2) if (subject, action, k) in by_key}
                 frames = {k: m.num_frames for k, m in subs.items()}
                 sources = {k: m.meta["source"] for k, m in subs.items()}
-                n, t = input_frames, output_frames
                 starts = h36m_protocol_starts(protocol, frames, n, t, sources) if subs else None
                 if starts is None:
                     tw.missing.append(action if len(subjects) == 1 else f"{subject}/{action}")
                     continue
                 tw.starts.setdefault(action, []).extend((subs[k], s) for k, s in starts.items())
-        return tw
+        return tw.in_blocks(spec.blocks)

@@ -18,58 +18,17 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Hashable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from detgn.data.datasets import DatasetDefaults
+from detgn.data.datasets import DatasetDefaults, GroupTask, WindowSpec
 from detgn.data.groups import GroupedMotion
 from detgn.data.motion import DataError, SkippedFiles
 from detgn.data.windows import EvalWindows, training_starts
 from detgn.skeleton import EvalJoints, Skeleton
 
 PARTS = ("train", "val", "test")
-
-
-@dataclass(frozen=True)
-class GroupTask:
-    """Which groups a model forecasts and observes, and how the recordings are prepared.
-
-    Attributes:
-        target: the forecast group (``""``: the dataset's default,
-            :attr:`NodeGroupDataset.default_target`).
-        context: groups observed as extra input nodes, not forecast.
-        fps: resample every recording to this rate (linear interpolation on time); 0 keeps its own.
-        split_seed: seed of the train/val/test split.
-    """
-
-    target: str = ""
-    context: tuple[str, ...] = ()
-    fps: float = 25.0
-    split_seed: int = 0
-
-    def to_dict(self) -> dict:
-        return {"target": self.target, "context": list(self.context), "fps": self.fps,
-                "split_seed": self.split_seed}  # fmt: skip
-
-
-def task_for_model(
-    info: dict | None,
-    target: str = "",
-    context: tuple[str, ...] | None = None,
-    fps: float | None = None,
-    split_seed: int | None = None,
-) -> GroupTask:
-    """The task of a trained model (``info["groups"]`` of its weights file), with any given field
-    overriding it; without stored groups (baselines, old runs), the given fields over the defaults."""
-    stored = GroupTask(**{**(info or {}).get("groups", {})})
-    return GroupTask(
-        target or stored.target,
-        tuple(stored.context if context is None else context),
-        stored.fps if fps is None else fps,
-        stored.split_seed if split_seed is None else split_seed,
-    )
 
 
 def split_counts(n: int, fractions: Sequence[float]) -> list[int]:
@@ -204,25 +163,16 @@ class NodeGroupDataset:
             )
         return out, SkippedFiles(skipped.absent, skipped.invalid, too_short)
 
-    def test_windows(
-        self,
-        root: Path,
-        parts: tuple[str, ...],
-        protocol: str,
-        input_frames: int,
-        output_frames: int,
-        actions: tuple[str, ...] | None = None,
-        task: GroupTask | None = None,
-        stride: int = 1,
-    ) -> EvalWindows:
-        """Every ``stride``-th window of the recordings of the split ``parts`` (target group, then
+    def test_windows(self, root: Path, parts: tuple[str, ...], spec: WindowSpec) -> EvalWindows:
+        """Every ``spec.stride``-th window of the recordings of the split ``parts`` (target group, then
         context, in mm); protocol ``all`` only, reported as ``stride{k}`` for ``stride > 1``."""
-        if protocol != "all":
+        if spec.protocol != "all":
             raise ValueError(
-                f"protocol {protocol!r} is not defined for {self.name}; use 'all' (every window)"
+                f"protocol {spec.protocol!r} is not defined for {self.name}; use 'all' (every window)"
             )
-        protocol = "all" if stride == 1 else f"stride{stride}"
-        task = self.task(task)
+        protocol = "all" if spec.stride == 1 else f"stride{spec.stride}"
+        task, actions = self.task(spec.task), spec.actions
+        input_frames, output_frames = spec.input_frames, spec.output_frames
         length = input_frames + output_frames
         tw: EvalWindows | None = None
         missing_files: list[str] = []
@@ -246,10 +196,10 @@ class NodeGroupDataset:
                 motion = rec.in_units("mm").stacked(task.target, task.context)
                 motion.meta["fold"] = ordinal  # cross-fitting folds alternate over the recordings
                 ordinal += 1
-                starts = training_starts(motion.num_frames, length, stride)
+                starts = training_starts(motion.num_frames, length, spec.stride)
                 tw.starts.setdefault(action, []).append((motion, starts))
         if tw is None:
             raise FileNotFoundError(f"{root}: no {self.name} recordings in part(s) {', '.join(parts)}")
         tw.missing = sorted(set(actions or ()) - set(tw.starts))
         tw.missing_files, tw.skipped = missing_files, "; ".join(summaries)
-        return tw
+        return tw.in_blocks(spec.blocks)

@@ -1,9 +1,10 @@
 """Training windows, the field's named test protocols, and the test windows of a dataset.
 
-:func:`test_windows` lays out a dataset's test windows as :class:`EvalWindows`, the input of
-:func:`detgn.evaluate.evaluate`, ``detgn calibrate``, ``detgn viz`` and training's validation;
-:func:`motion_windows` every window of one recording (``detgn viz --file``, the demo's clip), and
-:func:`thin_windows` an evenly spaced subset of them.
+A dataset lays out its test windows as :class:`EvalWindows`
+(:func:`detgn.data.datasets.test_windows`), the input of :func:`detgn.evaluate.evaluate`,
+``detgn calibrate``, ``detgn viz`` and training's validation; :func:`motion_windows` gives every window
+of one recording (``detgn viz --file``, the demo's clip), and :func:`thin_windows` an evenly spaced
+subset of them.
 
 Test protocols, all at 25 fps, for any observation length ``N`` and horizon ``T``:
 
@@ -25,20 +26,15 @@ for CMU and is refused.
 
 from __future__ import annotations
 
-import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from detgn.data.datasets import BlockPart, get_dataset
+from detgn.data.blocks import TIME_BLOCKS, BlockPart, recording_key
 from detgn.data.motion import DataError, Motion
 from detgn.skeleton import EvalJoints
-
-if TYPE_CHECKING:
-    from detgn.data.hrc import GroupTask
 
 SRNN_SEED = 1234567890
 PROTOCOLS = ("srnn8", "mao256", "all")
@@ -138,46 +134,6 @@ def cmu_protocol_starts(
     return starts
 
 
-@dataclass(frozen=True)
-class TimeBlocks:
-    """Every recording cut into consecutive blocks of ``frames`` frames (from frame 0), numbered ``b``;
-    with ``r`` a number of the recording's name (:func:`recording_key`), block ``(b + r) % every == 0``
-    holds out errors for fitting the covariance heads, ``== every // 2`` for calibrating them, and the
-    rest trains the means (``r`` spreads the held-out blocks over the recordings' beginnings, middles and
-    ends). A window belongs to a block only if it lies inside it, so no training window shares a frame
-    with a held-out one. The default: 16 s blocks at 25 fps, one in ten for the heads and one in ten for
-    the calibration."""
-
-    every: int = 10
-    frames: int = 400
-
-    def select(self, starts: np.ndarray, length: int, part: BlockPart, key: str = "") -> np.ndarray:
-        """The ``starts`` (window start frames of the recording named ``key``) whose ``length``-frame
-        windows lie in ``part``'s blocks (``all``: every one)."""
-        if part == "all":
-            return starts
-        block = starts // self.frames
-        inside = block == (starts + length - 1) // self.frames
-        role = (block + zlib.crc32(key.encode())) % self.every
-        wanted = {"heads": role == 0, "calibration": role == self.every // 2}.get(
-            part, (role != 0) & (role != self.every // 2)
-        )
-        return starts[inside & wanted]
-
-
-def recording_key(source: object) -> str:
-    """The name a recording's blocks are numbered by: its file and folder (``S1/walking_1.txt.gz``), the
-    same on every machine; ``""`` without a source file."""
-    if not source:
-        return ""
-    path = Path(str(source))
-    return f"{path.parent.name}/{path.name}"
-
-
-TIME_BLOCKS = TimeBlocks()
-"""The blocks every verb's ``--blocks`` refers to (one rule, so train, calibrate and eval agree)."""
-
-
 def training_starts(frames: int, length: int, stride: int = 1) -> np.ndarray:
     """Start frames of all windows of ``length`` frames at ``stride`` inside ``frames`` frames."""
     if stride < 1:
@@ -269,8 +225,8 @@ class EvalWindows:
         return {a: int(sum(len(s) for _, s in v)) for a, v in self.starts.items()}
 
     def in_blocks(self, part: BlockPart) -> EvalWindows:
-        """These windows restricted to ``part``'s time blocks (:data:`TIME_BLOCKS`); actions left with
-        no window are dropped. ``all``: unchanged."""
+        """These windows restricted to ``part``'s time blocks (:data:`~detgn.data.blocks.TIME_BLOCKS`);
+        actions left with no window are dropped. ``all``: unchanged."""
         if part == "all":
             return self
         length = self.input_frames + self.output_frames
@@ -283,41 +239,6 @@ class EvalWindows:
         }
         kept = {a: [(m, s) for m, s in pairs if len(s)] for a, pairs in kept.items()}
         return replace(self, starts={a: pairs for a, pairs in kept.items() if pairs}, blocks=part)
-
-
-def test_windows(
-    dataset: str,
-    root: Path,
-    subjects: tuple[str, ...],
-    protocol: str,
-    input_frames: int,
-    output_frames: int,
-    actions: tuple[str, ...] | None = None,
-    task: GroupTask | None = None,
-    stride: int = 1,
-) -> EvalWindows:
-    """Load the data of ``subjects`` and lay out the windows of ``protocol``
-    (:meth:`detgn.data.datasets.Dataset.test_windows` of the registered ``dataset``).
-
-    Args:
-        dataset: a name of :func:`detgn.data.datasets.dataset_names`: ``h36m`` (subjects ``S5``,
-            ``S11``, ...), ``cmu`` (subjects are split folders, e.g. ``test``), or a node-group dataset
-            such as ``handover``, ``icl``, ``npz`` (subjects are split parts ``train``, ``val``, ``test``;
-            see :mod:`detgn.data.hrc`).
-        root: the dataset folder.
-        subjects: subjects (H3.6M), splits (CMU) or split parts (node-group datasets).
-        protocol: ``srnn8``, ``mao256`` or ``all`` (see the module doc); node-group datasets: ``all``
-            only.
-        input_frames: ``N``; output_frames: ``T`` (25 fps frames; node-group datasets: ``task.fps``).
-        actions: restrict to these actions (default: all of the dataset's).
-        task: node-group datasets: target and context groups, fps, split seed (default
-            :class:`GroupTask()`: the dataset's default target, no context, 25 fps, seed 0).
-        stride: node-group datasets: step between windows (1: every window, protocol ``all``; ``k > 1``
-            is reported as protocol ``stride{k}``).
-    """
-    return get_dataset(dataset).test_windows(
-        Path(root), tuple(subjects), protocol, input_frames, output_frames, actions, task, stride
-    )
 
 
 def motion_windows(

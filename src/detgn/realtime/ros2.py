@@ -40,7 +40,7 @@ import numpy as np
 from detgn.realtime.wire import BAD_INPUT, BadInput
 
 if TYPE_CHECKING:
-    from detgn.cli import Ros2Config
+    from detgn.config import Ros2Config
     from detgn.realtime.predictor import Forecast, Predictor
 
 SKIP = "_"
@@ -228,7 +228,7 @@ class ForecastNode:
     stepped once per input ``PoseArray``.
 
     Args:
-        cfg: the settings, the parameters' defaults (``detgn.cli.Ros2Config``).
+        cfg: the settings, the parameters' defaults (``detgn.config.Ros2Config``).
         predictor: the predictor to serve (default: made from the ``model`` and ``level`` parameters and
             ``cfg.predictor``); given, its level must be the ``level`` parameter's.
         context: the rclpy context (default: the global one); parameter_overrides: parameter values over

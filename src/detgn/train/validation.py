@@ -7,7 +7,7 @@ import torch
 from tqdm import tqdm
 
 from detgn.config import TrainConfig
-from detgn.data.windows import test_windows
+from detgn.data.datasets import WindowSpec, test_windows
 from detgn.model.ensemble import MM_PER_M
 from detgn.model.tgn import TGN
 from detgn.train.losses import MM3_PER_M3_NATS, mpjpe_loss, nll_loss
@@ -20,10 +20,7 @@ class Validation:
 
     def __init__(self, cfg: TrainConfig, context_joints: int = 0) -> None:
         cfg = cfg.resolved()
-        tw = test_windows(
-            cfg.dataset,
-            cfg.root,
-            cfg.val_subjects,
+        spec = WindowSpec(
             "all" if cfg.grouped else cfg.val_protocol,
             cfg.input_frames,
             cfg.output_frames,
@@ -31,6 +28,7 @@ class Validation:
             cfg.task if cfg.grouped else None,
             cfg.val_stride,
         )
+        tw = test_windows(cfg.dataset, cfg.root, cfg.val_subjects, spec)
         pred = list(tw.eval_joints.predicted)
         splits = [tw.split(tw.windows(a), context_joints) for a in tw.starts]
 

@@ -15,11 +15,12 @@ import numpy as np
 import torch
 
 from detgn.config import TrainConfig
+from detgn.data.blocks import TIME_BLOCKS, recording_key
 from detgn.data.cache import cached_frames
 from detgn.data.datasets import get_dataset
 from detgn.data.groups import GroupedMotion
 from detgn.data.motion import SkippedFiles
-from detgn.data.windows import TIME_BLOCKS, recording_key, training_starts
+from detgn.data.windows import training_starts
 from detgn.train.members import member_ids
 
 

@@ -27,7 +27,7 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 from scipy.special import erf
@@ -40,12 +40,20 @@ from detgn.uncertainty.ellipsoid import (
     student_level_factor,
 )
 
-if TYPE_CHECKING:
-    from detgn.uncertainty.boundaries import Predictive
-
 LEVELS = (0.5, 0.9, 0.95, 0.99, 0.995)
 """Ellipsoid levels reported in the evaluation, fitted by ``detgn calibrate`` and tracked online (0.99
 and 0.995: the levels a safety case asks for)."""
+
+
+class Levelled(Protocol):
+    """What :meth:`Calibration.factor` reads of a predictive distribution
+    (:class:`detgn.uncertainty.boundaries.Predictive`, which imports this module)."""
+
+    mean: np.ndarray
+    """``(*W, T, J, 3)`` mm: gives the horizons ``T``."""
+    dof: np.ndarray | None
+    """``(T,)`` the Student-t degrees of freedom of its levels; None: Gaussian levels."""
+
 
 PLAUSIBLE_FACTOR = (1e-3, 1e3)
 """The range of a covariance factor (stored or online): outside it the ellipsoid's axes would change by
@@ -218,7 +226,7 @@ class Calibration:
             )
         return factor
 
-    def factor(self, pred: Predictive, p: float, dim: int = 3) -> np.ndarray | None:
+    def factor(self, pred: Levelled, p: float, dim: int = 3) -> np.ndarray | None:
         """``(T,)`` the factors on ``chi2_dim(p)`` that ``pred``'s level-``p`` regions are drawn and scored
         with: the stored factors of level ``p``, else ``pred``'s own level (None: Gaussian, factor 1)."""
         return self.factor_at(pred.dof, p, pred.mean.shape[-3], dim)
