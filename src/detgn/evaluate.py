@@ -1,5 +1,5 @@
 """The evaluation contract: per-horizon MPJPE tables and JSON of the test windows
-(:func:`detgn.data.windows.test_windows`).
+(:func:`detgn.data.datasets.test_windows`).
 
 Every number this module produces states its protocol: dataset, subjects (or CMU split), protocol
 name, observed frames ``N``, forecast frames ``T``, fps, horizons, joint set. ``average`` is the
