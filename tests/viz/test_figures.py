@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from detgn.uncertainty.calibration import Calibration
 from detgn.viz import figures
 from detgn.viz.scene import boundaries
 from viz.conftest import N, T
@@ -92,7 +93,7 @@ def test_boundary_row_says_raw_or_recalibrated(scene):
     fig = figures.grid_figure(scene, raw, [24], dpi=40)
     assert _boundary_row_name(fig) == "p = 0.95 ellipsoids / tubes, raw (not recalibrated)"
     assert _boundary_row_name(fig) in _legend_texts(fig)
-    scaled = boundaries(scene, 0.95, {"scale": {"0.95": [2.0] * T}})
+    scaled = boundaries(scene, 0.95, Calibration.from_json({"scale": {"0.95": [2.0] * T}}))
     fig = figures.grid_figure(scene, scaled, [24], dpi=40)
     assert _boundary_row_name(fig) == "p = 0.95 ellipsoids / tubes, recalibrated"
     label = (

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from detgn.skeleton import CMU_EVAL
+from detgn.uncertainty.calibration import Calibration
 from detgn.viz.scene import ForecastScene, boundaries
 from viz.conftest import N, T
 
@@ -29,14 +30,14 @@ def test_scene_is_the_evaluated_full_skeleton(scene, clip_windows):
 
 def test_recalibration_scales_ellipsoids_and_tubes(scene):
     raw = boundaries(scene, 0.9)
-    cal = {"scale": {"0.9": [4.0] * T}}  # covariance x 4: every half-axis x 2
+    cal = Calibration.from_json({"scale": {"0.9": [4.0] * T}})  # covariance x 4: every half-axis x 2
     big = boundaries(scene, 0.9, cal)
     assert big.recalibrated and not raw.recalibrated
     np.testing.assert_allclose(big.ellipsoids.half_axes, 2.0 * raw.ellipsoids.half_axes, rtol=1e-6)
     ratio = big.tubes.half_axes / raw.tubes.half_axes
     assert np.median(ratio) == pytest.approx(2.0, rel=0.05)
     with pytest.raises(ValueError, match="horizons"):
-        boundaries(scene, 0.9, {"scale": {"0.9": [1.0] * 3}})
+        boundaries(scene, 0.9, Calibration.from_json({"scale": {"0.9": [1.0] * 3}}))
 
 
 @pytest.mark.parametrize("up", ["x", "y", "z", "-x", "-y", "-z"])
