@@ -31,10 +31,14 @@ import resource
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from detgn.cpu import cpu_description  # re-exported: benchmarks name the CPU through detgn.bench
+
+if TYPE_CHECKING:
+    from detgn.config import Backend, Device
 
 ENSEMBLES: tuple[tuple[int, int], ...] = ((1, 1), (3, 1), (3, 32))
 """(M, S) pairs of the benchmark: one model, the ensemble, the ensemble with paper-size MC sampling."""
@@ -46,7 +50,7 @@ class BenchCase:
 
     model: str
     """A preset name (``paper``, ``cpu``; random weights), a run folder or a shipped model name."""
-    backend: str
+    backend: Backend
     """Predictor backend (``auto``, ``torch``, ``torch-bf16``, ``onnx``, ...)."""
     members: int
     """M (a run folder's ensemble must have at least M members; the first M are used)."""
@@ -66,7 +70,7 @@ class BenchCase:
     """Ellipsoid level."""
     seed: int = 0
     """Seed of the weights (presets) and of the synthetic stream."""
-    device: str = "auto"
+    device: Device = "auto"
     """Where the torch backends run (:attr:`detgn.config.PredictorConfig.device`; onnx: the CPU)."""
 
 
@@ -248,10 +252,10 @@ def format_rows(rows: list[dict]) -> str:
 
 def benchmark(
     models: tuple[str, ...],
-    backends: tuple[str, ...],
+    backends: tuple[Backend, ...],
     ensembles: tuple[tuple[int, int], ...] = ENSEMBLES,
     isolate: bool = True,
-    **case: int | float | str,
+    **case: Any,  # BenchCase's other fields, of their types
 ) -> list[dict]:
     """Every ``model x backend x (M, S)`` case (:class:`BenchCase` fields in ``case``), printed as it
     finishes; returns the rows. A backend that cannot run on ``case["device"]`` is refused before any
@@ -259,7 +263,7 @@ def benchmark(
     from detgn.config import PredictorConfig
 
     for backend in backends:
-        PredictorConfig(backend=backend, device=str(case.get("device", "auto")))  # checks the pair
+        PredictorConfig(backend=backend, device=case.get("device", "auto"))  # checks the pair
     rows = []
     print(format_rows([]))
     for model in models:

@@ -26,6 +26,7 @@ import json
 import re
 import struct
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -75,7 +76,7 @@ def _assemble(
     for g, cols in columns.items():
         skel = link_skeleton(g, joints[g], pairs[g])
         require_plausible_units(positions[:, cols], skel.segments, units, f"{source}: group {g}")
-        meta = {"source": str(source), "group": g}
+        meta: dict[str, str | int | float] = {"source": str(source), "group": g}
         groups[g] = Motion(np.ascontiguousarray(positions[:, cols], dtype=np.float32), fps, units, skel, meta)
     return GroupedMotion(groups, frame, {"source": str(source)})
 
@@ -113,7 +114,7 @@ def _declared_frames(path: Path) -> int | None:
     return last - first + 1 if last >= first else None
 
 
-def _first(group: dict, name: str, default: object) -> object:
+def _first(group: dict, name: str, default: Any) -> Any:  # ezc3d's values: strings, numbers, arrays
     """The first value of a C3D parameter (``group[name]["value"][0]``), or ``default`` when the
     parameter is absent or empty."""
     values = group.get(name, {}).get("value", [])

@@ -15,6 +15,10 @@ import functools
 import importlib.util
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from detgn.config import Backend
 
 WANTED_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
 """The ``/proc/cpuinfo`` flags that decide the fast paths (reported by :func:`cpu_description`)."""
@@ -88,7 +92,7 @@ def cpu_description() -> dict:
 class BackendChoice:
     """What ``backend="auto"`` resolved to, and why in one phrase."""
 
-    backend: str
+    backend: Backend
     reason: str
 
     def line(self) -> str:
@@ -101,7 +105,7 @@ def onnx_available() -> bool:
     return all(importlib.util.find_spec(m) is not None for m in ("onnxruntime", "onnx"))
 
 
-PREFERRED_ON_CPU: dict[bool, tuple[str, ...]] = {
+PREFERRED_ON_CPU: dict[bool, tuple[Backend, ...]] = {
     True: ("torch",),
     False: ("torch",),
 }

@@ -15,6 +15,7 @@ were made"):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -48,13 +49,15 @@ def demo_clip_path() -> Path:
     return assets().joinpath(*CLIP)
 
 
-def _row(label: str, values: list[float], fmt: str = "7.1f") -> str:
+def _row(label: str, values: Sequence[float], fmt: str = "7.1f") -> str:
     return f"{label:<28}" + " ".join(f"{v:{fmt}}" for v in values)
 
 
 def summary(res: VizResult) -> str:
     """The demo's printed tables: MPJPE (model, members, baselines) and coverage per horizon."""
     m, u = res.model, res.model.uncertainty
+    if u is None:
+        raise ValueError("the demo's result has no uncertainty report (score_windows reports it)")
     joints = str(len(res.scene.predicted))
     hz = m.horizons_ms
     lines = [

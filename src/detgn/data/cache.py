@@ -110,7 +110,7 @@ def cached_arrays(
         return arrays  # the loader's own checks judge these; a bad entry would only be rebuilt each time
     try:
         with atomic_path(entry) as tmp, open(tmp, "wb") as f:
-            np.savez(f, **arrays)
+            np.savez(f, **arrays)  # type: ignore[arg-type]  # numpy's stub matches **arrays to allow_pickle
     except OSError:
         pass  # a read-only or full cache directory only costs speed
     return arrays

@@ -17,6 +17,7 @@ is read and validated instead.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -141,7 +142,7 @@ def _hash_files(paths: list[Path], label: str) -> dict[Path, str]:
         for p in paths:
             h = hashlib.sha256()
             with open(p, "rb") as f:
-                for block in iter(lambda f=f: f.read(_BLOCK), b""):
+                for block in iter(functools.partial(f.read, _BLOCK), b""):
                     h.update(block)
                     bar.update(len(block))
             out[p] = h.hexdigest()

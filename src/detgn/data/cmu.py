@@ -14,9 +14,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from detgn.data.cache import cached_arrays
 from detgn.data.datasets import DatasetDefaults, WindowSpec
-from detgn.data.expmap import ExpmapRelease, load_expmap_positions
+from detgn.data.expmap import ExpmapRelease, load_expmap_motion
 from detgn.data.motion import Motion, SkippedFiles
 from detgn.data.windows import EvalWindows, cmu_protocol_starts
 from detgn.skeleton import CMU_EVAL, skeleton
@@ -35,28 +34,13 @@ _INDEX = re.compile(r"_(\d+)\.txt(\.gz)?$")
 def load_cmu_file(path: Path, use_cache: bool = True) -> Motion:
     """One CMU exp-map file as ``(T, 38, 3)`` float32 positions (mm scale) at 25 fps."""
     path = Path(path)
-    skel = skeleton("cmu38")
-    arrays = cached_arrays(
-        path,
-        f"cmu-fk-sub{SUBSAMPLE}",
-        lambda: {"positions": load_expmap_positions(path, skel, SUBSAMPLE)},
-        use_cache,
-        expect={"positions": (None, skel.num_joints, 3)},
-    )
     match = _INDEX.search(path.name)
-    return Motion(
-        positions=arrays["positions"],
-        fps=FPS,
-        units="mm",
-        skeleton=skel,
-        meta={
-            "dataset": "cmu",
-            "subject": path.parent.parent.name,  # the split folder ("train" / "test")
-            "action": path.parent.name,
-            "subsequence": int(match.group(1)) if match else path.name,
-            "source": str(path),
-        },
-    )
+    meta = {
+        "subject": path.parent.parent.name,  # the split folder ("train" / "test")
+        "action": path.parent.name,
+        "subsequence": int(match.group(1)) if match else path.name,
+    }
+    return load_expmap_motion(path, "cmu", skeleton("cmu38"), SUBSAMPLE, FPS, meta, use_cache)
 
 
 def cmu_files(root: Path, split: str, action: str) -> tuple[list[Path], list[Path]]:
@@ -115,13 +99,8 @@ class CMUMocap(ExpmapRelease):
     joints = CMU_EVAL
     fps = FPS
 
-    def load_motions(
-        self, root: Path, part: str, actions: tuple[str, ...]
-    ) -> tuple[list[Motion], SkippedFiles]:
-        return load_cmu(root, (part,), actions)
-
-    def load_motion(self, path: Path) -> Motion:
-        return load_cmu_file(path)
+    read_parts = staticmethod(load_cmu)
+    read_file = staticmethod(load_cmu_file)
 
     def check_parts(self, flag: str, parts: tuple[str, ...], root: Path) -> None:
         """The split folders must exist under ``root``."""
@@ -144,6 +123,6 @@ class CMUMocap(ExpmapRelease):
                 tw.missing.append(action)
                 continue
             tw.starts[action] = [
-                (m, cmu_protocol_starts(protocol, m.num_frames, n, t, m.meta["source"])) for m in files
+                (m, cmu_protocol_starts(protocol, m.num_frames, n, t, str(m.meta["source"]))) for m in files
             ]
         return tw.in_blocks(spec.blocks)

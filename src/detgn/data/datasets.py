@@ -26,7 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from importlib import import_module
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, TypeAlias, runtime_checkable
 
 from detgn.data.blocks import BlockPart
 
@@ -44,6 +44,11 @@ BUILTIN: dict[str, str] = {
     "npz": "detgn.data.fileformat:OwnRecordings",
 }
 """The datasets shipped with detgn, in ``--dataset``'s order: name -> ``module:class``."""
+
+Loaded: TypeAlias = "tuple[list[GroupedMotion], SkippedFiles]"
+"""What a load returns: the recordings, in the dataset's order, and the files left out."""
+Actions: TypeAlias = tuple[str, ...] | None
+"""The actions a load or a window layout reads (None: all)."""
 
 
 @dataclass(frozen=True)
@@ -165,13 +170,8 @@ class Dataset(Protocol):
         ...
 
     def load(
-        self,
-        root: Path,
-        part: str,
-        task: GroupTask,
-        actions: tuple[str, ...] | None = None,
-        min_frames: int = 0,
-    ) -> tuple[list[GroupedMotion], SkippedFiles]:
+        self, root: Path, part: str, task: GroupTask, actions: Actions = None, min_frames: int = 0
+    ) -> Loaded:
         """The recordings of one part, in the dataset's order, and the files left out.
 
         Args:
@@ -235,9 +235,9 @@ def load_parts(
     root: Path,
     parts: tuple[str, ...],
     task: GroupTask,
-    actions: tuple[str, ...] | None = None,
+    actions: Actions = None,
     min_frames: int = 0,
-) -> tuple[list[GroupedMotion], SkippedFiles]:
+) -> Loaded:
     """:meth:`Dataset.load` of each part in turn: the recordings in part order, and every part's
     skipped files in one :class:`~detgn.data.motion.SkippedFiles`."""
     from detgn.data.motion import SkippedFiles

@@ -3,14 +3,17 @@ two share as datasets (:class:`ExpmapRelease`)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from detgn.data.datasets import GroupTask, load_parts
+from detgn.data.cache import cached_arrays
+from detgn.data.datasets import Actions, DatasetDefaults, GroupTask, Loaded, WindowSpec, load_parts
 from detgn.data.groups import GroupedMotion
 from detgn.data.motion import DataError, Motion, SkippedFiles
 from detgn.data.textio import line_numbers, read_float_table
+from detgn.data.windows import EvalWindows
 from detgn.skeleton import EvalJoints, Skeleton
 
 SINGLE_GROUP = "human"
@@ -91,17 +94,40 @@ def load_expmap_positions(path: Path, skeleton: Skeleton, subsample: int) -> np.
     return forward_kinematics(expmaps, skeleton).astype(np.float32)
 
 
+def load_expmap_motion(
+    path: Path, dataset: str, skeleton: Skeleton, subsample: int, fps: float, meta: dict, use_cache: bool
+) -> Motion:
+    """One exp-map release file as a :class:`Motion` of ``(T, J, 3)`` float32 positions in mm at ``fps``
+    (:func:`load_expmap_positions`, through the conversion cache), with meta ``dataset``, then ``meta``
+    (subject, action, sub-sequence), then ``source``."""
+    arrays = cached_arrays(
+        path,
+        f"{dataset}-fk-sub{subsample}",
+        lambda: {"positions": load_expmap_positions(path, skeleton, subsample)},
+        use_cache,
+        expect={"positions": (None, skeleton.num_joints, 3)},
+    )
+    return Motion(arrays["positions"], fps, "mm", skeleton, {"dataset": dataset, **meta, "source": str(path)})
+
+
 class ExpmapRelease:
     """What the Human3.6M and CMU exp-map releases share as :class:`detgn.data.datasets.Dataset`: one
     person per recording (group :data:`SINGLE_GROUP`), positions in mm at 25 fps with global motion
     removed, y vertical, and a fixed task (``--target``, ``--context``, ``--fps`` and ``--split-seed`` do
     not apply).
 
-    Subclasses set ``name``, ``defaults``, ``actions``, :attr:`joints` and :attr:`fps`, and implement
-    ``load_motions`` (one part's motions, the files absent), ``load_motion`` (one file), ``check_parts``
-    and ``test_windows``.
+    Subclasses set ``name``, ``defaults``, ``actions``, :attr:`joints`, :attr:`fps`, :attr:`read_parts`
+    and :attr:`read_file`, and implement ``check_parts`` and ``test_windows``.
     """
 
+    name: str
+    defaults: DatasetDefaults
+    actions: tuple[str, ...]
+    read_parts: Callable[[Path, tuple[str, ...], tuple[str, ...]], tuple[list[Motion], SkippedFiles]]
+    """The release's loader of ``(root, parts, actions)``: the motions, the files absent
+    (:func:`detgn.data.cmu.load_cmu`, ...)."""
+    read_file: Callable[[Path], Motion]
+    """The release's reader of one file (:func:`detgn.data.cmu.load_cmu_file`, ...)."""
     grouped = False
     vertical_axis: int | None = 1
     joints: EvalJoints
@@ -116,18 +142,19 @@ class ExpmapRelease:
         return GroupTask(SINGLE_GROUP, (), 0.0, 0)
 
     def load(
-        self,
-        root: Path,
-        part: str,
-        task: GroupTask,
-        actions: tuple[str, ...] | None = None,
-        min_frames: int = 0,
-    ) -> tuple[list[GroupedMotion], SkippedFiles]:
-        motions, skipped = self.load_motions(Path(root), part, actions or self.actions)
+        self, root: Path, part: str, task: GroupTask, actions: Actions = None, min_frames: int = 0
+    ) -> Loaded:
+        motions, skipped = self.read_parts(Path(root), (part,), actions or self.actions)
         return [self.recording(m) for m in motions], skipped
 
     def load_file(self, path: Path) -> GroupedMotion:
-        return self.recording(self.load_motion(Path(path)))
+        return self.recording(self.read_file(Path(path)))
+
+    def check_parts(self, flag: str, parts: tuple[str, ...], root: Path) -> None:
+        raise NotImplementedError
+
+    def test_windows(self, root: Path, parts: tuple[str, ...], spec: WindowSpec) -> EvalWindows:
+        raise NotImplementedError
 
     def recording(self, motion: Motion) -> GroupedMotion:
         """``motion`` as a one-group recording."""

@@ -53,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
+from detgn.data.datasets import Loaded
 from detgn.data.groups import UNIT_SCALE, GroupedMotion, link_skeleton
 from detgn.data.hrc import (
     PARTS,
@@ -119,7 +120,7 @@ def _group_motion(
         skel = link_skeleton(name, joints, links)
     except ValueError as err:
         raise DataError(f"{path}: fields {name}/joints, {name}/links: {err}") from err
-    meta = {"source": str(path), "group": name}
+    meta: dict[str, str | int | float] = {"source": str(path), "group": name}
     return Motion(np.ascontiguousarray(positions, dtype=np.float32), fps, units, skel, meta)
 
 
@@ -299,7 +300,7 @@ def write_recording(path: Path, rec: GroupedMotion) -> Path:
             arrays[f"{g}/joints"] = np.array(m.joint_names)
             arrays[f"{g}/links"] = np.array(m.skeleton.segments, dtype=np.int64).reshape(-1, 2)
         with atomic_path(path) as tmp, open(tmp, "wb") as f:  # a file object: numpy adds no ".npz"
-            np.savez_compressed(f, **arrays)
+            np.savez_compressed(f, **arrays)  # type: ignore[arg-type]  # numpy's stub: **arrays vs allow_pickle
         return path
     if path.suffix != ".csv":
         raise ValueError(f"{path}: unknown suffix; use {' or '.join(SUFFIXES)}")
@@ -364,7 +365,7 @@ class OwnRecordings(NodeGroupDataset):
         note = f"; {', '.join(thin)}" if thin else ""
         return f"npz split of {root}: {split_key_counts(counts)}, {how}{note}"
 
-    def recordings(self, root: Path, part: str, seed: int) -> tuple[list[GroupedMotion], SkippedFiles]:
+    def recordings(self, root: Path, part: str, seed: int) -> Loaded:
         parts, _ = self.split(root, seed)
         if not parts[part]:
             raise ValueError(

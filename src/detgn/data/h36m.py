@@ -8,9 +8,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from detgn.data.cache import cached_arrays
 from detgn.data.datasets import DatasetDefaults, WindowSpec
-from detgn.data.expmap import ExpmapRelease, load_expmap_positions
+from detgn.data.expmap import ExpmapRelease, load_expmap_motion
 from detgn.data.motion import Motion, SkippedFiles
 from detgn.data.textio import text_file
 from detgn.data.windows import EvalWindows, h36m_protocol_starts
@@ -54,28 +53,11 @@ def load_h36m_file(path: Path, use_cache: bool = True) -> Motion:
         :class:`Motion` with ``positions`` ``(T, 32, 3)`` float32 mm at 25 fps.
     """
     path = Path(path)
-    skel = skeleton("h36m32")
-    arrays = cached_arrays(
-        path,
-        f"h36m-fk-sub{SUBSAMPLE}",
-        lambda: {"positions": load_expmap_positions(path, skel, SUBSAMPLE)},
-        use_cache,
-        expect={"positions": (None, skel.num_joints, 3)},
-    )
     stem = path.name.split(".")[0]
     action, _, sub = stem.rpartition("_")
-    return Motion(
-        positions=arrays["positions"],
-        fps=SOURCE_FPS / SUBSAMPLE,
-        units="mm",
-        skeleton=skel,
-        meta={
-            "dataset": "h36m",
-            "subject": path.parent.name,
-            "action": action,
-            "subsequence": int(sub) if sub.isdigit() else sub,
-            "source": str(path),
-        },
+    meta = {"subject": path.parent.name, "action": action, "subsequence": int(sub) if sub.isdigit() else sub}
+    return load_expmap_motion(
+        path, "h36m", skeleton("h36m32"), SUBSAMPLE, SOURCE_FPS / SUBSAMPLE, meta, use_cache
     )
 
 
@@ -121,13 +103,8 @@ class Human36M(ExpmapRelease):
     joints = H36M_EVAL
     fps = SOURCE_FPS / SUBSAMPLE
 
-    def load_motions(
-        self, root: Path, part: str, actions: tuple[str, ...]
-    ) -> tuple[list[Motion], SkippedFiles]:
-        return load_h36m(root, (part,), actions)
-
-    def load_motion(self, path: Path) -> Motion:
-        return load_h36m_file(path)
+    read_parts = staticmethod(load_h36m)
+    read_file = staticmethod(load_h36m_file)
 
     def check_parts(self, flag: str, parts: tuple[str, ...], root: Path) -> None:
         """Subjects must be ones with released motion (:data:`H36M_SUBJECTS`)."""
@@ -152,7 +129,7 @@ class Human36M(ExpmapRelease):
             for subject in subjects:
                 subs = {k: by_key[(subject, action, k)] for k in (1, 2) if (subject, action, k) in by_key}
                 frames = {k: m.num_frames for k, m in subs.items()}
-                sources = {k: m.meta["source"] for k, m in subs.items()}
+                sources = {k: str(m.meta["source"]) for k, m in subs.items()}
                 starts = h36m_protocol_starts(protocol, frames, n, t, sources) if subs else None
                 if starts is None:
                     tw.missing.append(action if len(subjects) == 1 else f"{subject}/{action}")

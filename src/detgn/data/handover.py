@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from detgn.data.datasets import Loaded
 from detgn.data.groups import GroupedMotion, link_skeleton
 from detgn.data.hrc import NodeGroupDataset, split_defaults, split_keys
 from detgn.data.motion import (
@@ -144,7 +145,10 @@ def load_handover_file(path: Path) -> HandoverRecording:
     path = Path(path)
     arrays = _read_fields(path)
     skel = skeleton("zed34")
-    tails = {"pose_giver": (skel.num_joints, 3), "pose_receiver": (skel.num_joints, 3)}
+    tails: dict[str, tuple[int, ...]] = {
+        "pose_giver": (skel.num_joints, 3),
+        "pose_receiver": (skel.num_joints, 3),
+    }
     tails |= {"pose_object": (3,), "quat_object": (4,)}
     for key, tail in tails.items():
         _check_array(path, key, arrays[key], tail)
@@ -262,7 +266,7 @@ def node_groups(rec: HandoverRecording) -> GroupedMotion:
     position), metres, world frame; the object's orientation is not a group."""
     obj = link_skeleton("object", ("Object",))
     body = skeleton(HANDOVER_BODY)
-    keep = list(body.source_indices)
+    keep = list(body.source_indices or range(body.num_joints))  # a subset of zed34: its joints there
 
     def person(m: Motion) -> Motion:
         return Motion(np.ascontiguousarray(m.positions[:, keep]), m.fps, m.units, body, dict(m.meta))
@@ -284,7 +288,7 @@ class Handover(NodeGroupDataset):
     split_fractions = (0.8, 0.1, 0.1)
     vertical_axis = 2
 
-    def recordings(self, root: Path, part: str, seed: int) -> tuple[list[GroupedMotion], SkippedFiles]:
+    def recordings(self, root: Path, part: str, seed: int) -> Loaded:
         found = handover_indices(root)
         keys = split_keys(range(found[-1] + 1) if found else [], self.split_fractions, seed)[part]
         recs, skipped = load_handover(root, indices=keys, skip_invalid=True)

@@ -17,16 +17,22 @@ on the keys and the seed, never on which files turned out to be valid. Recording
 from __future__ import annotations
 
 import warnings
-from collections.abc import Hashable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 
-from detgn.data.datasets import DatasetDefaults, GroupTask, WindowSpec
+from detgn.data.datasets import Actions, DatasetDefaults, GroupTask, Loaded, WindowSpec
 from detgn.data.groups import GroupedMotion
 from detgn.data.motion import DataError, SkippedFiles
 from detgn.data.windows import EvalWindows, training_starts
 from detgn.skeleton import EvalJoints, Skeleton
+
+if TYPE_CHECKING:
+    from _typeshed import SupportsRichComparison
+
+Key = TypeVar("Key", bound="SupportsRichComparison")
 
 PARTS = ("train", "val", "test")
 
@@ -55,7 +61,7 @@ def split_key_counts(counts: dict[str, int]) -> str:
     return ", ".join(f"{part} {n}" for part, n in counts.items())
 
 
-def split_keys(keys: Sequence[Hashable], fractions: Sequence[float], seed: int) -> dict[str, list]:
+def split_keys(keys: Sequence[Key], fractions: Sequence[float], seed: int) -> dict[str, list[Key]]:
     """``{"train": [...], "val": [...], "test": [...]}``: a seeded permutation of the sorted keys, cut
     by :func:`split_counts`; each part sorted."""
     ordered = sorted(keys)
@@ -92,7 +98,7 @@ class NodeGroupDataset:
     split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
     """Shares of ``train``, ``val`` and ``test`` (:func:`split_keys`)."""
 
-    def recordings(self, root: Path, part: str, seed: int) -> tuple[list[GroupedMotion], SkippedFiles]:
+    def recordings(self, root: Path, part: str, seed: int) -> Loaded:
         """The recordings of split part ``part`` (split seed ``seed``) as stored, and the files left out."""
         raise NotImplementedError
 
@@ -112,13 +118,8 @@ class NodeGroupDataset:
         return str(rec.meta.get("action", self.name))
 
     def load(
-        self,
-        root: Path,
-        part: str,
-        task: GroupTask,
-        actions: tuple[str, ...] | None = None,
-        min_frames: int = 0,
-    ) -> tuple[list[GroupedMotion], SkippedFiles]:
+        self, root: Path, part: str, task: GroupTask, actions: Actions = None, min_frames: int = 0
+    ) -> Loaded:
         """The recordings of one split part, resampled to ``task.fps``.
 
         Args:

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from detgn.data.cache import cached_arrays
+from detgn.data.datasets import Loaded
 from detgn.data.groups import GroupedMotion
 from detgn.data.hrc import NodeGroupDataset, split_defaults, split_keys
 from detgn.data.motion import DataError, Motion, SkippedFiles, skip_invalid_file, units_problem
@@ -217,7 +218,7 @@ class ICLAssembly(NodeGroupDataset):
     split_fractions = (0.75, 0.125, 0.125)
     vertical_axis = 1
 
-    def recordings(self, root: Path, part: str, seed: int) -> tuple[list[GroupedMotion], SkippedFiles]:
+    def recordings(self, root: Path, part: str, seed: int) -> Loaded:
         out: list[GroupedMotion] = []
         invalid: dict[Path, str] = {}
         for task, human, trial in split_keys(icl_trials(root), self.split_fractions, seed)[part]:

@@ -168,9 +168,12 @@ def open_npz(path: Path, expected: str) -> np.lib.npyio.NpzFile:
 def _check_headers(path: Path, data: np.lib.npyio.NpzFile) -> None:
     """Refuse an archive whose arrays claim over :data:`MAX_ARRAY_BYTES` or hold complex values, from their
     headers alone (nothing is allocated)."""
+    archive = data.zip
+    if archive is None:  # np.load of a file always opens the zip
+        raise DataError(f"{path}: not a readable .npz file")
     for name in data.files:
         try:
-            with data.zip.open(f"{name}.npy") as member:
+            with archive.open(f"{name}.npy") as member:
                 major, _ = np.lib.format.read_magic(member)
                 fmt = np.lib.format
                 read_header = fmt.read_array_header_1_0 if major == 1 else fmt.read_array_header_2_0

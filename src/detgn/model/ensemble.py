@@ -73,7 +73,9 @@ class EnsembleForecaster:
         self._graphs: dict[int, SamplingGraph] = {}
 
     @classmethod
-    def from_path(cls, path: Path, device: str = "auto", draws: int = DEFAULT_DRAWS) -> EnsembleForecaster:
+    def from_path(
+        cls, path: str | Path, device: str = "auto", draws: int = DEFAULT_DRAWS
+    ) -> EnsembleForecaster:
         """Load a run folder (its ``best.safetensors``), a weights file or a shipped model name."""
         model, info = load_ensemble(resolve_model(path)[0])
         return cls(model, name=str(path), info=info, device=device, draws=draws)

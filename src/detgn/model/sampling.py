@@ -37,6 +37,11 @@ class RowDropout(nn.Module):
     with :func:`hash_bits` instead of ``torch.rand`` (for compiled graphs; not exportable to ONNX).
     """
 
+    # buffers, registered in __init__ (typed here: nn.Module's __getattr__ says Tensor | Module)
+    rate: torch.Tensor
+    scale: torch.Tensor
+    threshold: torch.Tensor
+
     def __init__(self, rates: torch.Tensor, spatial: bool, hashed: bool = False) -> None:
         super().__init__()
         self.spatial = spatial
@@ -140,7 +145,7 @@ class SamplingGraph(nn.Module):
         with torch.autocast(observed_mm.device.type, enabled=False):  # moments in fp32
             y = (y.float() * MM_PER_M).expand(rows * b, *y.shape[1:]).reshape(shape)
             mean = y[0].mean(dim=1)  # (B, T, J, 3)
-            if cfg.covariance_heads:
+            if tril is not None:  # covariance heads
                 tril = (tril.float() * MM_PER_M).expand(rows * b, *tril.shape[1:]).reshape(*shape, 3)
                 parts = slice(1, None) if s > 0 else slice(0, 1)  # the mixture's components
                 means, trils = _components(y[parts]), _components(tril[parts])  # (M R', B, T, J, 3[, 3])

@@ -236,6 +236,11 @@ class TGN(nn.Module):
     future frame can leak in.
     """
 
+    # buffers, registered in __init__ (typed here: nn.Module's __getattr__ says Tensor | Module)
+    dct: torch.Tensor
+    idct: torch.Tensor
+    member_scale: torch.Tensor
+
     def __init__(self, cfg: TGNConfig) -> None:
         super().__init__()
         self.cfg = cfg

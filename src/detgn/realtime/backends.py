@@ -63,7 +63,7 @@ class TorchBackend:
         self.graph = SamplingGraph(model, samples, draws, hashed_masks=compile).to(self.device)
         self.bf16 = bf16
         if compile:  # shapes never change; compiled on the first run (Predictor's warm-up)
-            self.graph = torch.compile(self.graph, dynamic=False)
+            self.graph = torch.compile(self.graph, dynamic=False)  # type: ignore[assignment]  # the same module, compiled
 
     def run(self, observed_mm: np.ndarray) -> tuple[np.ndarray, ...]:
         """``(N, C)`` mm -> mean, center, covariance, samples (:class:`SamplingGraph`), numpy."""

@@ -40,6 +40,10 @@ import numpy as np
 from detgn.realtime.wire import BAD_INPUT, BadInput
 
 if TYPE_CHECKING:
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+    from rclpy.subscription import MessageInfo
+
     from detgn.config import Ros2Config
     from detgn.realtime.predictor import Forecast, Predictor
 
@@ -242,8 +246,8 @@ class ForecastNode:
         cfg: Ros2Config,
         predictor: Predictor | None = None,
         *,
-        context: object = None,
-        parameter_overrides: Sequence[object] = (),
+        context: Context | None = None,
+        parameter_overrides: Sequence[Parameter[Any]] = (),
     ) -> None:
         from rclpy.node import Node
 
@@ -264,7 +268,7 @@ class ForecastNode:
         if isinstance(default, tuple):  # an empty list's type cannot be inferred: declare it typed
             value = list(default) if default else Parameter.Type.STRING_ARRAY
         try:
-            p = self.node.declare_parameter(name, value, descriptor)
+            p: Parameter[Any] = self.node.declare_parameter(name, value, descriptor)
         except ParameterException as err:
             raise ValueError(f"parameter {name}: {str(err).removesuffix(f': {name}')}") from None
         if p.type_ is Parameter.Type.NOT_SET:
@@ -389,7 +393,7 @@ class ForecastNode:
         xyz = np.array([(q.position.x, q.position.y, q.position.z) for q in msg.poses], np.float64)
         return xyz[self.order] * self.mm_per
 
-    def _count_dropped(self, info: dict) -> None:
+    def _count_dropped(self, info: MessageInfo) -> None:
         """Frames a publisher sent that never reached the callback (its sequence numbers skip them)."""
         number, gid = info.get("publication_sequence_number"), info.get("publisher_gid")
         if number is None or gid is None:
@@ -400,7 +404,7 @@ class ForecastNode:
             self.dropped += number - last - 1
         self._last_seq[key] = number
 
-    def _on_pose(self, msg: Any, info: dict) -> None:
+    def _on_pose(self, msg: Any, info: MessageInfo) -> None:
         """Step one PoseArray through the predictor and publish its status, forecast and markers."""
         received = time.monotonic()
         seq = self.received

@@ -307,23 +307,23 @@ class Server:
             if cfg.zenoh or cfg.foxglove
             else None
         )
-        self.link = None
-        self.markers = None
-        self.foxglove = None
+        self.link: ZenohLink | None = None
+        self.markers: MarkerView | None = None
+        self.foxglove: FoxgloveView | None = None
         try:
-            if zconf is not None:
-                self.link = ZenohLink(zconf)
-            if cfg.zenoh:
+            # a Zenoh link whenever cfg.zenoh or a Zenoh input; a painter whenever cfg.zenoh or cfg.foxglove
+            self.link = link = ZenohLink(zconf) if zconf is not None else None
+            if cfg.zenoh and link is not None and painter is not None:
                 self.markers = MarkerView(
                     painter, self.codec.ts, self.keys.markers, cfg.frame_id, cfg.view_lifetime_s
                 )
-                self.link.declare([self.keys.forecast, *self.keys.markers.values()])
-            if cfg.foxglove:
+                link.declare([self.keys.forecast, *self.keys.markers.values()])
+            if cfg.foxglove and painter is not None:
                 self.foxglove = FoxgloveView(
                     painter, cfg.foxglove_host, cfg.foxglove_port, cfg.frame_id, cfg.view_lifetime_s
                 )
-            if cfg.input == "zenoh":
-                self.link.subscribe(self.keys.pose, self.inbox.put)
+            if cfg.input == "zenoh" and link is not None:
+                link.subscribe(self.keys.pose, self.inbox.put)
         except BaseException:
             self.close()
             raise
@@ -418,7 +418,7 @@ class Server:
         stats.statuses[status] += 1
         stats.latencies_ms.append(latency_ms)
         dropped = self.inbox.dropped
-        if self.cfg.zenoh:
+        if self.cfg.zenoh and self.link is not None:
             self.link.publish(
                 self.keys.forecast,
                 self.codec.forecast(
@@ -486,8 +486,10 @@ class Server:
         pose = item.pose_mm
         if pose is not None and not np.isfinite(pose).all():
             pose = None  # a lost joint: no pose drawn
+        if self.painter is None:  # no sink shows pictures: nothing hands this thread work
+            return
         drawing = self.painter.draw(time.time_ns(), pose, item.forecast)
-        if self.markers is not None:
+        if self.markers is not None and self.link is not None:
             for key, payload in self.markers.messages(drawing).items():
                 self.link.publish(key, payload)
         if self.foxglove is not None:

@@ -16,7 +16,10 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
+
+if TYPE_CHECKING:
+    import zenoh
 
 
 @dataclass(frozen=True)
@@ -126,7 +129,7 @@ def read_lines(stream: TextIO, inbox: Inbox) -> threading.Thread:
 
 def zenoh_config(
     listen: Sequence[str] = (), connect: Sequence[str] = (), multicast: bool = True, path: Path | None = None
-) -> object:
+) -> zenoh.Config:
     """A ``zenoh.Config`` in peer mode: the file ``path`` (a Zenoh JSON5 config) if given, with
     ``listen``/``connect`` endpoints (e.g. ``tcp/127.0.0.1:7447``) and multicast scouting set on top
     (``multicast=False`` also turns gossip off: then only the given endpoints are reached).
@@ -161,7 +164,7 @@ class ZenohLink:
         OSError: the session does not open (e.g. a listen port in use).
     """
 
-    def __init__(self, config: object) -> None:
+    def __init__(self, config: zenoh.Config) -> None:
         import zenoh
 
         self._zenoh = zenoh
@@ -169,8 +172,8 @@ class ZenohLink:
             self.session = zenoh.open(config)
         except zenoh.ZError as err:
             raise OSError(f"Zenoh session: {err}") from None
-        self.publishers: dict[str, object] = {}
-        self._subscribers: list[object] = []
+        self.publishers: dict[str, zenoh.Publisher] = {}
+        self._subscribers: list[zenoh.Subscriber] = []
 
     def declare(self, keys: Sequence[str]) -> None:
         """Declare the CDR publishers of ``keys`` (before the threads that :meth:`publish` start)."""

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -28,10 +28,12 @@ from detgn.data.groups import link_skeleton
 from detgn.uncertainty.boundaries import tube_boundaries
 from detgn.uncertainty.calibration import Calibration
 from detgn.uncertainty.ellipsoid import rotation_to_quaternion_xyzw
-from detgn.viz.ros_bag import M_PER_MM, MarkerMessages, bone_points
+from detgn.viz.ros_bag import M_PER_MM, MarkerMessages, MessageTypes, bone_points
 from detgn.viz.scene import SIDE_COLOURS, joint_sides, rgba, segment_sides, to_z_up, tube_mesh, z_up_rotation
 
 if TYPE_CHECKING:
+    from foxglove.messages import Color, LinePrimitive, Point3, SpherePrimitive, Vector3
+
     from detgn.realtime.predictor import Forecast
 
 SCENE_TOPIC = "/detgn/scene"
@@ -50,10 +52,7 @@ class Drawing:
         horizons: the drawn forecast frames ``H`` (0-based).
         mean: ``(H, 2 S, 3)`` the mean forecast's bones at those frames.
         samples: ``(H, k, 2 S, 3)`` the bones of up to ``k`` trajectory samples.
-        centres, quaternions, diameters: ``(H, J, 3)``, ``(H, J, 4)`` (x, y, z, w), ``(H, J, 3)``: the joint
-            ellipsoids (full diameters along their axes, the axes' rotation).
-        tube_vertices: ``(H, V, 3)`` the segment tubes' mesh; ``tube_triangles`` ``(F, 3)`` vertex indices,
-            ``tube_segment`` ``(V,)`` the segment of each vertex.
+        ellipsoids: the joint ellipsoids at those frames; tubes: the segment tubes' mesh.
     """
 
     stamp_ns: int
@@ -61,12 +60,45 @@ class Drawing:
     horizons: tuple[int, ...] = ()
     mean: np.ndarray | None = None
     samples: np.ndarray | None = None
-    centres: np.ndarray | None = None
-    quaternions: np.ndarray | None = None
-    diameters: np.ndarray | None = None
-    tube_vertices: np.ndarray | None = None
-    tube_triangles: np.ndarray | None = None
-    tube_segment: np.ndarray | None = None
+    ellipsoids: DrawnEllipsoids | None = None
+    tubes: DrawnTubes | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class DrawnEllipsoids:
+    """The joint ellipsoids of a :class:`Drawing`, metres, z up.
+
+    Attributes:
+        centres, quaternions, diameters: ``(H, J, 3)``, ``(H, J, 4)`` (x, y, z, w), ``(H, J, 3)``: the
+            centres, the axes' rotation and the full diameters along the axes.
+    """
+
+    centres: np.ndarray
+    quaternions: np.ndarray
+    diameters: np.ndarray
+
+    def faded(self, colours: Sequence[tuple]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, tuple]]:
+        """``(centre, quaternion, diameters, colour)`` of each drawn frame ``k`` then joint ``i``, coloured
+        ``colours[i]`` fading over the frames (:func:`_fade`, opacity 0.35)."""
+        n, j = self.centres.shape[:2]
+        return [
+            (self.centres[k, i], self.quaternions[k, i], self.diameters[k, i], _fade(colours[i], k, n, 0.35))
+            for k in range(n)
+            for i in range(j)
+        ]
+
+
+@dataclass(frozen=True, eq=False)
+class DrawnTubes:
+    """The segment tubes of a :class:`Drawing` as one mesh per drawn frame, metres, z up.
+
+    Attributes:
+        vertices: ``(H, V, 3)``; triangles: ``(F, 3)`` vertex indices; segment: ``(V,)`` each vertex's bone.
+    """
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+    segment: np.ndarray
 
 
 class Painter:
@@ -125,31 +157,32 @@ class Painter:
         if forecast is None:
             return Drawing(stamp_ns, observed)
         h = list(self.horizons)
-        parts: dict = {"mean": self.bones(forecast.mean[h])}
+        parts: dict[str, np.ndarray] = {"mean": self.bones(forecast.mean[h])}
         samples = forecast.samples
         if samples is not None and self.draw_samples:
             picked = np.unique(np.linspace(0, len(samples) - 1, min(len(samples), self.draw_samples)).round())
             parts["samples"] = self.bones(samples[picked.astype(int)][:, h].swapaxes(0, 1))
-        ell = forecast.ellipsoids
+        ell, drawn_ell = forecast.ellipsoids, None
         if ell is not None:
             rot = z_up_rotation(self.up) @ ell.rotation[h]  # (H, J, 3, 3) axes in the z-up frame
-            parts.update(
+            drawn_ell = DrawnEllipsoids(
                 centres=to_z_up(ell.center[h], self.up) * M_PER_MM,
                 quaternions=rotation_to_quaternion_xyzw(rot),
                 diameters=2.0 * ell.half_axes[h] * M_PER_MM,
             )
+        tubes = None
         if self.tubes and samples is not None and len(samples) >= 2:
-            parts.update(self._tubes(forecast, h))
-        return Drawing(stamp_ns, observed, self.horizons, **parts)
+            tubes = self._tubes(samples, forecast, h)
+        return Drawing(stamp_ns, observed, self.horizons, ellipsoids=drawn_ell, tubes=tubes, **parts)
 
-    def _tubes(self, forecast: Forecast, h: list[int]) -> dict:
+    def _tubes(self, samples: np.ndarray, forecast: Forecast, h: list[int]) -> DrawnTubes:
         """The tube mesh at the drawn frames: the builder's tubes, recalibrated by its rule."""
         t = self.output_frames
         cal = self.calibration or Calibration()
         pred = forecast.predictive
         factor = cal.stored(self.p, t) if pred is None else cal.factor(pred, self.p, dim=2)
         tubes = tube_boundaries(
-            forecast.samples[:, h],
+            samples[:, h],
             self.segments,
             self.p,
             None if factor is None else factor[h],
@@ -157,12 +190,19 @@ class Painter:
         )
         meshes = [tube_mesh(tubes, k, n_theta=self.tube_ring) for k in range(len(h))]
         vertices = np.stack([to_z_up(v, self.up) * M_PER_MM for v, _, _ in meshes])
-        return {"tube_vertices": vertices, "tube_triangles": meshes[0][1], "tube_segment": meshes[0][2]}
+        return DrawnTubes(vertices, meshes[0][1], meshes[0][2])
 
 
 def _fade(colour: tuple, k: int, n: int, alpha: float = 1.0) -> tuple:
     """``colour`` at opacity ``alpha``, fading to 40 % of it over the ``n`` drawn frames (``k``-th)."""
     return (*colour[:3], alpha * (1.0 - 0.6 * k / max(n - 1, 1)))
+
+
+@runtime_checkable
+class CdrTypestore(MessageTypes, Protocol):
+    """A rosbags typestore: message classes and their CDR encoding."""
+
+    def serialize_cdr(self, message: object, typename: str) -> memoryview: ...
 
 
 class MarkerView:
@@ -174,14 +214,20 @@ class MarkerView:
         lifetime_s: how long a marker stays without a newer one (a stale forecast vanishes).
     """
 
-    def __init__(self, painter: Painter, ts: object, keys: dict[str, str], frame_id: str, lifetime_s: float):
+    def __init__(
+        self, painter: Painter, ts: MessageTypes, keys: dict[str, str], frame_id: str, lifetime_s: float
+    ):
         self.painter, self.ts, self.keys = painter, ts, keys
         self.msgs = MarkerMessages(ts, frame_id, round(lifetime_s * 1e9))
 
     def messages(self, d: Drawing) -> dict[str, bytes]:
-        """Key -> CDR bytes of the parts ``d`` has."""
+        """Key -> CDR bytes of the parts ``d`` has (``ts`` a rosbags typestore: rclpy's classes publish
+        the ``Marker`` objects of :meth:`markers`)."""
+        ts = self.ts
+        if not isinstance(ts, CdrTypestore):
+            raise TypeError("MarkerView.messages encodes CDR: it needs a rosbags typestore")
         return {
-            self.keys[what]: bytes(self.ts.serialize_cdr(self.msgs.array(markers), self.msgs.ARRAY))
+            self.keys[what]: bytes(ts.serialize_cdr(self.msgs.array(markers), self.msgs.ARRAY))
             for what, markers in self.markers(d).items()
         }
 
@@ -210,28 +256,18 @@ class MarkerView:
                 )
                 for k in range(n)
             ]
-        if d.centres is not None:
-            j = d.centres.shape[1]
+        if d.ellipsoids is not None:
             out["joints"] = [
-                m.sphere(
-                    stamp,
-                    "joint_ellipsoids",
-                    k * j + i,
-                    d.centres[k, i],
-                    d.quaternions[k, i],
-                    d.diameters[k, i],
-                    _fade(pt.joint_colours[i], k, n, 0.35),
-                )
-                for k in range(n)
-                for i in range(j)
+                m.sphere(stamp, "joint_ellipsoids", index, *sphere)
+                for index, sphere in enumerate(d.ellipsoids.faded(pt.joint_colours))
             ]
-        if d.tube_vertices is not None:
-            corners = d.tube_triangles.reshape(-1)
-            seg = d.tube_segment[corners]
+        if d.tubes is not None:
+            corners = d.tubes.triangles.reshape(-1)
+            seg = d.tubes.segment[corners]
             faded = [[_fade(c, k, n, 0.25) for c in pt.bone_colours] for k in range(n)]
             out["segments"] = [
                 m.triangles(
-                    stamp, "segment_tubes", k, d.tube_vertices[k][corners], [faded[k][s] for s in seg]
+                    stamp, "segment_tubes", k, d.tubes.vertices[k][corners], [faded[k][s] for s in seg]
                 )
                 for k in range(n)
             ]
@@ -291,16 +327,16 @@ class FoxgloveView:
         """The WebSocket address a Foxglove client opens."""
         return f"ws://{self.host}:{self.port}"
 
-    def _points(self, xyz: np.ndarray) -> list:
+    def _points(self, xyz: np.ndarray) -> list[Point3]:
         return [self.fm.Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in xyz]
 
-    def _vector(self, v: np.ndarray) -> object:
+    def _vector(self, v: np.ndarray) -> Vector3:
         return self.fm.Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
-    def _colour(self, c: tuple) -> object:
+    def _colour(self, c: tuple) -> Color:
         return self.fm.Color(r=float(c[0]), g=float(c[1]), b=float(c[2]), a=float(c[3]))
 
-    def _lines(self, points: np.ndarray, colours: list, thickness: float) -> object:
+    def _lines(self, points: np.ndarray, colours: list, thickness: float) -> LinePrimitive:
         fm = self.fm
         return fm.LinePrimitive(
             type=fm.LinePrimitiveLineType.LineList,
@@ -310,7 +346,9 @@ class FoxgloveView:
             colors=[self._colour(c) for c in colours],
         )
 
-    def _ellipsoid(self, centre: np.ndarray, quat_xyzw: np.ndarray, diameters: np.ndarray, colour: tuple):
+    def _ellipsoid(
+        self, centre: np.ndarray, quat_xyzw: np.ndarray, diameters: np.ndarray, colour: tuple
+    ) -> SpherePrimitive:
         fm = self.fm
         x, y, z, w = (float(v) for v in quat_xyzw)
         pose = fm.Pose(position=self._vector(centre), orientation=fm.Quaternion(x=x, y=y, z=z, w=w))
@@ -337,28 +375,19 @@ class FoxgloveView:
                     for k in range(n)
                 ]
             }
-        if d.centres is not None:
-            j = d.centres.shape[1]
+        if d.ellipsoids is not None:
             out["ellipsoids"] = {
-                "spheres": [
-                    self._ellipsoid(
-                        d.centres[k, i],
-                        d.quaternions[k, i],
-                        d.diameters[k, i],
-                        _fade(pt.joint_colours[i], k, n, 0.35),
-                    )
-                    for k in range(n)
-                    for i in range(j)
-                ]
+                "spheres": [self._ellipsoid(*e) for e in d.ellipsoids.faded(pt.joint_colours)]
             }
-        if d.tube_vertices is not None:
-            indices = [int(i) for i in d.tube_triangles.reshape(-1)]
+        if d.tubes is not None:
+            tubes = d.tubes
+            indices = [int(i) for i in tubes.triangles.reshape(-1)]
             out["tubes"] = {
                 "triangles": [
                     self.fm.TriangleListPrimitive(
-                        points=self._points(d.tube_vertices[k]),
+                        points=self._points(tubes.vertices[k]),
                         indices=indices,
-                        colors=[self._colour(_fade(pt.bone_colours[s], k, n, 0.25)) for s in d.tube_segment],
+                        colors=[self._colour(_fade(pt.bone_colours[s], k, n, 0.25)) for s in tubes.segment],
                     )
                     for k in range(n)
                 ]

@@ -33,7 +33,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -251,7 +251,7 @@ class PoseReader:
         if self.context_joints:
             raise BadInput("a PoseArray cannot carry the context joints this model needs: send JSON")
         try:
-            msg = self.codec.ts.deserialize_cdr(payload, POSES_TYPE)
+            msg: Any = self.codec.ts.deserialize_cdr(payload, POSES_TYPE)  # a generated message class
         except Exception as err:  # rosbags raises several types on truncated or foreign payloads
             raise BadInput(f"not a CDR {POSES_TYPE}: {type(err).__name__}: {err}") from None
         j = len(self.joint_names)
@@ -327,7 +327,7 @@ class Codec:
         self._Forecast = types[FORECAST_TYPE]
         self._Header, self._Time = types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"]
 
-    def header(self, stamp_s: float, frame_id: str) -> object:
+    def header(self, stamp_s: float, frame_id: str) -> Any:  # the typestore's class: no static type
         """A ``std_msgs/Header`` stamped ``stamp_s`` seconds (0 when not finite, or beyond the int32 seconds
         of a ROS time)."""
         ok = math.isfinite(stamp_s) and -(2**31) <= stamp_s < 2**31 - 1
@@ -382,7 +382,7 @@ class Codec:
 
     def decode_forecast(self, payload: bytes) -> ForecastMessage:
         """A ``Forecast`` message's CDR bytes, decoded and reshaped (:class:`ForecastMessage`)."""
-        m = self.ts.deserialize_cdr(payload, FORECAST_TYPE)
+        m: Any = self.ts.deserialize_cdr(payload, FORECAST_TYPE)  # a generated message class
         j, t = len(m.joint_names), len(m.horizons_s)
 
         def shaped(a: np.ndarray, *shape: int) -> np.ndarray:

@@ -49,10 +49,16 @@ class Levelled(Protocol):
     """What :meth:`Calibration.factor` reads of a predictive distribution
     (:class:`detgn.uncertainty.boundaries.Predictive`, which imports this module)."""
 
-    mean: np.ndarray
-    """``(*W, T, J, 3)`` mm: gives the horizons ``T``."""
-    dof: np.ndarray | None
-    """``(T,)`` the Student-t degrees of freedom of its levels; None: Gaussian levels."""
+    # read-only members, so that a frozen dataclass satisfies the protocol
+    @property
+    def mean(self) -> np.ndarray:
+        """``(*W, T, J, 3)`` mm: gives the horizons ``T``."""
+        ...
+
+    @property
+    def dof(self) -> np.ndarray | None:
+        """``(T,)`` the Student-t degrees of freedom of its levels; None: Gaussian levels."""
+        ...
 
 
 PLAUSIBLE_FACTOR = (1e-3, 1e3)

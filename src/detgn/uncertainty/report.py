@@ -171,11 +171,17 @@ class UncertaintyCollector:
     """Accumulates the per-window quantities of the uncertainty report."""
 
     def __init__(self) -> None:
-        self.d2, self.logdet, self.mean, self.target, self.fold = [], [], [], [], []
+        self.d2: list[np.ndarray] = []
+        self.logdet: list[np.ndarray] = []
+        self.mean: list[np.ndarray] = []
+        self.target: list[np.ndarray] = []
+        self.fold: list[np.ndarray] = []
         self.energy_sum, self.count = 0.0, 0
         self.source = ""  # the predictive distribution's kind (Predictive.source)
         self.dof: np.ndarray | None = None  # Student-t heads: (T,) the degrees of freedom of its levels
-        self.lag1_samples = self.lag1_truth = 0.0  # lag-1 moments of deviations from the centre
+        # lag-1 moments of deviations from the centre, (3, T - 1) once a batch with samples is added
+        self.lag1_samples: np.ndarray | float = 0.0
+        self.lag1_truth: np.ndarray | float = 0.0
 
     def add(self, pred: Predictive, target: np.ndarray, fold: np.ndarray, energy: bool = True) -> None:
         """pred of batch ``(B, T, J)``, target ``(B, T, J, 3)`` mm, fold ``(B,)`` 0/1.
@@ -253,8 +259,9 @@ class UncertaintyCollector:
         for f in (0, 1):
             test, fit = fold == f, fold != f
             scale = scales[f]
-            if stored is not None:
-                var = stored.isotropic_variance_mm2
+            stored_var = None if stored is None else stored.isotropic_variance_mm2
+            if stored is not None and stored_var is not None:
+                var = stored_var
                 iso_fit_d2, _ = isotropic_scores(mean[fit], target[fit], var)
                 iso_scale = stored.scales_or(conformal_scale(iso_fit_d2), isotropic=True)
             else:
@@ -294,8 +301,8 @@ class UncertaintyCollector:
             # smoothness of the trajectory samples against the truth's: correlation of the deviations
             # from the predictive mean between consecutive horizons (t, t + 1), t = 0..T-2
             lag1_correlation={
-                "samples": [float(v) for v in lag1_correlation(self.lag1_samples)],
-                "truth": [float(v) for v in lag1_correlation(self.lag1_truth)],
+                "samples": [float(v) for v in lag1_correlation(np.asarray(self.lag1_samples))],
+                "truth": [float(v) for v in lag1_correlation(np.asarray(self.lag1_truth))],
             },
         )
 
@@ -315,7 +322,7 @@ def fold_scales(
     if stored is None:
         return folds
     # a level the stored file lacks (one written before the level existed) is cross-fitted
-    return tuple(stored.scales_or(f) for f in folds)
+    return stored.scales_or(folds[0]), stored.scales_or(folds[1])
 
 
 def fold_coverage(d2: np.ndarray, fold: np.ndarray, scales: tuple[dict, dict], p: float) -> np.ndarray:

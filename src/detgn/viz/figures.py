@@ -13,11 +13,15 @@ axis labels (mm, data axes, the vertical one marked ``up``). :func:`grid_figure`
 from __future__ import annotations
 
 import textwrap
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.animation import PillowWriter
+from matplotlib.artist import Artist
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -31,6 +35,10 @@ from detgn.fileio import atomic_named_path
 from detgn.uncertainty.ellipsoid import surface_mesh
 from detgn.viz import scene as sc
 from detgn.viz.scene import Boundaries, ForecastScene, link_ends, tube_mesh, with_alpha
+
+if TYPE_CHECKING:
+    from matplotlib.typing import ColorType
+    from mpl_toolkits.mplot3d.axes3d import Axes3D
 
 
 def _to_plot(points: np.ndarray, up: str) -> np.ndarray:
@@ -80,7 +88,7 @@ def axis_labels(up: str) -> tuple[str, str, str]:
     return labels[0], labels[1], labels[2]
 
 
-def _setup_axes(ax: object, view: _View, labels: tuple[str, str, str] | None) -> None:
+def _setup_axes(ax: Axes3D, view: _View, labels: tuple[str, str, str] | None) -> None:
     """Limits, equal axes, camera; axis lines, ticks and the ``labels`` (:func:`axis_labels`), or none
     when ``labels`` is None (the animation's panels: the ground grid gives the scale, and ticks are slow
     to draw)."""
@@ -104,7 +112,7 @@ def _setup_axes(ax: object, view: _View, labels: tuple[str, str, str] | None) ->
     ax.set_zlabel(labels[2], fontsize=7, labelpad=-8)
 
 
-def _draw_ground(ax: object, view: _View) -> None:
+def _draw_ground(ax: Axes3D, view: _View) -> None:
     """A light square at the floor height with a 250 mm grid."""
     c, h, z = view.centre, view.half_h, view.floor
     x0, x1, y0, y1 = c[0] - h, c[0] + h, c[1] - h, c[1] + h
@@ -123,7 +131,7 @@ def _bones(pose: np.ndarray, segments: tuple[tuple[int, int], ...], up: str) -> 
 
 
 def _draw_pose(
-    ax: object,
+    ax: Axes3D,
     scene: ForecastScene,
     pose: np.ndarray,
     *,
@@ -144,7 +152,7 @@ def _draw_pose(
         ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=4, c=jc, alpha=alpha, depthshade=False, linewidths=0)
 
 
-def _draw_samples(ax: object, scene: ForecastScene, frame: int) -> None:
+def _draw_samples(ax: Axes3D, scene: ForecastScene, frame: int) -> None:
     """All samples of one frame as thin translucent skeletons (one collection)."""
     segs = scene.skeleton.segments
     lines = np.concatenate([_bones(s, segs, scene.up) for s in scene.samples[:, frame]])
@@ -153,7 +161,7 @@ def _draw_samples(ax: object, scene: ForecastScene, frame: int) -> None:
     ax.add_collection3d(Line3DCollection(lines, colors=colours, linewidths=0.6, alpha=alpha))
 
 
-def _draw_partner(ax: object, scene: ForecastScene, index: int) -> None:
+def _draw_partner(ax: Axes3D, scene: ForecastScene, index: int) -> None:
     """Partner / robot nodes at window index ``index`` (0 = first observed frame), green."""
     if scene.partner is None:
         return
@@ -164,7 +172,7 @@ def _draw_partner(ax: object, scene: ForecastScene, index: int) -> None:
     ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=10, c=sc.PARTNER_COLOUR, depthshade=False)
 
 
-def _draw_boundaries(ax: object, scene: ForecastScene, bounds: Boundaries, frame: int) -> None:
+def _draw_boundaries(ax: Axes3D, scene: ForecastScene, bounds: Boundaries, frame: int) -> None:
     """Ellipsoids of the predicted joints and tubes of the bones at one future frame, one collection
     (so that matplotlib sorts their depth together), translucent, coloured by side."""
     verts, faces = surface_mesh(bounds.ellipsoids, n_theta=14, n_phi=7)  # (T, Jp, V, 3), (F, 3)
@@ -184,8 +192,10 @@ def _label(bounds: Boundaries, label: str | None) -> str:
     return label if label is not None else sc.boundary_label(bounds.p, "" if bounds.recalibrated else None)
 
 
-def _legend_handles(scene: ForecastScene, bounds: Boundaries | None, label: str | None = None) -> list:
-    handles = [
+def _legend_handles(
+    scene: ForecastScene, bounds: Boundaries | None, label: str | None = None
+) -> list[Artist]:
+    handles: list[Artist] = [
         Line2D([], [], color=sc.SIDE_COLOURS["left"], lw=2.5, label="left limbs"),
         Line2D([], [], color=sc.SIDE_COLOURS["right"], lw=2.5, label="right limbs"),
         Line2D([], [], color=sc.SIDE_COLOURS["centre"], lw=2.5, label="spine and head"),
@@ -337,7 +347,7 @@ def _fit_panels(fig: Figure, centred: tuple = (), pad: float = 0.08, tries: int 
         fig.set_size_inches(widest + 2 * pad, height)
     for _ in range(tries):
         fig.draw_without_rendering()  # places the 3D panels' labels, which the extents below read
-        boxes = {ax: ax.get_tightbbox(renderer) for ax in fig.axes}  # pixels
+        boxes = {ax: b for ax in fig.axes if (b := ax.get_tightbbox(renderer)) is not None}  # pixels
         box = Bbox.union(list(boxes.values()))
         width, height = fig.bbox.width, fig.bbox.height
         grow = pad * fig.dpi
@@ -351,11 +361,11 @@ def _fit_panels(fig: Figure, centred: tuple = (), pad: float = 0.08, tries: int 
                             top=sp.top - high, wspace=sp.wspace + overlap)  # fmt: skip
 
 
-def _column_overlap(boxes: dict) -> float:
+def _column_overlap(boxes: dict[Axes, Bbox]) -> float:
     """How far (pixels) a panel's drawing reaches into the next column's, at most over the rows (negative:
     the gap left)."""
-    by_cell = {(ax.get_subplotspec().rowspan.start, ax.get_subplotspec().colspan.start): b
-               for ax, b in boxes.items()}  # fmt: skip
+    by_cell = {(spec.rowspan.start, spec.colspan.start): b for ax, b in boxes.items()
+               if (spec := ax.get_subplotspec()) is not None}  # fmt: skip
     gaps = [b.x1 - by_cell[(r, c + 1)].x0 for (r, c), b in by_cell.items() if (r, c + 1) in by_cell]
     return max(gaps, default=-np.inf)
 
@@ -392,7 +402,8 @@ def forecast_gif(
         f"mean forecast + {scene.samples.shape[0]} samples",
         textwrap.fill(label, 44),
     ]
-    writer = PillowWriter(fps=scene.fps * playback)
+    # matplotlib's stub says int; Pillow takes a fractional frame rate (a slowed-down 25 fps clip)
+    writer = PillowWriter(fps=scene.fps * playback)  # type: ignore[arg-type]
     path = Path(path)
     n, t = scene.input_frames, scene.output_frames
     pred = list(scene.predicted)
@@ -436,7 +447,7 @@ def forecast_gif(
 
 
 def error_vs_horizon(
-    horizons_ms: list[float],
+    horizons_ms: Sequence[float],
     curves: dict[str, list[float]],
     path: Path,
     title: str,
@@ -451,7 +462,7 @@ def error_vs_horizon(
 
 
 def error_figure(
-    horizons_ms: list[float], curves: dict[str, list[float]], title: str, *, thin: tuple[str, ...] = ()
+    horizons_ms: Sequence[float], curves: dict[str, list[float]], title: str, *, thin: tuple[str, ...] = ()
 ) -> Figure:
     """MPJPE (mm) against the horizon (ms), one line per forecaster. A curve that runs away (constant
     velocity) leaves the chart rather than squash the others; where it is off the chart a triangle on the
@@ -465,8 +476,9 @@ def error_figure(
     fig = Figure(figsize=(7.5, 4.8), dpi=110)
     ax = fig.add_subplot(1, 1, 1)
     styles = {"zero-velocity": ("#7f7f7f", "s"), "constant-velocity": ("#bcbd22", "^")}
-    colours = {}
+    colours: dict[str, ColorType] = {}
     for label, values in curves.items():
+        style: dict[str, Any]
         if label in thin:
             style = dict(ls="--", lw=1.0, marker=".", alpha=0.8)
         elif label in styles:
@@ -493,7 +505,7 @@ def error_figure(
 
 
 def _mark_off_chart(
-    ax: object, horizons_ms: list[float], values: list[float], colour: str, top: float
+    ax: Axes, horizons_ms: Sequence[float], values: list[float], colour: ColorType, top: float
 ) -> bool:
     """Triangles on the top edge (y = ``top``, mm) where ``values`` exceed it, each value written under its
     triangle; returns whether there were any."""
@@ -501,10 +513,12 @@ def _mark_off_chart(
     off = v > top
     if not off.any():
         return False
-    marker = dict(ls="", marker="^", ms=8, markeredgecolor="black", markeredgewidth=0.5, zorder=5)
+    marker: dict[str, Any] = dict(
+        ls="", marker="^", ms=8, markeredgecolor="black", markeredgewidth=0.5, zorder=5
+    )
     ax.plot(x[off], np.full(off.sum(), top), color=colour, clip_on=False, gid="off-chart", **marker)
     for xi, vi in zip(x[off], v[off], strict=True):
-        text = dict(ha="center", va="top", fontsize=7, color="#333333", gid="off-chart")
+        text: dict[str, Any] = dict(ha="center", va="top", fontsize=7, color="#333333", gid="off-chart")
         ax.annotate(f"{vi:.0f}", (xi, top), xytext=(0, -8), textcoords="offset points", **text)
     return True
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -65,11 +66,11 @@ class VizResult:
         drawn: what the boundary row draws.
     """
 
-    files: dict[str, Path] = field(default_factory=dict)
-    model: EvalResult | None = None
+    model: EvalResult
+    scene: ForecastScene
+    drawn: DrawnBoundaries
     baselines: dict[str, EvalResult] = field(default_factory=dict)
-    scene: ForecastScene | None = None
-    drawn: DrawnBoundaries | None = None
+    files: dict[str, Path] = field(default_factory=dict)
 
     def listing(self) -> str:
         """The written files, one ``kind  path`` line each (what ``detgn viz`` and ``detgn demo`` print)."""
@@ -152,7 +153,7 @@ def _draw_window(
 
     t = scene.truth.shape[0]  # (T, J, 3): the forecast frames
     frames = sorted({min(max(round(ms * scene.fps / 1000.0) - 1, 0), t - 1) for ms in options.horizons_ms})
-    look = dict(elev=options.elev, azim=options.azim, label=drawn.label)
+    look: dict[str, Any] = dict(elev=options.elev, azim=options.azim, label=drawn.label)
     files = {"grid": figures.forecast_grid(scene, bounds, frames, out / "forecast_grid.png", **look)}
     if options.gif:
         files["gif"] = figures.forecast_gif(scene, bounds, out / "forecast.gif", **look)
@@ -239,7 +240,7 @@ def drawn_boundaries(
     recalibration: str,
     frames: list[int],
     recalibrate: bool = True,
-) -> tuple[dict | None, DrawnBoundaries]:
+) -> tuple[Calibration | None, DrawnBoundaries]:
     """The calibration the drawn window's boundaries are built with and what they are, by the rule of the
     report's recalibrated coverage (:func:`detgn.uncertainty.report.fold_scales`).
 

@@ -20,11 +20,16 @@ Colours: left limbs blue, right red, spine grey, partner green (:mod:`detgn.viz.
 from __future__ import annotations
 
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from detgn.fileio import atomic_named_path
 from detgn.viz.scene import PARTNER_COLOUR, Boundaries, ForecastScene, link_ends, rgba, tube_mesh, with_alpha
+
+if TYPE_CHECKING:
+    from rerun import RecordingStream
 
 M_PER_MM = 1e-3
 
@@ -58,7 +63,7 @@ def write_rrd(scene: ForecastScene, bounds: Boundaries, path: Path, application_
     return path
 
 
-def _record(rec: object, rr: object, scene: ForecastScene, bounds: Boundaries) -> None:
+def _record(rec: RecordingStream, rr: ModuleType, scene: ForecastScene, bounds: Boundaries) -> None:
     """Log the scene and its boundaries into the recording ``rec`` (see :func:`write_rrd`)."""
     segs = scene.skeleton.segments
     pred = list(scene.predicted)
@@ -83,7 +88,7 @@ def _record(rec: object, rr: object, scene: ForecastScene, bounds: Boundaries) -
             "world/ground_truth/joints", rr.Points3D(truth[pred] * M_PER_MM, colors=joint_col, radii=0.018)
         )
         if scene.partner is not None:
-            _log_partner(rec, rr, scene, i)
+            _log_partner(rec, rr, scene.partner[i], scene.partner_segments)
         if f < 0:
             continue
         rec.log(
@@ -118,7 +123,7 @@ def _record(rec: object, rr: object, scene: ForecastScene, bounds: Boundaries) -
         )
 
 
-def _log_ground(rec: object, rr: object, scene: ForecastScene) -> None:
+def _log_ground(rec: RecordingStream, rr: ModuleType, scene: ForecastScene) -> None:
     """A square under the lowest point of the window, 1.2 x the extent of the motion."""
     allp = np.concatenate([scene.observed, scene.truth]).reshape(-1, 3)
     up = "xyz".index(scene.up)
@@ -142,10 +147,13 @@ def _log_ground(rec: object, rr: object, scene: ForecastScene) -> None:
     )
 
 
-def _log_partner(rec: object, rr: object, scene: ForecastScene, index: int) -> None:
-    p = scene.partner[index] * M_PER_MM
+def _log_partner(
+    rec: RecordingStream, rr: ModuleType, nodes_mm: np.ndarray, segments: tuple[tuple[int, int], ...]
+) -> None:
+    """The partner's ``(P, 3)`` nodes (mm) of one frame, and its links ``segments``."""
+    p = nodes_mm * M_PER_MM
     colour = _u8(np.array([rgba(PARTNER_COLOUR)]))[0]
     rec.log("world/partner/nodes", rr.Points3D(p, colors=colour, radii=0.02))
-    if scene.partner_segments:
-        links = link_ends(p, scene.partner_segments)
+    if segments:
+        links = link_ends(p, segments)
         rec.log("world/partner/links", rr.LineStrips3D(links, colors=colour, radii=0.015))

@@ -25,7 +25,9 @@ Marker ids are stable from frame to frame, so each message replaces the previous
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -150,6 +152,14 @@ def bone_points(pose: np.ndarray, segments: tuple[tuple[int, int], ...], up: str
     return to_z_up(link_ends(pose, segments).reshape(-1, 3), up) * M_PER_MM
 
 
+class MessageTypes(Protocol):
+    """Message classes by ROS name (``"std_msgs/msg/Header"``): a rosbags typestore, or rclpy's classes."""
+
+    @property
+    def types(self) -> Mapping[str, Any]:  # message classes are built at run time: no static type
+        ...
+
+
 class MarkerMessages:
     """Builders of ``visualization_msgs`` messages from a rosbags typestore (``ts``, e.g. ROS 2 Humble's).
 
@@ -161,7 +171,7 @@ class MarkerMessages:
 
     ARRAY = "visualization_msgs/msg/MarkerArray"
 
-    def __init__(self, ts: object, frame_id: str = FRAME_ID, lifetime_ns: int = 0) -> None:
+    def __init__(self, ts: MessageTypes, frame_id: str = FRAME_ID, lifetime_ns: int = 0) -> None:
         self.frame_id = frame_id
         sec, nanosec = divmod(int(lifetime_ns), 10**9)
         t = ts.types

@@ -270,19 +270,21 @@ def boundary_label(
 
 
 def tube_mesh(
-    tubes: Tubes, frame: int, n_theta: int = 16, station_step: int = 1
+    tubes: Tubes | None, frame: int, n_theta: int = 16, station_step: int = 1
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Triangle mesh of the tubes of one future frame (the rings of
     :func:`detgn.uncertainty.segment.tube_surface` joined station to station; open ends, which the
     joint ellipsoids close).
 
     Args:
-        tubes: batch ``(T, S)``; frame: the future frame.
+        tubes: batch ``(T, S)`` (None: no tubes, an empty mesh); frame: the future frame.
         n_theta: vertices per ring; station_step: use every ``station_step``-th station (and the last).
     Returns:
         vertices ``(S * Q * n_theta, 3)`` (mm, data frame), triangles ``(F, 3)`` (vertex indices) and
         the segment of each vertex ``(S * Q * n_theta,)``.
     """
+    if tubes is None:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
     rings = tube_surface(tubes, n_theta)[frame]  # (S, Q, R, 3)
     q_all = rings.shape[1]
     rings = rings[:, np.unique(np.r_[0:q_all:station_step, q_all - 1])]
