@@ -81,23 +81,31 @@ def child(args: argparse.Namespace) -> None:
     imported = _status()
     sampler = _AnonPeak()
     sampler.start()
-    cfg = TrainConfig(
+    cfg = TrainConfig.from_flat(
         dataset=args.dataset, root=args.root, train_subjects=tuple(args.parts), device="cpu", members=3,
         batch_size=32, input_frames=10, output_frames=25,
-    ).resolved()  # fmt: skip
+    ).resolve()  # fmt: skip
     t0 = time.perf_counter()
     data = TrainingWindows(cfg, use_cache=False) if args.path == "in memory" else TrainingWindows(cfg)
-    scale = round(data.motion_scale(cfg.input_frames), 3)  # the pass over every 50th window
+    scale = round(data.motion_scale(cfg.model.input_frames), 3)  # the pass over every 50th window
     windows_s = time.perf_counter() - t0
     after_windows = _status()
     model = init_members(
-        model_config(cfg, data.joints, scale, data.context_joints), cfg.seed, member_ids(cfg)
+        model_config(cfg, data.joints, scale, data.context_joints), cfg.run.seed, member_ids(cfg.model)
     )
-    step = TrainStep(model, cfg.lr, cfg.bf16, nll_weight=cfg.nll_weight, horizon_decay=cfg.horizon_decay)
+    step = TrainStep(
+        model,
+        cfg.optim.lr,
+        cfg.run.bf16,
+        nll_weight=cfg.optim.nll_weight,
+        horizon_decay=cfg.optim.horizon_decay,
+    )
     t0 = time.perf_counter()
     for idx in epoch_order(cfg, len(data.starts), 0)[: args.steps]:
         win = data.batch(data.starts[idx])  # (B, M, L, C)
-        step(win[:, :, : cfg.input_frames], win[:, :, cfg.input_frames :, : model.cfg.human_nodes])
+        step(
+            win[:, :, : cfg.model.input_frames], win[:, :, cfg.model.input_frames :, : model.cfg.human_nodes]
+        )
     steps_s = time.perf_counter() - t0
     sampler.running = False
     sampler.join()

@@ -31,7 +31,7 @@ def main() -> None:
     tensors, metadata = read_safetensors(weights)
     info = json.loads(metadata.get("info", "{}"))
     subjects = tuple(a.train_subjects) if a.train_subjects else None
-    cfg = TrainConfig(dataset=a.dataset, root=a.root, train_subjects=subjects).resolved()
+    cfg = TrainConfig.from_flat(dataset=a.dataset, root=a.root, train_subjects=subjects).resolve()
     data = TrainingWindows(cfg)
     if [list(s) for s in data.segments] != info.get("segments"):
         raise SystemExit(f"{weights}: its segments differ from the {a.dataset} training data's")

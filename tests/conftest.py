@@ -49,15 +49,16 @@ def _isolated_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
 
 
 def tiny_train_config(root: Path, out: Path, **over):
-    """A :class:`detgn.train.TrainConfig` that trains in seconds: S1 walking, 2 members, 10 -> 10 frames,
-    2 epochs of 4 steps of 8 windows, validated on S11 walking ``srnn8``."""
+    """A :class:`detgn.train.TrainConfig` (from flat settings, named as the flags) that trains in seconds:
+    S1 walking, 2 members, 10 -> 10 frames, 2 epochs of 4 steps of 8 windows, validated on S11 walking
+    ``srnn8``."""
     from detgn.train import TrainConfig
 
     base = dict(
         root=root, train_subjects=("S1",), val_subjects=("S11",), actions=("walking",), val_protocol="srnn8",
         input_frames=10, output_frames=10, members=2, batch_size=8, samples_per_epoch=32, epochs=2, out=out,
     )  # fmt: skip
-    return TrainConfig(**{**base, **over})
+    return TrainConfig.from_flat(**{**base, **over})
 
 
 # ---- TGN configs -------------------------------------------------------------------------------------

@@ -126,14 +126,14 @@ def test_cli_leaves_data_settings_to_the_dataset(config):
 
 
 def test_viz_takes_every_registered_dataset_and_the_task_flags():
-    from detgn.config import TaskOptions
+    from detgn.config import TaskConfig
     from detgn.data.datasets import dataset_names
 
     for name in dataset_names():
         assert tyro.cli(VizConfig, args=["--model", "run", "--dataset", name]).data.dataset == name
     args = "--model run --dataset handover --target receiver --context giver --fps 0".split()
     viz = tyro.cli(VizConfig, args=[*args, "--split-seed", "3", "--subjects", "val", "--actions", "handover"])
-    assert viz.task == TaskOptions("receiver", ("giver",), 0.0, 3)
+    assert viz.task == TaskConfig("receiver", ("giver",), 0.0, 3)
     assert viz.data == DataConfig("handover", None, ("val",), None, ("handover",))
 
 

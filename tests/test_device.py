@@ -15,7 +15,7 @@ import torch
 from conftest import J, N, T, heads_model, shared, tiny_model, tiny_train_config
 
 from detgn.cli import VERBS, main
-from detgn.config import DeviceOption, PredictorConfig, TrainConfig, resolve_device
+from detgn.config import DeviceOption, PredictorConfig, RunConfig, TrainConfig, resolve_device
 from detgn.model.ensemble import EnsembleForecaster
 from detgn.model.layers import MemberLayerNorm
 from detgn.realtime.predictor import Predictor
@@ -66,16 +66,16 @@ def test_an_unknown_device_name_is_refused(name):
 
 def test_every_verb_that_runs_the_network_takes_device():
     for verb in ("train", "eval", "calibrate", "viz", "bench", "demo"):
-        config = VERBS[verb][0]
+        config = RunConfig if verb == "train" else VERBS[verb][0]  # train's: in its run group
         assert issubclass(config, DeviceOption), verb
         assert config.__dataclass_fields__["device"].default == "auto", verb
     assert issubclass(PredictorConfig, DeviceOption)
 
 
 def test_train_resolves_the_device_and_refuses_cuda_without_one(no_cuda, tmp_path):
-    assert TrainConfig(out=tmp_path).resolved().device == "cpu"
+    assert TrainConfig.from_flat(out=tmp_path).resolve().device == "cpu"
     with pytest.raises(ValueError, match="--device cuda"):
-        check_config(TrainConfig(out=tmp_path, device="cuda"))
+        check_config(TrainConfig.from_flat(out=tmp_path, device="cuda").resolve())
 
 
 def test_the_cli_prints_the_device_error_in_one_line_and_exits_2(no_cuda, tmp_path, capsys):

@@ -1,7 +1,12 @@
-"""Configuration dataclasses that need no torch: what ``detgn train``, ``convert`` and ``ros2`` and the
-streaming predictor are given, and the settings other verbs share. detgn.cli builds its ``--help`` from
-them without importing torch; detgn.train and detgn.realtime.predictor re-export them
-(``from detgn.train import TrainConfig`` keeps working).
+"""Every verb's configuration, as dataclasses that need no torch: detgn.cli builds each verb's
+``--help`` from them (VERBS) without importing torch; detgn.train and detgn.realtime.predictor
+re-export theirs (``from detgn.train import TrainConfig`` keeps working).
+
+Configs nest the settings they share, flattened into the verb's flags (tyro.conf.OmitArgPrefixes):
+DataConfig (the recordings), TaskConfig (node-group datasets' groups, rate and split) and, for
+``detgn train``, TrainConfig's groups data, task, model, optim and run. TrainConfig is resolved once, at
+the entry, into a ResolvedTrainConfig (the dataset's defaults, the run folder and the device filled in),
+which is what detgn.train takes.
 
 Every config that runs the network takes its ``device`` from DeviceOption, and
 resolve_device is the one place that turns it into a torch device (the rest of the code reads
@@ -9,7 +14,8 @@ the device from the tensors)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+import json
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Literal
 
@@ -17,6 +23,7 @@ import tyro
 
 from detgn.data.blocks import BlockPart
 from detgn.data.datasets import BUILTIN, GroupTask, get_dataset, task_for_model
+from detgn.viz.options import VizOptions
 
 if TYPE_CHECKING:
     from detgn.data.defaults import DataSelection, Role
@@ -110,18 +117,22 @@ class DataConfig:
 
 
 @dataclass(frozen=True)
-class TaskOptions:
-    """Node-group datasets: which groups a trained model's windows hold and how the recordings are
-    prepared (detgn.data.datasets.GroupTask); each left unset takes the model's (``detgn viz``)."""
+class TaskConfig:
+    """Node-group datasets: which groups a model's windows hold and how the recordings are prepared
+    (detgn.data.datasets.GroupTask). Each left unset takes the model's (``detgn eval``, ``viz``), else
+    the default (``detgn train``: no context, 25 fps, split seed 0)."""
 
     target: str = ""
-    """Node-group datasets: the forecast group (default: the model's, else the dataset's)."""
+    """Node-group datasets: the forecast group (default: the model's, else the dataset's: receiver for
+    handover, human for icl and npz)."""
     context: tuple[str, ...] | None = None
-    """Node-group datasets: context groups fed to the model (default: the model's, else none)."""
+    """Node-group datasets: context groups, observed as extra input nodes and not forecast, e.g. giver,
+    robot (default: the model's, else none)."""
     fps: float | None = None
-    """Node-group datasets: resample to this rate (default: the model's, else 25; 0: keep)."""
+    """Node-group datasets: resample the recordings to this rate, linear interpolation on time (default:
+    the model's, else 25; 0: keep)."""
     split_seed: int | None = None
-    """Node-group datasets: seed of the split (default: the model's, else 0)."""
+    """Node-group datasets: seed of the train/val/test split (default: the model's, else 0)."""
 
     def flags(self) -> dict[str, object]:
         """``{flag: value}`` of the fields, for detgn.checks.group_flags."""
@@ -129,14 +140,15 @@ class TaskOptions:
                 "--split-seed": self.split_seed}  # fmt: skip
 
     def for_model(self, info: dict | None) -> GroupTask:
-        """The task of a model with weights-file ``info`` (None: a baseline), the given fields overriding
-        its stored one (detgn.data.datasets.task_for_model)."""
+        """The task of a model with weights-file ``info`` (None: a baseline, or a model to train), the
+        given fields overriding its stored one (detgn.data.datasets.task_for_model)."""
         return task_for_model(info, self.target, self.context, self.fps, self.split_seed)
 
 
 @dataclass(frozen=True)
-class TrainConfig(DeviceOption):
-    """Train a DE-TGN ensemble."""
+class TrainDataConfig:
+    """The recordings ``detgn train`` trains and validates on: each setting left at None takes the
+    dataset's default (detgn.data.defaults.resolve_data)."""
 
     dataset: DatasetName = "h36m"
     """Dataset format of --root (handover, icl, npz: node-group datasets, see detgn.data.hrc)."""
@@ -160,6 +172,25 @@ class TrainConfig(DeviceOption):
     """Train on these time blocks of every training recording (detgn.data.blocks.TimeBlocks): train (the
     means, without the held-out blocks), heads (--heads-from: fit the heads on errors the means did not
     train on) or all. Validation windows are never cut."""
+    stride: int = 1
+    """Frame step between training windows."""
+    val_stride: int = 1
+    """Node-group datasets: step between validation windows (1: every window)."""
+
+    def training(self) -> DataConfig:
+        """The training recordings as a DataConfig (subjects: ``train_subjects``)."""
+        return DataConfig(self.dataset, self.root, self.train_subjects, self.val_protocol, self.actions,
+                          self.blocks)  # fmt: skip
+
+    def validation(self) -> DataConfig:
+        """The validation recordings as a DataConfig (subjects: ``val_subjects``; every block)."""
+        return DataConfig(self.dataset, self.root, self.val_subjects, self.val_protocol, self.actions)
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """The ensemble ``detgn train`` builds: its shape, architecture and uncertainty."""
+
     input_frames: int = 10
     """N, observed frames (25 fps)."""
     output_frames: int = 25
@@ -182,35 +213,39 @@ class TrainConfig(DeviceOption):
     time), trained with the NLL of its error distribution (--tails: Student-t by default, or Gaussian);
     the predictive distribution is the mixture of the members'.
     paper: DE-TGN as published, MPJPE only; uncertainty from the members' and MC-dropout spread."""
-    nll_weight: float = 1.0
-    """heads: weight of the NLL (nats per joint and frame) against the MPJPE (metres)."""
     tails: Literal["gaussian", "student"] = "student"
     """heads: each member's error distribution: Student-t with learned degrees of freedom (heavy tails,
     TGNConfig.student_t; it met the calibration targets, docs/results/covariance-heads.md), or
     Gaussian."""
-    dof_lr_scale: float = 30.0
-    """Student-t heads: the learning rate of the degrees of freedom, as a multiple of --lr. Adam moves a
-    parameter by about its learning rate per step whatever its gradient, so at --lr itself they could
-    travel about 1 per 1,000 steps from their initial 6."""
     heads_from: str = ""
     """Fit covariance heads onto this trained paper-mode ensemble (run folder, weights file or shipped
     model name): its members' means and network stay as they are, only the heads train (each member
     keeps its epoch of best validation NLL). The architecture, input scale and members come from it
     (--preset and --members are ignored; --member k fits member k alone)."""
+    dropout: float | None = None
+    """Override the preset's GAT and TCN dropout rates."""
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """What ``detgn train`` minimises, and how: losses, the Adam schedule, batches, augmentation, epochs."""
+
+    nll_weight: float = 1.0
+    """heads: weight of the NLL (nats per joint and frame) against the MPJPE (metres)."""
+    dof_lr_scale: float = 30.0
+    """Student-t heads: the learning rate of the degrees of freedom, as a multiple of --lr. Adam moves a
+    parameter by about its learning rate per step whatever its gradient, so at --lr itself they could
+    travel about 1 per 1,000 steps from their initial 6."""
     nll_mean_gradient: bool = False
     """heads: let the NLL's gradient reach the mean forecast and the network the heads share with it
     (False: the mean and the shared network train by the MPJPE alone, as in the paper's mode, and the
     heads learn its errors from the network's features)."""
-    dropout: float | None = None
-    """Override the preset's GAT and TCN dropout rates."""
     batch_size: int = 32
     """Windows per member per step (paper: 32)."""
     epochs: int = 100
     """Maximum epochs (paper: up to 400, or convergence)."""
     samples_per_epoch: int = 0
     """Windows per member per epoch, a random subset of all (0: every window)."""
-    stride: int = 1
-    """Frame step between training windows."""
     lr: float = 1e-3
     """Adam learning rate."""
     lr_decay: float = 0.96
@@ -233,6 +268,12 @@ class TrainConfig(DeviceOption):
     probability 1/2), rotate (about the vertical axis through the origin, uniform angle)."""
     patience: int = 10
     """Stop after this many epochs without a validation improvement of any member."""
+
+
+@dataclass(frozen=True)
+class RunConfig(DeviceOption):
+    """Where and how a ``detgn train`` run executes: its folder, device, processes, seed and budgets."""
+
     bf16: bool = False
     """bf16 autocast on the --device (CPU: AMX where it has it; CUDA); weights and optimiser stay fp32."""
     compile: bool = False
@@ -262,48 +303,119 @@ class TrainConfig(DeviceOption):
     """Continue from out/last.safetensors (and complete the outputs of its last epoch)."""
     overwrite: bool = False
     """Train into --out even if it holds a run (its files are replaced)."""
-    target: str = ""
-    """Node-group datasets: the group to forecast ("": receiver for handover, human for icl and npz)."""
-    context: tuple[str, ...] = ()
-    """Node-group datasets: groups observed as extra input nodes, not forecast (e.g. giver, robot)."""
-    fps: float = 25.0
-    """Node-group datasets: resample the recordings to this rate, linear interpolation on time (0: keep)."""
-    split_seed: int = 0
-    """Node-group datasets: seed of the train/val/test split."""
-    val_stride: int = 1
-    """Node-group datasets: step between validation windows (1: every window)."""
+
+
+_TRAIN_GROUPS = ("data", "task", "model", "optim", "run")
+"""TrainConfig's groups."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Train a DE-TGN ensemble."""
+
+    data: Annotated[TrainDataConfig, tyro.conf.OmitArgPrefixes] = TrainDataConfig()
+    """The training and validation recordings."""
+    task: Annotated[TaskConfig, tyro.conf.OmitArgPrefixes] = TaskConfig()
+    """Node-group datasets: the groups, rate and split of the windows."""
+    model: Annotated[ModelOptions, tyro.conf.OmitArgPrefixes] = ModelOptions()
+    """The ensemble to train."""
+    optim: Annotated[OptimConfig, tyro.conf.OmitArgPrefixes] = OptimConfig()
+    """Losses, optimiser and epochs."""
+    run: Annotated[RunConfig, tyro.conf.OmitArgPrefixes] = RunConfig()
+    """The run folder, device, processes and budgets."""
+
+    @classmethod
+    def from_flat(cls, **settings: object) -> TrainConfig:
+        """The config of flat settings named as the flags are (``lr=1e-3``, ``train_subjects=("S1",)``):
+        how config.json's ``train`` object and the checkpoint's settings read back. ``ValueError`` names
+        a setting no group has."""
+        groups: dict[str, dict[str, object]] = {name: {} for name in _TRAIN_GROUPS}
+        owner = {f.name: g for g in _TRAIN_GROUPS for f in fields(_group_type(g))}
+        for key, value in settings.items():
+            if key not in owner:
+                raise ValueError(f"{key}: not a detgn train setting")
+            groups[owner[key]][key] = tuple(value) if isinstance(value, list) else value
+        root = groups["data"].get("root")
+        if root is not None:
+            groups["data"]["root"] = Path(str(root))
+        if groups["run"].get("out") is not None:
+            groups["run"]["out"] = Path(str(groups["run"]["out"]))
+        return cls(**{g: _group_type(g)(**kw) for g, kw in groups.items()})
+
+    def resolve(self) -> ResolvedTrainConfig:
+        """This config with the defaults for the settings left at None, once, at ``detgn train``'s entry:
+        the dataset's (detgn.data.defaults.resolve_data) for ``root``, ``train_subjects``,
+        ``val_subjects`` and ``val_protocol``, ``runs/DATASET-N-T`` for ``out``, the task's defaults
+        (detgn.data.datasets.GroupTask) and ``device`` (resolve_device: ``auto`` becomes ``cuda`` or
+        ``cpu``). Given values are kept."""
+        from detgn.data.defaults import resolve_data
+
+        d, m = self.data, self.model
+        train = resolve_data(d.dataset, d.root, d.train_subjects, d.val_protocol, "train")
+        val = resolve_data(d.dataset, train.root, d.val_subjects, d.val_protocol, "val")
+        data = replace(d, root=train.root, train_subjects=train.subjects, val_subjects=val.subjects,
+                       val_protocol=val.protocol)  # fmt: skip
+        out = self.run.out or Path(f"runs/{d.dataset}-{m.input_frames}-{m.output_frames}")
+        run = replace(self.run, out=out, device=resolve_device(self.run.device))
+        requested = self.task.for_model(None)
+        return ResolvedTrainConfig(
+            data, get_dataset(d.dataset).task(requested), requested, m, self.optim, run
+        )
+
+
+def _group_type(name: str) -> type:
+    """The dataclass of TrainConfig's group ``name``."""
+    return {"data": TrainDataConfig, "task": TaskConfig, "model": ModelOptions, "optim": OptimConfig,
+            "run": RunConfig}[name]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ResolvedTrainConfig:
+    """A TrainConfig resolved (TrainConfig.resolve): every data setting, ``out`` and ``device`` set, the
+    task the dataset prepares. What detgn.train takes; config.json and the checkpoint store its flat
+    settings (to_json)."""
+
+    data: TrainDataConfig
+    """The recordings, ``root``, both subject lists and ``val_protocol`` set."""
+    task: GroupTask
+    """The task the dataset's recordings are prepared for (detgn.data.datasets.Dataset.task; one-group
+    datasets: their fixed task)."""
+    requested_task: GroupTask
+    """The task as asked, its unset fields at their defaults (what config.json records)."""
+    model: ModelOptions
+    optim: OptimConfig
+    run: RunConfig
+    """``out`` and ``device`` set."""
 
     @property
     def grouped(self) -> bool:
-        """Whether ``dataset`` is a node-group dataset (detgn.data.datasets.Dataset.grouped)."""
-        return get_dataset(self.dataset).grouped
+        """Whether the dataset is a node-group dataset (detgn.data.datasets.Dataset.grouped)."""
+        return get_dataset(self.data.dataset).grouped
 
     @property
-    def task(self) -> GroupTask:
-        """Target, context, fps and split seed, with the dataset's default target
-        (detgn.data.datasets.Dataset.task; one-group datasets: their fixed task)."""
-        return get_dataset(self.dataset).task(GroupTask(self.target, self.context, self.fps, self.split_seed))
+    def out(self) -> Path:
+        """The run folder."""
+        assert self.run.out is not None  # set by TrainConfig.resolve
+        return self.run.out
 
-    def resolved(self) -> TrainConfig:
-        """This config with the defaults for the settings left at None: the dataset's
-        (detgn.data.defaults.resolve_data) for ``root``, ``train_subjects``, ``val_subjects`` and
-        ``val_protocol``, ``runs/DATASET-N-T`` for ``out``; and ``device`` resolved
-        (resolve_device: ``auto`` becomes ``cuda`` or ``cpu``). Given values are kept; resolving
-        twice changes nothing."""
-        from detgn.data.defaults import resolve_data
+    @property
+    def device(self) -> str:
+        """The torch device the run trains on."""
+        return self.run.device
 
-        train = resolve_data(self.dataset, self.root, self.train_subjects, self.val_protocol, "train")
-        val = resolve_data(self.dataset, train.root, self.val_subjects, self.val_protocol, "val")
-        out = self.out or Path(f"runs/{self.dataset}-{self.input_frames}-{self.output_frames}")
-        return replace(
-            self,
-            root=train.root,
-            train_subjects=train.subjects,
-            val_subjects=val.subjects,
-            val_protocol=val.protocol,
-            out=out,
-            device=resolve_device(self.device),
-        )
+    def replace_run(self, **changes: object) -> ResolvedTrainConfig:
+        """This config with ``changes`` to its run settings (e.g. a process's device)."""
+        return replace(self, run=replace(self.run, **changes))
+
+    def to_json(self) -> dict[str, object]:
+        """The flat settings as config.json's ``train`` object holds them (paths as strings, tuples as
+        lists; the task as asked): the keys the flat config of earlier runs wrote."""
+        t = self.requested_task
+        task = {"target": t.target, "context": list(t.context), "fps": t.fps, "split_seed": t.split_seed}
+        flat: dict[str, object] = {}
+        for group in (self.run, self.data, task, self.model, self.optim):
+            flat.update(group if isinstance(group, dict) else asdict(group))
+        return json.loads(json.dumps({k: str(v) if isinstance(v, Path) else v for k, v in flat.items()}))
 
 
 @dataclass(frozen=True)
@@ -464,3 +576,197 @@ class Ros2Config:
     """torch's threads for this process (0: torch's default; detgn.realtime.predictor.set_torch_threads)."""
     ros_args: tyro.conf.Suppress[tuple[str, ...]] = ()
     """ROS 2's arguments, from --ros-args on (given after detgn ros2's own flags)."""
+
+
+@dataclass(frozen=True)
+class EvalConfig(DeviceOption):
+    """Evaluate a forecaster under one of the field's test protocols."""
+
+    model: str = "zero-velocity"
+    """Forecaster: a baseline (zero-velocity, constant-velocity), a trained run folder / .safetensors or a
+    shipped model name (e.g. cmu-demo-10-25)."""
+    data: Annotated[DataConfig, tyro.conf.OmitArgPrefixes] = DataConfig()
+    """The windows to evaluate on."""
+    input_frames: int = 10
+    """N, observed frames at 25 fps."""
+    output_frames: int = 25
+    """T, forecast frames at 25 fps (25 = 1000 ms, 50 = 2000 ms)."""
+    samples: int = 0
+    """MC-dropout samples per member (paper: 32; covariance-heads models need none)."""
+    draws: int = 16
+    """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) from its
+    predictive distribution (Student-t or Gaussian),
+    for the energy score, APD and tubes (the ellipsoids come from the covariance itself)."""
+    uncertainty: bool = False
+    """Also report coverage, recalibrated coverage, sharpness, NLL and energy score (paper-mode models
+    need --samples)."""
+    json: Path | None = None
+    """Also write the results as JSON to this file (-: to stdout, every other message to stderr)."""
+    task: Annotated[TaskConfig, tyro.conf.OmitArgPrefixes] = TaskConfig()
+    """Node-group datasets: the groups, rate and split of the windows (default: the model's)."""
+    stride: int = 1
+    """Node-group datasets: step between windows (1: every window, protocol all)."""
+    online: bool = False
+    """Also replay every recording of the subjects (or split parts) frame by frame, one stream per subject
+    or part, through the online calibration of the streaming Predictor; JSON key online (model and
+    isotropic ball, docs/UNCERTAINTY.md). --protocol still selects the offline windows."""
+    online_step: float | None = None
+    """--online: the update's step of the log factor per scored forecast (default: the step stored with the
+    model's calibration, else detgn.config.ONLINE_STEP)."""
+    volume: bool = False
+    """Also report the human's occupied volume over the horizon at p = 0.95 and 0.99 (the union of the
+    joints' ellipsoids, m^3) beside ISO 13855's separation distance K T + C (JSON key occupied_volume;
+    docs/UNCERTAINTY.md)."""
+    volume_every: int = 16
+    """--volume: every k-th window of each action."""
+
+
+@dataclass(frozen=True)
+class AssembleConfig:
+    """Assemble members trained as separate jobs (`detgn train --member k`) into one ensemble."""
+
+    runs: tuple[Path, ...]
+    """Run folders (or best.safetensors files, or shipped model names) of the members, in member order."""
+    out: Path = Path("runs/assembled")
+    """Folder for the assembled ensemble's best.safetensors."""
+    overwrite: bool = False
+    """Replace an ensemble already in --out (its best.safetensors; a calibration.json there is removed:
+    it belongs to the weights replaced)."""
+
+
+@dataclass(frozen=True)
+class CalibrateConfig(DeviceOption):
+    """Fit the split-conformal recalibration and the isotropic baseline on validation windows and
+    store them with the model (run folder / calibration.json), for evaluation on other subjects."""
+
+    model: Path
+    """Trained run folder (or its .safetensors: calibration.json is written beside it); not a shipped
+    model."""
+    data: Annotated[DataConfig, tyro.conf.OmitArgPrefixes] = DataConfig()
+    """Validation windows to fit on, never the test subject's (node-group datasets: the groups, fps and
+    split seed are the run's)."""
+    samples: int | None = None
+    """MC-dropout samples per member (default: 0 with covariance heads, the paper's 32 without)."""
+    draws: int = 16
+    """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) from its
+    predictive distribution (Student-t or Gaussian),
+    for the energy score, APD and tubes (the ellipsoids come from the covariance itself)."""
+    online_step: float | None = None
+    """Also store this step of the online calibration (chosen on validation data with
+    experiments/online_step.py); the Predictor, serve and eval --online then use it by default."""
+
+
+@dataclass(frozen=True)
+class DemoConfig(DeviceOption):
+    """Forecast a held-out CMU walking clip with the pretrained ensemble shipped with detgn (no dataset
+    needed): MPJPE and coverage next to the baselines, and the pictures of ``detgn viz``."""
+
+    out: Path = Path("detgn-demo")
+    """Output folder (its files are listed when written)."""
+    samples: int | None = None
+    """MC-dropout samples per member (default: 0 with covariance heads, the paper's 32 without)."""
+    window: int = 60
+    """Which of the clip's windows the grid and the animation show."""
+    gif: bool = True
+    """Also write the animation (forecast.gif)."""
+    seed: int = 0
+    """Seed of the MC-dropout masks."""
+
+
+@dataclass(frozen=True)
+class VizConfig(DeviceOption):
+    """Draw a trained ensemble's forecast of one window and its uncertainty (headless): forecast_grid.png,
+    forecast.gif, error_vs_horizon.png, reliability.png, JSON, and optionally forecast.rrd / forecast_bag/.
+    Node-group datasets draw the target group's forecast, and the model's context groups (partner, robot)
+    as observed, in green."""
+
+    model: Path
+    """Trained run folder (or .safetensors, or a shipped model name); its calibration.json, if any,
+    recalibrates the ellipsoids (else they are cross-fitted over two folds of the windows)."""
+    data: Annotated[DataConfig, tyro.conf.OmitArgPrefixes] = DataConfig()
+    """The windows: the numbers and plots are over those of --actions (default: every action), and the
+    drawn window is one of the first of --actions (default: the first action with windows)."""
+    task: Annotated[TaskConfig, tyro.conf.OmitArgPrefixes] = TaskConfig()
+    """Node-group datasets: the groups, rate and split of the windows (default: the model's)."""
+    window: int | None = None
+    """Index of the drawn window among the windows of its action (default: the window whose forecast
+    horizon moves most, by the mean path length of the predicted joints from the last observed frame to
+    the last forecast frame; the first of equals)."""
+    file: Path | None = None
+    """A recording in the --dataset format instead (every window at stride 1; its action: the first of
+    --actions, else the recording's); --root, --subjects and --protocol do not apply."""
+    out: Path = Path("viz")
+    """Output folder."""
+    draw: Annotated[VizOptions, tyro.conf.OmitArgPrefixes] = VizOptions()
+    """What to draw and write (detgn.viz.options.VizOptions)."""
+    calibrated: bool = True
+    """Use the run's calibration.json (if fitted on other subjects) for the numbers and the drawn ellipsoids
+    and tubes (else: factors cross-fitted over two folds of the windows)."""
+    seed: int = 0
+    """Seed of the MC-dropout masks."""
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """Export a trained ensemble's sampling graph as one ONNX graph (onnxruntime draws new samples on
+    every run). Input ``observed_mm`` (B, N, C) mm, B a dynamic batch of windows; outputs ``mean_mm``
+    (B, T, J, 3), ``center_mm`` (B, T, J, 3), ``covariance_mm2`` (B, T, J, 3, 3) and ``samples_mm``
+    (B, K, T, J, 3) (docs/REALTIME.md, The ONNX graph)."""
+
+    model: Path
+    """Trained run folder (its best.safetensors), a .safetensors ensemble or a shipped model name."""
+    onnx: Path = Path("model.onnx")
+    """The .onnx file to write."""
+    samples: int | None = None
+    """S, MC-dropout samples per member, fixed in the graph (default: 0 with covariance heads, else 32)."""
+    draws: int = 16
+    """Covariance-heads models: trajectories drawn per member (and MC-dropout pass) from its
+    predictive distribution (Student-t or Gaussian),
+    for the energy score, APD and tubes (the ellipsoids come from the covariance itself)."""
+    opset: int = 18
+    """ONNX opset (>= 17)."""
+    exporter: Literal["dynamo", "legacy"] = "legacy"
+    """torch.onnx exporter: legacy (TorchScript tracing, fast to export) or dynamo (torch.export)."""
+
+
+@dataclass(frozen=True)
+class BenchConfig(DeviceOption):
+    """Latency of the streaming predictor's step (forward pass + ellipsoids) per backend and (M, S)."""
+
+    presets: tuple[str, ...] = ("paper", "cpu", "realtime")
+    """Model presets to time (random weights: speed does not depend on them)."""
+    runs: tuple[Path, ...] = ()
+    """Also time these trained run folders (or shipped model names)."""
+    backends: tuple[Backend, ...] = ("torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx")
+    """Predictor backends."""
+    ensembles: tuple[str, ...] = ("1x1", "3x1", "3x32")
+    """(M members) x (S samples per member) cases."""
+    heads: bool = False
+    """Time the presets with covariance heads (their ellipsoids need no MC samples: try S = 0)."""
+    draws: int = 8
+    """Covariance heads: trajectories drawn per member and pass for the Forecast's samples."""
+    steps: int = 500
+    """Timed steps per case (after the window is full and the warm-up)."""
+    warmup: int = 50
+    """Untimed steps per case."""
+    threads: int = 0
+    """Network threads (0: library default)."""
+    json: Path | None = Path("bench_predictor.json")
+    """Write the rows and the machine to this file (-: to stdout, every other message to stderr)."""
+
+
+@dataclass(frozen=True)
+class DataCheckConfig:
+    """Check a data folder: per dataset what is present and missing, and the files' sizes and SHA-256
+    against the manifest shipped with detgn (docs/DATA.md). Exit code 1 when an expected file is
+    missing, a checksum differs or a dataset asked for is absent."""
+
+    command: tyro.conf.Positional[Literal["check"]]
+    """What to do: check."""
+    root: Annotated[tyro.conf.Positional[Path], tyro.conf.arg(metavar="ROOT")]
+    """The data folder (one subfolder per dataset, as DETGN_DATA names it) or one dataset's folder."""
+    datasets: tuple[str, ...] = ()
+    """Only these datasets (h36m, cmu, handover, icl, npz), each then required (default: every one
+    found)."""
+    json: bool = False
+    """Print the report as JSON on stdout instead of lines."""

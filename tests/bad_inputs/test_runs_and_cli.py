@@ -26,13 +26,13 @@ def _one_line_error(capsys, argv: list[str]) -> str:
 
 def test_training_into_a_finished_run_is_refused(tmp_path):
     (tmp_path / "best.safetensors").write_bytes(b"a finished run's weights")
-    cfg = tiny_train_config(tmp_path, tmp_path)
+    cfg = tiny_train_config(tmp_path, tmp_path).resolve()
     with pytest.raises(ValueError, match="--overwrite"):
         check_run_folder(cfg)
     with pytest.raises(ValueError, match=r"no last\.safetensors"):  # --resume with nothing to resume
-        check_run_folder(tiny_train_config(tmp_path, tmp_path, resume=True))
-    check_run_folder(tiny_train_config(tmp_path, tmp_path, overwrite=True))
-    check_run_folder(tiny_train_config(tmp_path, tmp_path / "new"))
+        check_run_folder(tiny_train_config(tmp_path, tmp_path, resume=True).resolve())
+    check_run_folder(tiny_train_config(tmp_path, tmp_path, overwrite=True).resolve())
+    check_run_folder(tiny_train_config(tmp_path, tmp_path / "new").resolve())
     assert (tmp_path / "best.safetensors").read_bytes() == b"a finished run's weights"
 
 

@@ -91,13 +91,15 @@ def test_a_new_dataset_gives_training_windows(arm_takes: Path) -> None:
     from detgn.config import TrainConfig
     from detgn.train import Augmentation, TrainingWindows
 
-    cfg = TrainConfig(dataset="arm_takes", root=arm_takes, input_frames=10, output_frames=5)
+    cfg = TrainConfig.from_flat(
+        dataset="arm_takes", root=arm_takes, input_frames=10, output_frames=5
+    ).resolve()
     data = TrainingWindows(cfg)
     train = split_keys(sorted(arm_takes.glob("take_*.npy")), (0.6, 0.2, 0.2), 0)["train"]
     assert len(data.starts) == sum(40 + 5 * int(p.stem.split("_")[1]) - 15 + 1 for p in train)
     assert (data.joints, data.context_joints, data.fps, data.joint_names) == (3, 0, 25.0, ARM.joint_names)
     assert cfg.grouped and cfg.task == GroupTask("human", (), 25.0, 0)
-    rotate = Augmentation(TrainConfig(dataset="arm_takes", augment=("rotate",)), data)
+    rotate = Augmentation(TrainConfig.from_flat(dataset="arm_takes", augment=("rotate",)), data)
     assert rotate.plane == [0, 1]  # about the dataset's vertical axis, z
 
 
@@ -116,11 +118,10 @@ def test_every_registered_dataset_implements_the_protocol(name: str) -> None:
 
 
 def test_the_cli_offers_the_registry_names() -> None:
-    from detgn.cli import CalibrateConfig, EvalConfig
-    from detgn.config import DataConfig, DatasetName, TrainConfig
+    from detgn.config import CalibrateConfig, DataConfig, DatasetName, EvalConfig, TrainDataConfig
 
     assert typing.get_args(DatasetName) == tuple(BUILTIN) == dataset_names()
-    for config in (DataConfig, TrainConfig):
+    for config in (DataConfig, TrainDataConfig):  # TrainConfig's --dataset is TrainDataConfig's
         assert typing.get_type_hints(config)["dataset"] == DatasetName
     for config in (EvalConfig, CalibrateConfig):  # their --dataset is DataConfig's
         assert typing.get_type_hints(config)["data"] is DataConfig

@@ -61,15 +61,19 @@ def test_cmu_defaults_reach_eval_calibrate_and_train(data_home):
     data = select_data("cmu", role="eval")
     assert (data.root, data.subjects, data.protocol) == (data_home / "cmu", ("test",), "srnn8")
     assert tyro.cli(CalibrateConfig, args=["--model", "m", "--dataset", "cmu"]).data.select("val") == data
-    cfg = TrainConfig(dataset="cmu").resolved()
-    assert (cfg.root, cfg.train_subjects, cfg.val_subjects) == (data_home / "cmu", ("train",), ("test",))
-    assert cfg.val_protocol == "srnn8" and cfg.resolved() == cfg
-    check_config(TrainConfig(dataset="cmu"))  # no Human3.6M subjects asked of CMU
+    cfg = TrainConfig.from_flat(dataset="cmu").resolve()
+    assert (cfg.data.root, cfg.data.train_subjects, cfg.data.val_subjects) == (
+        data_home / "cmu",
+        ("train",),
+        ("test",),
+    )
+    assert cfg.data.val_protocol == "srnn8"
+    check_config(cfg)  # no Human3.6M subjects asked of CMU
     with pytest.raises(ValueError, match="--subjects S11: no such split folder"):
         select_data("cmu", None, ("S11",), None, "eval")
     (data_home / "h36m").rmdir()
     with pytest.raises(ValueError, match=r"no h36m data found: DETGN_DATA=.* has no h36m/ folder"):
-        check_config(TrainConfig())
+        check_config(TrainConfig().resolve())
 
 
 def test_eval_runs_from_any_folder_with_detgn_data(tmp_path, monkeypatch, capsys):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import torch
 
@@ -14,6 +15,7 @@ from detgn.model.tgn import TGN, preset
 from detgn.train import (
     Checkpoint,
     EpochRow,
+    ResolvedTrainConfig,
     RunFolder,
     TrainConfig,
     TrainState,
@@ -35,6 +37,11 @@ OLD_ROW = {
     "val_ensemble_mpjpe_mm": 95.5, "seconds": 1.25, "samples_per_s": 40.0,
 }  # fmt: skip
 """A paper-mode row from before the zero-velocity column."""
+
+
+def _resolved(**settings) -> ResolvedTrainConfig:
+    """A resolved default config (its data folder need not exist) with flat ``settings``."""
+    return TrainConfig.from_flat(**{"root": Path("data/h36m"), **settings}).resolve()
 
 
 def test_state_reads_and_writes_the_stored_json():
@@ -66,7 +73,7 @@ def test_checkpoint_restores_weights_adam_and_the_rng(tmp_path):
     opt.step()
     state = TrainState.start(2)
     best = {k: v.clone() for k, v in model.state_dict().items()}
-    ckpt = Checkpoint.capture(state, TrainConfig(), model, best, opt)
+    ckpt = Checkpoint.capture(state, _resolved(), model, best, opt)
     write_checkpoint(tmp_path / "last.safetensors", ckpt)
     expected_draw = torch.rand(4)
 
@@ -96,7 +103,7 @@ def test_the_run_folder_writes_best_and_metrics_from_the_checkpoint(tmp_path):
     row = EpochRow.from_json(HEADS_ROW)
     state = TrainState(epoch=1, steps=4, best=(16.75, 17.25), best_epoch=(0, 0), stale=0, history=(row,))
     run = RunFolder(tmp_path, {"dataset": "h36m", "members": [0, 1]}, "val_nll")
-    run.commit(Checkpoint.capture(state, TrainConfig(), model, best, opt), model)
+    run.commit(Checkpoint.capture(state, _resolved(), model, best, opt), model)
     weights = ("best.safetensors", "best.safetensors.sha256", "last.safetensors", "last.safetensors.sha256")
     assert sorted(p.name for p in tmp_path.iterdir()) == [*weights, "metrics.csv"]  # each with its sum
     tensors, meta = read_safetensors(tmp_path / "best.safetensors")
@@ -120,23 +127,27 @@ def test_resume_compares_resolved_settings(tmp_path, monkeypatch):
     for folder in ("h36m", "handover"):  # the default folders, under $DETGN_DATA
         (tmp_path / folder).mkdir()
     monkeypatch.setenv("DETGN_DATA", str(tmp_path))
-    explicit = TrainConfig(
+    explicit = TrainConfig.from_flat(
         root=tmp_path / "h36m",
         train_subjects=("S1", "S6", "S7", "S8", "S9"),
         val_subjects=("S11",),
         val_protocol="mao256",
-    )
+    ).resolve()
     saved = jsonable(explicit)  # what a checkpoint stores
     assert resume_changes(saved, explicit) == []
-    assert resume_changes(saved, TrainConfig()) == []  # the same run, its settings left to the defaults
-    assert resume_changes(saved, TrainConfig(val_protocol="srnn8")) == [("val_protocol", "mao256", "srnn8")]
+
+    def now(**settings) -> ResolvedTrainConfig:
+        return TrainConfig.from_flat(**settings).resolve()
+
+    assert resume_changes(saved, now()) == []  # the same run, its settings left to the defaults
+    assert resume_changes(saved, now(val_protocol="srnn8")) == [("val_protocol", "mao256", "srnn8")]
     old = {k: v for k, v in saved.items() if k != "tails"}  # a setting added after the checkpoint
-    assert resume_changes(old, TrainConfig(tails="gaussian")) == []  # what runs before it used
-    assert resume_changes(old, TrainConfig()) == [("tails", "gaussian", "student")]  # its default since
+    assert resume_changes(old, now(tails="gaussian")) == []  # what runs before it used
+    assert resume_changes(old, now()) == [("tails", "gaussian", "student")]  # its default since
     # node-group runs ignore subjects and protocol: older checkpoints stored Human3.6M's there
-    handover = {**jsonable(TrainConfig(dataset="handover").resolved()), "train_subjects": ["S1"]}
+    handover = {**jsonable(now(dataset="handover")), "train_subjects": ["S1"]}
     assert handover["val_subjects"] == ["val"] and handover["val_protocol"] == "all"
-    assert resume_changes(handover, TrainConfig(dataset="handover")) == []
+    assert resume_changes(handover, now(dataset="handover")) == []
 
 
 def test_a_data_parallel_checkpoint_keeps_every_ranks_dropout_stream(tmp_path):
@@ -148,7 +159,7 @@ def test_a_data_parallel_checkpoint_keeps_every_ranks_dropout_stream(tmp_path):
         streams.append((torch.get_rng_state(), None))
     torch.manual_seed(0)
     best = {k: v.clone() for k, v in model.state_dict().items()}
-    ckpt = Checkpoint.capture(TrainState.start(2), TrainConfig(), model, best, opt, tuple(streams))
+    ckpt = Checkpoint.capture(TrainState.start(2), _resolved(), model, best, opt, tuple(streams))
     write_checkpoint(tmp_path / "last.safetensors", ckpt)
     tensors, _ = read_safetensors(tmp_path / "last.safetensors")
     assert {k for k in tensors if k.startswith("rng")} == {"rng/torch", "rng/rank1/torch", "rng/rank2/torch"}

@@ -6,9 +6,10 @@ import pytest
 import torch
 from conftest import tiny_config
 
+from detgn.config import OptimConfig
 from detgn.model.layers import MemberDropout
 from detgn.model.tgn import TGN
-from detgn.train import TrainConfig, TrainStep, learning_rate
+from detgn.train import TrainStep, learning_rate
 
 
 @pytest.mark.slow  # torch.compile, several processes or a whole demo: minutes on some CPUs
@@ -36,9 +37,9 @@ def test_compiled_train_step_matches_eager_and_drops_at_the_rate():
 
 
 def test_learning_rate_schedules():
-    exp = TrainConfig(lr=1e-3, lr_decay=0.5)
+    exp = OptimConfig(lr=1e-3, lr_decay=0.5)
     assert learning_rate(exp, epoch=2, step=999, total_steps=10) == pytest.approx(2.5e-4)
-    cos = TrainConfig(lr=1e-3, schedule="cosine", warmup_steps=10)
+    cos = OptimConfig(lr=1e-3, schedule="cosine", warmup_steps=10)
     assert learning_rate(cos, 0, 0, 100) == pytest.approx(1e-4 * 0.5 * (1 + math.cos(0.0)))
     assert learning_rate(cos, 0, 50, 100) == pytest.approx(0.5e-3)
     assert learning_rate(cos, 9, 100, 100) == pytest.approx(0.0)

@@ -29,7 +29,7 @@ def _bone_lengths(win: torch.Tensor) -> torch.Tensor:
 
 @pytest.mark.parametrize("kinds", [("mirror",), ("rotate",), ("reverse",), ("mirror", "reverse", "rotate")])
 def test_augmentation_is_a_rigid_motion_of_each_window(kinds):
-    aug = Augmentation(TrainConfig(augment=kinds, batch_size=6, members=2), _Data())
+    aug = Augmentation(TrainConfig.from_flat(augment=kinds, batch_size=6, members=2), _Data())
     draw = {k: v[0] for k, v in aug.draws(steps=1, epoch=0).items()}
     win = torch.randn(6, 2, 35, J * 3)
     out = aug(win, draw)
@@ -41,7 +41,7 @@ def test_augmentation_is_a_rigid_motion_of_each_window(kinds):
 
 
 def test_mirror_swaps_sides_and_reflects():
-    aug = Augmentation(TrainConfig(augment=("mirror",), batch_size=1, members=1), _Data())
+    aug = Augmentation(TrainConfig.from_flat(augment=("mirror",), batch_size=1, members=1), _Data())
     pose = torch.randn(1, 1, 2, J * 3)
     flip = {"mirror": np.ones((1, 1), bool), "reverse": np.zeros((1, 1), bool), "angle": np.zeros((1, 1))}
     out = aug(pose, flip)
@@ -54,8 +54,8 @@ def test_mirror_swaps_sides_and_reflects():
 
 def test_augmentation_draws_depend_on_seed_member_epoch_only():
     kinds = ("rotate", "mirror")
-    both = Augmentation(TrainConfig(augment=kinds, members=2), _Data()).draws(5, epoch=3)
-    alone = Augmentation(TrainConfig(augment=kinds, members=2, member=1), _Data()).draws(5, epoch=3)
+    both = Augmentation(TrainConfig.from_flat(augment=kinds, members=2), _Data()).draws(5, epoch=3)
+    alone = Augmentation(TrainConfig.from_flat(augment=kinds, members=2, member=1), _Data()).draws(5, epoch=3)
     for k in both:
         np.testing.assert_array_equal(both[k][..., 1], alone[k][..., 0])
     assert not np.array_equal(both["angle"][..., 0], both["angle"][..., 1])
@@ -64,10 +64,10 @@ def test_augmentation_draws_depend_on_seed_member_epoch_only():
 
 def test_augmentation_refuses_what_it_cannot_do():
     with pytest.raises(SystemExit, match="no vertical axis"):
-        Augmentation(TrainConfig(dataset="npz", augment=("rotate",)), _Data())
+        Augmentation(TrainConfig.from_flat(dataset="npz", augment=("rotate",)), _Data())
     with pytest.raises(SystemExit, match="context groups"):
-        Augmentation(TrainConfig(augment=("mirror",)), _Data(context_joints=3))
-    Augmentation(TrainConfig(dataset="npz", augment=("reverse",)), _Data())  # time needs no axis
+        Augmentation(TrainConfig.from_flat(augment=("mirror",)), _Data(context_joints=3))
+    Augmentation(TrainConfig.from_flat(dataset="npz", augment=("reverse",)), _Data())  # time needs no axis
 
 
 def test_training_frames_are_memory_mapped_from_the_cache(tmp_path):
@@ -75,7 +75,7 @@ def test_training_frames_are_memory_mapped_from_the_cache(tmp_path):
 
     from detgn.train import TrainingWindows
 
-    cfg = tiny_train_config(shared("h36m"), tmp_path)
+    cfg = tiny_train_config(shared("h36m"), tmp_path).resolve()
     in_memory = TrainingWindows(cfg, use_cache=False)
     mapped = TrainingWindows(cfg)
     assert type(in_memory.frames) is np.ndarray and isinstance(mapped.frames, np.memmap)

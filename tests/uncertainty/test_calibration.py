@@ -104,7 +104,7 @@ def test_eval_uncertainty_end_to_end(tmp_path):
     from detgn.train import TrainConfig, train
 
     root = shared("h36m")
-    cfg = TrainConfig(
+    cfg = TrainConfig.from_flat(
         root=root, train_subjects=("S1",), val_subjects=("S11",), actions=("walking",), val_protocol="srnn8",
         output_frames=10, members=2, batch_size=8, samples_per_epoch=16, epochs=1, out=tmp_path / "run",
     )  # fmt: skip

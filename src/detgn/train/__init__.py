@@ -5,7 +5,7 @@ losses in :mod:`detgn.train.losses`), validates every epoch (:mod:`detgn.train.v
 a typed :class:`TrainState` to the run folder (:mod:`detgn.train.checkpoint`); the members' initial
 weights come from :mod:`detgn.train.members`."""
 
-from detgn.config import TrainConfig  # re-exported: it lives where no torch is needed
+from detgn.config import ResolvedTrainConfig, TrainConfig  # re-exported: they need no torch
 from detgn.train.checkpoint import (
     RUN_FILES,
     Checkpoint,
@@ -31,6 +31,7 @@ __all__ = [
     "Augmentation",
     "Checkpoint",
     "EpochRow",
+    "ResolvedTrainConfig",
     "RunFolder",
     "TrainConfig",
     "TrainState",

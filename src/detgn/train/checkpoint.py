@@ -30,12 +30,12 @@ import json
 import math
 import os
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
-from detgn.config import TrainConfig
+from detgn.config import ResolvedTrainConfig, TrainConfig, TrainDataConfig
 from detgn.fileio import atomic_path, write_json
 from detgn.model.io import atomic_save, read_safetensors, save_ensemble
 from detgn.model.tgn import TGN
@@ -132,7 +132,7 @@ class TrainState:
     best_epoch: tuple[int, ...]
     """Per member: the 0-based epoch of that score, -1 before the first epoch."""
     stale: int
-    """Epochs in a row in which no member improved (training stops at ``TrainConfig.patience``)."""
+    """Epochs in a row in which no member improved (training stops at ``--patience``)."""
     history: tuple[EpochRow, ...] = ()
     """Every finished epoch's row, in order."""
 
@@ -192,7 +192,7 @@ class Checkpoint:
     def capture(
         cls,
         state: TrainState,
-        cfg: TrainConfig,
+        cfg: ResolvedTrainConfig,
         model: TGN,
         best: dict[str, torch.Tensor],
         opt: torch.optim.Adam,
@@ -268,7 +268,7 @@ def write_checkpoint(path: Path, ckpt: Checkpoint) -> None:
     atomic_save(tensors, path, {"state": json.dumps(saved)})
 
 
-def check_resumable(path: Path, ckpt: Checkpoint, cfg: TrainConfig) -> None:
+def check_resumable(path: Path, ckpt: Checkpoint, cfg: ResolvedTrainConfig) -> None:
     """Refuse (``ValueError`` naming the first setting) to resume ``ckpt``, read from ``path``, with
     settings other than it was trained with (:func:`resume_changes`)."""
     changed = resume_changes(ckpt.train_config, cfg)
@@ -280,13 +280,12 @@ def check_resumable(path: Path, ckpt: Checkpoint, cfg: TrainConfig) -> None:
         )
 
 
-def resume_changes(saved: dict, cfg: TrainConfig) -> list[tuple[str, object, object]]:
-    """``(setting, checkpoint's value, now)`` for each compared setting of ``cfg`` (resolved: data
-    settings left at None are the dataset's defaults) that differs from a checkpoint's ``train_config``
+def resume_changes(saved: dict, cfg: ResolvedTrainConfig) -> list[tuple[str, object, object]]:
+    """``(setting, checkpoint's value, now)`` for each compared setting of ``cfg`` (data settings left
+    at None are the dataset's defaults) that differs from a checkpoint's ``train_config``
     (JSON values). Settings the checkpoint lacks (added later) count at their defaults
     (:data:`_BEFORE_THE_SETTING`); :data:`NOT_COMPARED_ON_RESUME` and, for node-group datasets, the
     settings they ignore are not compared."""
-    cfg = cfg.resolved()
     if cfg.grouped:  # runs from before node-group datasets took parts stored Human3.6M's subjects here
         parts = {"train", "val", "test"}
         for key, default in (("train_subjects", ["train"]), ("val_subjects", ["val"])):
@@ -294,17 +293,18 @@ def resume_changes(saved: dict, cfg: TrainConfig) -> list[tuple[str, object, obj
                 saved = {**saved, key: default}
     skip = NOT_COMPARED_ON_RESUME + (_IGNORED_BY_GROUPED if cfg.grouped else ())
     compared = {k: v for k, v in saved.items() if k not in skip}
-    default = TrainConfig(dataset=cfg.dataset, root=cfg.root).resolved()
+    # a default run on the same data: what a setting the checkpoint lacks ran at
+    default = TrainConfig(data=TrainDataConfig(cfg.data.dataset, cfg.data.root)).resolve()
     defaults = {**jsonable(default, exclude=skip), **_BEFORE_THE_SETTING}
     compared = {**{k: v for k, v in defaults.items() if k not in compared}, **compared}
     now = jsonable(cfg, exclude=skip)
     return [(k, compared.get(k), now[k]) for k in now if compared.get(k) != now[k]]
 
 
-def jsonable(cfg: TrainConfig, exclude: tuple[str, ...] = ()) -> dict:
-    """The config as it reads back from JSON (paths as strings, tuples as lists)."""
-    out = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items() if k not in exclude}
-    return json.loads(json.dumps(out))
+def jsonable(cfg: ResolvedTrainConfig, exclude: tuple[str, ...] = ()) -> dict:
+    """The config's flat settings as they read back from JSON (:meth:`ResolvedTrainConfig.to_json`),
+    without ``exclude``."""
+    return {k: v for k, v in cfg.to_json().items() if k not in exclude}
 
 
 LOCK_FILE = ".lock"
@@ -337,14 +337,14 @@ def run_lock(out: Path) -> Iterator[None]:
         os.close(fd)  # releases the lock
 
 
-def check_run_folder(cfg: TrainConfig) -> None:
+def check_run_folder(cfg: ResolvedTrainConfig) -> None:
     """Refuse to replace a run: ``--out`` holding one needs ``--resume`` (with its ``last.safetensors``)
     or ``--overwrite``."""
     out = Path(cfg.out)
     held = [name for name in RUN_FILES if (out / name).exists()]
-    if not held or cfg.overwrite:
+    if not held or cfg.run.overwrite:
         return
-    if not cfg.resume:
+    if not cfg.run.resume:
         raise ValueError(
             f"--out {out}: holds a run ({', '.join(held)}); --resume continues it, --overwrite replaces it"
         )
@@ -365,7 +365,7 @@ def remove_orphans(out: Path) -> list[Path]:
 
 
 def run_info(
-    cfg: TrainConfig,
+    cfg: ResolvedTrainConfig,
     joint_names: Sequence[str],
     segments: Sequence[tuple[int, int]],
     fps: float,
@@ -378,7 +378,7 @@ def run_info(
     the validation protocol, and where given each segment's length range in the training data (mm), the
     node groups and the ensemble the heads were fitted onto."""
     return {
-        "dataset": cfg.dataset,
+        "dataset": cfg.data.dataset,
         "joints": list(joint_names),
         "segments": [list(pair) for pair in segments],
         "fps": fps,
@@ -387,7 +387,7 @@ def run_info(
         "validation": validation,
         **({"bone_range_mm": [list(r) for r in bone_range_mm]} if bone_range_mm is not None else {}),
         **({"groups": cfg.task.to_dict()} if cfg.grouped else {}),
-        **({"heads_from": cfg.heads_from} if cfg.heads_from else {}),
+        **({"heads_from": cfg.model.heads_from} if cfg.model.heads_from else {}),
     }
 
 
@@ -396,10 +396,10 @@ def last_checkpoint(out: Path) -> Path:
     return Path(out) / "last.safetensors"
 
 
-def resumes(cfg: TrainConfig) -> bool:
+def resumes(cfg: ResolvedTrainConfig) -> bool:
     """Whether ``detgn train`` with ``cfg`` continues a run: ``--resume`` and a checkpoint in ``--out``
     (``--resume`` on a folder without one starts fresh)."""
-    return cfg.resume and last_checkpoint(cfg.out).exists()
+    return cfg.run.resume and last_checkpoint(cfg.out).exists()
 
 
 @dataclass(frozen=True)
@@ -419,7 +419,7 @@ class RunFolder:
         """``last.safetensors``, the checkpoint a resume reads."""
         return last_checkpoint(self.path)
 
-    def write_config(self, cfg: TrainConfig, model: TGN) -> None:
+    def write_config(self, cfg: ResolvedTrainConfig, model: TGN) -> None:
         """``config.json``: the resolved training settings, the network's config and its size."""
         resolved = {
             "train": jsonable(cfg),

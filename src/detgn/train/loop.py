@@ -40,7 +40,8 @@ import torch
 from tqdm import tqdm
 
 from detgn import checks
-from detgn.config import TrainConfig
+from detgn.config import ResolvedTrainConfig
+from detgn.data.datasets import GroupTask
 from detgn.model.ensemble import MM_PER_M
 from detgn.model.tgn import TGN
 from detgn.train import processes
@@ -71,38 +72,41 @@ HEADS_SCALE_WINDOWS = 1024
 """Training windows whose errors set the scale that heads fitted onto trained means start from."""
 
 
-def check_config(cfg: TrainConfig) -> None:
+def check_config(cfg: ResolvedTrainConfig) -> None:
     """Refuse settings no run can use, before any data is read (``ValueError`` naming the flag); the
-    data settings left at None are checked at the dataset's defaults (:meth:`TrainConfig.resolved`)."""
-    cfg = cfg.resolved()
+    data settings left at None are checked at the dataset's defaults (:meth:`TrainConfig.resolve`)."""
+    d, m, o, r = cfg.data, cfg.model, cfg.optim, cfg.run
     for flag, value, low in (
-        ("--input-frames", cfg.input_frames, 1), ("--output-frames", cfg.output_frames, 1),
-        ("--members", cfg.members, 1), ("--member", cfg.member, 0), ("--batch-size", cfg.batch_size, 1),
-        ("--epochs", cfg.epochs, 1), ("--samples-per-epoch", cfg.samples_per_epoch, 0),
-        ("--stride", cfg.stride, 1), ("--val-stride", cfg.val_stride, 1), ("--threads", cfg.threads, 0),
-        ("--warmup-steps", cfg.warmup_steps, 0), ("--max-steps", cfg.max_steps, 0), ("--nproc", cfg.nproc, 1),
+        ("--input-frames", m.input_frames, 1), ("--output-frames", m.output_frames, 1),
+        ("--members", m.members, 1), ("--member", m.member, 0), ("--batch-size", o.batch_size, 1),
+        ("--epochs", o.epochs, 1), ("--samples-per-epoch", o.samples_per_epoch, 0),
+        ("--stride", d.stride, 1), ("--val-stride", d.val_stride, 1), ("--threads", r.threads, 0),
+        ("--warmup-steps", o.warmup_steps, 0), ("--max-steps", r.max_steps, 0), ("--nproc", r.nproc, 1),
     ):  # fmt: skip
         checks.at_least(flag, value, low)
-    for flag, value in (("--lr", cfg.lr), ("--dof-lr-scale", cfg.dof_lr_scale)):
+    for flag, value in (("--lr", cfg.optim.lr), ("--dof-lr-scale", cfg.optim.dof_lr_scale)):
         if value <= 0:
             raise ValueError(f"{flag} {value}: must be positive")
-    if cfg.batch_size % cfg.nproc:
-        raise ValueError(f"--batch-size {cfg.batch_size}: must be a multiple of --nproc {cfg.nproc}")
-    if cfg.member is not None and not cfg.heads_from and cfg.member >= cfg.members:
-        raise ValueError(f"--member {cfg.member}: the ensemble has --members {cfg.members}")
-    checks.dataset_root("--root", cfg.root)
-    fps = None if cfg.fps == TrainConfig.fps else cfg.fps  # its default: not given
-    checks.group_flags(cfg.dataset, {"--target": cfg.target, "--context": cfg.context, "--fps": fps})
-    checks.subjects("--train-subjects", cfg.dataset, cfg.train_subjects, cfg.root)
-    checks.subjects("--val-subjects", cfg.dataset, cfg.val_subjects, cfg.root)
+    if cfg.optim.batch_size % cfg.run.nproc:
+        raise ValueError(
+            f"--batch-size {cfg.optim.batch_size}: must be a multiple of --nproc {cfg.run.nproc}"
+        )
+    if cfg.model.member is not None and not cfg.model.heads_from and cfg.model.member >= cfg.model.members:
+        raise ValueError(f"--member {cfg.model.member}: the ensemble has --members {cfg.model.members}")
+    checks.dataset_root("--root", cfg.data.root)
+    asked = cfg.requested_task
+    fps = None if asked.fps == GroupTask.fps else asked.fps  # its default: not given
+    checks.group_flags(cfg.data.dataset, {"--target": asked.target, "--context": asked.context, "--fps": fps})
+    checks.subjects("--train-subjects", cfg.data.dataset, cfg.data.train_subjects, cfg.data.root)
+    checks.subjects("--val-subjects", cfg.data.dataset, cfg.data.val_subjects, cfg.data.root)
 
 
-def train_process(cfg: TrainConfig, procs: processes.Processes) -> Path:
+def train_process(cfg: ResolvedTrainConfig, procs: processes.Processes) -> Path:
     """Train (or resume) the run in ``cfg.out`` in this process, rank ``procs.rank`` of ``procs.world``
     (:func:`detgn.train.processes.start` made them; ``cfg`` resolved, checked and its folder locked);
     returns the path of ``best.safetensors``."""
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    if cfg.run.threads:
+        torch.set_num_threads(cfg.run.threads)
     out = Path(cfg.out)
     if procs.main:
         out.mkdir(parents=True, exist_ok=True)
@@ -116,32 +120,34 @@ def train_process(cfg: TrainConfig, procs: processes.Processes) -> Path:
     model.to(cfg.device)  # initialised on the CPU, so a member's weights do not depend on the device
     train_step = TrainStep(
         model,
-        cfg.lr,
-        cfg.bf16,
-        compile=cfg.compile,
-        nll_weight=cfg.nll_weight,
-        nll_mean_gradient=cfg.nll_mean_gradient,
-        horizon_decay=cfg.horizon_decay,
-        velocity_weight=cfg.velocity_weight,
-        dof_lr_scale=cfg.dof_lr_scale,
+        cfg.optim.lr,
+        cfg.run.bf16,
+        compile=cfg.run.compile,
+        nll_weight=cfg.optim.nll_weight,
+        nll_mean_gradient=cfg.optim.nll_mean_gradient,
+        horizon_decay=cfg.optim.horizon_decay,
+        velocity_weight=cfg.optim.velocity_weight,
+        dof_lr_scale=cfg.optim.dof_lr_scale,
         data_parallel=procs.parallel,
     )
-    augment = Augmentation(cfg, data, ids) if cfg.augment else None
-    total_steps = (cfg.samples_per_epoch or len(data.starts)) // cfg.batch_size * cfg.epochs
+    augment = Augmentation(cfg, data, ids) if cfg.optim.augment else None
+    total_steps = (cfg.optim.samples_per_epoch or len(data.starts)) // cfg.optim.batch_size * cfg.optim.epochs
     info = run_info(cfg, data.joint_names, data.segments, data.fps, ids, val.protocol, data.bone_range_mm())
-    run = RunFolder(out, info, "val_nll" if cfg.heads_from else "val_mpjpe_mm")
+    run = RunFolder(out, info, "val_nll" if cfg.model.heads_from else "val_mpjpe_mm")
     state, best = _start_or_resume(cfg, run, model, train_step.opt, procs, resuming)
     procs.check_same("the steps taken before", state.steps, model.device)
     if procs.main:
         run.write_config(cfg, model)
         _print_start(cfg, data, val, model, ids, procs)
 
-    while state.epoch < cfg.epochs and state.stale < cfg.patience and not _out_of_time(cfg, state):
+    while (
+        state.epoch < cfg.optim.epochs and state.stale < cfg.optim.patience and not _out_of_time(cfg, state)
+    ):
         epoch = state.epoch
         order = epoch_order(cfg, len(data.starts), epoch, ids)
         draws = augment.draws(len(order), epoch) if augment else {}
-        if cfg.max_steps:
-            order = order[: max(cfg.max_steps - state.steps, 0)]
+        if cfg.run.max_steps:
+            order = order[: max(cfg.run.max_steps - state.steps, 0)]
         order, draws = procs.shard(order), {k: procs.shard(v) for k, v in draws.items()}  # this rank's
         t0 = time.perf_counter()
         train_mm, train_nll = _train_epoch(
@@ -149,18 +155,18 @@ def train_process(cfg: TrainConfig, procs: processes.Processes) -> Path:
         )
         seconds = time.perf_counter() - t0
         steps = state.steps + len(order)
-        members_mm, ensemble_mm, members_nll = val.scores(model, cfg.bf16, procs=procs)
+        members_mm, ensemble_mm, members_nll = val.scores(model, cfg.run.bf16, procs=procs)
         heads = model.cfg.covariance_heads
         row = EpochRow(
             epoch=epoch + 1,
             steps=steps,
-            lr=learning_rate(cfg, epoch, max(steps - 1, 0), total_steps),
+            lr=learning_rate(cfg.optim, epoch, max(steps - 1, 0), total_steps),
             train_mpjpe_mm=_floats(train_mm),
             val_mpjpe_mm=_floats(members_mm),
             val_ensemble_mpjpe_mm=float(ensemble_mm),
             val_zero_velocity_mm=val.zero_velocity_mm,
             seconds=seconds,
-            samples_per_s=len(order) * cfg.batch_size * len(ids) / max(seconds, 1e-9),
+            samples_per_s=len(order) * cfg.optim.batch_size * len(ids) / max(seconds, 1e-9),
             train_nll=_floats(train_nll) if heads else None,
             val_nll=_floats(members_nll) if heads else None,
         )
@@ -171,22 +177,24 @@ def train_process(cfg: TrainConfig, procs: processes.Processes) -> Path:
         if procs.main:
             run.commit(Checkpoint.capture(state, cfg, model, best, train_step.opt, ranks_rng), model)
             _print_epoch(row)
-        if cfg.max_steps and state.steps >= cfg.max_steps:
+        if cfg.run.max_steps and state.steps >= cfg.run.max_steps:
             break
     if procs.main:
         print(training_summary(cfg, state, ids, run.selected_on, out))
     return out / "best.safetensors"
 
 
-def training_summary(cfg: TrainConfig, state: TrainState, ids: list[int], selected_on: str, out: Path) -> str:
+def training_summary(
+    cfg: ResolvedTrainConfig, state: TrainState, ids: list[int], selected_on: str, out: Path
+) -> str:
     """What a finished (or stopped) run did, in a few lines: the epochs run and why it stopped, each
     member's kept epoch and its validation score, and the files written."""
-    if state.stale >= cfg.patience:
-        why = f"early stop: no member improved for {cfg.patience} epochs (--patience)"
+    if state.stale >= cfg.optim.patience:
+        why = f"early stop: no member improved for {cfg.optim.patience} epochs (--patience)"
     elif _out_of_time(cfg, state):
-        why = f"time budget reached (--max-minutes {cfg.max_minutes:g})"
-    elif cfg.max_steps and state.steps >= cfg.max_steps:
-        why = f"--max-steps {cfg.max_steps} reached"
+        why = f"time budget reached (--max-minutes {cfg.run.max_minutes:g})"
+    elif cfg.run.max_steps and state.steps >= cfg.run.max_steps:
+        why = f"--max-steps {cfg.run.max_steps} reached"
     else:
         why = "every epoch run (--epochs)"
     unit = "nats (validation NLL)" if selected_on == "val_nll" else "mm (validation MPJPE)"
@@ -198,35 +206,35 @@ def training_summary(cfg: TrainConfig, state: TrainState, ids: list[int], select
         str(out / f) for f in ("best.safetensors", "last.safetensors", "metrics.csv", "config.json")
     )
     return (
-        f"training done: {state.epoch} of {cfg.epochs} epochs, {state.steps} steps; {why}\n"
+        f"training done: {state.epoch} of {cfg.optim.epochs} epochs, {state.steps} steps; {why}\n"
         f"kept (best {unit}): {kept}\nwrote {files}"
     )
 
 
-def _out_of_time(cfg: TrainConfig, state: TrainState) -> bool:
+def _out_of_time(cfg: ResolvedTrainConfig, state: TrainState) -> bool:
     """Whether the run has spent ``--max-minutes`` of training time (its epochs' seconds)."""
-    return cfg.max_minutes > 0 and sum(row.seconds for row in state.history) >= cfg.max_minutes * 60
+    return cfg.run.max_minutes > 0 and sum(row.seconds for row in state.history) >= cfg.run.max_minutes * 60
 
 
-def _members(cfg: TrainConfig, data: TrainingWindows, fresh: bool) -> tuple[TGN, list[int]]:
+def _members(cfg: ResolvedTrainConfig, data: TrainingWindows, fresh: bool) -> tuple[TGN, list[int]]:
     """The ensemble to train, initialised (fresh, or the heads onto ``--heads-from``), and its member ids.
     ``fresh``: the run starts here (a resumed one loads its weights over these, so the heads' starting
     scale is not measured)."""
-    if cfg.heads_from:
+    if cfg.model.heads_from:
         model, ids = heads_onto(cfg, data.joints, data.context_joints)
         if not fresh:
             return model, ids
         # the members' errors on training windows drawn from the seed alone: the same on every rank
-        pick = np.random.default_rng([cfg.seed, 7]).permutation(len(data.starts))[:HEADS_SCALE_WINDOWS]
+        pick = np.random.default_rng([cfg.run.seed, 7]).permutation(len(data.starts))[:HEADS_SCALE_WINDOWS]
         start_heads_at_errors(model, data.batch(data.starts[np.sort(pick)]))
         return model, ids
-    scale = round(data.motion_scale(cfg.input_frames), 3)
-    ids = member_ids(cfg)
-    return init_members(model_config(cfg, data.joints, scale, data.context_joints), cfg.seed, ids), ids
+    scale = round(data.motion_scale(cfg.model.input_frames), 3)
+    ids = member_ids(cfg.model)
+    return init_members(model_config(cfg, data.joints, scale, data.context_joints), cfg.run.seed, ids), ids
 
 
 def _start_or_resume(
-    cfg: TrainConfig,
+    cfg: ResolvedTrainConfig,
     run: RunFolder,
     model: TGN,
     opt: torch.optim.Adam,
@@ -235,16 +243,16 @@ def _start_or_resume(
 ) -> tuple[TrainState, dict[str, torch.Tensor]]:
     """The state to start from and each member's best weights: when ``resuming`` (:func:`resumes`), the
     run's ``last.safetensors`` loaded into ``model``, ``opt`` and torch's RNG (this rank's);
-    else a fresh state, the initial weights, and the dropout stream seeded from ``cfg.seed`` (and the
+    else a fresh state, the initial weights, and the dropout stream seeded from ``cfg.run.seed`` (and the
     rank, :func:`detgn.train.processes.rank_seed`)."""
     if not resuming:
-        torch.manual_seed(processes.rank_seed(cfg.seed, procs.rank))  # the dropout stream
+        torch.manual_seed(processes.rank_seed(cfg.run.seed, procs.rank))  # the dropout stream
         initial = {k: v.clone() for k, v in model.state_dict().items()}
         return TrainState.start(len(run.info["members"])), initial
     ckpt = read_checkpoint(run.last)
     check_resumable(run.last, ckpt, cfg)
     if not ckpt.restore(model, opt, procs.rank):  # a rank the run did not have
-        torch.manual_seed(processes.rank_seed(cfg.seed, procs.rank))
+        torch.manual_seed(processes.rank_seed(cfg.run.seed, procs.rank))
     if procs.main:
         print(f"resumed {run.path} at epoch {ckpt.state.epoch} ({ckpt.state.steps} steps)")
         # a kill after last.safetensors but before best.safetensors or metrics.csv: complete the epoch
@@ -253,7 +261,7 @@ def _start_or_resume(
 
 
 def _train_epoch(
-    cfg: TrainConfig,
+    cfg: ResolvedTrainConfig,
     data: TrainingWindows,
     train_step: TrainStep,
     augment: Augmentation | None,
@@ -271,25 +279,28 @@ def _train_epoch(
     model, members = train_step.model, order.shape[-1]
     model.train()
     loss_sum, nll_sum = (torch.zeros(members, device=model.device) for _ in range(2))
-    total, desc = len(order) * cfg.batch_size * members, f"epoch {state.epoch + 1}/{cfg.epochs}"
+    total, desc = len(order) * cfg.optim.batch_size * members, f"epoch {state.epoch + 1}/{cfg.optim.epochs}"
     bar = tqdm(
         total=total, unit="sample", unit_scale=True, leave=False, desc=desc, mininterval=1.0,
         disable=not procs.main,
     )  # fmt: skip
     for i, step_idx in enumerate(order):
-        lr = learning_rate(cfg, state.epoch, state.steps + i, total_steps)
+        lr = learning_rate(cfg.optim, state.epoch, state.steps + i, total_steps)
         for group in train_step.opt.param_groups:
             group["lr"] = lr * group["lr_scale"]
         win = data.batch(data.starts[step_idx])  # (B, M, L, C)
         if augment:
             win = augment(win, {k: v[i] for k, v in draws.items()})
         win = win.to(model.device)
-        obs, fut = win[:, :, : cfg.input_frames], win[:, :, cfg.input_frames :, : model.cfg.human_nodes]
+        obs, fut = (
+            win[:, :, : cfg.model.input_frames],
+            win[:, :, cfg.model.input_frames :, : model.cfg.human_nodes],
+        )
         losses, nll = train_step(obs, fut)
         loss_sum += losses
         if nll is not None:
             nll_sum += nll
-        bar.update(cfg.batch_size * members)
+        bar.update(cfg.optim.batch_size * members)
         bar.set_postfix(mpjpe_mm=f"{float(losses.mean()) * MM_PER_M:.1f}", refresh=False)
     bar.close()
     steps = max(len(order), 1)
@@ -317,7 +328,7 @@ def _floats(values: np.ndarray | torch.Tensor) -> tuple[float, ...]:
 
 
 def _print_start(
-    cfg: TrainConfig,
+    cfg: ResolvedTrainConfig,
     data: TrainingWindows,
     val: Validation,
     model: TGN,
@@ -329,10 +340,12 @@ def _print_start(
         f"validation: {val.protocol}; zero velocity there: {val.zero_velocity_mm:.2f} mm (mean over T frames)"
     )
     size = f"{model.parameters_per_member():,} parameters each"
-    flags = f"bf16 {cfg.bf16}, compile {cfg.compile}, device {cfg.device}"
+    flags = f"bf16 {cfg.run.bf16}, compile {cfg.run.compile}, device {cfg.device}"
     if procs.parallel:
-        flags += f", {procs.world} processes of {cfg.batch_size // procs.world} windows a member and step"
-    print(f"members {ids}, {size}, preset {cfg.preset}, {flags}")
+        flags += (
+            f", {procs.world} processes of {cfg.optim.batch_size // procs.world} windows a member and step"
+        )
+    print(f"members {ids}, {size}, preset {cfg.model.preset}, {flags}")
 
 
 def _print_epoch(row: EpochRow) -> None:

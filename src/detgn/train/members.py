@@ -7,54 +7,61 @@ from dataclasses import replace
 
 import torch
 
-from detgn.config import TrainConfig
+from detgn.config import ModelOptions, ResolvedTrainConfig
 from detgn.model.tgn import HEAD_PARAMETERS, TGN, TGNConfig, preset
 
 
-def member_ids(cfg: TrainConfig) -> list[int]:
-    """The members ``cfg`` trains: ``[cfg.member]``, or all ``cfg.members`` (with ``--heads-from``,
-    :func:`heads_onto` says which)."""
-    return [cfg.member] if cfg.member is not None else list(range(cfg.members))
+def member_ids(model: ModelOptions) -> list[int]:
+    """The members a run of ``model`` trains: ``[model.member]``, or all ``model.members`` (with
+    ``--heads-from``, :func:`heads_onto` says which)."""
+    return [model.member] if model.member is not None else list(range(model.members))
 
 
 def model_config(
-    cfg: TrainConfig, joints: int, input_scale: float = 1.0, context_joints: int = 0
+    cfg: ResolvedTrainConfig, joints: int, input_scale: float = 1.0, context_joints: int = 0
 ) -> TGNConfig:
     """The network ``cfg`` trains from scratch for ``joints`` predicted (and ``context_joints`` extra
     input) joints, positions in metres scaled by ``input_scale``."""
-    over: dict = {"input_frames": cfg.input_frames, "output_frames": cfg.output_frames}
-    over.update(human_nodes=joints * 3, members=len(member_ids(cfg)), input_scale=input_scale)
-    over.update(context_nodes=context_joints * 3, covariance_heads=cfg.uncertainty == "heads")
-    over.update(student_t=cfg.uncertainty == "heads" and cfg.tails == "student")
-    if cfg.dropout is not None:
-        over.update(dropout=cfg.dropout, spatial_dropout=cfg.dropout)
-    over.update(velocity_input=cfg.velocity_input)
-    over.update({k: v for k, v in (("tcn_width", cfg.width), ("mlp_blocks", cfg.mlp_blocks)) if v})
-    return preset(cfg.preset, **over)
+    over: dict = {"input_frames": cfg.model.input_frames, "output_frames": cfg.model.output_frames}
+    over.update(human_nodes=joints * 3, members=len(member_ids(cfg.model)), input_scale=input_scale)
+    over.update(context_nodes=context_joints * 3, covariance_heads=cfg.model.uncertainty == "heads")
+    over.update(student_t=cfg.model.uncertainty == "heads" and cfg.model.tails == "student")
+    if cfg.model.dropout is not None:
+        over.update(dropout=cfg.model.dropout, spatial_dropout=cfg.model.dropout)
+    over.update(velocity_input=cfg.model.velocity_input)
+    over.update(
+        {k: v for k, v in (("tcn_width", cfg.model.width), ("mlp_blocks", cfg.model.mlp_blocks)) if v}
+    )
+    return preset(cfg.model.preset, **over)
 
 
-def heads_onto(cfg: TrainConfig, joints: int, context_joints: int) -> tuple[TGN, list[int]]:
-    """``cfg.heads_from``'s members (all, or ``cfg.member``) with covariance heads initialised from
+def heads_onto(cfg: ResolvedTrainConfig, joints: int, context_joints: int) -> tuple[TGN, list[int]]:
+    """``--heads-from``'s members (all, or ``--member``) with covariance heads initialised from
     ``(seed, member)``, every other parameter frozen; and the member ids."""
     from detgn.model.io import load_ensemble, member_state
     from detgn.model.shipped import resolve_model
 
-    trained, _ = load_ensemble(resolve_model(cfg.heads_from)[0])
+    trained, _ = load_ensemble(resolve_model(cfg.model.heads_from)[0])
     if trained.cfg.covariance_heads:
-        raise SystemExit(f"--heads-from {cfg.heads_from}: already has covariance heads")
+        raise SystemExit(f"--heads-from {cfg.model.heads_from}: already has covariance heads")
     if (trained.cfg.human_nodes, trained.cfg.context_nodes) != (joints * 3, context_joints * 3):
-        raise SystemExit(f"--heads-from {cfg.heads_from}: its joints do not match the training data's")
-    if (trained.cfg.input_frames, trained.cfg.output_frames) != (cfg.input_frames, cfg.output_frames):
+        raise SystemExit(f"--heads-from {cfg.model.heads_from}: its joints do not match the training data's")
+    if (trained.cfg.input_frames, trained.cfg.output_frames) != (
+        cfg.model.input_frames,
+        cfg.model.output_frames,
+    ):
         frames = f"{trained.cfg.input_frames} -> {trained.cfg.output_frames}"
-        wanted = f"{cfg.input_frames} -> {cfg.output_frames}"
-        raise SystemExit(f"--heads-from {cfg.heads_from}: forecasts {frames} frames, not {wanted}")
-    ids = [cfg.member] if cfg.member is not None else list(range(trained.cfg.members))
+        wanted = f"{cfg.model.input_frames} -> {cfg.model.output_frames}"
+        raise SystemExit(f"--heads-from {cfg.model.heads_from}: forecasts {frames} frames, not {wanted}")
+    ids = [cfg.model.member] if cfg.model.member is not None else list(range(trained.cfg.members))
     if max(ids) >= trained.cfg.members:
-        raise SystemExit(f"--member {cfg.member}: {cfg.heads_from} has {trained.cfg.members} members")
-    mcfg = replace(trained.cfg.subset(ids), covariance_heads=True, student_t=cfg.tails == "student")
-    if cfg.dropout is not None:
-        mcfg = replace(mcfg, dropout=cfg.dropout, spatial_dropout=cfg.dropout)
-    model = init_members(mcfg, cfg.seed, ids)
+        raise SystemExit(
+            f"--member {cfg.model.member}: {cfg.model.heads_from} has {trained.cfg.members} members"
+        )
+    mcfg = replace(trained.cfg.subset(ids), covariance_heads=True, student_t=cfg.model.tails == "student")
+    if cfg.model.dropout is not None:
+        mcfg = replace(mcfg, dropout=cfg.model.dropout, spatial_dropout=cfg.model.dropout)
+    model = init_members(mcfg, cfg.run.seed, ids)
     model.load_state_dict(member_state(trained, ids), strict=False)  # all but the heads
     for name, p in model.named_parameters():
         p.requires_grad_(name in HEAD_PARAMETERS)

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from detgn.config import TrainConfig
+from detgn.config import ResolvedTrainConfig
 
 BUILD_TIMEOUT = timedelta(hours=24)
 """How long processes wait for their machine's local rank 0 to build the training frames' cache entry."""
@@ -128,7 +128,7 @@ def launched() -> bool:
     return Processes.from_environment().parallel
 
 
-def start(cfg: TrainConfig) -> tuple[TrainConfig, Processes]:
+def start(cfg: ResolvedTrainConfig) -> tuple[ResolvedTrainConfig, Processes]:
     """Join the run's process group (several processes: gloo on the CPU, NCCL on CUDA; unless the
     program has joined one already) and return the config this process trains with and its place.
     Several processes: ``device`` becomes this machine's CUDA device ``LOCAL_RANK`` (cuda runs),
@@ -143,14 +143,14 @@ def start(cfg: TrainConfig) -> tuple[TrainConfig, Processes]:
     procs = Processes.from_environment()
     if not procs.parallel:
         return cfg, procs
-    if cfg.nproc > 1 and cfg.nproc != procs.local_world:
+    if cfg.run.nproc > 1 and cfg.run.nproc != procs.local_world:
         raise ValueError(
-            f"--nproc {cfg.nproc}: torchrun started {procs.local_world} processes on this machine"
+            f"--nproc {cfg.run.nproc}: torchrun started {procs.local_world} processes on this machine"
         )
-    if cfg.batch_size % procs.world:
+    if cfg.optim.batch_size % procs.world:
         raise ValueError(
-            f"--batch-size {cfg.batch_size}: must be a multiple of the {procs.world} processes (each takes "
-            "an equal share of every batch)"
+            f"--batch-size {cfg.optim.batch_size}: must be a multiple of the {procs.world} processes (each "
+            "takes an equal share of every batch)"
         )
     cuda = cfg.device.startswith("cuda")
     if cuda and ":" in cfg.device:
@@ -164,7 +164,7 @@ def start(cfg: TrainConfig) -> tuple[TrainConfig, Processes]:
                 f"{procs.local_world} processes on this machine, {torch.cuda.device_count()} CUDA devices"
             )
         torch.cuda.set_device(device)
-    elif not cfg.threads and "OMP_NUM_THREADS" not in os.environ:
+    elif not cfg.run.threads and "OMP_NUM_THREADS" not in os.environ:
         torch.set_num_threads(max(1, len(os.sched_getaffinity(0)) // procs.local_world))
     joined_here = not torch.distributed.is_initialized()
     if joined_here:
@@ -172,7 +172,7 @@ def start(cfg: TrainConfig) -> tuple[TrainConfig, Processes]:
         torch.distributed.init_process_group(backend, device_id=torch.device(device) if cuda else None)
     build_group = torch.distributed.new_group(backend="gloo", timeout=BUILD_TIMEOUT)
     procs = replace(procs, build_group=build_group, joined_here=joined_here)
-    return replace(cfg, device=device, nproc=procs.world), procs
+    return cfg.replace_run(device=device, nproc=procs.world), procs
 
 
 def stop(procs: Processes) -> None:

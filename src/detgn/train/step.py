@@ -7,20 +7,20 @@ from contextlib import AbstractContextManager, nullcontext
 
 import torch
 
-from detgn.config import TrainConfig
+from detgn.config import OptimConfig
 from detgn.model.predictive import copula_nll
 from detgn.model.tgn import TGN
 from detgn.train import processes
 from detgn.train.losses import forecast_loss, horizon_weights, nll_loss
 
 
-def learning_rate(cfg: TrainConfig, epoch: int, step: int, total_steps: int) -> float:
+def learning_rate(optim: OptimConfig, epoch: int, step: int, total_steps: int) -> float:
     """The learning rate of optimiser step ``step`` (counted over the whole run) in ``epoch``."""
-    if cfg.schedule == "cosine":
-        lr = cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(step / max(total_steps, 1), 1.0)))
+    if optim.schedule == "cosine":
+        lr = optim.lr * 0.5 * (1.0 + math.cos(math.pi * min(step / max(total_steps, 1), 1.0)))
     else:
-        lr = cfg.lr * cfg.lr_decay**epoch
-    return lr * min(1.0, (step + 1) / cfg.warmup_steps) if cfg.warmup_steps else lr
+        lr = optim.lr * optim.lr_decay**epoch
+    return lr * min(1.0, (step + 1) / optim.warmup_steps) if optim.warmup_steps else lr
 
 
 def autocast(device_type: str, bf16: bool) -> AbstractContextManager:

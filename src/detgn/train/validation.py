@@ -6,7 +6,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from detgn.config import TrainConfig
+from detgn.config import ResolvedTrainConfig
 from detgn.data.datasets import WindowSpec, test_windows
 from detgn.model.ensemble import MM_PER_M
 from detgn.model.tgn import TGN
@@ -18,17 +18,16 @@ from detgn.train.step import autocast
 class Validation:
     """The validation protocol's windows (predicted joints, metres) and per-member MPJPE on them."""
 
-    def __init__(self, cfg: TrainConfig, context_joints: int = 0) -> None:
-        cfg = cfg.resolved()
+    def __init__(self, cfg: ResolvedTrainConfig, context_joints: int = 0) -> None:
         spec = WindowSpec(
-            "all" if cfg.grouped else cfg.val_protocol,
-            cfg.input_frames,
-            cfg.output_frames,
-            cfg.actions or None,
+            "all" if cfg.grouped else cfg.data.val_protocol,
+            cfg.model.input_frames,
+            cfg.model.output_frames,
+            cfg.data.actions or None,
             cfg.task if cfg.grouped else None,
-            cfg.val_stride,
+            cfg.data.val_stride,
         )
-        tw = test_windows(cfg.dataset, cfg.root, cfg.val_subjects, spec)
+        tw = test_windows(cfg.data.dataset, cfg.data.root, cfg.data.val_subjects, spec)
         pred = list(tw.eval_joints.predicted)
         splits = [tw.split(tw.windows(a), context_joints) for a in tw.starts]
 
@@ -37,9 +36,11 @@ class Validation:
 
         self.observed = nodes(np.concatenate([o for o, _ in splits]))  # (W, N, C)
         self.future = nodes(np.concatenate([f[:, :, pred] for _, f in splits]))  # (W, T, C_x)
-        self.protocol = f"{cfg.dataset} {'/'.join(tw.subjects)} {tw.protocol}, {len(self.observed)} windows"
+        self.protocol = (
+            f"{cfg.data.dataset} {'/'.join(tw.subjects)} {tw.protocol}, {len(self.observed)} windows"
+        )
         # the zero-velocity baseline on the same windows and metric, for the curve in metrics.csv
-        last = self.observed[:, None, -1:, : self.future.shape[-1]].expand(-1, 1, cfg.output_frames, -1)
+        last = self.observed[:, None, -1:, : self.future.shape[-1]].expand(-1, 1, cfg.model.output_frames, -1)
         self.zero_velocity_mm = float(mpjpe_loss(last, self.future[:, None])[0]) * MM_PER_M
 
     @torch.no_grad()

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from detgn.config import TrainConfig
+from detgn.config import ResolvedTrainConfig, TrainConfig
 from detgn.data.blocks import TIME_BLOCKS, recording_key
 from detgn.data.cache import cached_frames
 from detgn.data.datasets import get_dataset
@@ -34,15 +34,14 @@ class TrainingWindows:
     read again and written to the entry recording by recording. ``use_cache=False``, or a recording
     with no source file, builds the array in memory instead."""
 
-    def __init__(self, cfg: TrainConfig, use_cache: bool = True) -> None:
-        cfg = cfg.resolved()
-        dataset, task = get_dataset(cfg.dataset), cfg.task
-        self.length = cfg.input_frames + cfg.output_frames
-        parts = cfg.train_subjects  # node-group datasets: split parts, train by default
-        actions = cfg.actions or None
+    def __init__(self, cfg: ResolvedTrainConfig, use_cache: bool = True) -> None:
+        dataset, task = get_dataset(cfg.data.dataset), cfg.task
+        self.length = cfg.model.input_frames + cfg.model.output_frames
+        parts = cfg.data.train_subjects  # node-group datasets: split parts, train by default
+        actions = cfg.data.actions or None
 
         def load(part: str) -> tuple[list[GroupedMotion], SkippedFiles]:
-            return dataset.load(Path(cfg.root), part, task, actions, self.length)
+            return dataset.load(Path(cfg.data.root), part, task, actions, self.length)
 
         first, sources, lengths, skipped = None, [], [], []
         for part in parts:  # what the windows come from, one part in memory at a time
@@ -56,7 +55,9 @@ class TrainingWindows:
         count = f"{len(self.missing)} absent" if self.missing else ""
         self.skipped = self.missing.summary() if cfg.grouped else count
         if first is None:
-            raise SystemExit(f"no {cfg.dataset} training data under {cfg.root} for {', '.join(parts)}")
+            raise SystemExit(
+                f"no {cfg.data.dataset} training data under {cfg.data.root} for {', '.join(parts)}"
+            )
         ej = dataset.eval_joints(first.group(task.target).skeleton)
         self.joints = len(ej.predicted)
         self.skeleton = ej.predicted_skeleton
@@ -71,7 +72,9 @@ class TrainingWindows:
 
         self.context_joints = frames(first).shape[1] - self.joints
         files = [Path(s) for s in sources if s is not None and Path(s).is_file()]
-        kind = json.dumps({"train-frames": cfg.dataset, "task": task.to_dict(), "joints": list(ej.predicted)})
+        kind = json.dumps(
+            {"train-frames": cfg.data.dataset, "task": task.to_dict(), "joints": list(ej.predicted)}
+        )
         self.frames = cached_frames(  # (all frames, J + J_context, 3) metres
             files if len(files) == len(sources) else None,
             kind,
@@ -82,7 +85,10 @@ class TrainingWindows:
         offsets = np.cumsum([0, *lengths[:-1]])
         starts = [
             TIME_BLOCKS.select(
-                training_starts(n, self.length, cfg.stride), self.length, cfg.blocks, recording_key(src)
+                training_starts(n, self.length, cfg.data.stride),
+                self.length,
+                cfg.data.blocks,
+                recording_key(src),
             )
             + o
             for n, o, src in zip(lengths, offsets, sources, strict=True)
@@ -114,34 +120,39 @@ class TrainingWindows:
 
 
 def epoch_order(
-    cfg: TrainConfig, n_windows: int, epoch: int, members: Sequence[int] | None = None
+    cfg: TrainConfig | ResolvedTrainConfig, n_windows: int, epoch: int, members: Sequence[int] | None = None
 ) -> np.ndarray:
     """``(steps, B, M)`` window indices of one epoch for ``members`` (default: :func:`member_ids`);
     member ``k``'s order depends on (seed, k, epoch)."""
-    per_member = cfg.samples_per_epoch or n_windows
-    steps = per_member // cfg.batch_size
+    per_member = cfg.optim.samples_per_epoch or n_windows
+    steps = per_member // cfg.optim.batch_size
     cols = []
-    for k in member_ids(cfg) if members is None else members:
-        rng = np.random.default_rng([cfg.seed, k, epoch])
+    for k in member_ids(cfg.model) if members is None else members:
+        rng = np.random.default_rng([cfg.run.seed, k, epoch])
         perm = rng.permutation(n_windows)
         if per_member > n_windows:
             perm = np.concatenate([perm, rng.integers(0, n_windows, per_member - n_windows)])
-        cols.append(perm[: steps * cfg.batch_size].reshape(steps, cfg.batch_size))
+        cols.append(perm[: steps * cfg.optim.batch_size].reshape(steps, cfg.optim.batch_size))
     return np.stack(cols, axis=-1)
 
 
 class Augmentation:
-    """``TrainConfig.augment``'s transforms of training windows, drawn per window and member from
+    """``--augment``'s transforms of training windows, drawn per window and member from
     ``(seed, member, epoch)`` like the data order (so ``--member k`` and resume see the same ones), for
     ``members`` (default: :func:`member_ids`)."""
 
-    def __init__(self, cfg: TrainConfig, data: TrainingWindows, members: Sequence[int] | None = None) -> None:
-        self.cfg, self.kinds = cfg, set(cfg.augment)
-        self.members = member_ids(cfg) if members is None else list(members)
+    def __init__(
+        self,
+        cfg: TrainConfig | ResolvedTrainConfig,
+        data: TrainingWindows,
+        members: Sequence[int] | None = None,
+    ) -> None:
+        self.cfg, self.kinds = cfg, set(cfg.optim.augment)
+        self.members = member_ids(cfg.model) if members is None else list(members)
         spatial = sorted(self.kinds & {"mirror", "rotate"})
-        up = get_dataset(cfg.dataset).vertical_axis
+        up = get_dataset(cfg.data.dataset).vertical_axis
         if spatial and up is None:
-            raise SystemExit(f"--augment {spatial[0]}: {cfg.dataset} recordings name no vertical axis")
+            raise SystemExit(f"--augment {spatial[0]}: {cfg.data.dataset} recordings name no vertical axis")
         self.perm = None
         if "mirror" in self.kinds:
             if data.context_joints:
@@ -157,8 +168,8 @@ class Augmentation:
         """``(steps, B, M)`` arrays: ``mirror`` and ``reverse`` flags, ``angle`` (radians)."""
         cols = []
         for k in self.members:
-            rng = np.random.default_rng([self.cfg.seed, k, epoch, 1])
-            size = (steps, self.cfg.batch_size)
+            rng = np.random.default_rng([self.cfg.run.seed, k, epoch, 1])
+            size = (steps, self.cfg.optim.batch_size)
             cols.append((rng.random(size) < 0.5, rng.random(size) < 0.5, rng.uniform(0, 2 * math.pi, size)))
         mirror, reverse, angle = (np.stack(c, axis=-1) for c in zip(*cols, strict=True))
         return {

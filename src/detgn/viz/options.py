@@ -1,5 +1,5 @@
 """What detgn.viz.render.render draws; imports nothing heavy, so ``detgn viz --help`` is built
-from it (detgn.cli.VizConfig holds one)."""
+from it (detgn.config.VizConfig holds one)."""
 
 from __future__ import annotations
 
