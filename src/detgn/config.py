@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal, cast
 
 import tyro
 
@@ -354,9 +354,9 @@ class TrainConfig:
         train = resolve_data(d.dataset, d.root, d.train_subjects, d.val_protocol, "train")
         val = resolve_data(d.dataset, train.root, d.val_subjects, d.val_protocol, "val")
         data = replace(d, root=train.root, train_subjects=train.subjects, val_subjects=val.subjects,
-                       val_protocol=val.protocol)  # fmt: skip
+                       val_protocol=cast(ProtocolName, val.protocol))  # fmt: skip
         out = self.run.out or Path(f"runs/{d.dataset}-{m.input_frames}-{m.output_frames}")
-        run = replace(self.run, out=out, device=resolve_device(self.run.device))
+        run = replace(self.run, out=out, device=cast(Device, resolve_device(self.run.device)))
         requested = self.task.for_model(None)
         return ResolvedTrainConfig(
             data, get_dataset(d.dataset).task(requested), requested, m, self.optim, run
@@ -403,7 +403,7 @@ class ResolvedTrainConfig:
         """The torch device the run trains on."""
         return self.run.device
 
-    def replace_run(self, **changes: object) -> ResolvedTrainConfig:
+    def replace_run(self, **changes: Any) -> ResolvedTrainConfig:
         """This config with ``changes`` to its run settings (e.g. a process's device)."""
         return replace(self, run=replace(self.run, **changes))
 

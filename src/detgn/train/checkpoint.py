@@ -294,8 +294,8 @@ def resume_changes(saved: dict, cfg: ResolvedTrainConfig) -> list[tuple[str, obj
     skip = NOT_COMPARED_ON_RESUME + (_IGNORED_BY_GROUPED if cfg.grouped else ())
     compared = {k: v for k, v in saved.items() if k not in skip}
     # a default run on the same data: what a setting the checkpoint lacks ran at
-    default = TrainConfig(data=TrainDataConfig(cfg.data.dataset, cfg.data.root)).resolve()
-    defaults = {**jsonable(default, exclude=skip), **_BEFORE_THE_SETTING}
+    base = TrainConfig(data=TrainDataConfig(cfg.data.dataset, cfg.data.root)).resolve()
+    defaults = {**jsonable(base, exclude=skip), **_BEFORE_THE_SETTING}
     compared = {**{k: v for k, v in defaults.items() if k not in compared}, **compared}
     now = jsonable(cfg, exclude=skip)
     return [(k, compared.get(k), now[k]) for k in now if compared.get(k) != now[k]]
