@@ -35,6 +35,7 @@ from detgn.data.fileformat import number_rows
 from detgn.data.groups import GroupedMotion, link_skeleton
 from detgn.data.motion import DataError, Motion, require_plausible_units
 from detgn.data.textio import read_text
+from detgn.extras import import_extra
 
 _AXIS = re.compile(r"^(?P<joint>.*?)[_.: ]?(?P<axis>[xyzXYZ])$")
 _NON_POSITION = ("frame", "time", "timestamp", "t")
@@ -137,10 +138,7 @@ def c3d_to_recording(
         DataError: naming the file and the parameter, marker or frame: unknown units, a gap, no points.
         ImportError: ``ezc3d`` is not installed (``pip install "detgn[c3d]"``).
     """
-    try:
-        import ezc3d
-    except ImportError as err:  # pragma: no cover - depends on the environment
-        raise ImportError('reading C3D needs ezc3d: pip install "detgn[c3d]"') from err
+    ezc3d = import_extra("ezc3d", "reading C3D", "ezc3d", "c3d")
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such C3D file")

@@ -175,7 +175,7 @@ class _ActionRows:
     def add(self, action: str, acc: _ActionSums, frames: list[int], stochastic: bool) -> None:
         """The means over the action's windows, MPJPE at the horizon ``frames`` only."""
         for table, total in zip(self.tables, acc.tables, strict=True):
-            for key, value in total.items():
+            for key, value in (total or {}).items():  # None: no window was scored
                 table.setdefault(key, {})[action] = [float(v) for v in (value / acc.windows)[frames]]
         self.traj[action] = acc.traj / acc.windows
         if acc.best_n:
@@ -299,8 +299,9 @@ class EvalResult:
             beats = "beats" if max(gain) < 0 else "does NOT beat"
             lines.append(f"ensemble vs its best member ({joints} joints, average, %): {_row(gain, '+.1f')}: "
                          f"{beats} every member at every horizon")  # fmt: skip
-        best = (f"; best of {self.best_of_n} samples {self.min_ade_mm['average']:.2f} / "
-                f"{self.min_fde_mm['average']:.2f}") if self.min_ade_mm is not None else ""  # fmt: skip
+        ade, fde = self.min_ade_mm, self.min_fde_mm
+        best = (f"; best of {self.best_of_n} samples {ade['average']:.2f} / {fde['average']:.2f}"
+                if ade is not None and fde is not None else "")  # fmt: skip
         lines.append(f"ADE / FDE (mm, {self.trajectory_joints} joints, average over actions): "
                      f"{self.ade_mm['average']:.2f} / {self.fde_mm['average']:.2f}{best}")  # fmt: skip
         if self.apd_mm is not None:

@@ -27,7 +27,7 @@ from __future__ import annotations
 import json
 import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import torch
@@ -141,6 +141,7 @@ def export_onnx(
     cfg = model.cfg
     # batch: two windows, so SamplingGraph's batch path is traced (its one-window path broadcasts one row)
     example = torch.zeros(2 if batch else 1, cfg.input_frames, cfg.nodes)
+    dynamic: dict[str, Any]  # the exporter's keyword: dynamic_shapes (dynamo) or dynamic_axes
     if not batch:
         dynamic = {}
     elif exporter == "dynamo":

@@ -285,8 +285,7 @@ class Handover(NodeGroupDataset):
     name = "handover"
     defaults = split_defaults("handover")
     default_target = "receiver"
-    split_fractions = (0.8, 0.1, 0.1)
-    vertical_axis = 2
+    vertical_axis = 2  # split_fractions: NodeGroupDataset's 80/10/10
 
     def recordings(self, root: Path, part: str, seed: int) -> Loaded:
         found = handover_indices(root)

@@ -220,14 +220,18 @@ class ICLAssembly(NodeGroupDataset):
 
     def recordings(self, root: Path, part: str, seed: int) -> Loaded:
         out: list[GroupedMotion] = []
+        missing: list[Path] = []
         invalid: dict[Path, str] = {}
         for task, human, trial in split_keys(icl_trials(root), self.split_fractions, seed)[part]:
             path = icl_file(root, task, human, trial)
+            if path is None:  # listed by icl_trials, gone since
+                missing.append(Path(root) / f"Task{task}" / f"Human{human}" / f"trial{trial}.txt")
+                continue
             try:
                 out.append(self.load_file(path))
             except DataError as err:
                 skip_invalid_file(err, path, True, invalid, "ICL assembly")
-        return out, SkippedFiles((), invalid)
+        return out, SkippedFiles(missing, invalid)
 
     def load_file(self, path: Path) -> GroupedMotion:
         m = load_icl_file(path)

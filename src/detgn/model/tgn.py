@@ -188,6 +188,15 @@ def preset(name: str, **overrides) -> TGNConfig:
     return replace(PRESETS[name], **overrides)
 
 
+def _residual(x: torch.Tensor, layers: nn.ModuleList, norms: nn.ModuleList, drop: nn.Module) -> torch.Tensor:
+    """``x`` plus ``x`` through each layer in turn, each followed by its norm, ReLU and ``drop``: the skip
+    connection of :class:`GATResBlock` and :class:`TCNBlock`."""
+    y = x
+    for layer, norm in zip(layers, norms, strict=True):
+        y = drop(torch.relu(norm(layer(y))))
+    return x + y
+
+
 class GATResBlock(nn.Module):
     """Two GAT layers, each followed by LayerNorm (over nodes x coefficients), ReLU and dropout; plus
     a skip connection (paper Fig. 2b). ``(M, B, C, F) -> (M, B, C, F)``."""
@@ -202,10 +211,7 @@ class GATResBlock(nn.Module):
         self.drop = MemberDropout(cfg.dropout)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
-        y = h
-        for layer, norm in zip(self.layers, self.norms, strict=True):
-            y = self.drop(torch.relu(norm(layer(y))))
-        return h + y
+        return _residual(h, self.layers, self.norms, self.drop)
 
 
 class TCNBlock(nn.Module):
@@ -220,10 +226,7 @@ class TCNBlock(nn.Module):
         self.drop = MemberDropout(cfg.spatial_dropout, spatial=True)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = x
-        for conv, norm in zip(self.convs, self.norms, strict=True):
-            y = self.drop(torch.relu(norm(conv(y))))
-        return x + y
+        return _residual(x, self.convs, self.norms, self.drop)
 
 
 class TGN(nn.Module):

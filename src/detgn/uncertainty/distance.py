@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -61,7 +62,7 @@ class _Flat:
     floor: float
 
     def repeat(self, r: int) -> _Flat:
-        def rep(v: object) -> object:
+        def rep(v: Any) -> Any:  # a field of any of _Flat's types, repeated r times along axis 0
             if isinstance(v, np.ndarray):
                 return np.repeat(v, r, axis=0)
             if isinstance(v, tuple):
@@ -101,7 +102,7 @@ def _to_link(f: _Flat, x: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     parameter ``t`` in [0, 1] of the closest link points (exact point-to-segment projection)."""
     r = [x[i] - f.p0[i] for i in range(3)]
     t = np.clip((r[0] * f.d[0] + r[1] * f.d[1] + r[2] * f.d[2]) / f.dd, 0.0, 1.0)
-    dist2 = sum((r[i] - t * f.d[i]) ** 2 for i in range(3))
+    dist2 = (r[0] - t * f.d[0]) ** 2 + (r[1] - t * f.d[1]) ** 2 + (r[2] - t * f.d[2]) ** 2
     return dist2, t
 
 

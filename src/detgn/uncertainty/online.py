@@ -205,8 +205,8 @@ class OnlineCalibration:
         """
         t, x = float(timestamp), np.asarray(joints, np.float64)
         last, self._last = self._last, (t, x)
-        if last is None or t <= last[0] or not self._open.any():
-            return None
+        if last is None or t <= last[0] or self._center is None or not self._open.any():
+            return None  # the first frame, time going back, or no forecast pending (none issued yet)
         t_prev, x_prev = last
         due = self._open & (self._targets <= t + self._tol)  # (P, T)
         if not due.any():

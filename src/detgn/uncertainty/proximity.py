@@ -98,7 +98,7 @@ def link_proximity(tubes: Tubes, p0: np.ndarray, p1: np.ndarray, **search) -> Pr
         segment=best % segs,
         on_link=on_link,
         on_tube=on_tube,
-        intersects=d.intersects.reshape(n_links, -1).any(axis=1),
+        intersects=np.asarray(d.intersects.reshape(n_links, -1).any(axis=1)),
         per_step=d.distance.min(axis=2).T,
     )
 

@@ -179,8 +179,10 @@ def replay(
                 ball_var = stored.isotropic_variance_mm2
                 iso_start = initial_factors(levels, t, Calibration(scale=stored.isotropic_scale), None)
                 ball_cal = OnlineCalibration(levels, iso_start, horizons_s, step, frozen)
+        assert cal is not None  # made at the first recording (a new stream)
         ell, logdet = rec.sets, rec.logdet
-        if ball_cal is None:  # no stored state: the ball starts at the model's own mean variance
+        # no stored state: the ball starts at the model's own mean variance
+        if ball_cal is None or ball_var is None:
             ball_var = np.trace(ell.covariance, axis1=-2, axis2=-1).mean(axis=(0, 2)) / 3.0
             ball_cal = OnlineCalibration(levels, np.ones((len(levels), t)), horizons_s, step, frozen)
         rec_m = _replay(cal, ell, rec.truth, rec.starts, n_in, fps)
@@ -226,10 +228,13 @@ def _forecasts(forecaster, tw, motion, starts, samples: int, batch_size: int) ->
         observed, _ = tw.split(chunk, forecaster.context_joints)
         parts.append(forecaster.predictive(observed, tw.output_frames, samples))
     first = parts[0]
+
+    def joined(name: str, axis: int) -> np.ndarray:
+        return np.concatenate([getattr(p, name) for p in parts], axis=axis)
+
     return Predictive(
-        *(np.concatenate([getattr(p, k) for p in parts], axis=a) for k, a in
-          (("mean", 0), ("center", 0), ("covariance", 0), ("samples", 1))),
-        first.source, first.dof,
+        joined("mean", 0), joined("center", 0), joined("covariance", 0), joined("samples", 1), first.source,
+        first.dof,
     )  # fmt: skip
 
 

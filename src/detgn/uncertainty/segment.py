@@ -329,6 +329,7 @@ def _skeleton(
     elif method == "plane":
         # gather and project start and end points in turn: (B * S, parent/child, 3, K); each gathered
         # block is freed at once (a smaller peak of temporaries means less page faulting)
+        assert xt is not None  # made above for "plane"
         frames2 = _plane_frames(frame)
         proj = np.empty((len(frame), 2, 3, k))
         for e in range(2):  # start, end point

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from detgn.extras import import_extra
 from detgn.fileio import atomic_named_path
 from detgn.viz.scene import PARTNER_COLOUR, Boundaries, ForecastScene, link_ends, rgba, tube_mesh, with_alpha
 
@@ -48,11 +49,7 @@ def write_rrd(scene: ForecastScene, bounds: Boundaries, path: Path, application_
     Returns:
         ``path``.
     """
-    try:
-        import rerun as rr
-    except ImportError as err:
-        raise ImportError('writing .rrd files needs rerun-sdk: pip install "detgn[rerun]"') from err
-
+    rr = import_extra("rerun", "writing .rrd files", "rerun-sdk", "rerun")
     path = Path(path)
     with atomic_named_path(path) as tmp:  # a failed write keeps the old file; a symlink is replaced
         rec = rr.RecordingStream(application_id)

@@ -31,6 +31,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from detgn.extras import import_extra
 from detgn.fileio import atomic_named_path
 from detgn.uncertainty.ellipsoid import rotation_to_quaternion_xyzw
 from detgn.viz import scene as sc
@@ -62,11 +63,7 @@ def write_bag(
     Returns:
         ``path``.
     """
-    try:
-        import rosbags  # noqa: F401  the optional extra: missing, said before any work
-    except ImportError as err:
-        raise ImportError('writing ROS 2 bags needs rosbags: pip install "detgn[ros]"') from err
-
+    import_extra("rosbags", "writing ROS 2 bags", "rosbags", "ros")  # missing: said before any work
     path = Path(path)
     if (path.exists() or path.is_symlink()) and not overwrite:
         raise FileExistsError(f"{path} exists")
