@@ -1,6 +1,7 @@
 """detgn: uncertainty-aware 3D human motion forecasting (DE-TGN and beyond).
 
-The public API, imported on first use (``import detgn`` loads neither torch nor numpy)::
+The public API and the submodules (``detgn.train``, ...), imported on first use (``import detgn`` loads
+neither torch nor numpy)::
 
     import numpy as np
     from detgn import load_model
@@ -17,6 +18,7 @@ a tracker: :class:`Predictor` with a :class:`PredictorConfig`.
 from __future__ import annotations
 
 from importlib import import_module
+from importlib.util import find_spec
 from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
@@ -89,6 +91,10 @@ if TYPE_CHECKING:
 
 def __getattr__(name: str) -> object:
     if name not in _EXPORTS:
+        if not name.startswith("_") and find_spec(f"{__name__}.{name}") is not None:
+            # a submodule (detgn.train, detgn.realtime, ...), imported on first access like the names:
+            # ``import detgn`` imports none, and a name need not live in the submodule that re-exports it
+            return import_module(f"{__name__}.{name}")
         raise AttributeError(f"module 'detgn' has no attribute {name!r}")
     value = getattr(import_module(_EXPORTS[name]), name)
     globals()[name] = value  # later look-ups skip this function

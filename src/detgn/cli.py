@@ -18,7 +18,7 @@ import sys
 from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import tyro
 
@@ -145,7 +145,8 @@ def run_viz(cfg: VizConfig) -> Path:
     tw, action, where = viz_windows(cfg, forecaster, data)
     window = moving_window(tw, action) if cfg.window is None else cfg.window
     axis = get_dataset(cfg.data.dataset).vertical_axis
-    options = replace(cfg.draw, up=cfg.draw.up or ("xyz"[axis] if axis is not None else "y"))
+    up: Literal["x", "y", "z"] = ("x", "y", "z")[axis] if axis is not None else "y"
+    options = replace(cfg.draw, up=cfg.draw.up or up)
     calibration = model_calibration(cfg.model, tw.subjects, tw.output_frames) if cfg.calibrated else None
     title = f"{Path(cfg.model).name}: {where} {action} ({tw.protocol}), window {window}"
     # the drawn window first: a seeded run draws its samples in the order it always has
@@ -383,12 +384,12 @@ def _plain_docstrings() -> Iterator[None]:
 
     field_doc, callable_doc = _docstrings.get_field_docstring, _docstrings.get_callable_description
 
-    def field_help(*args: Any) -> str | None:
-        doc = field_doc(*args)
+    def field_help(cls: type[Any], field_name: str, markers: tuple[Any, ...]) -> str | None:
+        doc = field_doc(cls, field_name, markers)
         return None if doc is None else plain_help(doc)
 
-    def description(*args: Any) -> str:
-        return plain_help(callable_doc(*args))
+    def description(f: Callable[..., Any]) -> str:
+        return plain_help(callable_doc(f))
 
     _docstrings.get_field_docstring, _docstrings.get_callable_description = field_help, description
     try:
@@ -406,7 +407,7 @@ def _dispatch(args: list[str]) -> None:
         args, ros_args = args[:i], tuple(args[i:])
         if _verb(args) != "detgn ros2":
             raise SystemExit(f"{_verb(args)}: error: --ros-args: only detgn ros2 takes ROS 2 arguments")
-    configs = {name: config for name, (config, _) in VERBS.items()}
+    configs: dict[str, Callable[..., Any]] = {name: config for name, (config, _) in VERBS.items()}
     with _plain_docstrings():
         cfg = tyro.extras.subcommand_cli_from_dict(configs, args=args, prog="detgn", description=DESCRIPTION)
     if ros_args:

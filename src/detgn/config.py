@@ -22,14 +22,15 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, cast
 import tyro
 
 from detgn.data.blocks import BlockPart
-from detgn.data.datasets import BUILTIN, GroupTask, get_dataset, task_for_model
+from detgn.data.datasets import GroupTask, get_dataset, task_for_model
 from detgn.viz.options import VizOptions
 
 if TYPE_CHECKING:
     from detgn.data.defaults import DataSelection, Role
 
-DatasetName = Literal[tuple(BUILTIN)]  # the registry's built-in names, tyro's --dataset choices
-"""A ``--dataset`` value: a dataset of detgn.data.datasets.BUILTIN."""
+# written out: a type checker reads no computed Literal (tests/data/test_datasets.py checks it is BUILTIN's)
+DatasetName = Literal["h36m", "cmu", "handover", "icl", "npz"]
+"""A ``--dataset`` value (tyro's choices): a dataset of detgn.data.datasets.BUILTIN, in its order."""
 
 Backend = Literal["auto", "torch", "torch-bf16", "torch-compile", "torch-compile-bf16", "onnx"]
 """A detgn.realtime.predictor.Predictor backend (see PredictorConfig.backend)."""
@@ -185,6 +186,26 @@ class TrainDataConfig:
     def validation(self) -> DataConfig:
         """The validation recordings as a DataConfig (subjects: ``val_subjects``; every block)."""
         return DataConfig(self.dataset, self.root, self.val_subjects, self.val_protocol, self.actions)
+
+
+@dataclass(frozen=True)
+class ResolvedTrainData:
+    """TrainDataConfig resolved (TrainConfig.resolve): the same settings, in the same order, with the
+    dataset's defaults in place of those left at None."""
+
+    dataset: DatasetName
+    root: Path
+    """The dataset folder."""
+    train_subjects: tuple[str, ...]
+    """Training subjects (CMU: split folders; node-group datasets: split parts)."""
+    val_subjects: tuple[str, ...]
+    """Validation subjects (or split folders, split parts)."""
+    val_protocol: ProtocolName
+    """The validation windows' protocol."""
+    actions: tuple[str, ...]
+    blocks: BlockPart
+    stride: int
+    val_stride: int
 
 
 @dataclass(frozen=True)
@@ -353,8 +374,11 @@ class TrainConfig:
         d, m = self.data, self.model
         train = resolve_data(d.dataset, d.root, d.train_subjects, d.val_protocol, "train")
         val = resolve_data(d.dataset, train.root, d.val_subjects, d.val_protocol, "val")
-        data = replace(d, root=train.root, train_subjects=train.subjects, val_subjects=val.subjects,
-                       val_protocol=cast(ProtocolName, val.protocol))  # fmt: skip
+        data = ResolvedTrainData(
+            dataset=d.dataset, root=train.root, train_subjects=train.subjects, val_subjects=val.subjects,
+            val_protocol=cast(ProtocolName, val.protocol), actions=d.actions, blocks=d.blocks,
+            stride=d.stride, val_stride=d.val_stride,
+        )  # fmt: skip
         out = self.run.out or Path(f"runs/{d.dataset}-{m.input_frames}-{m.output_frames}")
         run = replace(self.run, out=out, device=cast(Device, resolve_device(self.run.device)))
         requested = self.task.for_model(None)
@@ -375,7 +399,7 @@ class ResolvedTrainConfig:
     task the dataset prepares. What detgn.train takes; config.json and the checkpoint store its flat
     settings (to_json)."""
 
-    data: TrainDataConfig
+    data: ResolvedTrainData
     """The recordings, ``root``, both subject lists and ``val_protocol`` set."""
     task: GroupTask
     """The task the dataset's recordings are prepared for (detgn.data.datasets.Dataset.task; one-group

@@ -84,9 +84,9 @@ def check_config(cfg: ResolvedTrainConfig) -> None:
         ("--warmup-steps", o.warmup_steps, 0), ("--max-steps", r.max_steps, 0), ("--nproc", r.nproc, 1),
     ):  # fmt: skip
         checks.at_least(flag, value, low)
-    for flag, value in (("--lr", cfg.optim.lr), ("--dof-lr-scale", cfg.optim.dof_lr_scale)):
-        if value <= 0:
-            raise ValueError(f"{flag} {value}: must be positive")
+    for flag, rate in (("--lr", cfg.optim.lr), ("--dof-lr-scale", cfg.optim.dof_lr_scale)):
+        if rate <= 0:
+            raise ValueError(f"{flag} {rate}: must be positive")
     if cfg.optim.batch_size % cfg.run.nproc:
         raise ValueError(
             f"--batch-size {cfg.optim.batch_size}: must be a multiple of --nproc {cfg.run.nproc}"

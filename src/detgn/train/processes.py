@@ -22,12 +22,15 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from datetime import timedelta
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from detgn.config import ResolvedTrainConfig
+
+if TYPE_CHECKING:
+    from detgn.model.tgn import TGN
 
 BUILD_TIMEOUT = timedelta(hours=24)
 """How long processes wait for their machine's local rank 0 to build the training frames' cache entry."""
@@ -196,15 +199,17 @@ class _Predict(torch.nn.Module):
     """``TGN.predict`` as a module's forward: DistributedDataParallel averages the gradients of what its
     forward runs."""
 
-    def __init__(self, model: torch.nn.Module) -> None:
+    def __init__(self, model: TGN) -> None:
         super().__init__()
         self.model = model
 
-    def forward(self, observed: torch.Tensor, detach_heads: bool = False):
+    def forward(
+        self, observed: torch.Tensor, detach_heads: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         return self.model.predict(observed, detach_heads=detach_heads)
 
 
-def data_parallel(model: torch.nn.Module) -> torch.nn.Module:
+def data_parallel(model: TGN) -> torch.nn.Module:
     """``model.predict`` (all members batched) wrapped in DistributedDataParallel: called like it, and
     its backward pass averages every trainable parameter's gradient over the processes. The buffers
     (DCT matrices, input scales) are constants: made equal once, not on every step."""

@@ -66,11 +66,11 @@ class TrainStep:
         # all parameters, or the fitted heads; the Student-t degrees of freedom at their own rate
         # (each group's "lr_scale" times the scheduled rate, set by the loop on every step)
         named = [(name, p) for name, p in model.named_parameters() if p.requires_grad]
-        groups = [
-            {"params": [p for name, p in named if name != "dof_raw"], "lr_scale": 1.0},
-            {"params": [p for name, p in named if name == "dof_raw"], "lr_scale": dof_lr_scale},
+        scaled = [
+            ([p for name, p in named if name != "dof_raw"], 1.0),
+            ([p for name, p in named if name == "dof_raw"], dof_lr_scale),
         ]
-        groups = [{**g, "lr": lr * g["lr_scale"]} for g in groups if g["params"]]
+        groups = [{"params": ps, "lr_scale": scale, "lr": lr * scale} for ps, scale in scaled if ps]
         self.opt = torch.optim.Adam(groups, lr=lr, fused=True)
         self._loss = self._eager_loss
         if compile:

@@ -41,7 +41,7 @@ class TrainingWindows:
         actions = cfg.data.actions or None
 
         def load(part: str) -> tuple[list[GroupedMotion], SkippedFiles]:
-            return dataset.load(Path(cfg.data.root), part, task, actions, self.length)
+            return dataset.load(cfg.data.root, part, task, actions, self.length)
 
         first, sources, lengths, skipped = None, [], [], []
         for part in parts:  # what the windows come from, one part in memory at a time
@@ -71,7 +71,7 @@ class TrainingWindows:
             return stacked.positions[:, keep].astype(np.float32)
 
         self.context_joints = frames(first).shape[1] - self.joints
-        files = [Path(s) for s in sources if s is not None and Path(s).is_file()]
+        files = [Path(str(s)) for s in sources if s is not None and Path(str(s)).is_file()]
         kind = json.dumps(
             {"train-frames": cfg.data.dataset, "task": task.to_dict(), "joints": list(ej.predicted)}
         )
