@@ -32,7 +32,7 @@ if [[ $stage == heads || $stage == all ]]; then
   [[ -f $means/best.safetensors ]] || "$detgn" assemble --runs "$means-m0" "$means-m1" "$means-m2" --out "$means"
   for k in "${members[@]}"; do
     train_step "$heads-m$k" "${data[@]}" "${training[@]}" --heads-from "$means" --member "$k" --blocks heads \
-      --epochs 6 --samples-per-epoch 4800
+      --epochs 40 --patience 5 --samples-per-epoch 4800
   done
 fi
 if [[ $stage == calibrate || $stage == all ]]; then
