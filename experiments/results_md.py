@@ -84,6 +84,7 @@ def uncertainty(result: dict) -> list[str]:
 def render(folder: Path) -> str:
     """All tables for the JSON files in ``folder``, grouped by protocol."""
     results = [json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))]
+    results = [r for r in results if "mpjpe_mm" in r]  # other JSON beside the tables (e.g. ensemble size)
     if not results:
         raise SystemExit(f"no *.json in {folder}")
     out: list[str] = []
