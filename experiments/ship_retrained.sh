@@ -6,9 +6,10 @@
 # validation, evaluated there (docs/results/h36m.md, docs/results/cmu.md) and shipped:
 #   experiments/ship_retrained.sh h36m|cmu [members|heads|ship|all]      (default: all)
 # members: trains members $MEMBERS (default "0 1 2") one after another with experiments/size_sweep.sh (RECIPE:
-#   their train flags, default the dataset's recipe below; resumed where they stopped, restored from
-#   experiments/carried/ on a new machine); two cores: run MEMBERS=0 and MEMBERS=1 side by side, then
-#   MEMBERS=2. Human3.6M: runs/size-cpu-mK, the size sweep's own runs (member 0 is its cpu curve); CMU:
+#   their train flags, default the dataset's recipe below; resumed where they stopped, restored on a new
+#   machine from experiments/carried/ where an unfinished member's checkpoint is committed); two cores:
+#   run MEMBERS=0 and MEMBERS=1 side by side, then MEMBERS=2. Human3.6M: runs/size-cpu-mK, the size
+#   sweep's own runs (member 0 is its cpu curve); CMU:
 #   runs/cmu-cpu-mK on runs/cmu-split (experiments/cmu_split.py; val = each action's highest-numbered
 #   file, the demo clip among them).
 # heads: assembles the means (runs/ship-D-paper) and fits member K's heads (runs/ship-D-student-mK) for K in

@@ -9,8 +9,8 @@
 #   experiments/size_sweep.sh PRESET MINUTES [MEMBER]      e.g. realtime 30, cpu 180, paper 180
 # then: python experiments/size_plot.py docs/compute_optimal.png realtime=runs/size-realtime-m0 cpu=...
 # RECIPE: other train flags (default: --uncertainty paper --dropout 0). A run folder does not survive a
-# new machine: an unfinished run's last.safetensors (and .sha256) is committed under experiments/carried/,
-# and a call without the run folder restores it from there (docs/TRAINING.md).
+# new machine: an unfinished run's last.safetensors (and .sha256) is committed under experiments/carried/
+# (removed once the run ships), and a call without the run folder restores it from there (docs/TRAINING.md).
 # DATA: the dataset flags (default: Human3.6M, S11 validation); PREFIX: the run's name, runs/PREFIX-PRESET-mK
 # (default: size). The CMU members of experiments/ship_retrained.sh are PREFIX=cmu with the CMU split's flags.
 set -euo pipefail
