@@ -385,8 +385,8 @@ def _plain_docstrings() -> Iterator[None]:
     field_doc, callable_doc = _docstrings.get_field_docstring, _docstrings.get_callable_description
 
     def field_help(cls: type[Any], field_name: str, markers: tuple[Any, ...]) -> str | None:
-        doc = field_doc(cls, field_name, markers)
-        return None if doc is None else plain_help(doc)
+        doc = field_doc(cls, field_name, markers)  # tyro keeps the docstring's line breaks: rewrapped here
+        return None if doc is None else plain_help(re.sub(r"(?<!\n)\n(?!\n)", " ", doc))
 
     def description(f: Callable[..., Any]) -> str:
         return plain_help(callable_doc(f))
