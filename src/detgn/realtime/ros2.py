@@ -276,49 +276,10 @@ class ForecastNode:
         return tuple(p.value) if isinstance(default, tuple) else p.value
 
     def _setup(self, cfg: Ros2Config, predictor: Predictor | None) -> None:
-        from geometry_msgs.msg import PoseArray
-        from rclpy.qos import (
-            QoSDurabilityPolicy,
-            QoSHistoryPolicy,
-            QoSProfile,
-            QoSReliabilityPolicy,
-            qos_profile_sensor_data,
-        )
-        from std_msgs.msg import Float32MultiArray, String
-        from visualization_msgs.msg import MarkerArray
-
         from detgn.realtime.views import MarkerView, Painter
 
-        defaults = {name: cfg.predictor.p if name == "level" else getattr(cfg, name) for name in PARAMETERS}
-        self.params = params = {name: self._param(name, default) for name, default in defaults.items()}
-        if params["units"] not in _MM_PER:
-            raise ValueError(f"parameter units: {params['units']!r}, expected 'm' or 'mm'")
-        for name in ("deadline_ms", "draw_hz", "marker_lifetime_s", "draw_samples"):
-            if not params[name] >= 0:
-                raise ValueError(f"parameter {name}: must be >= 0, got {params[name]}")
-        if params["draw_step"] < 1:
-            raise ValueError(f"parameter draw_step: must be >= 1, got {params['draw_step']}")
-        for name in ("input_topic", "forecast_topic", "status_topic", "markers_topic"):
-            if not params[name]:
-                raise ValueError(f"parameter {name}: empty")
-        try:
-            pcfg = replace(cfg.predictor, p=params["level"])
-        except ValueError as err:
-            raise ValueError(f"parameter level: {err}") from None
-        if predictor is None:
-            from detgn.realtime.predictor import Predictor
-
-            predictor = Predictor.from_run(params["model"], **asdict(pcfg))
-        elif not math.isclose(predictor.config.p, params["level"]):
-            raise ValueError(
-                f"parameter level {params['level']}: the predictor given runs {predictor.config.p}"
-            )
-        self.predictor = pred = predictor
-        if pred.context_joints:
-            raise ValueError(
-                f"model {params['model']}: it takes {pred.context_joints} context joints, which a PoseArray "
-                "of the person does not carry; detgn serve reads them (JSON input)"
-            )
+        self.params = params = self._read_params(cfg)
+        self.predictor = pred = self._predictor(cfg, predictor, params)
         self.order = input_order(params["joints"], pred.joint_names)
         self.poses = len(params["joints"]) or pred.joints
         self.mm_per = _MM_PER[params["units"]]
@@ -342,6 +303,59 @@ class ForecastNode:
         self.received = self.late = self.dropped = self.drawn = 0
         self._last_seq: dict[bytes, int] = {}
         self._last_draw_s = -math.inf
+        self._connect(params)
+
+    def _read_params(self, cfg: Ros2Config) -> dict[str, Any]:
+        """The node's parameters (declared, defaults from ``cfg``), checked (``ValueError`` naming one)."""
+        defaults = {name: cfg.predictor.p if name == "level" else getattr(cfg, name) for name in PARAMETERS}
+        params = {name: self._param(name, default) for name, default in defaults.items()}
+        if params["units"] not in _MM_PER:
+            raise ValueError(f"parameter units: {params['units']!r}, expected 'm' or 'mm'")
+        for name in ("deadline_ms", "draw_hz", "marker_lifetime_s", "draw_samples"):
+            if not params[name] >= 0:
+                raise ValueError(f"parameter {name}: must be >= 0, got {params[name]}")
+        if params["draw_step"] < 1:
+            raise ValueError(f"parameter draw_step: must be >= 1, got {params['draw_step']}")
+        for name in ("input_topic", "forecast_topic", "status_topic", "markers_topic"):
+            if not params[name]:
+                raise ValueError(f"parameter {name}: empty")
+        return params
+
+    @staticmethod
+    def _predictor(cfg: Ros2Config, predictor: Predictor | None, params: dict[str, Any]) -> Predictor:
+        """The predictor of parameters model and level (``predictor``, if given, checked against them)."""
+        try:
+            pcfg = replace(cfg.predictor, p=params["level"])
+        except ValueError as err:
+            raise ValueError(f"parameter level: {err}") from None
+        if predictor is None:
+            from detgn.realtime.predictor import Predictor
+
+            predictor = Predictor.from_run(params["model"], **asdict(pcfg))
+        elif not math.isclose(predictor.config.p, params["level"]):
+            raise ValueError(
+                f"parameter level {params['level']}: the predictor given runs {predictor.config.p}"
+            )
+        if predictor.context_joints:
+            raise ValueError(
+                f"model {params['model']}: it takes {predictor.context_joints} context joints, which a "
+                "PoseArray of the person does not carry; detgn serve reads them (JSON input)"
+            )
+        return predictor
+
+    def _connect(self, params: dict[str, Any]) -> None:
+        """The publishers and the input subscription on the topics of ``params``."""
+        from geometry_msgs.msg import PoseArray
+        from rclpy.qos import (
+            QoSDurabilityPolicy,
+            QoSHistoryPolicy,
+            QoSProfile,
+            QoSReliabilityPolicy,
+            qos_profile_sensor_data,
+        )
+        from std_msgs.msg import Float32MultiArray, String
+        from visualization_msgs.msg import MarkerArray
+
         out = QoSProfile(
             history=QoSHistoryPolicy.KEEP_LAST,
             depth=10,

@@ -118,18 +118,7 @@ def train_process(cfg: ResolvedTrainConfig, procs: processes.Processes) -> Path:
     resuming = resumes(cfg)
     model, ids = _members(cfg, data, fresh=not resuming)
     model.to(cfg.device)  # initialised on the CPU, so a member's weights do not depend on the device
-    train_step = TrainStep(
-        model,
-        cfg.optim.lr,
-        cfg.run.bf16,
-        compile=cfg.run.compile,
-        nll_weight=cfg.optim.nll_weight,
-        nll_mean_gradient=cfg.optim.nll_mean_gradient,
-        horizon_decay=cfg.optim.horizon_decay,
-        velocity_weight=cfg.optim.velocity_weight,
-        dof_lr_scale=cfg.optim.dof_lr_scale,
-        data_parallel=procs.parallel,
-    )
+    train_step = _train_step(cfg, model, procs)
     augment = Augmentation(cfg, data, ids) if cfg.optim.augment else None
     total_steps = (cfg.optim.samples_per_epoch or len(data.starts)) // cfg.optim.batch_size * cfg.optim.epochs
     info = run_info(cfg, data.joint_names, data.segments, data.fps, ids, val.protocol, data.bone_range_mm())
@@ -182,6 +171,22 @@ def train_process(cfg: ResolvedTrainConfig, procs: processes.Processes) -> Path:
     if procs.main:
         print(training_summary(cfg, state, ids, run.selected_on, out))
     return out / "best.safetensors"
+
+
+def _train_step(cfg: ResolvedTrainConfig, model: TGN, procs: processes.Processes) -> TrainStep:
+    """The optimiser step of ``model`` with the run's losses, precision and compilation."""
+    return TrainStep(
+        model,
+        cfg.optim.lr,
+        cfg.run.bf16,
+        compile=cfg.run.compile,
+        nll_weight=cfg.optim.nll_weight,
+        nll_mean_gradient=cfg.optim.nll_mean_gradient,
+        horizon_decay=cfg.optim.horizon_decay,
+        velocity_weight=cfg.optim.velocity_weight,
+        dof_lr_scale=cfg.optim.dof_lr_scale,
+        data_parallel=procs.parallel,
+    )
 
 
 def training_summary(

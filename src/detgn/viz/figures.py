@@ -291,32 +291,7 @@ def grid_figure(
             _setup_axes(ax, view, labels)
             _draw_ground(ax, view)
             _draw_partner(ax, scene, scene.input_frames + f)
-            if r == 0:
-                _draw_pose(ax, scene, scene.truth[f])
-                ax.set_title(
-                    f"+{_ms(scene.horizon_ms(f))} (frame {f + 1}/{scene.output_frames})", fontsize=10
-                )
-            elif r == 1:
-                _draw_pose(ax, scene, scene.truth[f], colour=sc.TRUTH_OVERLAY_COLOUR, width=1.5, joints=False)
-                _draw_pose(ax, scene, scene.mean[f])
-                ax.set_title(
-                    f"mean joint error {_joint_errors(scene, scene.mean[f], f):.0f} mm", fontsize=9, pad=-4
-                )
-            elif r == 2:
-                _draw_pose(ax, scene, scene.truth[f], colour=sc.TRUTH_OVERLAY_COLOUR, width=1.5, joints=False)
-                _draw_samples(ax, scene, f)
-                spread = np.linalg.norm(scene.samples[:, f, pred] - scene.mean[f, pred], axis=-1).mean()
-                ax.set_title(f"spread {spread:.0f} mm (mean distance to the mean)", fontsize=9, pad=-4)
-            else:
-                _draw_pose(ax, scene, scene.mean[f], width=1.0, joints=False, alpha=0.7)
-                _draw_boundaries(ax, scene, bounds, f)
-                truth = _to_plot(scene.truth[f, pred], scene.up)
-                ax.scatter(*truth.T, s=5, c="black", depthshade=False, linewidths=0)
-                from detgn.uncertainty.ellipsoid import ellipsoid_mahalanobis_sq
-
-                d2 = ellipsoid_mahalanobis_sq(bounds.ellipsoids, scene.truth[None, :, pred])[0, f]
-                inside = int((d2 <= bounds.ellipsoids.chi2).sum())
-                ax.set_title(f"{inside}/{len(pred)} true joints inside", fontsize=9, pad=-4)
+            _draw_grid_panel(ax, scene, bounds, r, f, pred)
             if c == 0:
                 ax.text2D(-0.12, 0.5, row_names[r], transform=ax.transAxes, rotation=90, fontsize=10,
                           va="center", ha="center")  # fmt: skip
@@ -331,6 +306,36 @@ def grid_figure(
     fig.subplots_adjust(left=0.05, right=0.99, top=0.93, bottom=0.08, wspace=0.05, hspace=0.3)
     _fit_panels(fig, (title, legend))
     return fig
+
+
+def _draw_grid_panel(
+    ax: Axes3D, scene: ForecastScene, bounds: Boundaries, row: int, f: int, pred: list[int]
+) -> None:
+    """Panel ``row`` of :func:`grid_figure`'s column of future frame ``f``: the truth, the mean over the
+    truth, the samples over the truth, or the boundaries with the truth's joints (``pred``: the predicted
+    joints), each titled with its number."""
+    if row == 0:
+        _draw_pose(ax, scene, scene.truth[f])
+        ax.set_title(f"+{_ms(scene.horizon_ms(f))} (frame {f + 1}/{scene.output_frames})", fontsize=10)
+    elif row == 1:
+        _draw_pose(ax, scene, scene.truth[f], colour=sc.TRUTH_OVERLAY_COLOUR, width=1.5, joints=False)
+        _draw_pose(ax, scene, scene.mean[f])
+        ax.set_title(f"mean joint error {_joint_errors(scene, scene.mean[f], f):.0f} mm", fontsize=9, pad=-4)
+    elif row == 2:
+        _draw_pose(ax, scene, scene.truth[f], colour=sc.TRUTH_OVERLAY_COLOUR, width=1.5, joints=False)
+        _draw_samples(ax, scene, f)
+        spread = np.linalg.norm(scene.samples[:, f, pred] - scene.mean[f, pred], axis=-1).mean()
+        ax.set_title(f"spread {spread:.0f} mm (mean distance to the mean)", fontsize=9, pad=-4)
+    else:
+        _draw_pose(ax, scene, scene.mean[f], width=1.0, joints=False, alpha=0.7)
+        _draw_boundaries(ax, scene, bounds, f)
+        truth = _to_plot(scene.truth[f, pred], scene.up)
+        ax.scatter(*truth.T, s=5, c="black", depthshade=False, linewidths=0)
+        from detgn.uncertainty.ellipsoid import ellipsoid_mahalanobis_sq
+
+        d2 = ellipsoid_mahalanobis_sq(bounds.ellipsoids, scene.truth[None, :, pred])[0, f]
+        inside = int((d2 <= bounds.ellipsoids.chi2).sum())
+        ax.set_title(f"{inside}/{len(pred)} true joints inside", fontsize=9, pad=-4)
 
 
 def _fit_panels(fig: Figure, centred: tuple = (), pad: float = 0.08, tries: int = 4) -> None:
