@@ -153,3 +153,25 @@ def eval_windows(motion, n=10, t=25):
     tw = EvalWindows("h36m", "all", ("S0",), n, t, 25.0, H36M_EVAL)
     tw.starts["walking"] = [(motion, np.arange(0, motion.num_frames - n - t + 1, 7))]
     return tw
+
+
+def write_arm_takes(folder: Path, csv_every_other: bool = False) -> None:
+    """Ten synthetic takes in ``folder``: a 3-joint human arm and a 2-link robot moving together (60
+    frames at 30 fps, metres), as detgn-motion ``.npz`` files (every other one ``.csv`` if asked)."""
+    from detgn.data.fileformat import write_recording
+    from detgn.data.groups import GroupedMotion, link_skeleton
+    from detgn.data.motion import Motion
+
+    rng = np.random.default_rng(0)
+    human = link_skeleton("human", ["RShoulder", "RElbow", "RWrist"], [(0, 1), (1, 2)])
+    robot = link_skeleton("robot", ["base", "tool"], [(0, 1)])
+    for i in range(10):
+        walk = np.cumsum(rng.normal(scale=0.01, size=(60, 1, 3)), axis=0)
+        groups = {
+            "human": Motion((walk + rng.normal(size=(1, 3, 3))).astype(np.float32), 30.0, "m", human),
+            "robot": Motion(
+                (walk[:, :, ::-1] + rng.normal(size=(1, 2, 3))).astype(np.float32), 30.0, "m", robot
+            ),
+        }
+        suffix = ".csv" if csv_every_other and i % 2 else ".npz"
+        write_recording(folder / f"take{i:02d}{suffix}", GroupedMotion(groups, "world"))

@@ -5,11 +5,10 @@ import json
 
 import numpy as np
 import pytest
-from conftest import recording
+from conftest import recording, write_arm_takes
 
 from detgn.data.fileformat import read_csv, read_npz, read_recording, write_recording
-from detgn.data.groups import GroupedMotion, link_skeleton
-from detgn.data.motion import DataError, Motion
+from detgn.data.motion import DataError
 
 
 @pytest.mark.parametrize("suffix", [".npz", ".csv"])
@@ -106,19 +105,8 @@ def test_train_and_eval_on_own_recordings_with_robot_context(tmp_path):
     """A folder of detgn-motion files trains with --dataset npz and the robot as context, end to end."""
     from detgn.cli import main
 
-    rng = np.random.default_rng(0)
-    human = link_skeleton("human", ["RShoulder", "RElbow", "RWrist"], [(0, 1), (1, 2)])
-    robot = link_skeleton("robot", ["base", "tool"], [(0, 1)])
     data = tmp_path / "data"
-    for i in range(10):
-        walk = np.cumsum(rng.normal(scale=0.01, size=(60, 1, 3)), axis=0)
-        groups = {
-            "human": Motion((walk + rng.normal(size=(1, 3, 3))).astype(np.float32), 30.0, "m", human),
-            "robot": Motion(
-                (walk[:, :, ::-1] + rng.normal(size=(1, 2, 3))).astype(np.float32), 30.0, "m", robot
-            ),
-        }
-        write_recording(data / f"take{i:02d}{'.csv' if i % 2 else '.npz'}", GroupedMotion(groups, "world"))
+    write_arm_takes(data, csv_every_other=True)
     run = tmp_path / "run"
     main(["train", "--dataset", "npz", "--root", str(data), "--context", "robot", "--input-frames", "10",
           "--output-frames", "10", "--members", "2", "--preset", "cpu", "--max-steps", "2",

@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import write_arm_takes
 from PIL import Image
 
 from detgn.cli import main
@@ -234,23 +235,8 @@ FAST = ["--samples", "2", "--no-gif", "--max-windows", "8", "--device", "cpu"]
 def test_viz_cli_on_own_recordings_with_the_robot_as_context(tmp_path, capsys, monkeypatch):
     """--dataset npz: a tiny model trained with the robot as context draws the human's forecast and the
     robot's links as observed, from the folder's test part and from one --file."""
-    from detgn.data.fileformat import write_recording
-    from detgn.data.groups import GroupedMotion, link_skeleton
-    from detgn.data.motion import Motion
-
-    rng = np.random.default_rng(0)
-    human = link_skeleton("human", ["RShoulder", "RElbow", "RWrist"], [(0, 1), (1, 2)])
-    robot = link_skeleton("robot", ["base", "tool"], [(0, 1)])
     data = tmp_path / "data"
-    for i in range(10):
-        walk = np.cumsum(rng.normal(scale=0.01, size=(60, 1, 3)), axis=0)
-        groups = {
-            "human": Motion((walk + rng.normal(size=(1, 3, 3))).astype(np.float32), 30.0, "m", human),
-            "robot": Motion(
-                (walk[:, :, ::-1] + rng.normal(size=(1, 2, 3))).astype(np.float32), 30.0, "m", robot
-            ),
-        }
-        write_recording(data / f"take{i:02d}.npz", GroupedMotion(groups, "world"))
+    write_arm_takes(data)
     run = tmp_path / "run"
     main(["train", "--dataset", "npz", "--root", str(data), "--context", "robot", "--input-frames", "10",
           "--output-frames", "10", "--members", "2", "--preset", "cpu", "--max-steps", "1",
