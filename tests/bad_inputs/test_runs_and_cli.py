@@ -186,7 +186,8 @@ def test_ctrl_c_during_train_is_one_line_and_the_run_resumes(tmp_path):
 
     root, out = shared("h36m"), tmp_path / "run"
     args = f"{TRAIN_ARGS} --root {root} --samples-per-epoch 32 --epochs 1000 --out {out}".split()
-    proc = subprocess.Popen([sys.executable, "-m", "detgn", *args], stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-m", "detgn", *args], stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)  # fmt: skip
     deadline = time.monotonic() + 120
     while not (out / "last.safetensors").exists() and time.monotonic() < deadline:
         time.sleep(0.2)  # an epoch finished: there is something to keep
@@ -257,10 +258,20 @@ def test_ctrl_c_during_eval_is_one_line(tmp_path):
 
     args = ["eval", "--model", "h36m-10-25", "--root", str(shared("h36m")), "--subjects", "S11",
             "--protocol", "all", "--uncertainty"]  # fmt: skip
-    proc = subprocess.Popen([sys.executable, "-m", "detgn", *args], stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-m", "detgn", *args], stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)  # fmt: skip
     time.sleep(6)  # loading, then the windows' forecasts
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-500:]
     lines = [line.strip() for line in err.replace("\r", "\n").splitlines() if line.strip()]
     assert lines[-1] == "detgn eval: interrupted" and "Traceback" not in err
+
+
+def _default_sigint() -> None:
+    """In the child before exec: Ctrl-C's default disposition. A shell's background job (``cmd &``) starts
+    with SIGINT ignored, and Python then installs no KeyboardInterrupt handler, so the test would send a
+    signal the child never sees."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

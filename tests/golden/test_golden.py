@@ -95,8 +95,15 @@ def test_json_is_byte_for_byte_the_golden(case: Case, tmp_path: Path) -> None:
         written, golden = tmp_path / name, GOLDEN / case.name / Path(name).name
         assert written.is_file(), f"{case.name}: {name} not written"
         assert str(tmp_path) not in written.read_text(encoding="utf-8"), f"{name} names the temporary folder"
+        data = _portable(written.read_bytes())
         if update:
             golden.parent.mkdir(exist_ok=True)
-            shutil.copyfile(written, golden)
+            golden.write_bytes(data)
         assert golden.is_file(), f"{golden} absent: DETGN_UPDATE_GOLDEN=1 writes it"
-        assert written.read_bytes() == golden.read_bytes(), f"{case.name}: {name} differs from {golden}"
+        assert data == golden.read_bytes(), f"{case.name}: {name} differs from {golden}"
+
+
+def _portable(data: bytes) -> bytes:
+    """``data`` with the package's asset folder (an absolute path that differs between checkouts, e.g. in
+    ``missing_files``) written as ``{assets}``, as the printed output already is."""
+    return data.replace(str(assets()).encode(), b"{assets}")
