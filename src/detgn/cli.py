@@ -133,10 +133,11 @@ def run_viz(cfg: VizConfig) -> Path:
     import torch
 
     from detgn.data.datasets import get_dataset
+    from detgn.data.windows import moving_window
     from detgn.evaluate import score_windows
     from detgn.model.ensemble import EnsembleForecaster
     from detgn.model.shipped import model_calibration
-    from detgn.viz.render import drawn_scene, moving_window, render
+    from detgn.viz.render import drawn_scene, render
     from detgn.viz.selection import check_viz_flags, viz_windows
 
     data = check_viz_flags(cfg)

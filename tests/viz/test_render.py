@@ -21,7 +21,7 @@ from detgn.uncertainty.boundaries import Predictive
 from detgn.uncertainty.calibration import Calibration, conformal_scale
 from detgn.uncertainty.report import UncertaintyCollector
 from detgn.viz import figures
-from detgn.viz.render import VizOptions, VizResult, _stats_position, drawn_boundaries, drawn_scene, render
+from detgn.viz.render import DrawnBoundaries, VizOptions, VizResult, _stats_position, drawn_scene, render
 from detgn.viz.scene import boundaries
 from viz.conftest import NoisyZeroVelocity
 
@@ -108,6 +108,16 @@ def _collector(target: np.ndarray, fold: np.ndarray) -> UncertaintyCollector:
     collector = UncertaintyCollector()
     collector.add(pred, target, fold, energy=False)
     return collector
+
+
+def drawn_boundaries(collector, drawn_fold, p, calibration, how, frames, recalibrate=True):
+    """What ``render`` draws for a window of ``drawn_fold``: the report's rule, then the boundary row."""
+    from detgn.uncertainty.report import boundary_calibration
+
+    cal, named, covered = boundary_calibration(
+        collector, drawn_fold, p, calibration, how, frames, recalibrate
+    )
+    return cal, DrawnBoundaries(p, named, covered, len(collector.arrays()["d2"]))
 
 
 def test_the_drawn_window_is_recalibrated_by_the_fold_without_it():
@@ -199,7 +209,7 @@ def test_viz_cli_on_a_file(tmp_path, capsys, monkeypatch, model, flags, recalibr
 def test_the_default_window_is_the_one_that_moves_most():
     from conftest import eval_windows, linear_motion
 
-    from detgn.viz.render import moving_window
+    from detgn.data.windows import moving_window
 
     motion = linear_motion(frames=200, speed=0.0)
     pos = motion.positions.copy()

@@ -301,3 +301,21 @@ def thin_windows(tw: EvalWindows, max_windows: int) -> EvalWindows:
         for a, v in tw.starts.items()
     }  # fmt: skip
     return replace(tw, starts=starts)
+
+
+def moving_window(tw: EvalWindows, action: str) -> int:
+    """The window ``detgn viz`` draws by default: the index into ``tw.windows(action)`` of the window whose
+    forecast horizon moves most, by the mean path length (mm) of the predicted joints from the last
+    observed frame to the last forecast frame (the first of equals). A recording's first window is often
+    a person standing still (Human3.6M's T-pose), which shows nothing of the forecast."""
+    n, t = tw.input_frames, tw.output_frames
+    pred = list(tw.eval_joints.predicted)
+    scores = []
+    for motion, starts in tw.starts.get(action, []):
+        x = motion.positions[:, pred].astype(np.float64)
+        step = np.linalg.norm(np.diff(x, axis=0), axis=-1).mean(axis=1)  # (frames - 1,) mm per frame
+        path = np.concatenate([[0.0], np.cumsum(step)])  # path[f]: mm travelled from frame 0 to frame f
+        scores.append(path[starts + n + t - 1] - path[starts + n - 1])
+    if not scores or not sum(len(s) for s in scores):
+        raise ValueError(f"no {action} windows to draw")
+    return int(np.argmax(np.concatenate(scores)))

@@ -377,3 +377,49 @@ def _sharpness_block(raw: dict, recalibrated: dict, by_level) -> dict:
         out[name] = by_level(raw[key])
         out[f"{name}_recalibrated"] = by_level(recalibrated[key])
     return out
+
+
+def boundary_calibration(
+    collector: UncertaintyCollector,
+    drawn_fold: int,
+    p: float,
+    calibration: Calibration | None,
+    recalibration: str,
+    frames: list[int],
+    recalibrate: bool = True,
+) -> tuple[Calibration | None, str | None, float]:
+    """How one drawn window's level-``p`` boundaries are recalibrated, by the rule of the report's
+    recalibrated coverage (:func:`fold_scales`), and how often that kind of boundary holds the truth.
+
+    Recalibrated where ``recalibrate`` and the factors of level ``p`` exist and are finite: the stored
+    ``calibration``'s, else those fitted on the scored windows outside ``drawn_fold``. Else raw.
+
+    Args:
+        collector: the scored windows' uncertainty (:func:`collect_uncertainty`).
+        drawn_fold: the drawn window's fold (as :meth:`UncertaintyCollector.arrays` folds the scored windows).
+        recalibration: the report's ``recalibration`` (how ``calibration``, or the cross-fit, recalibrates).
+        frames: the report's horizon frames, over which the coverage is averaged.
+    Returns:
+        the drawn window's factors of level ``p`` as a Calibration (None: raw), the recalibration it names
+        (None: raw), and the coverage of that kind of boundary over the scored windows and ``frames``.
+    """
+    scores = collector.arrays()
+    d2, fold = scores["d2"], scores["fold"]  # (W, T, J), (W,)
+    scales = None
+    if recalibrate and (calibration is None or float(p) in calibration.scale):
+        scales = fold_scales(d2, fold, calibration, (p,))
+        if not all(np.isfinite(s[p]).all() for s in scales):  # too few windows for level p
+            scales = None
+    if scales is None:
+        own = coverage(d2, (p,), collector.own_scale((p,), d2.shape[1]))[p]
+        return None, None, float(np.mean(own[frames]))
+    covered = fold_coverage(d2, fold, scales, p)
+    drawn = Calibration(scale={float(p): np.asarray(scales[drawn_fold][p], np.float64)})
+    return drawn, recalibration, float(np.mean(covered[frames]))
+
+
+def raw_coverage(collector: UncertaintyCollector, levels: Sequence[float], output_frames: int) -> dict:
+    """``{p: (T,)}`` the scored windows' raw coverage at each of ``levels``: the fraction of true joint
+    positions inside the model's own level-``p`` ellipsoids per future frame (the reliability curves)."""
+    d2 = collector.arrays()["d2"]  # (W, T, J)
+    return coverage(d2, levels, collector.own_scale(levels, output_frames))

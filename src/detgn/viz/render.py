@@ -21,8 +21,8 @@ from detgn.evaluate import EvalResult, ScoredWindows, horizons
 from detgn.fileio import write_json
 from detgn.forecast import SamplingForecaster
 from detgn.uncertainty.boundaries import Boundaries
-from detgn.uncertainty.calibration import Calibration, coverage
-from detgn.uncertainty.report import UncertaintyCollector, fold_coverage, fold_scales
+from detgn.uncertainty.calibration import Calibration
+from detgn.uncertainty.report import boundary_calibration, raw_coverage
 from detgn.viz.options import VizOptions
 from detgn.viz.scene import ForecastScene, boundaries, boundary_label, forecast_scene
 
@@ -130,10 +130,11 @@ def render(
     hz_frames = [k for _, k in horizons(tw.output_frames, tw.fps)]
     at = _stats_position(tw, scored.windows, action, window)
     drawn_fold = int(scored.collector.arrays()["fold"][at]) if at is not None else 0  # not scored: no fold
-    drawn_calibration, drawn = drawn_boundaries(
+    drawn_calibration, how, covered = boundary_calibration(
         scored.collector, drawn_fold, options.p, calibration, report.recalibration, hz_frames,
         options.draw_recalibrated,
     )  # fmt: skip
+    drawn = DrawnBoundaries(options.p, how, covered, len(scored.collector.arrays()["d2"]))
     res = VizResult(model=model, baselines=scored.baselines, scene=scene, drawn=drawn)
     res.files.update(
         _draw_window(scene, boundaries(scene, options.p, drawn_calibration), out, options, drawn)
@@ -178,8 +179,7 @@ def _draw_numbers(scored: ScoredWindows, tw: EvalWindows, out: Path) -> dict[str
     t = tw.output_frames
     hz = horizons(t, tw.fps)
     levels = tuple(float(p) for p in RELIABILITY_LEVELS)
-    d2 = scored.collector.arrays()["d2"]  # (W, T, J_pred)
-    curves = coverage(d2, levels, scored.collector.own_scale(levels, t))  # the report's raw coverage
+    curves = raw_coverage(scored.collector, levels, t)  # the report's raw coverage
     count = sum(model.windows.values())
     where = f"{tw.dataset} {'/'.join(tw.subjects)} {', '.join(stats.starts)}: {count} windows"
     joints = str(len(tw.eval_joints.predicted))
@@ -204,24 +204,6 @@ def _draw_numbers(scored: ScoredWindows, tw: EvalWindows, out: Path) -> dict[str
     return files
 
 
-def moving_window(tw: EvalWindows, action: str) -> int:
-    """The window ``detgn viz`` draws by default: the index into ``tw.windows(action)`` of the window whose
-    forecast horizon moves most, by the mean path length (mm) of the predicted joints from the last
-    observed frame to the last forecast frame (the first of equals). A recording's first window is often
-    a person standing still (Human3.6M's T-pose), which shows nothing of the forecast."""
-    n, t = tw.input_frames, tw.output_frames
-    pred = list(tw.eval_joints.predicted)
-    scores = []
-    for motion, starts in tw.starts.get(action, []):
-        x = motion.positions[:, pred].astype(np.float64)
-        step = np.linalg.norm(np.diff(x, axis=0), axis=-1).mean(axis=1)  # (frames - 1,) mm per frame
-        path = np.concatenate([[0.0], np.cumsum(step)])  # path[f]: mm travelled from frame 0 to frame f
-        scores.append(path[starts + n + t - 1] - path[starts + n - 1])
-    if not scores or not sum(len(s) for s in scores):
-        raise ValueError(f"no {action} windows to draw")
-    return int(np.argmax(np.concatenate(scores)))
-
-
 def context_links(tw: EvalWindows, action: str) -> tuple[tuple[int, int], ...]:
     """The links of the context groups (partner, robot) that ``tw``'s windows of ``action`` carry after the
     target's joints, as index pairs into those context joints (none without context)."""
@@ -230,45 +212,6 @@ def context_links(tw: EvalWindows, action: str) -> tuple[tuple[int, int], ...]:
     j = tw.eval_joints.skeleton.num_joints
     links = tw.starts[action][0][0].skeleton.segments  # the recordings' stacked skeleton: target, context
     return tuple((a - j, b - j) for a, b in links if a >= j and b >= j)
-
-
-def drawn_boundaries(
-    collector: UncertaintyCollector,
-    drawn_fold: int,
-    p: float,
-    calibration: Calibration | None,
-    recalibration: str,
-    frames: list[int],
-    recalibrate: bool = True,
-) -> tuple[Calibration | None, DrawnBoundaries]:
-    """The calibration the drawn window's boundaries are built with and what they are, by the rule of the
-    report's recalibrated coverage (:func:`detgn.uncertainty.report.fold_scales`).
-
-    Recalibrated where ``recalibrate`` and the factors of level ``p`` exist and are finite: the stored
-    ``calibration``'s, else those fitted on the scored windows outside ``drawn_fold``. Else raw.
-
-    Args:
-        collector: the scored windows' uncertainty (:func:`detgn.uncertainty.report.collect_uncertainty`).
-        drawn_fold: the drawn window's fold (as :meth:`~detgn.uncertainty.report.UncertaintyCollector.arrays`
-            folds the scored windows).
-        recalibration: the report's ``recalibration`` (how ``calibration``, or the cross-fit, recalibrates).
-        frames: the report's horizon frames, over which the coverage is averaged.
-    Returns:
-        ``(the drawn window's factors of level p as a Calibration, or None for raw, DrawnBoundaries)``.
-    """
-    scores = collector.arrays()
-    d2, fold = scores["d2"], scores["fold"]  # (W, T, J), (W,)
-    scales = None
-    if recalibrate and (calibration is None or float(p) in calibration.scale):
-        scales = fold_scales(d2, fold, calibration, (p,))
-        if not all(np.isfinite(s[p]).all() for s in scales):  # too few windows for level p
-            scales = None
-    if scales is None:
-        own = coverage(d2, (p,), collector.own_scale((p,), d2.shape[1]))[p]
-        return None, DrawnBoundaries(p, None, float(np.mean(own[frames])), len(d2))
-    covered = fold_coverage(d2, fold, scales, p)
-    drawn = DrawnBoundaries(p, recalibration, float(np.mean(covered[frames])), len(d2))
-    return Calibration(scale={float(p): np.asarray(scales[drawn_fold][p], np.float64)}), drawn
 
 
 def _stats_position(tw: EvalWindows, stats: EvalWindows, action: str, window: int) -> int | None:
