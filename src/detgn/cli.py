@@ -18,7 +18,7 @@ import sys
 from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
 
 import tyro
 
@@ -132,22 +132,19 @@ def run_viz(cfg: VizConfig) -> Path:
     output folder."""
     import torch
 
-    from detgn.data.datasets import get_dataset
     from detgn.data.windows import moving_window
     from detgn.evaluate import score_windows
     from detgn.model.ensemble import EnsembleForecaster
     from detgn.model.shipped import model_calibration
     from detgn.viz.render import drawn_scene, render
-    from detgn.viz.selection import check_viz_flags, viz_windows
+    from detgn.viz.selection import check_viz_flags, draw_options, viz_windows
 
     data = check_viz_flags(cfg)
     torch.manual_seed(cfg.seed)
     forecaster = EnsembleForecaster.from_path(cfg.model, device=cfg.device)
     tw, action, where = viz_windows(cfg, forecaster, data)
     window = moving_window(tw, action) if cfg.window is None else cfg.window
-    axis = get_dataset(cfg.data.dataset).vertical_axis
-    up: Literal["x", "y", "z"] = ("x", "y", "z")[axis] if axis is not None else "y"
-    options = replace(cfg.draw, up=cfg.draw.up or up)
+    options = draw_options(cfg)
     calibration = model_calibration(cfg.model, tw.subjects, tw.output_frames) if cfg.calibrated else None
     title = f"{Path(cfg.model).name}: {where} {action} ({tw.protocol}), window {window}"
     # the drawn window first: a seeded run draws its samples in the order it always has

@@ -3,7 +3,8 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import replace
+from typing import TYPE_CHECKING, Literal
 
 from detgn import checks
 from detgn.config import VizConfig
@@ -13,6 +14,7 @@ if TYPE_CHECKING:
     from detgn.data.defaults import DataSelection
     from detgn.data.windows import EvalWindows
     from detgn.model.ensemble import EnsembleForecaster
+    from detgn.viz.options import VizOptions
 
 
 def check_viz_flags(cfg: VizConfig) -> DataSelection | None:
@@ -63,3 +65,10 @@ def viz_windows(
         what = f"{action} windows" if action else "windows"
         raise ValueError(f"no {what} for {', '.join(data.subjects)} under {data.root} ({data.protocol})")
     return tw, action, f"{cfg.data.dataset} {'/'.join(data.subjects)}"
+
+
+def draw_options(cfg: VizConfig) -> VizOptions:
+    """``cfg.draw`` with the up axis filled in: ``--up``, else the dataset's vertical axis, else y."""
+    axis = get_dataset(cfg.data.dataset).vertical_axis
+    up: Literal["x", "y", "z"] = ("x", "y", "z")[axis] if axis is not None else "y"
+    return replace(cfg.draw, up=cfg.draw.up or up)
