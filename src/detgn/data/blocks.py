@@ -32,14 +32,14 @@ class TimeBlocks:
     every: int = 10
     frames: int = 400
 
-    def select(self, starts: np.ndarray, length: int, part: BlockPart, key: str = "") -> np.ndarray:
-        """The ``starts`` (window start frames of the recording named ``key``) whose ``length``-frame
-        windows lie in ``part``'s blocks (``all``: every one)."""
+    def select(self, starts: np.ndarray, length: int, part: BlockPart, source: object = None) -> np.ndarray:
+        """The ``starts`` (window start frames of the recording read from ``source``, its file) whose
+        ``length``-frame windows lie in ``part``'s blocks (``all``: every one)."""
         if part == "all":
             return starts
         block = starts // self.frames
         inside = block == (starts + length - 1) // self.frames
-        role = (block + zlib.crc32(key.encode())) % self.every
+        role = (block + zlib.crc32(recording_key(source).encode())) % self.every
         wanted = {"heads": role == 0, "calibration": role == self.every // 2}.get(
             part, (role != 0) & (role != self.every // 2)
         )

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from detgn.data.blocks import TIME_BLOCKS, BlockPart, recording_key
+from detgn.data.blocks import TIME_BLOCKS, BlockPart
 from detgn.data.motion import DataError, Motion
 from detgn.skeleton import EvalJoints
 
@@ -230,15 +230,12 @@ class EvalWindows:
         if part == "all":
             return self
         length = self.input_frames + self.output_frames
-        kept = {
-            action: [
-                (m, TIME_BLOCKS.select(s, length, part, recording_key(m.meta.get("source"))))
-                for m, s in pairs
-            ]
-            for action, pairs in self.starts.items()
-        }
-        kept = {a: [(m, s) for m, s in pairs if len(s)] for a, pairs in kept.items()}
-        return replace(self, starts={a: pairs for a, pairs in kept.items() if pairs}, blocks=part)
+        kept: dict[str, list[tuple[Motion, np.ndarray]]] = {}
+        for action, pairs in self.starts.items():
+            chosen = [(m, TIME_BLOCKS.select(s, length, part, m.meta.get("source"))) for m, s in pairs]
+            if chosen := [(m, s) for m, s in chosen if len(s)]:
+                kept[action] = chosen
+        return replace(self, starts=kept, blocks=part)
 
 
 def motion_windows(

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
-from typing import Literal
+from typing import Literal, get_args
 
 import torch
 from torch import nn
@@ -18,7 +18,8 @@ from detgn.model.dct import dct_pair
 from detgn.model.layers import MemberConv1d, MemberDropout, MemberGATLayer, MemberLayerNorm
 from detgn.model.mlp import MLPTrunk
 
-BACKBONES = ("tgn", "mlp")
+Backbone = Literal["tgn", "mlp"]
+BACKBONES: tuple[str, ...] = get_args(Backbone)
 """Registered trunks (:attr:`TGNConfig.backbone`)."""
 
 
@@ -26,7 +27,7 @@ BACKBONES = ("tgn", "mlp")
 class TGNConfig:
     """Architecture of one TGN and the size of its ensemble. Positions are in metres inside the net."""
 
-    backbone: Literal["tgn", "mlp"] = "tgn"
+    backbone: Backbone = "tgn"
     """The trunk that turns the observation into features (BACKBONES): ``tgn``, the paper's GAT-Res
     blocks and TCN; ``mlp``, siMLPe-style FCs over the DCT coefficients (:mod:`detgn.model.mlp`). The
     output stage and the covariance heads are the same for both."""

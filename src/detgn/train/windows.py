@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from detgn.config import ResolvedTrainConfig, TrainConfig
-from detgn.data.blocks import TIME_BLOCKS, recording_key
+from detgn.data.blocks import TIME_BLOCKS
 from detgn.data.cache import cached_frames
 from detgn.data.datasets import get_dataset
 from detgn.data.groups import GroupedMotion
@@ -85,10 +85,7 @@ class TrainingWindows:
         offsets = np.cumsum([0, *lengths[:-1]])
         starts = [
             TIME_BLOCKS.select(
-                training_starts(n, self.length, cfg.data.stride),
-                self.length,
-                cfg.data.blocks,
-                recording_key(src),
+                training_starts(n, self.length, cfg.data.stride), self.length, cfg.data.blocks, src
             )
             + o
             for n, o, src in zip(lengths, offsets, sources, strict=True)

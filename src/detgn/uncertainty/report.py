@@ -411,7 +411,7 @@ def boundary_calibration(
         if not all(np.isfinite(s[p]).all() for s in scales):  # too few windows for level p
             scales = None
     if scales is None:
-        own = coverage(d2, (p,), collector.own_scale((p,), d2.shape[1]))[p]
+        own = raw_coverage(collector, (p,), d2.shape[1])[p]
         return None, None, float(np.mean(own[frames]))
     covered = fold_coverage(d2, fold, scales, p)
     drawn = Calibration(scale={float(p): np.asarray(scales[drawn_fold][p], np.float64)})
