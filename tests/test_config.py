@@ -10,9 +10,11 @@ from detgn.train import TrainConfig
 
 
 def test_train_out_follows_the_dataset_and_frames():
-    assert TrainConfig().resolve().out == Path("runs/h36m-10-25")
-    assert TrainConfig.from_flat(dataset="cmu", output_frames=50).resolve().out == Path("runs/cmu-10-50")
-    assert TrainConfig.from_flat(dataset="cmu", out=Path("x")).resolve().out == Path("x")
+    root = Path("somewhere")  # given, so that resolving needs no data folder
+    assert TrainConfig.from_flat(root=root).resolve().out == Path("runs/h36m-10-25")
+    cmu50 = TrainConfig.from_flat(dataset="cmu", root=root, output_frames=50)
+    assert cmu50.resolve().out == Path("runs/cmu-10-50")
+    assert TrainConfig.from_flat(dataset="cmu", root=root, out=Path("x")).resolve().out == Path("x")
 
 
 def test_resolve_sets_every_data_setting():

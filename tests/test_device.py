@@ -73,14 +73,15 @@ def test_every_verb_that_runs_the_network_takes_device():
 
 
 def test_train_resolves_the_device_and_refuses_cuda_without_one(no_cuda, tmp_path):
-    assert TrainConfig.from_flat(out=tmp_path).resolve().device == "cpu"
+    # --root given, so that resolving needs no data folder
+    assert TrainConfig.from_flat(out=tmp_path, root=tmp_path).resolve().device == "cpu"
     with pytest.raises(ValueError, match="--device cuda"):
-        check_config(TrainConfig.from_flat(out=tmp_path, device="cuda").resolve())
+        check_config(TrainConfig.from_flat(out=tmp_path, root=tmp_path, device="cuda").resolve())
 
 
 def test_the_cli_prints_the_device_error_in_one_line_and_exits_2(no_cuda, tmp_path, capsys):
     with pytest.raises(SystemExit) as done:
-        main(["train", "--device", "cuda", "--out", str(tmp_path / "run")])
+        main(["train", "--device", "cuda", "--root", str(tmp_path), "--out", str(tmp_path / "run")])
     assert done.value.code == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("detgn train: error: --device cuda: torch finds no CUDA device") and "\n" not in err
