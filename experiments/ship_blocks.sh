@@ -1,8 +1,8 @@
 #!/bin/bash
-# The shipped h36m-10-25 and cmu-demo-10-25: mlp-backbone means, Student-t heads fitted on held-out time
-# blocks, calibrated on other held-out blocks of the training data, checked on validation data that fitted
+# The shipped h36m-10-25 and cmu-demo-10-25: means of one preset (PRESET: mlp, the default, or cpu, the
+# TGN), Student-t heads fitted on held-out time blocks, calibrated on other held-out blocks of the training data, checked on validation data that fitted
 # neither (Human3.6M: S11; CMU: the val part of experiments/cmu_split.py, the demo clip among it):
-#   experiments/ship_mlp.sh h36m|cmu [members|heads|calibrate|eval|ship|all]      (default: all)
+#   [PRESET=cpu] experiments/ship_blocks.sh h36m|cmu [members|heads|calibrate|eval|ship|all]      (default: all)
 # members: members $MEMBERS (default "0 1 2"; two cores: MEMBERS=0 and MEMBERS=1 side by side, then 2), each
 #   an independent job on the train blocks of the training data (detgn.data.blocks.TimeBlocks; validation
 #   picks the epoch), EPOCHS (default 36) epochs of 19,200 windows, resumed where it stopped.
@@ -20,6 +20,7 @@ source "$here/steps.sh"
 dataset=${1:?h36m or cmu}
 stage=${2:-all}
 read -r -a members <<< "${MEMBERS:-0 1 2}"
+preset=${PRESET:-mlp}
 case $dataset in
   h36m)
     data=(--dataset h36m --root "${DETGN_DATA:-./data}/h36m")
@@ -43,13 +44,13 @@ case $dataset in
     step=0.3  # the step online-steps-val.json favours
     name=cmu-demo-10-25
     ;;
-  *) echo "ship_mlp.sh: unknown dataset '$dataset' (h36m or cmu)" >&2; exit 2 ;;
+  *) echo "ship_blocks.sh: unknown dataset '$dataset' (h36m or cmu)" >&2; exit 2 ;;
 esac
-means=runs/ship-$dataset-mlp-means
-heads=runs/ship-$dataset-mlp-heads
+means=runs/ship-$dataset-$preset-means
+heads=runs/ship-$dataset-$preset-heads
 if [[ $stage == members || $stage == all ]]; then
   for k in "${members[@]}"; do
-    train_step "$means-m$k" "${data[@]}" "${training[@]}" --preset mlp --member "$k" --blocks train \
+    train_step "$means-m$k" "${data[@]}" "${training[@]}" --preset "$preset" --member "$k" --blocks train \
       --uncertainty paper --dropout 0 "${recipe[@]}" --epochs "${EPOCHS:-36}" --patience 10 \
       --samples-per-epoch 19200
   done
