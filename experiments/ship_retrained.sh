@@ -75,7 +75,7 @@ if [[ $stage == ship || $stage == all ]]; then
   if [[ $dataset == h36m ]]; then
     SAMPLES=0 bash "$here/eval_h36m.sh" "$heads" 25 docs/results/h36m-10-25
   else
-    out=docs/results/cmu-demo-10-25
+    out=docs/results/cmu-demo-10-25-tgn
     mkdir -p "$out"
     for baseline in zero-velocity constant-velocity; do
       "$detgn" eval --model "$baseline" "${data[@]}" --subjects val --protocol all --json "$out/$baseline-all.json" > /dev/null

@@ -101,8 +101,8 @@ def calibration_note(forecaster, tw, horizons_ms: list[int]) -> str:
     online = online_report(forecaster, tw, online_step(None, stored), stored)
     cov = online["coverage"]["0.95"]
     return (
-        "\nWhy the recalibrated rows miss p: the stored factors were fitted on six other CMU actions, and "
-        "walking moves unlike them (a shift).\n"
+        "\nWhy the recalibrated rows miss p: the stored factors were fitted on held-out blocks of other "
+        "CMU recordings, and one clip of one person is a shift from them.\n"
         + _row("p = 0.95  online (Predictor)", cov, "7.3f")
         + f"\n  (the streaming Predictor's online update, from the stored factors, over this one "
         f"{tw.counts()['walking'] + tw.input_frames + tw.output_frames - 1}-frame clip; long-run "
