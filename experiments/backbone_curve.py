@@ -18,7 +18,7 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
 
 def curve(metrics: Path) -> tuple[list[float], list[float]]:
@@ -26,7 +26,8 @@ def curve(metrics: Path) -> tuple[list[float], list[float]]:
     per_epoch = config["train"]["samples_per_epoch"]
     with metrics.open() as f:
         rows = list(csv.DictReader(f))
-    return [int(r["epoch"]) * per_epoch / 1e6 for r in rows], [float(r["val_ensemble_mpjpe_mm"]) for r in rows]
+    windows = [int(r["epoch"]) * per_epoch / 1e6 for r in rows]
+    return windows, [float(r["val_ensemble_mpjpe_mm"]) for r in rows]
 
 
 def main() -> None:

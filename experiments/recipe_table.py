@@ -1,5 +1,6 @@
-"""The recipe-ablation table (docs/results/recipe-ablations.md) from the rows of experiments/recipe_ablations.sh:
-per row, the ensemble-mean MPJPE on S11 `mao256` (32 joints, per horizon) from ``detgn eval --json``,
+"""The recipe-ablation table (docs/results/recipe-ablations.md) from the rows of
+experiments/recipe_ablations.sh: per row, the ensemble-mean MPJPE on S11 `mao256` (32 joints, per horizon)
+from ``detgn eval --json``,
 its change against the baseline row, the members' mean, and the row's training wall time from its
 metrics.csv. Usage::
 
