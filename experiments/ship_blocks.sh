@@ -2,7 +2,7 @@
 # The shipped h36m-10-25 and cmu-demo-10-25: means of one preset (PRESET: mlp, the default, or cpu, the
 # TGN), Student-t heads fitted on held-out time blocks, calibrated on other held-out blocks of the training data, checked on validation data that fitted
 # neither (Human3.6M: S11; CMU: the val part of experiments/cmu_split.py, the demo clip among it):
-#   [PRESET=cpu] experiments/ship_blocks.sh h36m|cmu [members|heads|calibrate|eval|ship|all]      (default: all)
+#   [PRESET=cpu] [WIDTH=192] experiments/ship_blocks.sh h36m|cmu [members|heads|calibrate|eval|ship|all]      (default: all)
 # members: members $MEMBERS (default "0 1 2"; two cores: MEMBERS=0 and MEMBERS=1 side by side, then 2), each
 #   an independent job on the train blocks of the training data (detgn.data.blocks.TimeBlocks; validation
 #   picks the epoch), EPOCHS (default 36) epochs of 19,200 windows, resumed where it stopped.
@@ -10,7 +10,7 @@
 #   trained on), every other weight frozen.
 # calibrate: assembles the heads and fits the conformal factors on the calibration blocks of the training
 #   data (protocol all), with the online step chosen on validation.
-# eval: validation into docs/results/NAME (offline, uncertainty, the online replay).
+# eval: validation into docs/results/NAME or $OUT (offline, uncertainty, the online replay).
 # ship: copies the weights into the package (experiments/ship_model.py). Finished steps are skipped.
 set -euo pipefail
 detgn=${DETGN:-.venv/bin/detgn}
@@ -21,6 +21,9 @@ dataset=${1:?h36m or cmu}
 stage=${2:-all}
 read -r -a members <<< "${MEMBERS:-0 1 2}"
 preset=${PRESET:-mlp}
+arch=(--preset "$preset")
+[[ -n ${WIDTH:-} ]] && arch+=(--width "$WIDTH")
+tag=$preset${WIDTH:+-w$WIDTH}
 case $dataset in
   h36m)
     data=(--dataset h36m --root "${DETGN_DATA:-./data}/h36m")
@@ -46,11 +49,11 @@ case $dataset in
     ;;
   *) echo "ship_blocks.sh: unknown dataset '$dataset' (h36m or cmu)" >&2; exit 2 ;;
 esac
-means=runs/ship-$dataset-$preset-means
-heads=runs/ship-$dataset-$preset-heads
+means=runs/ship-$dataset-$tag-means
+heads=runs/ship-$dataset-$tag-heads
 if [[ $stage == members || $stage == all ]]; then
   for k in "${members[@]}"; do
-    train_step "$means-m$k" "${data[@]}" "${training[@]}" --preset "$preset" --member "$k" --blocks train \
+    train_step "$means-m$k" "${data[@]}" "${training[@]}" "${arch[@]}" --member "$k" --blocks train \
       --uncertainty paper --dropout 0 "${recipe[@]}" --epochs "${EPOCHS:-36}" --patience 10 \
       --samples-per-epoch 19200
   done
@@ -73,7 +76,7 @@ if [[ $stage == calibrate || $stage == all ]]; then
   fi
 fi
 if [[ $stage == eval || $stage == all ]]; then
-  out=docs/results/$name
+  out=${OUT:-docs/results/$name}
   if [[ $dataset == h36m ]]; then
     SAMPLES=0 bash "$here/eval_h36m.sh" "$heads" 25 "$out"
     "$detgn" eval --model "$heads" "${data[@]}" "${val[@]}" --protocol mao256 --uncertainty --online --volume \
