@@ -132,6 +132,7 @@ class TrainDataConfig:
     train on) or all. Validation windows are never cut."""
     stride: int = 1  # Frame step between training windows.
     val_stride: int = 1  # Node-group datasets: step between validation windows (1: every window).
+    balance: Literal["windows", "actions"] = "windows"  # Draw every window equally often, or every action.
 
     def training(self) -> DataConfig:
         """The training recordings as a DataConfig (subjects: ``train_subjects``)."""
@@ -156,6 +157,7 @@ class ResolvedTrainData:
     blocks: BlockPart
     stride: int
     val_stride: int
+    balance: Literal["windows", "actions"] = "windows"
 
 
 @dataclass(frozen=True)
@@ -284,7 +286,7 @@ class TrainConfig:
         data = ResolvedTrainData(
             dataset=d.dataset, root=train.root, train_subjects=train.subjects, val_subjects=val.subjects,
             val_protocol=cast(ProtocolName, val.protocol), actions=d.actions, blocks=d.blocks,
-            stride=d.stride, val_stride=d.val_stride,
+            stride=d.stride, val_stride=d.val_stride, balance=d.balance,
         )  # fmt: skip
         out = self.run.out or Path(f"runs/{d.dataset}-{m.input_frames}-{m.output_frames}")
         run = replace(self.run, out=out, device=cast(Device, resolve_device(self.run.device)))

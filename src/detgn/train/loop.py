@@ -133,7 +133,7 @@ def train_process(cfg: ResolvedTrainConfig, procs: processes.Processes) -> Path:
         state.epoch < cfg.optim.epochs and state.stale < cfg.optim.patience and not _out_of_time(cfg, state)
     ):
         epoch = state.epoch
-        order = epoch_order(cfg, len(data.starts), epoch, ids)
+        order = epoch_order(cfg, len(data.starts), epoch, ids, data.weights)
         draws = augment.draws(len(order), epoch) if augment else {}
         if cfg.run.max_steps:
             order = order[: max(cfg.run.max_steps - state.steps, 0)]

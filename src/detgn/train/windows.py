@@ -43,12 +43,13 @@ class TrainingWindows:
         def load(part: str) -> tuple[list[GroupedMotion], SkippedFiles]:
             return dataset.load(cfg.data.root, part, task, actions, self.length)
 
-        first, sources, lengths, skipped = None, [], [], []
+        first, sources, lengths, skipped, labels = None, [], [], [], []
         for part in parts:  # what the windows come from, one part in memory at a time
             recordings, left_out = load(part)
             first = recordings[0] if first is None and recordings else first
             sources += [rec.meta.get("source") for rec in recordings]
             lengths += [rec.num_frames for rec in recordings]
+            labels += [str(rec.meta.get("action", "")) for rec in recordings]
             skipped.append(left_out)
         self.missing = SkippedFiles.joined(skipped)
         # node-group datasets say why each file was left out; Human3.6M and CMU count their gaps
@@ -91,6 +92,7 @@ class TrainingWindows:
             for n, o, src in zip(lengths, offsets, sources, strict=True)
         ]
         self.starts = np.concatenate(starts)
+        self.weights = None if cfg.data.balance == "windows" else action_weights(starts, labels)
 
     def bone_range_mm(self, sample: int = 10) -> list[list[float]]:
         """``(S, 2)`` the 0.1 and 99.9 percentile length of each predicted-skeleton segment over every
@@ -116,16 +118,36 @@ class TrainingWindows:
         return torch.from_numpy(w.reshape(*w.shape[:-2], -1))
 
 
+def action_weights(starts: Sequence[np.ndarray], labels: Sequence[str]) -> np.ndarray:
+    """``(W,)`` draw probabilities that give every action label the same share of an epoch (each
+    recording's windows ``starts[i]`` carry ``labels[i]``; within an action, every window alike)."""
+    per_window = np.concatenate(
+        [np.full(len(s), lab, dtype=object) for s, lab in zip(starts, labels, strict=True)]
+    )
+    names, inverse, counts = np.unique(per_window.astype(str), return_inverse=True, return_counts=True)
+    w = 1.0 / (len(names) * counts[inverse])
+    return w / w.sum()
+
+
 def epoch_order(
-    cfg: TrainConfig | ResolvedTrainConfig, n_windows: int, epoch: int, members: Sequence[int] | None = None
+    cfg: TrainConfig | ResolvedTrainConfig,
+    n_windows: int,
+    epoch: int,
+    members: Sequence[int] | None = None,
+    weights: np.ndarray | None = None,
 ) -> np.ndarray:
     """``(steps, B, M)`` window indices of one epoch for ``members`` (default: :func:`member_ids`);
-    member ``k``'s order depends on (seed, k, epoch)."""
+    member ``k``'s order depends on (seed, k, epoch). ``weights`` ``(n_windows,)``: draw with replacement
+    at these probabilities (``--balance actions``) instead of a permutation."""
     per_member = cfg.optim.samples_per_epoch or n_windows
     steps = per_member // cfg.optim.batch_size
     cols = []
     for k in member_ids(cfg.model) if members is None else members:
         rng = np.random.default_rng([cfg.run.seed, k, epoch])
+        if weights is not None:
+            draw = rng.choice(n_windows, steps * cfg.optim.batch_size, p=weights)
+            cols.append(draw.reshape(steps, cfg.optim.batch_size))
+            continue
         perm = rng.permutation(n_windows)
         if per_member > n_windows:
             perm = np.concatenate([perm, rng.integers(0, n_windows, per_member - n_windows)])
