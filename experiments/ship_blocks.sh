@@ -41,8 +41,9 @@ case $dataset in
     fit=(--subjects train)
     training=(--train-subjects train --val-subjects val --val-protocol all)
     val=(--subjects val)
-    # CMU's training split is small: augmentation keeps it from overfitting (docs/results/cmu.md)
-    recipe=(--augment mirror rotate)
+    # CMU's training split is small: augmentation keeps it from overfitting; val averages over actions,
+    # one of which holds half the training frames: draw every action equally often (docs/results/cmu.md)
+    recipe=(--augment mirror rotate --balance actions)
     steps=(0.1 0.2 0.3)
     step=0.3  # the step online-steps-val.json favours
     name=cmu-demo-10-25
