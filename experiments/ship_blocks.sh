@@ -2,7 +2,7 @@
 # The shipped h36m-10-25 and cmu-demo-10-25: means of one preset (PRESET: mlp, the default, or cpu, the
 # TGN), Student-t heads fitted on held-out time blocks, calibrated on other held-out blocks of the training data, checked on validation data that fitted
 # neither (Human3.6M: S11; CMU: the val part of experiments/cmu_split.py, the demo clip among it):
-#   [PRESET=cpu] [WIDTH=192] experiments/ship_blocks.sh h36m|cmu [members|heads|calibrate|eval|ship|all]      (default: all)
+#   [PRESET=cpu] [WIDTH=192] [FRAMES=50] experiments/ship_blocks.sh h36m|cmu [members|heads|calibrate|eval|ship|all]      (default: all)
 # members: members $MEMBERS (default "0 1 2"; two cores: MEMBERS=0 and MEMBERS=1 side by side, then 2), each
 #   an independent job on the train blocks of the training data (detgn.data.blocks.TimeBlocks; validation
 #   picks the epoch), EPOCHS (default 36) epochs of 19,200 windows, resumed where it stopped.
@@ -23,7 +23,9 @@ read -r -a members <<< "${MEMBERS:-0 1 2}"
 preset=${PRESET:-mlp}
 arch=(--preset "$preset")
 [[ -n ${WIDTH:-} ]] && arch+=(--width "$WIDTH")
-tag=$preset${WIDTH:+-w$WIDTH}
+# FRAMES: observed frames other than the paper's 10 (a second model; the members stage only, so far)
+[[ -n ${FRAMES:-} ]] && arch+=(--input-frames "$FRAMES")
+tag=$preset${WIDTH:+-w$WIDTH}${FRAMES:+-n$FRAMES}
 case $dataset in
   h36m)
     data=(--dataset h36m --root "${DETGN_DATA:-./data}/h36m")

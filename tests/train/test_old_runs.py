@@ -47,7 +47,10 @@ def test_an_old_run_folder_resumes_with_todays_flags(tmp_path):
     assert rows[:2] == old_rows and len(rows) == 3 and rows[2].startswith("2,6,")  # epoch 2: 4 more steps
     config = json.loads((run / "config.json").read_text())
     assert config["model"]["backbone"] == "mlp" and config["model"]["members"] == 2
-    assert set(config["train"]) == set(saved)  # config.json keeps its flat "train" object
+    # config.json keeps its flat "train" object; flags added since only add keys, at their defaults
+    added = set(config["train"]) - set(saved)
+    assert set(saved) <= set(config["train"]) and added == {"balance"}
+    assert config["train"]["balance"] == "windows"
     assert read_checkpoint(run / "last.safetensors").state.epoch == 2
 
 
