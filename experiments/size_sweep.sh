@@ -20,10 +20,9 @@ minutes=${2:?minutes}
 member=${3:-0}
 prefix=${PREFIX:-size}
 out=runs/$prefix-$preset-m$member
-carried=experiments/carried/$prefix-$preset-m$member  # a committed checkpoint of an unfinished run (lost machines)
-if [[ ! -f $out/last.safetensors && -f $carried/last.safetensors ]]; then
-  mkdir -p "$out" && cp "$carried"/last.safetensors "$carried"/last.safetensors.sha256 "$out"/
-fi
+# shellcheck source=experiments/steps.sh
+source "$(dirname "$0")/steps.sh"
+restore_carried "$out"  # a committed checkpoint of an unfinished run (lost machines)
 resume=()
 [[ -f $out/last.safetensors ]] && resume=(--resume)
 # shellcheck disable=SC2086  # DATA and RECIPE are word lists
