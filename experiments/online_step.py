@@ -36,14 +36,15 @@ def main() -> None:
     a = ap.parse_args()
     forecaster = make_forecaster(a.model, 1, "cpu")
     task = task_for_model(forecaster.info, "", None, None, None)
-    tw = test_windows(a.dataset, a.root, tuple(a.subjects), WindowSpec("all", 10, 25, task=task))
-    stored = None if a.cold else model_calibration(a.model, a.subjects, 25)
+    n, t = forecaster.model.cfg.input_frames, forecaster.model.cfg.output_frames  # the model's own
+    tw = test_windows(a.dataset, a.root, tuple(a.subjects), WindowSpec("all", n, t, task=task))
+    stored = None if a.cold else model_calibration(a.model, a.subjects, t)
     recordings = list(prepare(forecaster, tw, keep_samples=False))
     out = {"model": a.model, "dataset": a.dataset, "subjects": a.subjects, "steps": {}}
     print(f"{a.model} on {a.dataset} {'/'.join(a.subjects)}: {len(recordings)} recordings, "
           f"start {'stored' if stored else 'own levels'}")  # fmt: skip
     for step in a.steps:
-        block = replay(recordings, 10, 25, tw.fps, step, stored)
+        block = replay(recordings, n, t, tw.fps, step, stored)
         out["steps"][str(step)] = block
         cov = {p: np.asarray(block["coverage"][p]) for p in ("0.9", "0.95", "0.99")}
         ratio = np.asarray(block["radius_mm"]["0.95"]) / np.asarray(block["isotropic"]["radius_mm"]["0.95"])

@@ -23,7 +23,7 @@ read -r -a members <<< "${MEMBERS:-0 1 2}"
 preset=${PRESET:-mlp}
 arch=(--preset "$preset")
 [[ -n ${WIDTH:-} ]] && arch+=(--width "$WIDTH")
-# FRAMES: observed frames other than the paper's 10 (a second model; the members stage only, so far)
+# FRAMES: observed frames other than the paper's 10 (a second model, h36m-FRAMES-25)
 [[ -n ${FRAMES:-} ]] && arch+=(--input-frames "$FRAMES")
 tag=$preset${WIDTH:+-w$WIDTH}${FRAMES:+-n$FRAMES}
 case $dataset in
@@ -35,7 +35,7 @@ case $dataset in
     recipe=()
     steps=(0.05 0.1 0.2)
     step=0.1  # the step online-steps-val.json favours
-    name=h36m-10-25
+    name=h36m-${FRAMES:-10}-25
     ;;
   cmu)
     [[ -d runs/cmu-split ]] || .venv/bin/python "$here/cmu_split.py" "${DETGN_DATA:-./data}/cmu" runs/cmu-split
@@ -81,9 +81,9 @@ fi
 if [[ $stage == eval || $stage == all ]]; then
   out=${OUT:-docs/results/$name}
   if [[ $dataset == h36m ]]; then
-    SAMPLES=0 bash "$here/eval_h36m.sh" "$heads" 25 "$out"
+    SAMPLES=0 FRAMES=${FRAMES:-10} bash "$here/eval_h36m.sh" "$heads" 25 "$out"
     "$detgn" eval --model "$heads" "${data[@]}" "${val[@]}" --protocol mao256 --uncertainty --online --volume \
-      --json "$out/ensemble-mao256-online.json"
+      --input-frames "${FRAMES:-10}" --json "$out/ensemble-mao256-online.json"
   else
     mkdir -p "$out"
     for baseline in zero-velocity constant-velocity; do
