@@ -1,7 +1,7 @@
 # Sourced by the experiment chains (experiments/*.sh): resumable steps. Needs $detgn (the detgn executable).
 restore_carried() {  # OUT: a lost run folder back from its committed copy, experiments/carried/NAME
   local out=$1 carried=experiments/carried/${1##*/}
-  if [[ ! -f $out/last.safetensors && -f $carried/last.safetensors ]]; then
+  if [[ ! -f $out/last.safetensors && ! -f $out/.done && -d $carried ]]; then
     mkdir -p "$out" && cp -r "$carried"/. "$out"/
   fi
 }
