@@ -121,10 +121,8 @@ class TrainingWindows:
 def action_weights(starts: Sequence[np.ndarray], labels: Sequence[str]) -> np.ndarray:
     """``(W,)`` draw probabilities that give every action label the same share of an epoch (each
     recording's windows ``starts[i]`` carry ``labels[i]``; within an action, every window alike)."""
-    per_window = np.concatenate(
-        [np.full(len(s), lab, dtype=object) for s, lab in zip(starts, labels, strict=True)]
-    )
-    names, inverse, counts = np.unique(per_window.astype(str), return_inverse=True, return_counts=True)
+    per_window = np.repeat(np.asarray(labels, str), [len(s) for s in starts])
+    names, inverse, counts = np.unique(per_window, return_inverse=True, return_counts=True)
     w = 1.0 / (len(names) * counts[inverse])
     return w / w.sum()
 
