@@ -1,6 +1,6 @@
 #!/bin/bash
 # Backbones and input formulations at one equal budget on Human3.6M (docs/results/backbones.md):
-#   experiments/backbone_ablation.sh ROW [ROW ...]        rows: cpu mlp mlp-vel mlp-w192 mlp-n50 cpu-vel
+#   experiments/backbone_ablation.sh ROW [ROW ...]   rows: cpu mlp mlp-vel mlp-w192 mlp-n50 cpu-vel mlp-cos mlp-b128
 # One member (seed 0) per row, 20 epochs of 19,200 windows (384 k windows, 12,000 steps of 32), the
 # shipped means' recipe (paper mode, dropout 0, horizon weighting 0.5, Adam 1e-3 x 0.96 per epoch), bf16
 # where the CPU has it natively, one thread; the epoch of best S11 validation MPJPE is kept, then
@@ -18,6 +18,10 @@ for row in "$@"; do
     mlp-w192) arch=(--preset mlp --width 192) ;;
     mlp-n50) arch=(--preset mlp --input-frames 50) ;;
     cpu-vel) arch=(--preset cpu --velocity-input) ;;
+    # the recipe rather than the trunk: the learning rate to zero over the run, and 4x larger steps at
+    # the same windows (a quarter of the steps, twice the rate)
+    mlp-cos) arch=(--preset mlp --schedule cosine) ;;
+    mlp-b128) arch=(--preset mlp --schedule cosine --batch-size 128 --lr 0.002) ;;
     *) echo "backbone_ablation.sh: unknown row '$row'" >&2; exit 2 ;;
   esac
   out=runs/abl/$row-m0

@@ -3,7 +3,8 @@
 The forecasts are computed once (no trajectory samples: no energy score) and replayed through
 :func:`detgn.uncertainty.replay.replay` for each step; prints, per step, the long-run coverage range over
 the horizons at p = 0.9 / 0.95 / 0.99, the lowest per-recording 10th percentile at 0.95 and the largest
-ratio of the model's p = 0.95 radius to the isotropic ball's, and writes every block as JSON::
+ratio of the model's p = 0.95 radius to the isotropic ball's, and writes every block as JSON, with the
+step it chooses (``chosen``, :func:`choose`)::
 
     python experiments/online_step.py MODEL OUT.json DATASET-FLAGS... --steps 0.02 0.05 0.1 0.2
     e.g. python experiments/online_step.py h36m-10-25 docs/results/online/h36m-S11-steps.json \\
@@ -22,6 +23,17 @@ from detgn.fileio import write_json
 from detgn.forecast import make_forecaster
 from detgn.model.shipped import model_calibration
 from detgn.uncertainty.replay import prepare, replay
+
+
+def choose(summary: dict[float, tuple[bool, float, float]]) -> float:
+    """The step to ship from ``{step: (coverage within p +- 0.01 everywhere, lowest recording p10 at 0.95,
+    largest radius ratio to the ball at 0.95)}``: of the steps that keep the coverage and the radius at or
+    below the ball's at every horizon (the streaming criteria), the one with the highest per-recording
+    10th percentile (a tie: the smaller radius); if none keeps both, the one with the smallest ratio."""
+    ok = [s for s, (covered, _, ratio) in summary.items() if covered and ratio <= 1.0]
+    if ok:
+        return max(ok, key=lambda s: (round(summary[s][1], 3), -summary[s][2]))
+    return min(summary, key=lambda s: summary[s][2])
 
 
 def main() -> None:
@@ -43,19 +55,23 @@ def main() -> None:
     out = {"model": a.model, "dataset": a.dataset, "subjects": a.subjects, "steps": {}}
     print(f"{a.model} on {a.dataset} {'/'.join(a.subjects)}: {len(recordings)} recordings, "
           f"start {'stored' if stored else 'own levels'}")  # fmt: skip
+    summary = {}
     for step in a.steps:
         block = replay(recordings, n, t, tw.fps, step, stored)
         out["steps"][str(step)] = block
         cov = {p: np.asarray(block["coverage"][p]) for p in ("0.9", "0.95", "0.99")}
         ratio = np.asarray(block["radius_mm"]["0.95"]) / np.asarray(block["isotropic"]["radius_mm"]["0.95"])
+        covered = all(bool(np.all(np.abs(c - float(p)) <= 0.01)) for p, c in cov.items())
+        summary[step] = (covered, min(block["recording_coverage_p10"]["0.95"]), float(ratio.max()))
         print(
             f"step {step:<5g} coverage "
             + " ".join(f"{p}: {c.min():.3f}-{c.max():.3f}" for p, c in cov.items())
             + f" | recording p10 at 0.95 >= {min(block['recording_coverage_p10']['0.95']):.3f}"
             + f" | radius / ball at 0.95 <= {ratio.max():.3f}"
         )
+    out["chosen"] = choose(summary)
     write_json(a.out, out)
-    print(f"wrote {a.out}")
+    print(f"chosen step {out['chosen']:g}; wrote {a.out}")
 
 
 if __name__ == "__main__":

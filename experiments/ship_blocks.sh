@@ -5,11 +5,13 @@
 #   [PRESET=cpu] [WIDTH=192] [FRAMES=50] experiments/ship_blocks.sh h36m|cmu [members|heads|calibrate|eval|ship|all]      (default: all)
 # members: members $MEMBERS (default "0 1 2"; two cores: MEMBERS=0 and MEMBERS=1 side by side, then 2), each
 #   an independent job on the train blocks of the training data (detgn.data.blocks.TimeBlocks; validation
-#   picks the epoch), EPOCHS (default 36) epochs of 19,200 windows, resumed where it stopped.
+#   picks the epoch), EPOCHS (default 36) epochs of 19,200 windows, resumed where it stopped; SCHEDULE=cosine
+#   takes the learning rate to zero over the EPOCHS instead of x 0.96 per epoch.
 # heads: assembles the means and fits member K's Student-t heads on the heads blocks (errors the means never
 #   trained on), every other weight frozen.
 # calibrate: assembles the heads and fits the conformal factors on the calibration blocks of the training
-#   data (protocol all), with the online step chosen on validation.
+#   data (protocol all), with the online step chosen on validation (experiments/online_step.py: the step
+#   that meets the streaming criteria there with the highest per-recording coverage; ONLINE_STEP overrides).
 # eval: validation into docs/results/NAME or $OUT (offline, uncertainty, the online replay).
 # ship: copies the weights into the package (experiments/ship_model.py). Finished steps are skipped.
 set -euo pipefail
@@ -24,8 +26,14 @@ preset=${PRESET:-mlp}
 arch=(--preset "$preset")
 [[ -n ${WIDTH:-} ]] && arch+=(--width "$WIDTH")
 # FRAMES: observed frames other than the paper's 10 (a second model, h36m-FRAMES-25)
-[[ -n ${FRAMES:-} ]] && arch+=(--input-frames "$FRAMES")
-tag=$preset${WIDTH:+-w$WIDTH}${FRAMES:+-n$FRAMES}
+frames=()
+[[ -n ${FRAMES:-} ]] && frames=(--input-frames "$FRAMES")
+arch+=("${frames[@]}")
+schedule=()
+[[ -n ${SCHEDULE:-} ]] && schedule=(--schedule "$SCHEDULE")
+arch+=("${schedule[@]}")
+# the run folders name what differs from the shipped recipe
+tag=$preset${WIDTH:+-w$WIDTH}${FRAMES:+-n$FRAMES}${SCHEDULE:+-$SCHEDULE${EPOCHS:-36}}
 case $dataset in
   h36m)
     data=(--dataset h36m --root "${DETGN_DATA:-./data}/h36m")
@@ -34,7 +42,6 @@ case $dataset in
     val=(--subjects S11)
     recipe=()
     steps=(0.05 0.1 0.2)
-    step=0.1  # the step online-steps-val.json favours
     name=h36m-${FRAMES:-10}-25
     ;;
   cmu)
@@ -47,7 +54,6 @@ case $dataset in
     # one of which holds half the training frames: draw every action equally often (docs/results/cmu.md)
     recipe=(--augment mirror rotate --balance actions)
     steps=(0.1 0.2 0.3)
-    step=0.3  # the step online-steps-val.json favours
     name=cmu-demo-10-25
     ;;
   *) echo "ship_blocks.sh: unknown dataset '$dataset' (h36m or cmu)" >&2; exit 2 ;;
@@ -64,7 +70,7 @@ fi
 if [[ $stage == heads || $stage == all ]]; then
   [[ -f $means/best.safetensors ]] || "$detgn" assemble --runs "$means-m0" "$means-m1" "$means-m2" --out "$means"
   for k in "${members[@]}"; do
-    train_step "$heads-m$k" "${data[@]}" "${training[@]}" --heads-from "$means" --member "$k" --blocks heads \
+    train_step "$heads-m$k" "${data[@]}" "${training[@]}" --heads-from "$means" "${frames[@]}" --member "$k" --blocks heads \
       --epochs 40 --patience 5 --samples-per-epoch 4800
   done
 fi
@@ -74,8 +80,10 @@ if [[ $stage == calibrate || $stage == all ]]; then
     "$detgn" calibrate --model "$heads" "${data[@]}" "${fit[@]}" --protocol all --blocks calibration
     .venv/bin/python "$here/online_step.py" "$heads" "$heads/online-steps-val.json" "${data[@]}" "${val[@]}" \
       --steps "${steps[@]}"
+    step=${ONLINE_STEP:-$(.venv/bin/python -c 'import json, sys; print(json.load(open(sys.argv[1]))["chosen"])' \
+      "$heads/online-steps-val.json")}
     "$detgn" calibrate --model "$heads" "${data[@]}" "${fit[@]}" --protocol all --blocks calibration \
-      --online-step "${ONLINE_STEP:-$step}"
+      --online-step "$step"
   fi
 fi
 if [[ $stage == eval || $stage == all ]]; then
