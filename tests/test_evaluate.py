@@ -97,3 +97,22 @@ def test_missing_subsequence_reported_under_mao256_and_evaluated_under_all(tmp_p
     assert set(mao["missing"]) == {"discussion", "phoning", "sitting", "sittingdown", "smoking", "waiting"}
     assert "phoning" in every["windows"] and "sitting" in every["windows"]
     assert set(every["missing"]) == {"discussion", "sittingdown", "smoking", "waiting"}
+
+
+
+def test_eval_observes_the_frames_the_model_was_trained_on(tmp_path):
+    """Without --input-frames / --output-frames a model is evaluated on its own N -> T windows (a
+    20 -> 10 frame model on the shipped CMU clip); a baseline on the paper's 10 -> 25."""
+    from detgn.model.io import load_ensemble, save_ensemble
+    from detgn.model.shipped import assets, resolve_model
+    from detgn.model.tgn import TGN, preset
+
+    _, info = load_ensemble(resolve_model("cmu-demo-10-25")[0])
+    keep = ("dataset", "joints", "segments", "fps", "units_inside", "bone_range_mm")
+    model = TGN(preset("mlp", members=1, human_nodes=75, input_frames=20, output_frames=10)).eval()
+    save_ensemble(model, tmp_path / "m.safetensors", {k: info[k] for k in keep} | {"members": [0]})
+    data = ["--dataset", "cmu", "--root", str(assets() / "cmu"), "--subjects", "val", "--protocol", "srnn8"]
+    for name, frames in ((str(tmp_path / "m.safetensors"), (20, 10)), ("zero-velocity", (10, 25))):
+        main(["eval", "--model", name, *data, "--actions", "walking", "--json", str(tmp_path / "r.json")])
+        result = json.loads((tmp_path / "r.json").read_text())
+        assert (result["input_frames"], result["output_frames"]) == frames

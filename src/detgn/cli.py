@@ -52,15 +52,18 @@ def run_eval(cfg: EvalConfig) -> EvalResult:
     data = cfg.data.select("eval")
     forecaster = make_forecaster(cfg.model, cfg.draws, cfg.device)
     info = forecaster.info if isinstance(forecaster, SamplingForecaster) else None  # baselines: none
-    spec = WindowSpec(data.protocol, cfg.input_frames, cfg.output_frames, cfg.data.actions or None,
-                      cfg.task.for_model(info), cfg.stride, cfg.data.blocks)  # fmt: skip
+    own = forecaster.model.cfg if isinstance(forecaster, SamplingForecaster) else None
+    n = cfg.input_frames or (own.input_frames if own else 10)  # what the model was trained on
+    t = cfg.output_frames or (own.output_frames if own else 25)
+    spec = WindowSpec(data.protocol, n, t, cfg.data.actions or None, cfg.task.for_model(info), cfg.stride,
+                      cfg.data.blocks)  # fmt: skip
     tw = test_windows(cfg.data.dataset, data.root, data.subjects, spec)
     if not tw.starts:
         raise SystemExit(
             f"no windows to evaluate under {data.root} for {data.subjects}; missing: {tw.missing}"
         )
     wanted = cfg.uncertainty or cfg.volume or cfg.online  # the stored calibration, read once for all three
-    cal = model_calibration(cfg.model, data.subjects, cfg.output_frames) if wanted else None
+    cal = model_calibration(cfg.model, data.subjects, t) if wanted else None
     result = evaluate(forecaster, tw, samples=cfg.samples, uncertainty=cfg.uncertainty, calibration=cal)
     if cfg.volume:
         from detgn.uncertainty.volume import volume_report

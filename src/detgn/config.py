@@ -463,8 +463,9 @@ class EvalConfig(DeviceOption):
     model: str = "zero-velocity"
     """A baseline (zero-velocity, constant-velocity), run folder, .safetensors or shipped model name."""
     data: Annotated[DataConfig, tyro.conf.OmitArgPrefixes] = DataConfig()  # The windows to evaluate on.
-    input_frames: int = 10  # N, observed frames at 25 fps.
-    output_frames: int = 25  # T, forecast frames at 25 fps (25 = 1000 ms, 50 = 2000 ms).
+    input_frames: int | None = None  # N, observed frames at 25 fps (default: the model's; baselines 10).
+    output_frames: int | None = None
+    """T, forecast frames at 25 fps (25 = 1000 ms, 50 = 2000 ms; default: the model's; baselines 25)."""
     samples: int = 0  # MC-dropout samples per member (paper: 32; covariance-heads models need none).
     draws: int = 16
     """Covariance heads: trajectories drawn per member and pass for the energy score, APD and tubes."""
