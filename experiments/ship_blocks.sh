@@ -29,8 +29,9 @@ arch=(--preset "$preset")
 frames=()
 [[ -n ${FRAMES:-} ]] && frames=(--input-frames "$FRAMES")
 arch+=("${frames[@]}")
-schedule=()
-[[ -n ${SCHEDULE:-} ]] && schedule=(--schedule "$SCHEDULE")
+schedule=(--patience 10)
+# a cosine schedule ends the run itself: no early stop before its last, smallest steps
+[[ -n ${SCHEDULE:-} ]] && schedule=(--schedule "$SCHEDULE" --patience 1000)
 arch+=("${schedule[@]}")
 # the run folders name what differs from the shipped recipe
 tag=$preset${WIDTH:+-w$WIDTH}${FRAMES:+-n$FRAMES}${SCHEDULE:+-$SCHEDULE${EPOCHS:-36}}
@@ -63,7 +64,7 @@ heads=runs/ship-$dataset-$tag-heads
 if [[ $stage == members || $stage == all ]]; then
   for k in "${members[@]}"; do
     train_step "$means-m$k" "${data[@]}" "${training[@]}" "${arch[@]}" --member "$k" --blocks train \
-      --uncertainty paper --dropout 0 "${recipe[@]}" --epochs "${EPOCHS:-36}" --patience 10 \
+      --uncertainty paper --dropout 0 "${recipe[@]}" --epochs "${EPOCHS:-36}" \
       --samples-per-epoch 19200
   done
 fi

@@ -44,10 +44,11 @@ RUN_FILES = ("best.safetensors", "last.safetensors", "metrics.csv")
 """What a run folder holds once an epoch has finished."""
 
 NOT_COMPARED_ON_RESUME = (
-    "resume", "overwrite", "epochs", "max_steps", "max_minutes", "threads", "out", "device", "nproc",
+    "resume", "overwrite", "epochs", "patience", "max_steps", "max_minutes", "threads", "out", "device",
+    "nproc",
 )  # fmt: skip
-"""Settings a resumed run may change (a run folder may be moved, to another device or number of
-processes); all others must match the checkpoint's."""
+"""Settings a resumed run may change (when to stop; a run folder may be moved, to another device or
+number of processes); all others must match the checkpoint's."""
 _IGNORED_BY_GROUPED = ("val_protocol",)
 """Settings node-group datasets ignore (they validate on every window): not compared on resume."""
 _BEFORE_THE_SETTING = {"uncertainty": "paper", "horizon_decay": 0.0, "dof_lr_scale": 1.0, "tails": "gaussian"}
