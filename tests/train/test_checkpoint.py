@@ -141,6 +141,7 @@ def test_resume_compares_resolved_settings(tmp_path, monkeypatch):
 
     assert resume_changes(saved, now()) == []  # the same run, its settings left to the defaults
     assert resume_changes(saved, now(val_protocol="srnn8")) == [("val_protocol", "mao256", "srnn8")]
+    assert resume_changes(saved, now(patience=1000, epochs=72)) == []  # when to stop, not how to step
     old = {k: v for k, v in saved.items() if k != "tails"}  # a setting added after the checkpoint
     assert resume_changes(old, now(tails="gaussian")) == []  # what runs before it used
     assert resume_changes(old, now()) == [("tails", "gaussian", "student")]  # its default since
