@@ -21,6 +21,7 @@ class GaussianZeroVelocity:
     name = "gaussian-zero-velocity"
     members = 2
     context_joints = 0
+    frames = (10, 25)
     heads = False
     draws = 1
 

@@ -52,9 +52,8 @@ def run_eval(cfg: EvalConfig) -> EvalResult:
     data = cfg.data.select("eval")
     forecaster = make_forecaster(cfg.model, cfg.draws, cfg.device)
     info = forecaster.info if isinstance(forecaster, SamplingForecaster) else None  # baselines: none
-    own = forecaster.model.cfg if isinstance(forecaster, SamplingForecaster) else None
-    n = cfg.input_frames or (own.input_frames if own else 10)  # what the model was trained on
-    t = cfg.output_frames or (own.output_frames if own else 25)
+    own = forecaster.frames if isinstance(forecaster, SamplingForecaster) else (10, 25)  # the paper's
+    n, t = cfg.input_frames or own[0], cfg.output_frames or own[1]
     spec = WindowSpec(data.protocol, n, t, cfg.data.actions or None, cfg.task.for_model(info), cfg.stride,
                       cfg.data.blocks)  # fmt: skip
     tw = test_windows(cfg.data.dataset, data.root, data.subjects, spec)

@@ -60,6 +60,11 @@ class SamplingForecaster(Forecaster, Protocol):
         ...
 
     @property
+    def frames(self) -> tuple[int, int]:
+        """``(N, T)``: the observed and forecast frames it was trained on (``detgn eval``'s default)."""
+        ...
+
+    @property
     def heads(self) -> bool:
         """Whether :meth:`predictive` has a spread with ``samples = 0`` (covariance heads); False: it needs
         ``samples >= 1`` MC-dropout passes."""

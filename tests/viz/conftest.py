@@ -22,6 +22,7 @@ class NoisyZeroVelocity:
     name = "noisy-zero-velocity"
     members = 2
     context_joints = 0
+    frames = (10, 25)
     heads = False
     draws = 1
 

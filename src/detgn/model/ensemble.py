@@ -99,6 +99,11 @@ class EnsembleForecaster:
         """Joints of the context groups the model observes after the forecast joints (0: none)."""
         return self.model.cfg.context_nodes // 3
 
+    @property
+    def frames(self) -> tuple[int, int]:
+        """``(N, T)``: the observed and forecast frames (at the model's fps) it was trained on."""
+        return self.model.cfg.input_frames, self.model.cfg.output_frames
+
     def full_skeleton_joints(self, joints: int) -> tuple[int, ...] | None:
         """Indices of the model's joints (``info["joints"]``, by name) in a full skeleton of ``joints``
         joints (:data:`detgn.skeleton.PRESETS`: Human3.6M's 32, CMU's 38, ZED's 34), or None when no such
