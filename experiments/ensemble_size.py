@@ -7,7 +7,7 @@ horizon by least squares (the error of an average of ``M`` independent, equally 
 largest ``M`` measured, not a measurement. Usage::
 
     python experiments/ensemble_size.py h36m-10-25 --dataset h36m --root "$DETGN_DATA/h36m" --subjects S11 \\
-        --protocol mao256 --json docs/results/h36m-10-25/ensemble-size-mao256.json
+        --protocol mao256 --json docs/results/backbones/h36m-cosine72/ensemble-size-mao256.json
 
 Prints one row per ``M`` (MPJPE in mm at the standard horizons, the full skeleton's average over
 actions) and the fit at ``M`` = 5, 10 and the floor; writes them as JSON.
