@@ -48,7 +48,7 @@ def main() -> None:
     a = ap.parse_args()
     forecaster = make_forecaster(a.model, 1, "cpu")
     task = task_for_model(forecaster.info, "", None, None, None)
-    n, t = forecaster.model.cfg.input_frames, forecaster.model.cfg.output_frames  # the model's own
+    n, t = forecaster.frames  # the model's own
     tw = test_windows(a.dataset, a.root, tuple(a.subjects), WindowSpec("all", n, t, task=task))
     stored = None if a.cold else model_calibration(a.model, a.subjects, t)
     recordings = list(prepare(forecaster, tw, keep_samples=False))
@@ -62,12 +62,12 @@ def main() -> None:
         cov = {p: np.asarray(block["coverage"][p]) for p in ("0.9", "0.95", "0.99")}
         ratio = np.asarray(block["radius_mm"]["0.95"]) / np.asarray(block["isotropic"]["radius_mm"]["0.95"])
         covered = all(bool(np.all(np.abs(c - float(p)) <= 0.01)) for p, c in cov.items())
-        summary[step] = (covered, min(block["recording_coverage_p10"]["0.95"]), float(ratio.max()))
+        p10, worst = min(block["recording_coverage_p10"]["0.95"]), float(ratio.max())
+        summary[step] = (covered, p10, worst)
         print(
             f"step {step:<5g} coverage "
             + " ".join(f"{p}: {c.min():.3f}-{c.max():.3f}" for p, c in cov.items())
-            + f" | recording p10 at 0.95 >= {min(block['recording_coverage_p10']['0.95']):.3f}"
-            + f" | radius / ball at 0.95 <= {ratio.max():.3f}"
+            + f" | recording p10 at 0.95 >= {p10:.3f} | radius / ball at 0.95 <= {worst:.3f}"
         )
     out["chosen"] = choose(summary)
     write_json(a.out, out)

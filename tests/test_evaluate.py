@@ -99,7 +99,6 @@ def test_missing_subsequence_reported_under_mao256_and_evaluated_under_all(tmp_p
     assert set(every["missing"]) == {"discussion", "sittingdown", "smoking", "waiting"}
 
 
-
 def test_eval_observes_the_frames_the_model_was_trained_on(tmp_path):
     """Without --input-frames / --output-frames a model is evaluated on its own N -> T windows (a
     20 -> 10 frame model on the shipped CMU clip); a baseline on the paper's 10 -> 25."""

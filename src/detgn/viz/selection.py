@@ -44,7 +44,7 @@ def viz_windows(
     from detgn.data.windows import motion_windows
 
     dataset = get_dataset(cfg.data.dataset)
-    n, t = forecaster.model.cfg.input_frames, forecaster.model.cfg.output_frames
+    n, t = forecaster.frames
     task = dataset.task(cfg.task.for_model(forecaster.info))
     if data is None:
         assert cfg.file is not None  # check_viz_flags returns None for --file alone
