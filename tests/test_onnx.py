@@ -5,6 +5,7 @@ the deterministic mean matches torch, for one window and a batch; the graph's de
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ from detgn.export import OnnxSampler, export_onnx
 from detgn.model.io import load_ensemble, save_ensemble
 from detgn.model.layers import hash_bits
 from detgn.model.sampling import RowDropout, SamplingGraph
-from detgn.model.tgn import BACKBONES
+from detgn.model.tgn import BACKBONES, TGN
 from detgn.realtime.predictor import Predictor
 
 S = 64
@@ -299,3 +300,21 @@ def test_onnx_graph_of_a_heads_model_matches_torch(tmp_path, student_t, backbone
     np.testing.assert_allclose(cov_o, cov_t.numpy(), atol=1e-4 * scale, rtol=0)
     assert samples_o.shape == (2 * 6, T, len(NAMES), 3)
     assert np.abs(samples_o - sampler.run(x)[3]).max() > 1e-3  # new draws every run
+
+
+def test_onnx_graph_of_a_short_branch_model_matches_torch(tmp_path):
+    pytest.importorskip("onnxruntime")
+    base = heads_model()
+    model = TGN(replace(base.cfg, short_branch=3))
+    model.load_state_dict(base.state_dict(), strict=False)
+    with torch.no_grad():
+        model.fc_short.normal_(0.0, 0.5)
+    model.eval()
+    path = export_onnx(model, tmp_path / "s.onnx", 0, {"joints": list(NAMES)}, draws=2)
+    x = observation()
+    mean_o = OnnxSampler(path).run(x)[0]
+    with torch.inference_mode():
+        mean_t = SamplingGraph(model, 0, 2)(torch.from_numpy(x))[0].numpy()
+        plain = SamplingGraph(base, 0, 2)(torch.from_numpy(x))[0].numpy()
+    assert np.abs(mean_t - plain).max() > 1e-3  # the branch moves the forecast
+    np.testing.assert_allclose(mean_o, mean_t, atol=1e-4 * np.abs(mean_t).max(), rtol=0)

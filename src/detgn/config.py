@@ -171,6 +171,7 @@ class ModelOptions:
     width: int = 0  # Override the preset's trunk width (TCN channels; mlp features; 0: the preset's).
     mlp_blocks: int = 0  # mlp preset: override its number of temporal blocks (0: the preset's).
     velocity_input: bool = False  # Feed the trunk frame-to-frame velocities beside the positions.
+    short_branch: int = 0  # A linear short-term branch: the last K observed frames to the future (0: none).
     members: int = 3  # M, ensemble members trained together.
     member: int | None = None
     """Train only member k (an independent job); assemble members with `detgn assemble`."""

@@ -125,3 +125,20 @@ def test_velocity_input_doubles_the_trunk_nodes_and_starts_at_zero_velocity(back
     obs = torch.randn(3, 10, cfg.nodes)
     out = model(obs)
     torch.testing.assert_close(out, obs[:, None, -1:, :].expand_as(out))
+
+
+@pytest.mark.parametrize("backbone", ["cpu", "mlp"])
+def test_short_branch_starts_off_and_maps_the_recent_frames_straight_to_the_future(backbone):
+    cfg = preset_config(backbone, short_branch=2, input_scale=4.0)
+    model = TGN(cfg).eval()
+    obs = torch.randn(3, 10, cfg.nodes)
+    last = obs[:, None, -1:, : cfg.human_nodes]
+    torch.testing.assert_close(model(obs), last.expand(-1, cfg.members, cfg.output_frames, -1))
+    # frame N - 1 relative to the last is -v: -(t + 1) times it is constant velocity, whatever the scale
+    with torch.no_grad():
+        model.fc_short[:, 0] = -torch.arange(1, cfg.output_frames + 1, dtype=torch.float32)
+    v = obs[:, None, -1:, : cfg.human_nodes] - obs[:, None, -2:-1, : cfg.human_nodes]
+    steps = torch.arange(1, cfg.output_frames + 1, dtype=torch.float32)[None, None, :, None]
+    torch.testing.assert_close(model(obs), (last + steps * v).expand(-1, cfg.members, -1, -1))
+    with pytest.raises(ValueError, match="short_branch"):
+        preset_config(backbone, short_branch=cfg.input_frames + 1)

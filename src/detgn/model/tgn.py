@@ -60,6 +60,11 @@ class TGNConfig:
     velocity_input: bool = False
     """Feed the trunk each node's frame-to-frame velocity beside its position (``2 C`` trunk nodes; the
     padded frames have zero velocity), an input formulation of the accuracy ablations."""
+    short_branch: int = 0
+    """A separate short-term branch: a per-member linear map from the last ``short_branch`` observed frames
+    (relative to the last, scaled) straight to the ``T`` future displacements of every node, added to the
+    trunk's output; zero-initialised, so it starts as the model without it (0: none). An input formulation
+    of the accuracy ablations."""
     dropout: float = 0.1
     """Element-wise dropout after each GAT layer; also the MC-dropout rate there. Not stated."""
     spatial_dropout: float = 0.1
@@ -104,6 +109,7 @@ class TGNConfig:
             "context_nodes": (0, 3000), "members": (1, 64), "dct_coefficients": (0, 2000),
             "gat_blocks": (0, 16), "gat_heads": (1, 64), "gat_attention_features": (1, 4096),
             "tcn_width": (1, 4096), "tcn_blocks": (0, 32), "kernel_size": (1, 31), "mlp_blocks": (0, 256),
+            "short_branch": (0, self.input_frames if isinstance(self.input_frames, int) else 0),
         }  # fmt: skip
         for name, (low, high) in sizes.items():
             v = getattr(self, name)
@@ -270,6 +276,8 @@ class TGN(nn.Module):
         # observed pose (zero velocity) instead of metres of noise, and training starts from there.
         self.fc_w = nn.Parameter(torch.zeros(m, length, cfg.output_frames))
         self.fc_b = nn.Parameter(torch.zeros(m, 1, cfg.output_frames))
+        if cfg.short_branch:
+            self.fc_short = nn.Parameter(torch.zeros(m, cfg.short_branch, cfg.output_frames))
         if cfg.covariance_heads:
             t = cfg.output_frames
             self.tcn_cov = MemberConv1d(m, cfg.tcn_width, 2 * cfg.human_nodes)  # 6 Cholesky entries a joint
@@ -320,6 +328,9 @@ class TGN(nn.Module):
         feats = self.features(padded)  # (M, B, L, W)
         x = self.tcn_out(feats)  # (M, B, L, C_x)
         y = x.transpose(-1, -2) @ self.fc_w.unsqueeze(1) + self.fc_b.unsqueeze(1)  # (M, B, C_x, T)
+        if cfg.short_branch:  # the recent frames straight to the future, beside the trunk
+            recent = observed[:, :, -cfg.short_branch :, : cfg.human_nodes].transpose(-1, -2)  # (M,B,C_x,K)
+            y = y + recent @ self.fc_short.unsqueeze(1)
         y = y.transpose(-1, -2) / scale  # (M, B, T, C_x) displacement, input units
         y = y + last[..., : cfg.human_nodes]  # global residual: + last observed pose
         if not cfg.covariance_heads:

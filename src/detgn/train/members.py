@@ -28,7 +28,7 @@ def model_config(
     over.update(student_t=cfg.model.uncertainty == "heads" and cfg.model.tails == "student")
     if cfg.model.dropout is not None:
         over.update(dropout=cfg.model.dropout, spatial_dropout=cfg.model.dropout)
-    over.update(velocity_input=cfg.model.velocity_input)
+    over.update(velocity_input=cfg.model.velocity_input, short_branch=cfg.model.short_branch)
     over.update(
         {k: v for k, v in (("tcn_width", cfg.model.width), ("mlp_blocks", cfg.model.mlp_blocks)) if v}
     )
