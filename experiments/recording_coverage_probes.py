@@ -1,11 +1,13 @@
-"""Three ways to lift the per-recording coverage of short recordings, replayed on one part's recordings.
+"""Ways to lift the per-recording coverage of short recordings, replayed on one part's recordings.
 
 Each variant changes only the sets the online update scores (``detgn.uncertainty.replay.replay``, step
 ``--step``): ``feed-forward`` adds to every longer horizon's log factor ``c`` times the shortest scored
 horizon's deviation from its slow average (the only feedback that arrives within a 2-3 s recording);
 ``speed`` scales the covariance by ``(v / v_ref) ** b_k``, ``v`` the observed mean joint speed over the
 last 3 frames, ``b_k`` the slope of log mean d^2 on log v fitted on ``--fit``; ``shrink`` mixes the
-covariance with the ball's ``w sigma_k^2 I``. Prints long-run coverage, the per-recording 10th percentile
+covariance with the ball's ``w sigma_k^2 I``; ``pool`` mixes each joint's covariance with ``w v I``, ``v`` the
+window's own variance averaged over its joints and axes (every joint of a window gets the same scale, as in
+the ball, but the scale still follows the window). Prints long-run coverage, the per-recording 10th percentile
 and the model-to-ball radius ratio at p = 0.95::
 
     python experiments/recording_coverage_probes.py handover-giver-receiver-10-25 \\
@@ -133,6 +135,13 @@ def main() -> None:
             for r in recs
         ]
         run(f"shrink w={w:g}", mixed)
+    for w in (0.5, 1.0):
+        pooled = []
+        for r in recs:
+            v = r.sets.eigenvalues.mean(axis=(2, 3), keepdims=True)  # (W, T, 1, 1): the window's own scale
+            eig = (1 - w) * r.sets.eigenvalues + w * v
+            pooled.append(with_sets(r, eig, (1 - w) * r.sets.covariance + w * v[..., None] * np.eye(3)))
+        run(f"pool w={w:g}", pooled)
 
 
 if __name__ == "__main__":
