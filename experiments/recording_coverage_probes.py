@@ -46,6 +46,16 @@ def with_sets(rec, eig: np.ndarray, cov: np.ndarray):
     return replace(rec, sets=sets)
 
 
+def toward_isotropic(rec, w: float, var: np.ndarray):
+    """``rec`` with every set mixed with the isotropic ``var`` (broadcast to ``(W, T, J, 1)``): ``(1 - w) S
+    + w var I``; isotropic, so the sets' axes stay theirs."""
+    return with_sets(
+        rec,
+        (1 - w) * rec.sets.eigenvalues + w * var,
+        (1 - w) * rec.sets.covariance + w * var[..., None] * np.eye(3),
+    )
+
+
 def speed(rec, fps: float, last: int = 3) -> np.ndarray:
     """``(W,)`` mean joint speed over each window's last ``last`` observed frames, mm/s."""
     x = np.stack([rec.truth[s + N_IN - 1 - last : s + N_IN] for s in rec.starts])
@@ -126,22 +136,12 @@ def main() -> None:
         run(f"speed x{gain:g}", scaled)
     var = np.mean([r.sets.eigenvalues.mean(axis=(0, 2, 3)) for r in fit], axis=0)[None, :, None, None]
     for w in (0.25, 0.5):
-        mixed = [
-            with_sets(
-                r,
-                (1 - w) * r.sets.eigenvalues + w * var,
-                (1 - w) * r.sets.covariance + w * var[..., None] * np.eye(3),
-            )
-            for r in recs
-        ]
-        run(f"shrink w={w:g}", mixed)
-    for w in (0.5, 1.0):
-        pooled = []
-        for r in recs:
-            v = r.sets.eigenvalues.mean(axis=(2, 3), keepdims=True)  # (W, T, 1, 1): the window's own scale
-            eig = (1 - w) * r.sets.eigenvalues + w * v
-            pooled.append(with_sets(r, eig, (1 - w) * r.sets.covariance + w * v[..., None] * np.eye(3)))
-        run(f"pool w={w:g}", pooled)
+        run(f"shrink w={w:g}", [toward_isotropic(r, w, var) for r in recs])
+    for w in (0.5, 1.0):  # each window's own scale, (W, T, 1, 1)
+        run(
+            f"pool w={w:g}",
+            [toward_isotropic(r, w, r.sets.eigenvalues.mean(axis=(2, 3), keepdims=True)) for r in recs],
+        )
 
 
 if __name__ == "__main__":

@@ -109,7 +109,7 @@ class TGNConfig:
             "context_nodes": (0, 3000), "members": (1, 64), "dct_coefficients": (0, 2000),
             "gat_blocks": (0, 16), "gat_heads": (1, 64), "gat_attention_features": (1, 4096),
             "tcn_width": (1, 4096), "tcn_blocks": (0, 32), "kernel_size": (1, 31), "mlp_blocks": (0, 256),
-            "short_branch": (0, self.input_frames if isinstance(self.input_frames, int) else 0),
+            "short_branch": (0, self.input_frames),  # input_frames is checked first
         }  # fmt: skip
         for name, (low, high) in sizes.items():
             v = getattr(self, name)
