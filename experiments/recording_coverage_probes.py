@@ -8,7 +8,10 @@ last 3 frames, ``b_k`` the slope of log mean d^2 on log v fitted on ``--fit``; `
 covariance with the ball's ``w sigma_k^2 I``; ``pool`` mixes each joint's covariance with ``w v I``, ``v`` the
 window's own variance averaged over its joints and axes (every joint of a window gets the same scale, as in
 the ball, but the scale still follows the window). Prints long-run coverage, the per-recording 10th percentile
-and the model-to-ball radius ratio at p = 0.95::
+and the model-to-ball radius ratio at p = 0.95. ``--offline`` prints instead what no online step can beat:
+per-recording 10th percentiles of fixed sets whose per-horizon threshold is fitted on ``--fit`` at 0.95,
+for the heads, the ball, and the heads scaled by ``realised``: an average of the realised 80 ms errors'
+log d^2 (the truth that arrives first), slope per horizon fitted on ``--fit``::
 
     python experiments/recording_coverage_probes.py handover-giver-receiver-10-25 \\
         --root "$DETGN_DATA/handover" --fit val --part test
@@ -75,6 +78,56 @@ def speed_slopes(recs, fps: float) -> tuple[float, np.ndarray]:
     return ref, np.array([np.polyfit(lv, ld[:, k], 1)[0] for k in range(T)])
 
 
+def scores(rec) -> tuple[np.ndarray, np.ndarray]:
+    """``(W, T, J)`` squared Mahalanobis distances of the truth under the sets, and squared errors (mm^2)."""
+    e = np.stack([rec.truth[s + N_IN : s + N_IN + T] for s in rec.starts]) - rec.sets.center
+    z = np.einsum("wtjab,wtja->wtjb", rec.sets.rotation, e)
+    return (z * z / rec.sets.eigenvalues).sum(-1), (e * e).sum(-1)
+
+
+def realised(d2s: list[np.ndarray], rho: float = 0.1, k: int = 1) -> list[np.ndarray]:
+    """``(W,)`` per window: the running average (rate ``rho``) of log mean-over-joints d^2 at horizon frame
+    ``k + 1``, over the forecasts whose truth has arrived when the window is issued; one stream, the
+    recordings in order."""
+    out, m = [], None
+    for d2 in d2s:
+        s = np.log(d2[:, k].mean(-1))
+        m = s[: k + 1].mean() if m is None else m
+        u = np.empty(len(s))
+        for w in range(len(s)):
+            if w > k:
+                m += rho * (s[w - k - 1] - m)
+            u[w] = m
+        out.append(u)
+    return out
+
+
+def offline(fit: list, recs: list, level: float = 0.95) -> None:
+    """Fixed sets, each horizon's threshold fitted on ``fit`` at ``level``; per-recording p10 on ``recs``."""
+    fit_s, rec_s = [scores(r) for r in fit], [scores(r) for r in recs]
+    u_fit, u_rec = realised([d for d, _ in fit_s]), realised([d for d, _ in rec_s])
+    ref = np.concatenate(u_fit).mean()
+    log_d2 = np.log(np.concatenate([d.mean(-1) for d, _ in fit_s]))  # (W, T)
+    b = np.polyfit(np.concatenate(u_fit) - ref, log_d2, 1)[0]  # (T,)
+
+    def scaled(d2: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return d2 / np.exp(b[None, :] * (u - ref)[:, None])[..., None]
+
+    variants = {
+        "heads": ([d for d, _ in fit_s], [d for d, _ in rec_s]),
+        "ball": ([e for _, e in fit_s], [e for _, e in rec_s]),
+        "realised": ([scaled(d, u) for (d, _), u in zip(fit_s, u_fit, strict=True)],
+                     [scaled(d, u) for (d, _), u in zip(rec_s, u_rec, strict=True)]),
+    }  # fmt: skip
+    for name, (f, r) in variants.items():
+        q = np.quantile(np.concatenate(f).transpose(1, 0, 2).reshape(T, -1), level, axis=1)
+        per_rec = np.array([(x <= q[None, :, None]).mean(axis=(0, 2)) for x in r])  # (R, T)
+        cov = np.concatenate([(x <= q[None, :, None]).mean(axis=2) for x in r]).mean(0)
+        p10 = np.percentile(per_rec, 10, axis=0)
+        p10s = " ".join(f"{p10[k - 1]:.3f}" for k in (2, 4, 8, 10, 14, 18, 22, 25))  # 80 ... 1000 ms
+        print(f"offline {name:<14} coverage {cov.min():.3f}-{cov.max():.3f}  p10 {p10s}", flush=True)
+
+
 def feed_forward(c: float, rho: float = 0.05, short: int = 1) -> type[OnlineCalibration]:
     class FeedForward(OnlineCalibration):
         def reset(self) -> None:
@@ -111,10 +164,14 @@ def main() -> None:
     ap.add_argument("--fit", default="val", help="the part the speed slopes are fitted on")
     ap.add_argument("--part", default="val", help="the part replayed")
     ap.add_argument("--step", type=float, default=0.2)
+    ap.add_argument("--offline", action="store_true", help="fixed sets fitted on --fit (see above)")
     a = ap.parse_args()
     fit, fps, _ = recordings(a.model, a.dataset, a.root, a.fit)
     same = a.part == a.fit
     recs, fps, stored = (fit, fps, None) if same else recordings(a.model, a.dataset, a.root, a.part)
+    if a.offline:
+        offline(fit, recs)
+        return
 
     def run(name: str, recs_, cls: type[OnlineCalibration] = OnlineCalibration) -> None:
         rp.OnlineCalibration = cls
