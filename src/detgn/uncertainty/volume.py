@@ -85,11 +85,10 @@ def occupied_volume(
         for j in range(center.shape[1]):
             a = np.floor((center[t, j] - half[t, j] - lo) / voxel_mm).astype(int)
             b = np.ceil((center[t, j] + half[t, j] - lo) / voxel_mm).astype(int) + 1
-            axes = [lo[i] + voxel_mm * np.arange(a[i], b[i]) - center[t, j, i] for i in range(3)]
-            d = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)  # (nx, ny, nz, 3) offsets, mm
-            inside = np.einsum("...a,ab,...b->...", d, prec[t, j], d) <= 1.0
-            view = earliest[a[0] : b[0], a[1] : b[1], a[2] : b[2]]  # frames run forward: first one wins
-            view[inside] = np.minimum(view[inside], t)
+            x, y, z = (lo[i] + voxel_mm * np.arange(a[i], b[i]) - center[t, j, i] for i in range(3))  # mm
+            view = earliest[a[0] : b[0], a[1] : b[1], a[2] : b[2]]
+            # frames run forward: a voxel keeps the first frame that holds it
+            view[(_quadratic(prec[t, j], x, y, z) <= 1.0) & (view > t)] = t
     voxel_m3 = voxel_mm**3 * M3_PER_MM3
     volume = np.array([(earliest <= k).sum() * voxel_m3 for k in frames])
     # exact coverage of the truth by the union of the ellipsoids of frames <= k
@@ -111,16 +110,28 @@ def occupied_volume(
     return OccupiedVolume(volume, np.array(coverage), np.array(iso_volume), np.array(iso_coverage))
 
 
+def _quadratic(p: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``(nx, ny, nz)`` values of ``d^T p d`` at the grid offsets ``d = (x_i, y_j, z_k)``, built from its six
+    separable terms (``p`` ``(3, 3)`` symmetric; offsets 1-D, mm): no ``(nx, ny, nz, 3)`` stack."""
+    xy = (p[0, 0] * x * x)[:, None] + (p[1, 1] * y * y)[None, :] + 2 * p[0, 1] * x[:, None] * y[None, :]
+    xz = 2 * p[0, 2] * x[:, None] * z[None, :] + (p[2, 2] * z * z)[None, :]
+    yz = 2 * p[1, 2] * y[:, None] * z[None, :]
+    return xy[:, :, None] + xz[:, None, :] + yz[None, :, :]
+
+
 def _balls_volume_m3(centres: np.ndarray, radius: float, voxel_mm: float) -> float:
     """Volume of the union of balls of ``radius`` mm around ``(J, 3)`` mm centres, on the voxel grid (coarser
     for large balls: 12 voxels a radius at most, a count within about 2 % of the closed form)."""
     voxel_mm = max(voxel_mm, radius / 12.0)
     lo, hi = centres.min(0) - radius, centres.max(0) + radius
     axes = [np.arange(lo[i], hi[i] + voxel_mm, voxel_mm) for i in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)  # (V, 3)
-    inside = np.zeros(len(grid), bool)
-    for c in centres:
-        inside |= ((grid - c) ** 2).sum(axis=1) <= radius**2
+    inside = np.zeros([len(a) for a in axes], bool)
+    for c in centres:  # each ball fills only the grid block of its bounding box
+        a = [np.searchsorted(axes[i], c[i] - radius, "left") for i in range(3)]
+        b = [np.searchsorted(axes[i], c[i] + radius, "right") for i in range(3)]
+        x, y, z = ((axes[i][a[i] : b[i]] - c[i]) ** 2 for i in range(3))
+        block = inside[a[0] : b[0], a[1] : b[1], a[2] : b[2]]
+        block |= x[:, None, None] + y[None, :, None] + z[None, None, :] <= radius**2
     return float(inside.sum() * voxel_mm**3 * M3_PER_MM3)
 
 
