@@ -32,16 +32,17 @@ def curve(metrics: Path) -> tuple[list[float], list[float]]:
 
 def main() -> None:
     out, runs = Path(sys.argv[1]), [a.split("=", 1) for a in sys.argv[2:]]
-    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=110)
-    for label, path in runs:
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
+    colors = plt.get_cmap("tab20").colors  # more series than tab10 has colours
+    for i, (label, path) in enumerate(runs):
         x, y = curve(Path(path))
-        ax.plot(x, y, marker=".", label=label)
+        ax.plot(x, y, marker=".", markersize=3, linewidth=1, color=colors[i % len(colors)], label=label)
     ax.set_xlabel("training windows per member (millions)")
     ax.set_ylabel("S11 validation MPJPE (mm, mean over 25 frames)")
     ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out)
+    # below the axes, so that no label hides a curve
+    ax.legend(fontsize=7.5, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.14), frameon=False)
+    fig.savefig(out, bbox_inches="tight")
     print(f"wrote {out}")
 
 
