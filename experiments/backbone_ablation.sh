@@ -2,7 +2,8 @@
 # Backbones and input formulations at one equal budget on Human3.6M (docs/results/backbones.md):
 #   experiments/backbone_ablation.sh ROW [ROW ...]   rows: cpu mlp mlp-vel mlp-w192 mlp-n50 cpu-vel mlp-cos mlp-b128
 #   mlp-cos-short mlp-cos-blocks mlp-cos-mirror
-# One member (seed 0) per row, 20 epochs of 19,200 windows (384 k windows, 12,000 steps of 32), the
+# One member (seed 0) per row, 20 epochs of 19,200 windows (384 k windows, 12,000 steps of 32; EPOCHS=N
+# for a longer run of a row, in runs/abl/ROW-eN-m0), the
 # shipped means' recipe (paper mode, dropout 0, horizon weighting 0.5, Adam 1e-3 x 0.96 per epoch), bf16
 # where the CPU has it natively, one thread; the epoch of best S11 validation MPJPE is kept, then
 # evaluated on S11 mao256 (32-joint average, MPJPE at the horizon frame). Rows resume where they stopped.
@@ -31,12 +32,12 @@ for row in "$@"; do
     mlp-cos-mirror) arch=(--preset mlp --schedule cosine --augment mirror) ;;
     *) echo "backbone_ablation.sh: unknown row '$row'" >&2; exit 2 ;;
   esac
-  out=runs/abl/$row-m0
+  out=runs/abl/$row${EPOCHS:+-e$EPOCHS}-m0
   n=10
   [[ $row == *-n50 ]] && n=50
   resume=()
   [[ -f $out/last.safetensors ]] && resume=(--resume)
-  "$detgn" train "${data[@]}" "${arch[@]}" --member 0 --epochs 20 --patience 1000 --samples-per-epoch 19200 \
+  "$detgn" train "${data[@]}" "${arch[@]}" --member 0 --epochs "${EPOCHS:-20}" --patience 1000 --samples-per-epoch 19200 \
     --uncertainty paper --dropout 0 "${bf16[@]}" --threads 1 --out "$out" "${resume[@]}"
   "$detgn" eval --model "$out" "${data[@]}" --subjects S11 --protocol mao256 --input-frames "$n" \
     --output-frames 25 --json "$out/eval-S11-mao256.json" > /dev/null
