@@ -1,7 +1,7 @@
 #!/bin/bash
 # Backbones and input formulations at one equal budget on Human3.6M (docs/results/backbones.md):
 #   experiments/backbone_ablation.sh ROW [ROW ...]   rows: cpu mlp mlp-vel mlp-w192 mlp-n50 cpu-vel mlp-cos mlp-b128
-#   mlp-cos-short mlp-cos-blocks mlp-cos-mirror
+#   mlp-cos-short mlp-cos-blocks mlp-cos-mirror mlp-cos-blocks-mirror
 # One member (seed 0) per row, 20 epochs of 19,200 windows (384 k windows, 12,000 steps of 32; EPOCHS=N
 # for a longer run of a row, in runs/abl/ROW-eN-m0), the
 # shipped means' recipe (paper mode, dropout 0, horizon weighting 0.5, Adam 1e-3 x 0.96 per epoch), bf16
@@ -30,6 +30,7 @@ for row in "$@"; do
     mlp-cos-blocks) arch=(--preset mlp --schedule cosine --blocks train) ;;
     # left and right swapped in half the windows
     mlp-cos-mirror) arch=(--preset mlp --schedule cosine --augment mirror) ;;
+    mlp-cos-blocks-mirror) arch=(--preset mlp --schedule cosine --blocks train --augment mirror) ;;
     *) echo "backbone_ablation.sh: unknown row '$row'" >&2; exit 2 ;;
   esac
   out=runs/abl/$row${EPOCHS:+-e$EPOCHS}-m0

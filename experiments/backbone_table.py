@@ -19,7 +19,10 @@ import sys
 from pathlib import Path
 
 HERE = Path("docs/results/backbones")
-ROWS = ("cpu", "cpu-vel", "mlp", "mlp-vel", "mlp-w192", "mlp-n50", "mlp-cos", "mlp-b128", "mlp-cos-short")
+ROWS = (
+    "cpu", "cpu-vel", "mlp", "mlp-vel", "mlp-w192", "mlp-n50", "mlp-cos", "mlp-b128", "mlp-cos-short",
+    "mlp-cos-blocks", "mlp-cos-mirror",
+)  # fmt: skip
 SHOWN_MS = (80, 160, 320, 400, 560, 1000)
 
 
