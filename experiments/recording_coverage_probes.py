@@ -30,6 +30,7 @@ from detgn.data.datasets import WindowSpec, task_for_model, test_windows
 from detgn.forecast import make_forecaster
 from detgn.model.shipped import model_calibration
 from detgn.uncertainty import replay as rp
+from detgn.uncertainty.ellipsoid import ellipsoid_mahalanobis_sq
 from detgn.uncertainty.online import OnlineCalibration
 
 N_IN, T = 10, 25
@@ -68,11 +69,7 @@ def speed(rec, fps: float, last: int = 3) -> np.ndarray:
 def speed_slopes(recs, fps: float) -> tuple[float, np.ndarray]:
     """The median speed (mm/s) and ``(T,)`` slopes of log mean d^2 on log speed."""
     v = np.concatenate([speed(r, fps) for r in recs])
-    d2 = []
-    for r in recs:
-        e = np.stack([r.truth[s + N_IN : s + N_IN + T] for s in r.starts]) - r.sets.center
-        z = np.einsum("wtjab,wtja->wtjb", r.sets.rotation, e)
-        d2.append(np.log((z * z / r.sets.eigenvalues).sum(-1).mean(-1)))
+    d2 = [np.log(scores(r)[0].mean(-1)) for r in recs]
     ref = float(np.median(v))
     lv, ld = np.log(np.maximum(v, 1.0) / ref), np.concatenate(d2)
     return ref, np.array([np.polyfit(lv, ld[:, k], 1)[0] for k in range(T)])
@@ -80,9 +77,9 @@ def speed_slopes(recs, fps: float) -> tuple[float, np.ndarray]:
 
 def scores(rec) -> tuple[np.ndarray, np.ndarray]:
     """``(W, T, J)`` squared Mahalanobis distances of the truth under the sets, and squared errors (mm^2)."""
-    e = np.stack([rec.truth[s + N_IN : s + N_IN + T] for s in rec.starts]) - rec.sets.center
-    z = np.einsum("wtjab,wtja->wtjb", rec.sets.rotation, e)
-    return (z * z / rec.sets.eigenvalues).sum(-1), (e * e).sum(-1)
+    future = np.stack([rec.truth[s + N_IN : s + N_IN + T] for s in rec.starts])  # (W, T, J, 3)
+    e = future - rec.sets.center
+    return ellipsoid_mahalanobis_sq(rec.sets, future), (e * e).sum(-1)
 
 
 def realised(d2s: list[np.ndarray], rho: float = 0.1, k: int = 1) -> list[np.ndarray]:
