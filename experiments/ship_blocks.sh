@@ -2,11 +2,12 @@
 # The shipped h36m-10-25 and cmu-demo-10-25: means of one preset (PRESET: mlp, the default, or cpu, the
 # TGN), Student-t heads fitted on held-out time blocks, calibrated on other held-out blocks of the training data, checked on validation data that fitted
 # neither (Human3.6M: S11; CMU: the val part of experiments/cmu_split.py, the demo clip among it):
-#   [PRESET=cpu] [WIDTH=192] [FRAMES=50] experiments/ship_blocks.sh h36m|cmu [members|heads|calibrate|eval|ship|all]      (default: all)
+#   [PRESET=cpu] [WIDTH=192] [FRAMES=50] [LAYOUT=1in20] experiments/ship_blocks.sh h36m|cmu [members|heads|calibrate|eval|ship|all]      (default: all)
 # members: members $MEMBERS (default "0 1 2"; two cores: MEMBERS=0 and MEMBERS=1 side by side, then 2), each
 #   an independent job on the train blocks of the training data (detgn.data.blocks.TimeBlocks; validation
 #   picks the epoch), EPOCHS (default 36) epochs of 19,200 windows, resumed where it stopped; SCHEDULE=cosine
-#   takes the learning rate to zero over the EPOCHS instead of x 0.96 per epoch.
+#   takes the learning rate to zero over the EPOCHS instead of x 0.96 per epoch. LAYOUT: the time blocks'
+#   --block-layout (default 1in10), passed to every stage.
 # heads: assembles the means and fits member K's Student-t heads on the heads blocks (errors the means never
 #   trained on), every other weight frozen.
 # calibrate: assembles the heads and fits the conformal factors on the calibration blocks of the training
@@ -33,8 +34,9 @@ schedule=(--patience 10)
 # a cosine schedule ends the run itself: no early stop before its last, smallest steps
 [[ -n ${SCHEDULE:-} ]] && schedule=(--schedule "$SCHEDULE" --patience 1000)
 arch+=("${schedule[@]}")
+layout=(--block-layout "${LAYOUT:-1in10}")
 # the run folders name what differs from the shipped recipe
-tag=$preset${WIDTH:+-w$WIDTH}${FRAMES:+-n$FRAMES}${SCHEDULE:+-$SCHEDULE${EPOCHS:-36}}
+tag=$preset${WIDTH:+-w$WIDTH}${FRAMES:+-n$FRAMES}${SCHEDULE:+-$SCHEDULE${EPOCHS:-36}}${LAYOUT:+-$LAYOUT}
 case $dataset in
   h36m)
     data=(--dataset h36m --root "${DETGN_DATA:-./data}/h36m")
@@ -64,7 +66,7 @@ heads=runs/ship-$dataset-$tag-heads
 if [[ $stage == members || $stage == all ]]; then
   for k in "${members[@]}"; do
     train_step "$means-m$k" "${data[@]}" "${training[@]}" "${arch[@]}" --member "$k" --blocks train \
-      --uncertainty paper --dropout 0 "${recipe[@]}" --epochs "${EPOCHS:-36}" \
+      "${layout[@]}" --uncertainty paper --dropout 0 "${recipe[@]}" --epochs "${EPOCHS:-36}" \
       --samples-per-epoch 19200
   done
 fi
@@ -72,18 +74,18 @@ if [[ $stage == heads || $stage == all ]]; then
   [[ -f $means/best.safetensors ]] || "$detgn" assemble --runs "$means-m0" "$means-m1" "$means-m2" --out "$means"
   for k in "${members[@]}"; do
     train_step "$heads-m$k" "${data[@]}" "${training[@]}" --heads-from "$means" "${frames[@]}" --member "$k" --blocks heads \
-      --epochs 40 --patience 5 --samples-per-epoch 4800
+      "${layout[@]}" --epochs 40 --patience 5 --samples-per-epoch 4800
   done
 fi
 if [[ $stage == calibrate || $stage == all ]]; then
   [[ -f $heads/best.safetensors ]] || "$detgn" assemble --runs "$heads-m0" "$heads-m1" "$heads-m2" --out "$heads"
   if [[ ! -f $heads/calibration.json ]]; then
-    "$detgn" calibrate --model "$heads" "${data[@]}" "${fit[@]}" --protocol all --blocks calibration
+    "$detgn" calibrate --model "$heads" "${data[@]}" "${fit[@]}" --protocol all --blocks calibration "${layout[@]}"
     .venv/bin/python "$here/online_step.py" "$heads" "$heads/online-steps-val.json" "${data[@]}" "${val[@]}" \
       --steps "${steps[@]}"
     step=${ONLINE_STEP:-$(.venv/bin/python -c 'import json, sys; print(json.load(open(sys.argv[1]))["chosen"])' \
       "$heads/online-steps-val.json")}
-    "$detgn" calibrate --model "$heads" "${data[@]}" "${fit[@]}" --protocol all --blocks calibration \
+    "$detgn" calibrate --model "$heads" "${data[@]}" "${fit[@]}" --protocol all --blocks calibration "${layout[@]}" \
       --online-step "$step"
   fi
 fi

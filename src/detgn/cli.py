@@ -55,7 +55,7 @@ def run_eval(cfg: EvalConfig) -> EvalResult:
     own = forecaster.frames if isinstance(forecaster, SamplingForecaster) else (10, 25)  # the paper's
     n, t = cfg.input_frames or own[0], cfg.output_frames or own[1]
     spec = WindowSpec(data.protocol, n, t, cfg.data.actions or None, cfg.task.for_model(info), cfg.stride,
-                      cfg.data.blocks)  # fmt: skip
+                      cfg.data.blocks, cfg.data.block_layout)  # fmt: skip
     tw = test_windows(cfg.data.dataset, data.root, data.subjects, spec)
     if not tw.starts:
         raise SystemExit(
@@ -177,7 +177,8 @@ def run_calibrate(cfg: CalibrateConfig) -> Path:
     forecaster = EnsembleForecaster.from_path(cfg.model, device=cfg.device, draws=cfg.draws)
     mc = forecaster.model.cfg
     spec = WindowSpec(data.protocol, mc.input_frames, mc.output_frames, cfg.data.actions or None,
-                      task_for_model(forecaster.info), blocks=cfg.data.blocks)  # fmt: skip
+                      task_for_model(forecaster.info), blocks=cfg.data.blocks,
+                      block_layout=cfg.data.block_layout)  # fmt: skip
     tw = test_windows(cfg.data.dataset, data.root, data.subjects, spec)
     if cfg.online_step is not None and not 0.0 < cfg.online_step <= 1.0:
         raise SystemExit(f"detgn calibrate: error: --online-step {cfg.online_step}: not in (0, 1]")

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, cast
 
 import tyro
 
-from detgn.data.blocks import BlockPart
+from detgn.data.blocks import BlockLayout, BlockPart
 from detgn.data.datasets import GroupTask, get_dataset, task_for_model
 from detgn.viz.options import VizOptions
 
@@ -79,6 +79,8 @@ class DataConfig:
     actions: tuple[str, ...] = ()  # Only these actions (default: all of the dataset's).
     blocks: BlockPart = "all"
     """Only the windows in these 16 s time blocks (1 in 10 held out for heads, 1 in 10 for calibration)."""
+    block_layout: BlockLayout = "1in10"
+    """The time blocks' layout, the one the model was trained with (1in20: 1 in 20 held out for each)."""
 
     def select(self, role: Role) -> DataSelection:
         """The folder, subjects and protocol, the defaults for ``role`` filled in, checked (``ValueError``
@@ -130,6 +132,9 @@ class TrainDataConfig:
     blocks: BlockPart = "all"
     """Train on these time blocks: train (for the means), heads (for --heads-from: errors the means did not
     train on) or all. Validation windows are never cut."""
+    block_layout: BlockLayout = "1in10"
+    """The time blocks' layout (1in20: 1 in 20 held out for the heads and 1 in 20 for the calibration, means
+    windows across the edges of train blocks kept); a model's means, heads and calibration use one."""
     stride: int = 1  # Frame step between training windows.
     val_stride: int = 1  # Node-group datasets: step between validation windows (1: every window).
     balance: Literal["windows", "actions"] = "windows"  # Draw every window equally often, or every action.
@@ -137,7 +142,7 @@ class TrainDataConfig:
     def training(self) -> DataConfig:
         """The training recordings as a DataConfig (subjects: ``train_subjects``)."""
         return DataConfig(self.dataset, self.root, self.train_subjects, self.val_protocol, self.actions,
-                          self.blocks)  # fmt: skip
+                          self.blocks, self.block_layout)  # fmt: skip
 
     def validation(self) -> DataConfig:
         """The validation recordings as a DataConfig (subjects: ``val_subjects``; every block)."""
@@ -158,6 +163,7 @@ class ResolvedTrainData:
     stride: int
     val_stride: int
     balance: Literal["windows", "actions"] = "windows"
+    block_layout: BlockLayout = "1in10"
 
 
 @dataclass(frozen=True)
@@ -287,7 +293,7 @@ class TrainConfig:
         data = ResolvedTrainData(
             dataset=d.dataset, root=train.root, train_subjects=train.subjects, val_subjects=val.subjects,
             val_protocol=cast(ProtocolName, val.protocol), actions=d.actions, blocks=d.blocks,
-            stride=d.stride, val_stride=d.val_stride, balance=d.balance,
+            stride=d.stride, val_stride=d.val_stride, balance=d.balance, block_layout=d.block_layout,
         )  # fmt: skip
         out = self.run.out or Path(f"runs/{d.dataset}-{m.input_frames}-{m.output_frames}")
         run = replace(self.run, out=out, device=cast(Device, resolve_device(self.run.device)))

@@ -203,7 +203,8 @@ class EvalResult:
 
     Attributes:
         dataset, model, protocol, blocks, subjects, input_frames, output_frames, fps, horizons_ms, metric:
-            what was evaluated and how (``blocks``: ``"all"`` unless the windows were cut to time blocks).
+            what was evaluated and how (``blocks``: ``"all"`` unless the windows were cut to time blocks, laid
+            out as ``block_layout``).
         mpjpe_mm: ``{joints: {action: [MPJPE per horizon], "average": [...]}}``, the (mean) forecast's.
         windows: ``{action: windows}``; missing: actions without windows; missing_files: requested files
             absent; input_groups: node-group datasets: the groups fed to the model (else empty).
@@ -255,12 +256,13 @@ class EvalResult:
     occupied_volume: dict | None = None
     online: dict | None = None
     skipped: str = ""
+    block_layout: str = "1in10"
 
     def to_json(self) -> dict:
         """The JSON-ready dict of ``detgn eval --json`` (keys in the order the format has always had)."""
         out: dict = {
             "dataset": self.dataset, "model": self.model, "protocol": self.protocol,
-            **({"blocks": self.blocks} if self.blocks != "all" else {}),
+            **({"blocks": self.blocks, "block_layout": self.block_layout} if self.blocks != "all" else {}),
             "subjects": self.subjects, "input_frames": self.input_frames,
             "output_frames": self.output_frames, "fps": self.fps, "horizons_ms": self.horizons_ms,
             "metric": self.metric, "mpjpe_mm": self.mpjpe_mm,
@@ -388,6 +390,7 @@ def evaluate(
     best_n = 0 if rows.last is None else rows.last.best_n
     return EvalResult(
         dataset=tw.dataset, model=forecaster.name, protocol=tw.protocol, blocks=tw.blocks,
+        block_layout=tw.block_layout,
         subjects=list(tw.subjects), input_frames=tw.input_frames, output_frames=tw.output_frames, fps=tw.fps,
         horizons_ms=[ms for ms, _ in hz], metric="mpjpe_at_frame", mpjpe_mm=rows.tables[0],
         windows=tw.counts(), missing=list(tw.missing), missing_files=list(tw.missing_files),

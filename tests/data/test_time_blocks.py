@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from detgn.data.blocks import TIME_BLOCKS, TimeBlocks, recording_key
+from detgn.data.blocks import BLOCK_LAYOUTS, TIME_BLOCKS, TimeBlocks, recording_key
 from detgn.data.motion import Motion
 from detgn.data.windows import EvalWindows, training_starts
 from detgn.skeleton import H36M_EVAL, skeleton
@@ -61,3 +61,32 @@ def test_the_recording_name_shifts_which_blocks_are_held_out_the_same_way_everyw
     starts = training_starts(8000, LENGTH)
     held = {k: TIME_BLOCKS.select(starts, LENGTH, "heads", k) // 400 for k in ("S1/walking_1.txt.gz", "")}
     assert len(set(held[key])) == 2 and set(held[key]) != set(held[""])
+
+
+def test_the_1in20_layout_trains_across_train_edges_and_never_touches_a_held_out_frame():
+    blocks = BLOCK_LAYOUTS["1in20"]
+    starts = training_starts(40 * 400, LENGTH)  # 40 blocks: 2 for the heads, 2 for the calibration
+    parts = {p: blocks.select(starts, LENGTH, p) for p in ("train", "heads", "calibration")}
+    held = _frames(parts["heads"]) | _frames(parts["calibration"])
+    assert not _frames(parts["train"]) & held
+    assert not _frames(parts["heads"]) & _frames(parts["calibration"])
+    assert set((parts["heads"] // 400) % 20) == {0} and set((parts["calibration"] // 400) % 20) == {10}
+    straddle = parts["train"] // 400 != (parts["train"] + LENGTH - 1) // 400
+    # blocks 0, 10, 20 and 30 are held out: 39 edges, 7 of them next to a held-out block, and each of the
+    # other 32 keeps its 34 straddling windows; the default layout keeps none of them
+    assert straddle.sum() == 32 * 34
+    assert len(parts["train"]) == 36 * 366 + 32 * 34
+    assert len(TIME_BLOCKS.select(starts, LENGTH, "train")) == 32 * 366
+    assert len(parts["heads"]) == len(parts["calibration"]) == 2 * 366
+
+
+def test_eval_windows_record_the_layout_they_were_cut_with():
+    motion = Motion(np.zeros((16000, 32, 3), np.float32), 25.0, "mm", skeleton("h36m32"), {})
+    tw = EvalWindows("h36m", "all", ("S1",), 10, 25, 25.0, H36M_EVAL)
+    tw.starts = {"walking": [(motion, training_starts(16000, LENGTH))]}
+    cal = tw.in_blocks("calibration", "1in20")
+    assert cal.block_layout == "1in20" and tw.in_blocks("calibration").block_layout == "1in10"
+    ((_, s),) = cal.starts["walking"]
+    assert np.array_equal(
+        s, BLOCK_LAYOUTS["1in20"].select(training_starts(16000, LENGTH), LENGTH, "calibration")
+    )

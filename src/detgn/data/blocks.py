@@ -18,6 +18,9 @@ if TYPE_CHECKING:
 BlockPart = Literal["all", "train", "heads", "calibration"]
 """Which time blocks of every recording a verb uses (:class:`TimeBlocks`); ``all``: no blocks."""
 
+BlockLayout = Literal["1in10", "1in20"]
+"""How the blocks are laid out (:data:`BLOCK_LAYOUTS`); a model's means, heads and calibration use one."""
+
 
 @dataclass(frozen=True)
 class TimeBlocks:
@@ -26,24 +29,32 @@ class TimeBlocks:
     holds out errors for fitting the covariance heads, ``== every // 2`` for calibrating them, and the
     rest trains the means (``r`` spreads the held-out blocks over the recordings' beginnings, middles and
     ends). A window belongs to a block only if it lies inside it, so no training window shares a frame
-    with a held-out one. The default: 16 s blocks at 25 fps, one in ten for the heads and one in ten for
-    the calibration."""
+    with a held-out one; with ``train_across_edges`` a means window may also span the edge between two
+    train blocks. The default: 16 s blocks at 25 fps, one in ten for the heads and one in ten for the
+    calibration."""
 
     every: int = 10
     frames: int = 400
+    train_across_edges: bool = False
 
     def select(self, starts: np.ndarray, length: int, part: BlockPart, source: object = None) -> np.ndarray:
         """The ``starts`` (window start frames of the recording read from ``source``, its file) whose
         ``length``-frame windows lie in ``part``'s blocks (``all``: every one)."""
         if part == "all":
             return starts
-        block = starts // self.frames
-        inside = block == (starts + length - 1) // self.frames
-        role = (block + zlib.crc32(recording_key(source).encode())) % self.every
-        wanted = {"heads": role == 0, "calibration": role == self.every // 2}.get(
-            part, (role != 0) & (role != self.every // 2)
-        )
-        return starts[inside & wanted]
+        key = zlib.crc32(recording_key(source).encode())
+        first, last = starts // self.frames, (starts + length - 1) // self.frames
+        role, role_last = (first + key) % self.every, (last + key) % self.every
+        held, calibration = 0, self.every // 2  # the roles of the heads' and the calibration's blocks
+        if part == "heads":
+            wanted = (first == last) & (role == held)
+        elif part == "calibration":
+            wanted = (first == last) & (role == calibration)
+        else:
+            wanted = (role != held) & (role != calibration) & (role_last != held) & (role_last != calibration)
+            if not self.train_across_edges:
+                wanted &= first == last
+        return starts[wanted]
 
 
 def recording_key(source: object) -> str:
@@ -55,5 +66,14 @@ def recording_key(source: object) -> str:
     return f"{path.parent.name}/{path.name}"
 
 
-TIME_BLOCKS = TimeBlocks()
-"""The blocks every verb's ``--blocks`` refers to (one rule, so train, calibrate and eval agree)."""
+BLOCK_LAYOUTS: dict[BlockLayout, TimeBlocks] = {
+    "1in10": TimeBlocks(),
+    "1in20": TimeBlocks(every=20, train_across_edges=True),
+}
+"""The layouts ``--block-layout`` names (one rule each, so train, calibrate and eval agree). ``1in10`` (the
+default): 1 block in 10 each for the heads and the calibration, means windows inside one block (about 74 %
+of the windows train the means); ``1in20``: 1 in 20 each, means windows across train-train edges too
+(about 88 %)."""
+
+TIME_BLOCKS = BLOCK_LAYOUTS["1in10"]
+"""The default layout."""

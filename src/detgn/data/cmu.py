@@ -125,4 +125,4 @@ class CMUMocap(ExpmapRelease):
             tw.starts[action] = [
                 (m, cmu_protocol_starts(protocol, m.num_frames, n, t, str(m.meta["source"]))) for m in files
             ]
-        return tw.in_blocks(spec.blocks)
+        return tw.in_blocks(spec.blocks, spec.block_layout)

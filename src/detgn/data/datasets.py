@@ -28,7 +28,7 @@ from importlib import import_module
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol, TypeAlias, runtime_checkable
 
-from detgn.data.blocks import BlockPart
+from detgn.data.blocks import BlockLayout, BlockPart
 
 if TYPE_CHECKING:
     from detgn.data.groups import GroupedMotion
@@ -127,6 +127,7 @@ class WindowSpec:
             is reported as protocol ``stride{k}``); one-group datasets ignore it.
         blocks: only the windows inside these time blocks of every recording
             (:class:`detgn.data.blocks.TimeBlocks`; ``all``: every window).
+        block_layout: the blocks' layout (:data:`detgn.data.blocks.BLOCK_LAYOUTS`).
     """
 
     protocol: str
@@ -136,6 +137,7 @@ class WindowSpec:
     task: GroupTask | None = None
     stride: int = 1
     blocks: BlockPart = "all"
+    block_layout: BlockLayout = "1in10"
 
 
 @runtime_checkable

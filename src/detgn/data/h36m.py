@@ -135,4 +135,4 @@ class Human36M(ExpmapRelease):
                     tw.missing.append(action if len(subjects) == 1 else f"{subject}/{action}")
                     continue
                 tw.starts.setdefault(action, []).extend((subs[k], s) for k, s in starts.items())
-        return tw.in_blocks(spec.blocks)
+        return tw.in_blocks(spec.blocks, spec.block_layout)

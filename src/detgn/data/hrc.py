@@ -203,4 +203,4 @@ class NodeGroupDataset:
             raise FileNotFoundError(f"{root}: no {self.name} recordings in part(s) {', '.join(parts)}")
         tw.missing = sorted(set(actions or ()) - set(tw.starts))
         tw.missing_files, tw.skipped = missing_files, "; ".join(summaries)
-        return tw.in_blocks(spec.blocks)
+        return tw.in_blocks(spec.blocks, spec.block_layout)

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from detgn.data.blocks import TIME_BLOCKS, BlockPart
+from detgn.data.blocks import BLOCK_LAYOUTS, BlockLayout, BlockPart
 from detgn.data.motion import DataError, Motion
 from detgn.skeleton import EvalJoints
 
@@ -164,7 +164,7 @@ class EvalWindows:
         context_joints: node-group datasets: the windows carry this many context joints (partner, robot)
             after the full skeleton's joints; fed to forecasters that take context (see :meth:`split`).
         input_groups: node-group datasets: the target group, then the context groups.
-        blocks: the time blocks the windows were restricted to (:meth:`in_blocks`).
+        blocks: the time blocks the windows were restricted to (:meth:`in_blocks`), in ``block_layout``.
     """
 
     dataset: str
@@ -181,6 +181,7 @@ class EvalWindows:
     context_joints: int = 0
     input_groups: tuple[str, ...] = ()
     blocks: BlockPart = "all"
+    block_layout: BlockLayout = "1in10"
 
     def windows(self, action: str) -> np.ndarray:
         """``(W, N + T, J_full + context_joints, 3)`` float32 windows of ``action``, mm, protocol order."""
@@ -224,18 +225,19 @@ class EvalWindows:
     def counts(self) -> dict[str, int]:
         return {a: int(sum(len(s) for _, s in v)) for a, v in self.starts.items()}
 
-    def in_blocks(self, part: BlockPart) -> EvalWindows:
-        """These windows restricted to ``part``'s time blocks (:data:`~detgn.data.blocks.TIME_BLOCKS`);
-        actions left with no window are dropped. ``all``: unchanged."""
+    def in_blocks(self, part: BlockPart, layout: BlockLayout = "1in10") -> EvalWindows:
+        """These windows restricted to ``part``'s time blocks in ``layout``
+        (:data:`~detgn.data.blocks.BLOCK_LAYOUTS`); actions left with no window are dropped. ``all``:
+        unchanged."""
         if part == "all":
             return self
-        length = self.input_frames + self.output_frames
+        length, blocks = self.input_frames + self.output_frames, BLOCK_LAYOUTS[layout]
         kept: dict[str, list[tuple[Motion, np.ndarray]]] = {}
         for action, pairs in self.starts.items():
-            chosen = [(m, TIME_BLOCKS.select(s, length, part, m.meta.get("source"))) for m, s in pairs]
+            chosen = [(m, blocks.select(s, length, part, m.meta.get("source"))) for m, s in pairs]
             if chosen := [(m, s) for m, s in chosen if len(s)]:
                 kept[action] = chosen
-        return replace(self, starts=kept, blocks=part)
+        return replace(self, starts=kept, blocks=part, block_layout=layout)
 
 
 def motion_windows(

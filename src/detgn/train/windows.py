@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from detgn.config import ResolvedTrainConfig, TrainConfig
-from detgn.data.blocks import TIME_BLOCKS
+from detgn.data.blocks import BLOCK_LAYOUTS
 from detgn.data.cache import cached_frames
 from detgn.data.datasets import get_dataset
 from detgn.data.groups import GroupedMotion
@@ -85,7 +85,7 @@ class TrainingWindows:
         )
         offsets = np.cumsum([0, *lengths[:-1]])
         starts = [
-            TIME_BLOCKS.select(
+            BLOCK_LAYOUTS[cfg.data.block_layout].select(
                 training_starts(n, self.length, cfg.data.stride), self.length, cfg.data.blocks, src
             )
             + o

@@ -353,7 +353,7 @@ def fit_calibration(forecaster: SamplingForecaster, tw, samples: int | None = No
             "dataset": tw.dataset,
             "subjects": list(tw.subjects),
             "protocol": tw.protocol,
-            **({"blocks": tw.blocks} if tw.blocks != "all" else {}),
+            **({"blocks": tw.blocks, "block_layout": tw.block_layout} if tw.blocks != "all" else {}),
             "actions": list(tw.starts),
         },
         samples_per_member=samples,
