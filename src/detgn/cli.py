@@ -106,7 +106,7 @@ def run_online(cfg: EvalConfig, forecaster, tw, data, spec, stored) -> dict:
     from detgn.forecast import SamplingForecaster
     from detgn.model.shipped import resolve_model
     from detgn.uncertainty.calibration import Calibration, has_calibration
-    from detgn.uncertainty.online import online_step
+    from detgn.uncertainty.online import online_margin, online_step
     from detgn.uncertainty.replay import online_report
 
     if not isinstance(forecaster, SamplingForecaster):
@@ -114,11 +114,12 @@ def run_online(cfg: EvalConfig, forecaster, tw, data, spec, stored) -> dict:
     if tw.protocol != "all":  # every window of every recording, whatever --protocol and --stride say
         every = replace(spec, protocol="all", stride=1, blocks="all")
         tw = test_windows(cfg.data.dataset, data.root, data.subjects, every)
-    # the step is a hyperparameter of the model, stored with its calibration even where that calibration
-    # may not score these subjects
+    # the step and the margin are hyperparameters of the model, stored with its calibration even where that
+    # calibration may not score these subjects
     calib_file = resolve_model(cfg.model)[1]
-    step = online_step(cfg.online_step, Calibration.read(calib_file) if has_calibration(calib_file) else None)
-    return online_report(forecaster, tw, step, stored, cfg.samples)
+    own = Calibration.read(calib_file) if has_calibration(calib_file) else None
+    step = online_step(cfg.online_step, own)
+    return online_report(forecaster, tw, step, stored, cfg.samples, margin=online_margin(own))
 
 
 def run_demo(cfg: DemoConfig) -> Path:
@@ -168,6 +169,7 @@ def run_calibrate(cfg: CalibrateConfig) -> Path:
     from detgn.fileio import write_json
     from detgn.model.ensemble import EnsembleForecaster
     from detgn.model.shipped import calibration_target
+    from detgn.uncertainty.calibration import MAX_MARGIN
     from detgn.uncertainty.report import fit_calibration
 
     checks.at_least("--samples", cfg.samples, 0)
@@ -182,9 +184,15 @@ def run_calibrate(cfg: CalibrateConfig) -> Path:
     tw = test_windows(cfg.data.dataset, data.root, data.subjects, spec)
     if cfg.online_step is not None and not 0.0 < cfg.online_step <= 1.0:
         raise SystemExit(f"detgn calibrate: error: --online-step {cfg.online_step}: not in (0, 1]")
+    if not 0.0 <= cfg.online_margin <= MAX_MARGIN:
+        raise SystemExit(
+            f"detgn calibrate: error: --online-margin {cfg.online_margin}: not in [0, {MAX_MARGIN:g}]"
+        )
     fitted = fit_calibration(forecaster, tw, cfg.samples)
     if cfg.online_step is not None:
         fitted["online_step"] = cfg.online_step
+    if cfg.online_margin:
+        fitted["online_margin"] = cfg.online_margin
     write_json(path, fitted)
     print(f"wrote {path}: conformal factors per horizon, p in {fitted['levels']}")
     return path

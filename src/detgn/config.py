@@ -517,6 +517,8 @@ class CalibrateConfig(DeviceOption):
     """Covariance heads: trajectories drawn per member and pass for the energy score, APD and tubes."""
     online_step: float | None = None
     """Also store this online calibration step: the Predictor, serve and eval --online default to it."""
+    online_margin: float = 0.0
+    """Also store this margin of the online update: it aims at p + min(margin, (1 - p) / 2) (at most 0.01)."""
 
 
 @dataclass(frozen=True)

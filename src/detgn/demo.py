@@ -94,11 +94,11 @@ def summary(res: VizResult) -> str:
 def calibration_note(forecaster, tw, horizons_ms: list[int]) -> str:
     """Why the clip's recalibrated coverage is off, in one line, and the streaming Predictor's online
     calibration over the same clip (started from the stored factors) beside it."""
-    from detgn.uncertainty.online import online_step
+    from detgn.uncertainty.online import online_margin, online_step
     from detgn.uncertainty.replay import online_report
 
     stored = shipped_calibration()
-    online = online_report(forecaster, tw, online_step(None, stored), stored)
+    online = online_report(forecaster, tw, online_step(None, stored), stored, margin=online_margin(stored))
     cov = online["coverage"]["0.95"]
     return (
         "\nWhy the recalibrated rows miss p: the stored factors were fitted on held-out blocks of other "

@@ -230,3 +230,39 @@ def test_eval_online_block_has_the_documented_keys_and_sane_values():
     assert all(a < b for a, b in zip(block["radius_mm"]["0.9"], block["radius_mm"]["0.99"], strict=True))
     frozen = online_report(forecaster, tw, 0.3, stored, frozen=True)
     assert frozen["coverage"]["0.95"] != block["coverage"]["0.95"]  # the update moved the sets
+
+
+def test_a_margin_lifts_the_long_run_coverage_to_p_plus_the_margin_capped_at_half_the_misses():
+    margin = 0.008
+    cal = OnlineCalibration(LEVELS, np.full((len(LEVELS), H), 100.0), np.arange(1, H + 1) / FPS, 0.05,
+                            margin=margin)  # fmt: skip
+    plain = make(initial=100.0)
+    scale = np.full(6000, 10.0)
+    scored, unshifted = synthetic_stream(cal, scale), synthetic_stream(plain, scale)
+    for level, p in enumerate(LEVELS):
+        aimed = p + min(margin, (1 - p) / 2)  # 0.908, 0.958, 0.995
+        assert np.isclose(cal.aimed()[level], aimed)
+        late = windowed_coverage(scored, level, 2000, 6000)
+        assert np.all(np.abs(late - aimed) <= 0.004), (p, late)
+        assert np.all(late > windowed_coverage(unshifted, level, 2000, 6000)), p
+    with pytest.raises(ValueError, match="margin"):
+        OnlineCalibration(LEVELS, np.ones((len(LEVELS), H)), np.arange(1, H + 1) / FPS, margin=0.5)
+
+
+def test_the_stored_margin_reaches_the_predictor_and_a_bad_one_names_its_field(tmp_path):
+    from detgn.data.motion import DataError
+    from detgn.fileio import write_json
+    from detgn.uncertainty.calibration import read_calibration
+
+    model = heads_model(student_t=True)
+    stored = Calibration(online_step=0.2, online_margin=0.006)
+    live = Predictor(model, {"joints": list(NAMES)}, PredictorConfig(draws=2), calibration=stored)
+    assert live.online.margin == 0.006
+    np.testing.assert_allclose(live.online.aimed(), [p + min(0.006, (1 - p) / 2) for p in live.online.levels])
+    assert Predictor(model, {"joints": list(NAMES)}, PredictorConfig(draws=2)).online.margin == 0.0
+    path = tmp_path / "calibration.json"
+    write_json(path, {"scale": {"0.95": [1.0, 1.5]}, "online_margin": 0.006})
+    assert Calibration.from_json(read_calibration(path)).online_margin == 0.006
+    write_json(path, {"scale": {"0.95": [1.0, 1.5]}, "online_margin": 0.2})
+    with pytest.raises(DataError, match=r"calibration\.json: field online_margin: 0\.2"):
+        read_calibration(path)

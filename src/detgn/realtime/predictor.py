@@ -37,7 +37,7 @@ from detgn.realtime.stream import FORECAST_MARGIN_MM, MAX_JOINT_SPEED_MM_S, Obse
 from detgn.uncertainty.boundaries import Predictive, joint_boundaries, scaled
 from detgn.uncertainty.calibration import LEVELS, Calibration, has_calibration
 from detgn.uncertainty.ellipsoid import Ellipsoids
-from detgn.uncertainty.online import OnlineCalibration, initial_factors, online_step
+from detgn.uncertainty.online import OnlineCalibration, initial_factors, online_margin, online_step
 
 if TYPE_CHECKING:
     from detgn.uncertainty.proximity import Proximity
@@ -156,7 +156,9 @@ class Predictor:
             start = initial_factors(levels, mc.output_frames, self.calibration, self._dof)
             step = online_step(cfg.online_step, calibration)
             frozen = not cfg.online
-            self.online = OnlineCalibration(levels, start, self.horizons_s, step, frozen, cfg.max_gap_s)
+            self.online = OnlineCalibration(
+                levels, start, self.horizons_s, step, frozen, cfg.max_gap_s, margin=online_margin(calibration)
+            )
             # the tubes' factors before the update, by the rule of the drawn boundaries (the stored ones,
             # else the own 2D level); the update multiplies them by its ratio
             cal = self.calibration or Calibration()

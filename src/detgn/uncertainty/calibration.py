@@ -65,6 +65,10 @@ PLAUSIBLE_FACTOR = (1e-3, 1e3)
 """The range of a covariance factor (stored or online): outside it the ellipsoid's axes would change by
 more than ~30x, which no calibration of a trained model needs; a stored one outside is refused."""
 
+MAX_MARGIN = 0.01
+"""The largest online margin on the miss rate a calibration may store: the long-run coverage it aims at
+stays within p + 0.01."""
+
 CALIBRATION_FILE = "calibration.json"
 """Name of the stored recalibration in a run folder (written by ``detgn calibrate``)."""
 
@@ -140,6 +144,9 @@ def read_calibration(path: Path) -> dict:
     step = stored.get("online_step", 0.5)
     if isinstance(step, bool) or not isinstance(step, (int, float)) or not 0.0 < step <= 1.0:
         raise DataError(f"{path}: field online_step: {step!r:.60} is not a number in (0, 1]")
+    margin = stored.get("online_margin", 0.0)
+    if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not 0.0 <= margin <= MAX_MARGIN:
+        raise DataError(f"{path}: field online_margin: {margin!r:.60} is not a number in [0, {MAX_MARGIN:g}]")
     for key in ("output_frames", "windows", "samples_per_member"):
         value = stored.get(key, 0)
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
@@ -180,6 +187,8 @@ class Calibration:
         isotropic_scale: ``{p: (T,)}`` the same for the isotropic baseline (may be empty).
         isotropic_variance_mm2: ``(T,)`` the baseline's fitted variance per axis, mm^2, or None.
         online_step: the stored step of the online update, or None (the default then applies).
+        online_margin: the stored margin of the online update on the miss rate (0: none;
+            :class:`~detgn.uncertainty.online.OnlineCalibration`).
         fitted_on: the subjects (or split parts) it was fitted on.
         output_frames: the horizons it was fitted for, or None (not stated).
         path: the file it was read from (named in errors), or None.
@@ -189,6 +198,7 @@ class Calibration:
     isotropic_scale: dict[float, np.ndarray] = field(default_factory=dict)
     isotropic_variance_mm2: np.ndarray | None = None
     online_step: float | None = None
+    online_margin: float = 0.0
     fitted_on: tuple[str, ...] = ()
     output_frames: int | None = None
     path: Path | None = None
@@ -204,6 +214,7 @@ class Calibration:
             isotropic_scale=_by_level(stored.get("isotropic_scale", {})),
             isotropic_variance_mm2=None if variance is None else np.asarray(variance, np.float64),
             online_step=None if stored.get("online_step") is None else float(stored["online_step"]),
+            online_margin=float(stored.get("online_margin", 0.0)),
             fitted_on=tuple(stored.get("fitted_on", {}).get("subjects", [])),
             output_frames=stored.get("output_frames"),
             path=path,

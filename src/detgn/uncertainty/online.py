@@ -8,8 +8,11 @@ threshold (Gibbs & Candes 2021; the quantile tracker of Angelopoulos et al. 2023
     theta <- theta + gamma (miss - (1 - p)),      factor = exp(theta)
 
 where ``miss`` is the fraction of the forecast's joints outside its level-``p`` ellipsoid, that ellipsoid
-being ``d2 <= factor chi2_3(p)`` as the forecast was issued. ``theta`` starts at the stored calibration's
-log factor (else the distribution's own level, the Student-t factor) and is kept inside
+being ``d2 <= factor chi2_3(p)`` as the forecast was issued. With a margin ``m`` (stored with the
+calibration, chosen on validation) the update aims at ``1 - p - min(m, (1 - p) / 2)`` misses instead:
+it spends part of the long-run tolerance on covering short recordings, whose truth arrives late.
+``theta`` starts at the stored calibration's log factor (else the distribution's own level, the Student-t
+factor) and is kept inside
 :data:`~detgn.uncertainty.calibration.PLAUSIBLE_FACTOR`. The long-run coverage guarantee, which needs no
 exchangeability, is written out in docs/UNCERTAINTY.md ("Online calibration").
 
@@ -41,6 +44,12 @@ def online_step(requested: float | None, calibration: Calibration | None) -> flo
         return float(requested)
     stored = None if calibration is None else calibration.online_step
     return float(ONLINE_STEP if stored is None else stored)
+
+
+def online_margin(calibration: Calibration | None) -> float:
+    """The update's margin on the miss rate: the ``online_margin`` stored with the model's calibration
+    (chosen on its validation data), else 0."""
+    return 0.0 if calibration is None else float(calibration.online_margin)
 
 
 def own_factors(levels: Sequence[float], output_frames: int, dof: np.ndarray | None) -> np.ndarray:
@@ -93,6 +102,7 @@ class OnlineCalibration:
         horizons_s: ``(T,)`` seconds from a forecast's timestamp to each of its horizons.
         step: ``gamma``, the log factor's step (one for all levels, or ``(L,)``).
         frozen: never move the factors.
+        margin: aim at ``p + min(margin, (1 - p) / 2)`` (the module docstring).
         max_gap_s: a horizon whose truth falls in a longer gap between two frames is not scored.
         capacity: forecasts kept until their last horizon is scored (the oldest is dropped beyond).
     """
@@ -106,6 +116,7 @@ class OnlineCalibration:
         frozen: bool = False,
         max_gap_s: float = 0.12,
         capacity: int | None = None,
+        margin: float = 0.0,
     ) -> None:
         self.levels = tuple(float(p) for p in levels)
         self.horizons_s = np.asarray(horizons_s, np.float64)
@@ -124,7 +135,11 @@ class OnlineCalibration:
         self.frozen, self.max_gap_s = frozen, max_gap_s
         self._log_bounds = (math.log(lo), math.log(hi))
         self._theta0 = np.log(init)
-        self._alpha = 1.0 - np.asarray(self.levels)  # (L,)
+        if not 0.0 <= margin < 0.5:
+            raise ValueError(f"margin must be in [0, 0.5), got {margin}")
+        self.margin = float(margin)
+        alpha = 1.0 - np.asarray(self.levels)  # (L,)
+        self._alpha = alpha - np.minimum(self.margin, alpha / 2)  # the miss rate aimed at
         self._chi2 = np.array([chi2_threshold(p, 3) for p in self.levels])  # (L,)
         self._tol = 1e-6 + 1e-3 * (self.horizons_s[0] if len(self.horizons_s) else 0.0)
         self.capacity = capacity or 4 * len(self.horizons_s) + 4
@@ -157,6 +172,10 @@ class OnlineCalibration:
         """``(T,)`` the current factors of level ``p`` over the initial ones (what the update changed)."""
         i = self.levels.index(float(p))
         return np.exp(self.theta[i] - self._theta0[i])
+
+    def aimed(self) -> np.ndarray:
+        """``(L,)`` the long-run coverage aimed at: ``p`` plus the margin (capped at half the misses)."""
+        return 1.0 - self._alpha
 
     def coverage(self) -> np.ndarray:
         """``(L, T)`` the fraction of scored joints inside their ellipsoid since the reset (NaN: none)."""

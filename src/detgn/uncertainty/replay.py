@@ -133,6 +133,7 @@ def online_report(
     samples: int = 0,
     batch_size: int = 256,
     frozen: bool = False,
+    margin: float = 0.0,
 ) -> dict:
     """The ``online`` JSON block of ``detgn eval --online``: :func:`replay` of :func:`prepare`.
 
@@ -143,9 +144,10 @@ def online_report(
         stored: the model's stored calibration, usable on these subjects, or None (see the module doc).
         samples: MC-dropout passes per member.
         frozen: score the starting factors without moving them (the update's baseline).
+        margin: the update's margin on the miss rate (:func:`~detgn.uncertainty.online.online_margin`).
     """
     recordings = prepare(forecaster, tw, samples, batch_size)
-    return replay(recordings, tw.input_frames, tw.output_frames, tw.fps, step, stored, frozen)
+    return replay(recordings, tw.input_frames, tw.output_frames, tw.fps, step, stored, frozen, margin)
 
 
 def replay(
@@ -156,6 +158,7 @@ def replay(
     step: float,
     stored: Calibration | None = None,
     frozen: bool = False,
+    margin: float = 0.0,
 ) -> dict:
     """Stream ``recordings`` (stream by stream, in order) through the online calibration of the model and
     of the isotropic ball; the ``online`` JSON block (see the module doc). Arguments as
@@ -173,18 +176,20 @@ def replay(
             current = rec.stream
             streams.add(current)
             start = initial_factors(levels, t, stored, rec.dof)
-            cal = OnlineCalibration(levels, start, horizons_s, step, frozen)
+            cal = OnlineCalibration(levels, start, horizons_s, step, frozen, margin=margin)
             ball_cal, ball_var = None, None
             if stored is not None and stored.isotropic_variance_mm2 is not None:
                 ball_var = stored.isotropic_variance_mm2
                 iso_start = initial_factors(levels, t, Calibration(scale=stored.isotropic_scale), None)
-                ball_cal = OnlineCalibration(levels, iso_start, horizons_s, step, frozen)
+                ball_cal = OnlineCalibration(levels, iso_start, horizons_s, step, frozen, margin=margin)
         assert cal is not None  # made at the first recording (a new stream)
         ell, logdet = rec.sets, rec.logdet
         # no stored state: the ball starts at the model's own mean variance
         if ball_cal is None or ball_var is None:
             ball_var = np.trace(ell.covariance, axis1=-2, axis2=-1).mean(axis=(0, 2)) / 3.0
-            ball_cal = OnlineCalibration(levels, np.ones((len(levels), t)), horizons_s, step, frozen)
+            ball_cal = OnlineCalibration(
+                levels, np.ones((len(levels), t)), horizons_s, step, frozen, margin=margin
+            )
         rec_m = _replay(cal, ell, rec.truth, rec.starts, n_in, fps)
         rec_b = _replay(ball_cal, _ball(rec.mean, ball_var), rec.truth, rec.starts, n_in, fps)
         future = np.stack([rec.truth[s + n_in : s + n_in + t] for s in rec.starts])  # (W, T, J, 3)
@@ -197,6 +202,7 @@ def replay(
     return {
         "levels": [float(p) for p in levels],
         "step": step,
+        "margin": margin,
         "frozen": frozen,
         "start": "stored calibration" if stored is not None else "own levels (no stored calibration usable)",
         "streams": len(streams),
