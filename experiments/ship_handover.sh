@@ -6,8 +6,10 @@
 #   a validation gain, at most 30 min of one thread each; two can run side by side (MEMBERS="1 2").
 # heads: Student-t heads fitted onto the frozen means per member, twice: on the train part (the means' own,
 #   in-sample errors) and on the val part (errors the means did not train on).
-# ship: assembles both, calibrates each on val (online step 0.2, experiments/online_step.py), evaluates both on the
-#   test part with the baselines (JSON under docs/results/handover-10-25/), and ships the val-fitted heads.
+# ship: assembles both, calibrates each on val (online step 0.2; the margin chosen on val among MARGINS by
+#   experiments/online_step.py: the part's recordings are 2-3 s, so the update aims a little above p to cover
+#   each of them), evaluates both on the test part with the baselines (JSON under docs/results/handover-10-25/),
+#   and ships the val-fitted heads.
 # Every finished step is skipped on a rerun.
 set -euo pipefail
 detgn=${DETGN:-.venv/bin/detgn}
@@ -41,8 +43,15 @@ if [[ $stage == ship || $stage == all ]]; then
     run=runs/ho-heads-$fit
     [[ -f $run/best.safetensors ]] ||
       "$detgn" assemble --runs "$run-m0" "$run-m1" "$run-m2" --out "$run"
-    [[ -f $run/calibration.json ]] ||
-      "$detgn" calibrate --model "$run" "${data[@]:0:4}" --subjects val --protocol all --online-step 0.2
+    if [[ ! -f $run/calibration.json ]]; then
+      read -r -a margins <<< "${MARGINS:-0 0.002 0.004 0.006 0.008}"
+      .venv/bin/python "$here/online_step.py" "$run" "$run/online-steps-val.json" "${data[@]:0:4}" --subjects val \
+        --steps 0.2 --margins "${margins[@]}"
+      margin=$(.venv/bin/python -c 'import json, sys; print(json.load(open(sys.argv[1]))["chosen_margin"])' \
+        "$run/online-steps-val.json")
+      "$detgn" calibrate --model "$run" "${data[@]:0:4}" --subjects val --protocol all --online-step 0.2 \
+        --online-margin "$margin"
+    fi
     for part in val test; do
       "$detgn" eval --model "$run" "${data[@]}" --subjects "$part" --protocol all --uncertainty \
         $([[ $part == test ]] && echo --online --volume) --json "$out/heads-$fit-$part.json" > /dev/null
