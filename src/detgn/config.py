@@ -132,12 +132,12 @@ class TrainDataConfig:
     blocks: BlockPart = "all"
     """Train on these time blocks: train (for the means), heads (for --heads-from: errors the means did not
     train on) or all. Validation windows are never cut."""
-    block_layout: BlockLayout = "1in10"
-    """The time blocks' layout (1in20: 1 in 20 held out for the heads and 1 in 20 for the calibration, means
-    windows across the edges of train blocks kept); a model's means, heads and calibration use one."""
     stride: int = 1  # Frame step between training windows.
     val_stride: int = 1  # Node-group datasets: step between validation windows (1: every window).
     balance: Literal["windows", "actions"] = "windows"  # Draw every window equally often, or every action.
+    block_layout: BlockLayout = "1in10"
+    """The time blocks' layout (1in20: 1 in 20 held out for the heads and 1 in 20 for the calibration, means
+    windows across the edges of train blocks kept); a model's means, heads and calibration use one."""
 
     def training(self) -> DataConfig:
         """The training recordings as a DataConfig (subjects: ``train_subjects``)."""

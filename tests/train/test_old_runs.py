@@ -49,8 +49,9 @@ def test_an_old_run_folder_resumes_with_todays_flags(tmp_path):
     assert config["model"]["backbone"] == "mlp" and config["model"]["members"] == 2
     # config.json keeps its flat "train" object; flags added since only add keys, at their defaults
     added = set(config["train"]) - set(saved)
-    assert set(saved) <= set(config["train"]) and added == {"balance", "short_branch"}
+    assert set(saved) <= set(config["train"]) and added == {"balance", "short_branch", "block_layout"}
     assert config["train"]["balance"] == "windows" and config["train"]["short_branch"] == 0
+    assert config["train"]["block_layout"] == "1in10"
     assert read_checkpoint(run / "last.safetensors").state.epoch == 2
 
 
