@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, cast
 
 import tyro
 
-from detgn.data.blocks import BlockLayout, BlockPart
+from detgn.data.blocks import DEFAULT_BLOCK_LAYOUT, BlockLayout, BlockPart
 from detgn.data.datasets import GroupTask, get_dataset, task_for_model
 from detgn.viz.options import VizOptions
 
@@ -79,7 +79,7 @@ class DataConfig:
     actions: tuple[str, ...] = ()  # Only these actions (default: all of the dataset's).
     blocks: BlockPart = "all"
     """Only the windows in these 16 s time blocks (1 in 10 held out for heads, 1 in 10 for calibration)."""
-    block_layout: BlockLayout = "1in10"
+    block_layout: BlockLayout = DEFAULT_BLOCK_LAYOUT
     """The time blocks' layout, the one the model was trained with (1in20: 1 in 20 held out for each)."""
 
     def select(self, role: Role) -> DataSelection:
@@ -135,7 +135,7 @@ class TrainDataConfig:
     stride: int = 1  # Frame step between training windows.
     val_stride: int = 1  # Node-group datasets: step between validation windows (1: every window).
     balance: Literal["windows", "actions"] = "windows"  # Draw every window equally often, or every action.
-    block_layout: BlockLayout = "1in10"
+    block_layout: BlockLayout = DEFAULT_BLOCK_LAYOUT
     """The time blocks' layout (1in20: 1 in 20 held out for the heads and 1 in 20 for the calibration, means
     windows across the edges of train blocks kept); a model's means, heads and calibration use one."""
 
@@ -163,7 +163,7 @@ class ResolvedTrainData:
     stride: int
     val_stride: int
     balance: Literal["windows", "actions"] = "windows"
-    block_layout: BlockLayout = "1in10"
+    block_layout: BlockLayout = DEFAULT_BLOCK_LAYOUT
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from tqdm import tqdm
 
+from detgn.data.blocks import DEFAULT_BLOCK_LAYOUT
 from detgn.data.windows import EvalWindows, thin_windows
 from detgn.forecast import BASELINES, Forecaster, SamplingForecaster
 from detgn.metrics import ade_fde_sums, apd, best_of_n_sums, horizons, mpjpe_at_frame
@@ -256,7 +257,7 @@ class EvalResult:
     occupied_volume: dict | None = None
     online: dict | None = None
     skipped: str = ""
-    block_layout: str = "1in10"
+    block_layout: str = DEFAULT_BLOCK_LAYOUT
 
     def to_json(self) -> dict:
         """The JSON-ready dict of ``detgn eval --json`` (keys in the order the format has always had)."""

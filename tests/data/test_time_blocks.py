@@ -6,12 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from detgn.data.blocks import BLOCK_LAYOUTS, TIME_BLOCKS, TimeBlocks, recording_key
+from detgn.data.blocks import BLOCK_LAYOUTS, DEFAULT_BLOCK_LAYOUT, TimeBlocks, recording_key
 from detgn.data.motion import Motion
 from detgn.data.windows import EvalWindows, training_starts
 from detgn.skeleton import H36M_EVAL, skeleton
 
 LENGTH = 35
+TIME_BLOCKS = BLOCK_LAYOUTS[DEFAULT_BLOCK_LAYOUT]  # the shipped models' layout
 
 
 def _frames(starts: np.ndarray) -> set[int]:

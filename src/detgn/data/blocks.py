@@ -45,16 +45,14 @@ class TimeBlocks:
         key = zlib.crc32(recording_key(source).encode())
         first, last = starts // self.frames, (starts + length - 1) // self.frames
         role, role_last = (first + key) % self.every, (last + key) % self.every
-        held, calibration = 0, self.every // 2  # the roles of the heads' and the calibration's blocks
-        if part == "heads":
-            wanted = (first == last) & (role == held)
-        elif part == "calibration":
-            wanted = (first == last) & (role == calibration)
-        else:
-            wanted = (role != held) & (role != calibration) & (role_last != held) & (role_last != calibration)
-            if not self.train_across_edges:
-                wanted &= first == last
-        return starts[wanted]
+        held = {"heads": 0, "calibration": self.every // 2}  # the held-out parts' roles
+        if part in held:
+            return starts[(first == last) & (role == held[part])]
+
+        def trains(r: np.ndarray) -> np.ndarray:
+            return (r != held["heads"]) & (r != held["calibration"])
+
+        return starts[trains(role) & trains(role_last) & ((first == last) | self.train_across_edges)]
 
 
 def recording_key(source: object) -> str:
@@ -66,6 +64,9 @@ def recording_key(source: object) -> str:
     return f"{path.parent.name}/{path.name}"
 
 
+DEFAULT_BLOCK_LAYOUT: BlockLayout = "1in10"
+"""The layout of ``--block-layout``'s default (the shipped models')."""
+
 BLOCK_LAYOUTS: dict[BlockLayout, TimeBlocks] = {
     "1in10": TimeBlocks(),
     "1in20": TimeBlocks(every=20, train_across_edges=True),
@@ -74,6 +75,3 @@ BLOCK_LAYOUTS: dict[BlockLayout, TimeBlocks] = {
 default): 1 block in 10 each for the heads and the calibration, means windows inside one block (about 74 %
 of the windows train the means); ``1in20``: 1 in 20 each, means windows across train-train edges too
 (about 88 %)."""
-
-TIME_BLOCKS = BLOCK_LAYOUTS["1in10"]
-"""The default layout."""

@@ -28,7 +28,7 @@ from importlib import import_module
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol, TypeAlias, runtime_checkable
 
-from detgn.data.blocks import BlockLayout, BlockPart
+from detgn.data.blocks import DEFAULT_BLOCK_LAYOUT, BlockLayout, BlockPart
 
 if TYPE_CHECKING:
     from detgn.data.groups import GroupedMotion
@@ -137,7 +137,7 @@ class WindowSpec:
     task: GroupTask | None = None
     stride: int = 1
     blocks: BlockPart = "all"
-    block_layout: BlockLayout = "1in10"
+    block_layout: BlockLayout = DEFAULT_BLOCK_LAYOUT
 
 
 @runtime_checkable

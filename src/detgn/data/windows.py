@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from detgn.data.blocks import BLOCK_LAYOUTS, BlockLayout, BlockPart
+from detgn.data.blocks import BLOCK_LAYOUTS, DEFAULT_BLOCK_LAYOUT, BlockLayout, BlockPart
 from detgn.data.motion import DataError, Motion
 from detgn.skeleton import EvalJoints
 
@@ -181,7 +181,7 @@ class EvalWindows:
     context_joints: int = 0
     input_groups: tuple[str, ...] = ()
     blocks: BlockPart = "all"
-    block_layout: BlockLayout = "1in10"
+    block_layout: BlockLayout = DEFAULT_BLOCK_LAYOUT
 
     def windows(self, action: str) -> np.ndarray:
         """``(W, N + T, J_full + context_joints, 3)`` float32 windows of ``action``, mm, protocol order."""
@@ -225,7 +225,7 @@ class EvalWindows:
     def counts(self) -> dict[str, int]:
         return {a: int(sum(len(s) for _, s in v)) for a, v in self.starts.items()}
 
-    def in_blocks(self, part: BlockPart, layout: BlockLayout = "1in10") -> EvalWindows:
+    def in_blocks(self, part: BlockPart, layout: BlockLayout = DEFAULT_BLOCK_LAYOUT) -> EvalWindows:
         """These windows restricted to ``part``'s time blocks in ``layout``
         (:data:`~detgn.data.blocks.BLOCK_LAYOUTS`); actions left with no window are dropped. ``all``:
         unchanged."""
